@@ -1,0 +1,3 @@
+//! The `cfgslam` command (work in progress).
+
+fn main() {}

@@ -1,0 +1,1 @@
+//! comms (work in progress).

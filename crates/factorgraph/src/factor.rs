@@ -1,0 +1,172 @@
+//! Nonlinear factors and the nonlinear factor graph.
+//!
+//! A factor measures `z` through a model `h(x)`; it reports the unwhitened residual
+//! `r(x) = h(x) ⊖ z` and its Jacobians with respect to each key's tangent space (perturbing
+//! through `retract`). Its noise model turns that into the error `ρ(‖W r‖)` (`½‖W r‖²` without a
+//! robust kernel) and the linear factor `W J δ = −W r`, scaled by `√w` under IRLS.
+
+use crate::linalg::to_faer;
+use crate::linear::{GaussianFactorGraph, JacobianFactor};
+use crate::noise::NoiseModel;
+use crate::values::Values;
+use crate::{FactorGraphError, Key, Result};
+use nalgebra::{DMatrix, DVector};
+use std::collections::BTreeSet;
+
+/// What a factor reports at a point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Evaluation {
+    /// Unwhitened residual `h(x) ⊖ z`.
+    pub residual: DVector<f64>,
+    /// One Jacobian per key (rows: residual dimension, columns: the key's tangent dimension);
+    /// empty when not asked for.
+    pub jacobians: Vec<DMatrix<f64>>,
+}
+
+/// A nonlinear factor. Implement [`Factor::keys`], [`Factor::noise_model`] and
+/// [`Factor::evaluate`]; error and linearisation are provided.
+pub trait Factor: Send + Sync {
+    /// The variables, in the order of the Jacobians.
+    fn keys(&self) -> &[Key];
+    /// The noise model (its dimension is the residual's).
+    fn noise_model(&self) -> &NoiseModel;
+    /// Residual and, if `jacobians`, the Jacobians at `values`.
+    ///
+    /// # Errors
+    /// [`FactorGraphError::KeyNotFound`] / [`FactorGraphError::WrongType`] for missing values.
+    fn evaluate(&self, values: &Values, jacobians: bool) -> Result<Evaluation>;
+
+    /// Residual dimension.
+    fn dim(&self) -> usize {
+        self.noise_model().dim()
+    }
+
+    /// The factor's error: `ρ(‖W r‖)` over soft rows (`½‖W r‖²` without a kernel).
+    ///
+    /// # Errors
+    /// As [`Factor::evaluate`]; [`FactorGraphError::NonFinite`] for a non-finite residual.
+    fn error(&self, values: &Values) -> Result<f64> {
+        let e = self.evaluate(values, false)?;
+        check_residual(self.keys(), &e.residual, self.dim())?;
+        Ok(self.noise_model().loss(&e.residual))
+    }
+
+    /// Linearises at `values`, dropping the blocks of `fixed` keys (held constant). Returns
+    /// `None` if every key is fixed.
+    ///
+    /// # Errors
+    /// As [`Factor::evaluate`]; [`FactorGraphError::DimensionMismatch`] for Jacobians of the
+    /// wrong size; [`FactorGraphError::NonFinite`].
+    fn linearize(&self, values: &Values, fixed: &BTreeSet<Key>) -> Result<Option<JacobianFactor>> {
+        let keys = self.keys();
+        if keys.iter().all(|k| fixed.contains(k)) {
+            return Ok(None);
+        }
+        let e = self.evaluate(values, true)?;
+        check_residual(keys, &e.residual, self.dim())?;
+        if e.jacobians.len() != keys.len() {
+            return Err(FactorGraphError::DimensionMismatch {
+                key: keys[0],
+                expected: keys.len(),
+                found: e.jacobians.len(),
+            });
+        }
+        let noise = self.noise_model();
+        let scale = noise.robust_row_scale(&e.residual);
+        let b = noise.whiten(&e.residual) * (-scale);
+        let mut blocks = Vec::with_capacity(keys.len());
+        for (k, j) in keys.iter().zip(&e.jacobians) {
+            let expected = values.dim(*k)?;
+            if j.nrows() != self.dim() || j.ncols() != expected {
+                return Err(FactorGraphError::DimensionMismatch { key: *k, expected, found: j.ncols() });
+            }
+            if fixed.contains(k) {
+                continue;
+            }
+            blocks.push((*k, to_faer(&(noise.whiten_matrix(j) * scale))));
+        }
+        Ok(Some(JacobianFactor::new(blocks, b.iter().copied().collect(), noise.hard_rows())?))
+    }
+}
+
+fn check_residual(keys: &[Key], r: &DVector<f64>, dim: usize) -> Result<()> {
+    let first = keys.first().copied().unwrap_or(Key::symbol('?', 0));
+    if r.len() != dim {
+        return Err(FactorGraphError::DimensionMismatch { key: first, expected: dim, found: r.len() });
+    }
+    if r.iter().any(|v| !v.is_finite()) {
+        return Err(FactorGraphError::NonFinite { what: format!("residual of the factor on {keys:?}") });
+    }
+    Ok(())
+}
+
+/// A collection of nonlinear factors.
+#[derive(Default)]
+pub struct NonlinearFactorGraph {
+    factors: Vec<Box<dyn Factor>>,
+}
+
+impl std::fmt::Debug for NonlinearFactorGraph {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "NonlinearFactorGraph({} factors)", self.factors.len())
+    }
+}
+
+impl NonlinearFactorGraph {
+    /// Empty.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a factor.
+    pub fn add<F: Factor + 'static>(&mut self, factor: F) {
+        self.factors.push(Box::new(factor));
+    }
+
+    /// Adds a boxed factor.
+    pub fn add_boxed(&mut self, factor: Box<dyn Factor>) {
+        self.factors.push(factor);
+    }
+
+    /// The factors.
+    pub fn factors(&self) -> &[Box<dyn Factor>] {
+        &self.factors
+    }
+
+    /// Number of factors.
+    pub fn len(&self) -> usize {
+        self.factors.len()
+    }
+
+    /// Whether empty.
+    pub fn is_empty(&self) -> bool {
+        self.factors.is_empty()
+    }
+
+    /// Every key some factor involves.
+    pub fn keys(&self) -> BTreeSet<Key> {
+        self.factors.iter().flat_map(|f| f.keys().iter().copied()).collect()
+    }
+
+    /// Total error `Σ ρ_i(‖W_i r_i‖)` (GTSAM's graph error: `½ Σ ‖W r‖²` without kernels).
+    ///
+    /// # Errors
+    /// As [`Factor::error`].
+    pub fn error(&self, values: &Values) -> Result<f64> {
+        self.factors.iter().map(|f| f.error(values)).sum()
+    }
+
+    /// Linearises every factor at `values`, holding `fixed` keys constant.
+    ///
+    /// # Errors
+    /// As [`Factor::linearize`].
+    pub fn linearize(&self, values: &Values, fixed: &BTreeSet<Key>) -> Result<GaussianFactorGraph> {
+        let mut g = GaussianFactorGraph::new();
+        for f in &self.factors {
+            if let Some(l) = f.linearize(values, fixed)? {
+                g.add(l);
+            }
+        }
+        Ok(g)
+    }
+}

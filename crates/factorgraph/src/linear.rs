@@ -1,0 +1,459 @@
+//! Linear factors: [`JacobianFactor`], [`GaussianFactorGraph`], and what elimination makes of
+//! them, [`GaussianConditional`] and [`BayesNet`].
+//!
+//! A Jacobian factor is `‖A x − b‖²` over the soft rows plus the hard rows `A_h x = b_h`, with
+//! `A = [A_1 … A_k]` one dense block per key.
+
+use crate::values::VectorValues;
+use crate::{FactorGraphError, Key, Result};
+use faer::{Mat, MatRef};
+use std::collections::BTreeMap;
+
+/// A linear factor `A x − b` with one dense block per key and a hard flag per row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JacobianFactor {
+    keys: Vec<Key>,
+    offsets: Vec<usize>,
+    a: Mat<f64>,
+    b: Vec<f64>,
+    hard: Vec<bool>,
+}
+
+impl JacobianFactor {
+    /// Builds a factor from `(key, block)` pairs, the right-hand side and per-row hard flags
+    /// (`hard` may be empty: all rows soft).
+    ///
+    /// # Errors
+    /// [`FactorGraphError::DimensionMismatch`] if the blocks' rows, `b` or `hard` disagree,
+    /// [`FactorGraphError::DuplicateKey`], [`FactorGraphError::NonFinite`].
+    pub fn new(blocks: Vec<(Key, Mat<f64>)>, b: Vec<f64>, hard: Vec<bool>) -> Result<Self> {
+        let rows = b.len();
+        let mut keys = Vec::with_capacity(blocks.len());
+        let mut offsets = vec![0];
+        for (k, m) in &blocks {
+            if m.nrows() != rows {
+                return Err(FactorGraphError::DimensionMismatch {
+                    key: *k,
+                    expected: rows,
+                    found: m.nrows(),
+                });
+            }
+            if keys.contains(k) {
+                return Err(FactorGraphError::DuplicateKey(*k));
+            }
+            keys.push(*k);
+            offsets.push(offsets[offsets.len() - 1] + m.ncols());
+        }
+        let hard = if hard.is_empty() { vec![false; rows] } else { hard };
+        if hard.len() != rows {
+            return Err(FactorGraphError::DimensionMismatch {
+                key: keys.first().copied().unwrap_or(Key::symbol('?', 0)),
+                expected: rows,
+                found: hard.len(),
+            });
+        }
+        let cols = offsets[offsets.len() - 1];
+        let a = Mat::from_fn(rows, cols, |i, j| {
+            let blk = offsets.partition_point(|&o| o <= j) - 1;
+            blocks[blk].1[(i, j - offsets[blk])]
+        });
+        let f = JacobianFactor { keys, offsets, a, b, hard };
+        f.check_finite()?;
+        Ok(f)
+    }
+
+    /// Builds from a whole matrix whose columns are the keys' blocks in order.
+    ///
+    /// # Errors
+    /// As [`JacobianFactor::new`].
+    pub fn from_matrix(keys: &[(Key, usize)], a: Mat<f64>, b: Vec<f64>, hard: Vec<bool>) -> Result<Self> {
+        let mut offsets = vec![0];
+        let mut ks = Vec::with_capacity(keys.len());
+        for (k, d) in keys {
+            if ks.contains(k) {
+                return Err(FactorGraphError::DuplicateKey(*k));
+            }
+            ks.push(*k);
+            offsets.push(offsets[offsets.len() - 1] + d);
+        }
+        let first = ks.first().copied().unwrap_or(Key::symbol('?', 0));
+        if a.ncols() != offsets[offsets.len() - 1] {
+            return Err(FactorGraphError::DimensionMismatch {
+                key: first,
+                expected: offsets[offsets.len() - 1],
+                found: a.ncols(),
+            });
+        }
+        if a.nrows() != b.len() {
+            return Err(FactorGraphError::DimensionMismatch {
+                key: first,
+                expected: a.nrows(),
+                found: b.len(),
+            });
+        }
+        let hard = if hard.is_empty() { vec![false; b.len()] } else { hard };
+        if hard.len() != b.len() {
+            return Err(FactorGraphError::DimensionMismatch {
+                key: first,
+                expected: b.len(),
+                found: hard.len(),
+            });
+        }
+        let f = JacobianFactor { keys: ks, offsets, a, b, hard };
+        f.check_finite()?;
+        Ok(f)
+    }
+
+    fn check_finite(&self) -> Result<()> {
+        let bad_a = (0..self.a.ncols()).any(|j| (0..self.a.nrows()).any(|i| !self.a[(i, j)].is_finite()));
+        if bad_a || self.b.iter().any(|v| !v.is_finite()) {
+            return Err(FactorGraphError::NonFinite { what: format!("linear factor on {:?}", self.keys) });
+        }
+        Ok(())
+    }
+
+    /// The keys, in block order.
+    pub fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+
+    /// Column dimension of block `i`.
+    pub fn block_dim(&self, i: usize) -> usize {
+        self.offsets[i + 1] - self.offsets[i]
+    }
+
+    /// Column offset of block `i` in [`JacobianFactor::matrix`].
+    pub fn block_offset(&self, i: usize) -> usize {
+        self.offsets[i]
+    }
+
+    /// Block `i` of `A`.
+    pub fn block(&self, i: usize) -> MatRef<'_, f64> {
+        self.a.as_ref().get(.., self.offsets[i]..self.offsets[i + 1])
+    }
+
+    /// The whole `A`.
+    pub fn matrix(&self) -> MatRef<'_, f64> {
+        self.a.as_ref()
+    }
+
+    /// The right-hand side `b`.
+    pub fn rhs(&self) -> &[f64] {
+        &self.b
+    }
+
+    /// Per-row hard flags.
+    pub fn hard_rows(&self) -> &[bool] {
+        &self.hard
+    }
+
+    /// Whether any row is hard.
+    pub fn has_hard_rows(&self) -> bool {
+        self.hard.iter().any(|h| *h)
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.b.len()
+    }
+
+    /// `A x − b`, with zero for keys `x` lacks.
+    pub fn residual(&self, x: &VectorValues) -> Vec<f64> {
+        let mut r: Vec<f64> = self.b.iter().map(|v| -v).collect();
+        for (i, k) in self.keys.iter().enumerate() {
+            if let Some(xk) = x.get(*k) {
+                let blk = self.block(i);
+                for (c, xv) in xk.iter().enumerate().take(blk.ncols()) {
+                    for row in 0..blk.nrows() {
+                        r[row] += blk[(row, c)] * xv;
+                    }
+                }
+            }
+        }
+        r
+    }
+
+    /// `½‖A x − b‖²` over the soft rows.
+    pub fn error(&self, x: &VectorValues) -> f64 {
+        let r = self.residual(x);
+        0.5 * r.iter().zip(&self.hard).filter(|(_, h)| !**h).map(|(v, _)| v * v).sum::<f64>()
+    }
+
+    /// Largest `|A x − b|` over the hard rows (0 without hard rows).
+    pub fn constraint_violation(&self, x: &VectorValues) -> f64 {
+        let r = self.residual(x);
+        r.iter().zip(&self.hard).filter(|(_, h)| **h).fold(0.0, |m, (v, _)| m.max(v.abs()))
+    }
+
+    /// Adds `scale · Aᵀ(A x − b)` restricted to the soft rows into `g` (the gradient of the soft
+    /// error times `scale`).
+    pub fn accumulate_gradient(&self, x: &VectorValues, scale: f64, g: &mut VectorValues) {
+        let r = self.residual(x);
+        for (i, k) in self.keys.iter().enumerate() {
+            let blk = self.block(i);
+            let entry = g.get_mut(*k);
+            let mut local = vec![0.0; blk.ncols()];
+            for c in 0..blk.ncols() {
+                for row in 0..blk.nrows() {
+                    if !self.hard[row] {
+                        local[c] += blk[(row, c)] * r[row];
+                    }
+                }
+            }
+            match entry {
+                Some(e) => {
+                    for (e, l) in e.iter_mut().zip(&local) {
+                        *e += scale * l;
+                    }
+                }
+                None => g.insert(*k, local.iter().map(|v| v * scale).collect()),
+            }
+        }
+    }
+}
+
+/// A set of linear factors.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GaussianFactorGraph {
+    factors: Vec<JacobianFactor>,
+}
+
+impl GaussianFactorGraph {
+    /// Empty.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a factor.
+    pub fn add(&mut self, f: JacobianFactor) {
+        self.factors.push(f);
+    }
+
+    /// The factors.
+    pub fn factors(&self) -> &[JacobianFactor] {
+        &self.factors
+    }
+
+    /// Takes the factors out.
+    pub fn into_factors(self) -> Vec<JacobianFactor> {
+        self.factors
+    }
+
+    /// Number of factors.
+    pub fn len(&self) -> usize {
+        self.factors.len()
+    }
+
+    /// Whether empty.
+    pub fn is_empty(&self) -> bool {
+        self.factors.is_empty()
+    }
+
+    /// The dimension of every key, checking that all factors agree.
+    ///
+    /// # Errors
+    /// [`FactorGraphError::DimensionMismatch`] if two factors give a key different widths.
+    pub fn dims(&self) -> Result<BTreeMap<Key, usize>> {
+        let mut dims = BTreeMap::new();
+        for f in &self.factors {
+            for (i, k) in f.keys().iter().enumerate() {
+                let d = f.block_dim(i);
+                match dims.insert(*k, d) {
+                    Some(old) if old != d => {
+                        return Err(FactorGraphError::DimensionMismatch { key: *k, expected: old, found: d });
+                    }
+                    _ => {}
+                }
+            }
+        }
+        Ok(dims)
+    }
+
+    /// `½ Σ ‖A_i x − b_i‖²` over soft rows.
+    pub fn error(&self, x: &VectorValues) -> f64 {
+        self.factors.iter().map(|f| f.error(x)).sum()
+    }
+
+    /// Largest hard-row residual.
+    pub fn constraint_violation(&self, x: &VectorValues) -> f64 {
+        self.factors.iter().fold(0.0, |m, f| m.max(f.constraint_violation(x)))
+    }
+
+    /// Whether any factor has hard rows.
+    pub fn has_hard_rows(&self) -> bool {
+        self.factors.iter().any(|f| f.has_hard_rows())
+    }
+
+    /// The gradient `Aᵀ(A x − b)` of the soft error.
+    pub fn gradient(&self, x: &VectorValues) -> VectorValues {
+        let mut g = VectorValues::new();
+        for f in &self.factors {
+            f.accumulate_gradient(x, 1.0, &mut g);
+        }
+        g
+    }
+
+    /// The whole system as dense `(A, b, hard)` with columns in `order` (each key's block in turn).
+    ///
+    /// # Errors
+    /// [`FactorGraphError::InvalidOrdering`] if `order` misses a key of the graph,
+    /// [`FactorGraphError::DimensionMismatch`] as [`GaussianFactorGraph::dims`].
+    pub fn to_dense(&self, order: &[Key]) -> Result<(Mat<f64>, Vec<f64>, Vec<bool>)> {
+        let dims = self.dims()?;
+        let mut offset = BTreeMap::new();
+        let mut n = 0;
+        for k in order {
+            let d = *dims.get(k).ok_or(FactorGraphError::KeyNotFound(*k))?;
+            offset.insert(*k, n);
+            n += d;
+        }
+        let m: usize = self.factors.iter().map(|f| f.rows()).sum();
+        let mut a = Mat::zeros(m, n);
+        let mut b = Vec::with_capacity(m);
+        let mut hard = Vec::with_capacity(m);
+        let mut row = 0;
+        for f in &self.factors {
+            for (i, k) in f.keys().iter().enumerate() {
+                let o = *offset
+                    .get(k)
+                    .ok_or_else(|| FactorGraphError::InvalidOrdering(format!("order lacks {k}")))?;
+                let blk = f.block(i);
+                for c in 0..blk.ncols() {
+                    for r in 0..blk.nrows() {
+                        a[(row + r, o + c)] = blk[(r, c)];
+                    }
+                }
+            }
+            b.extend_from_slice(f.rhs());
+            hard.extend_from_slice(f.hard_rows());
+            row += f.rows();
+        }
+        Ok((a, b, hard))
+    }
+}
+
+/// A Gaussian conditional `R x_f + S x_s = d` on frontal keys given separator keys.
+///
+/// `R` is upper triangular. Soft rows carry unit noise; hard rows (from direct elimination of
+/// constraints) are exact. So `x_f = R⁻¹(d − S x_s + e)` with `e ~ N(0, D)`, `D` the diagonal
+/// with 1 on soft rows and 0 on hard rows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GaussianConditional {
+    pub(crate) frontals: Vec<(Key, usize)>,
+    pub(crate) separators: Vec<(Key, usize)>,
+    pub(crate) r: Mat<f64>,
+    pub(crate) s: Mat<f64>,
+    pub(crate) d: Vec<f64>,
+    pub(crate) hard: Vec<bool>,
+}
+
+impl GaussianConditional {
+    /// Frontal keys with their dimensions.
+    pub fn frontals(&self) -> &[(Key, usize)] {
+        &self.frontals
+    }
+
+    /// Separator keys with their dimensions.
+    pub fn separators(&self) -> &[(Key, usize)] {
+        &self.separators
+    }
+
+    /// The upper-triangular `R`.
+    pub fn r(&self) -> MatRef<'_, f64> {
+        self.r.as_ref()
+    }
+
+    /// The separator block `S`.
+    pub fn s(&self) -> MatRef<'_, f64> {
+        self.s.as_ref()
+    }
+
+    /// The right-hand side `d`.
+    pub fn d(&self) -> &[f64] {
+        &self.d
+    }
+
+    /// Per-row hard flags.
+    pub fn hard_rows(&self) -> &[bool] {
+        &self.hard
+    }
+
+    /// Solves for the frontals given the separators' values in `x`, inserting them into `x`.
+    ///
+    /// # Errors
+    /// [`FactorGraphError::KeyNotFound`] if a separator has no value yet.
+    pub fn solve_into(&self, x: &mut VectorValues) -> Result<()> {
+        let n = self.d.len();
+        let mut rhs = self.d.clone();
+        let mut col = 0;
+        for (k, dim) in &self.separators {
+            let v = x.get(*k).ok_or(FactorGraphError::KeyNotFound(*k))?;
+            for c in 0..*dim {
+                let vc = v[c];
+                if vc != 0.0 {
+                    for i in 0..n {
+                        rhs[i] -= self.s[(i, col + c)] * vc;
+                    }
+                }
+            }
+            col += dim;
+        }
+        for i in (0..n).rev() {
+            let mut acc = rhs[i];
+            for j in i + 1..n {
+                acc -= self.r[(i, j)] * rhs[j];
+            }
+            rhs[i] = acc / self.r[(i, i)];
+        }
+        let mut o = 0;
+        for (k, dim) in &self.frontals {
+            x.insert(*k, rhs[o..o + dim].to_vec());
+            o += dim;
+        }
+        Ok(())
+    }
+}
+
+/// The result of elimination: conditionals in elimination order.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BayesNet {
+    pub(crate) conditionals: Vec<GaussianConditional>,
+}
+
+impl BayesNet {
+    /// The conditionals, in the order their frontals were eliminated.
+    pub fn conditionals(&self) -> &[GaussianConditional] {
+        &self.conditionals
+    }
+
+    /// Number of conditionals.
+    pub fn len(&self) -> usize {
+        self.conditionals.len()
+    }
+
+    /// Whether empty.
+    pub fn is_empty(&self) -> bool {
+        self.conditionals.is_empty()
+    }
+
+    /// Back-substitution: solves every frontal, last eliminated first.
+    ///
+    /// # Errors
+    /// [`FactorGraphError::KeyNotFound`] if a separator is neither a frontal here nor given
+    /// (use [`BayesNet::back_substitute_given`] after a partial elimination).
+    pub fn back_substitute(&self) -> Result<VectorValues> {
+        self.back_substitute_given(VectorValues::new())
+    }
+
+    /// Back-substitution with the values of the keys that were not eliminated given.
+    ///
+    /// # Errors
+    /// [`FactorGraphError::KeyNotFound`] if a separator has no value.
+    pub fn back_substitute_given(&self, given: VectorValues) -> Result<VectorValues> {
+        let mut x = given;
+        for c in self.conditionals.iter().rev() {
+            c.solve_into(&mut x)?;
+        }
+        Ok(x)
+    }
+}

@@ -1,0 +1,454 @@
+//! Nonlinear least squares: Gauss-Newton and Levenberg-Marquardt over a factor graph.
+//!
+//! Both minimise `E(x) = Σ_i ρ_i(‖W_i (h_i(x) ⊖ z_i)‖)` by solving, at each iterate, the
+//! linearised problem `min_δ ‖A δ − b‖² (+ λ‖δ‖²)` and retracting `x ← x.retract(δ)`.
+//! Levenberg-Marquardt follows GTSAM's schedule: a step is accepted when the actual error
+//! decrease is at least `min_model_fidelity` times the decrease the linear model predicted; then
+//! `λ /= lambda_factor`, otherwise `λ *= lambda_factor` and the step is retried, until
+//! `λ > lambda_upper_bound`. Both stop on a relative or absolute error decrease below tolerance,
+//! an error below `error_tol`, a step with `‖δ‖_∞ < step_tol`, or the iteration cap.
+
+use crate::elimination::eliminate_sequential;
+use crate::factor::NonlinearFactorGraph;
+use crate::linear::{GaussianFactorGraph, JacobianFactor};
+use crate::ordering::Ordering;
+use crate::sparse::SparseNormalEquations;
+use crate::values::{Values, VectorValues};
+use crate::{FactorGraphError, Key, Result};
+use faer::Mat;
+use std::collections::BTreeSet;
+
+/// Which linear solver computes each step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[non_exhaustive]
+pub enum LinearSolverKind {
+    /// Sequential variable elimination with dense QR per variable (handles hard rows).
+    #[default]
+    Elimination,
+    /// faer's sparse Cholesky of the normal equations, symbolic factorisation reused.
+    SparseCholesky,
+}
+
+/// Settings shared by Gauss-Newton and Levenberg-Marquardt. Defaults follow GTSAM's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LmParams {
+    /// Iteration cap (default 100).
+    pub max_iterations: usize,
+    /// Stop when `(E_old − E_new) / E_old` falls below this (default 1e-5).
+    pub relative_error_tol: f64,
+    /// Stop when `E_old − E_new` falls below this (default 1e-5).
+    pub absolute_error_tol: f64,
+    /// Stop when `E` falls below this (default 0).
+    pub error_tol: f64,
+    /// Stop when the accepted step has `‖δ‖_∞` below this (default 0: off, as GTSAM).
+    pub step_tol: f64,
+    /// Initial damping (default 1e-5).
+    pub lambda_initial: f64,
+    /// Damping multiplier (default 10).
+    pub lambda_factor: f64,
+    /// Give up when the damping exceeds this (default 1e5).
+    pub lambda_upper_bound: f64,
+    /// Damping never drops below this (default 0).
+    pub lambda_lower_bound: f64,
+    /// Accept a step when actual / predicted decrease exceeds this (default 1e-3).
+    pub min_model_fidelity: f64,
+    /// The linear solver (default elimination).
+    pub linear_solver: LinearSolverKind,
+}
+
+impl Default for LmParams {
+    fn default() -> Self {
+        LmParams {
+            max_iterations: 100,
+            relative_error_tol: 1e-5,
+            absolute_error_tol: 1e-5,
+            error_tol: 0.0,
+            step_tol: 0.0,
+            lambda_initial: 1e-5,
+            lambda_factor: 10.0,
+            lambda_upper_bound: 1e5,
+            lambda_lower_bound: 0.0,
+            min_model_fidelity: 1e-3,
+            linear_solver: LinearSolverKind::Elimination,
+        }
+    }
+}
+
+impl LmParams {
+    /// The settings of the shared reference solutions (`shared/reference/README.md`): relative
+    /// tolerance 1e-10, absolute 1e-12.
+    pub fn tight() -> Self {
+        LmParams { relative_error_tol: 1e-10, absolute_error_tol: 1e-12, ..Self::default() }
+    }
+
+    /// Sets the iteration cap.
+    pub fn with_max_iterations(mut self, n: usize) -> Self {
+        self.max_iterations = n;
+        self
+    }
+
+    /// Sets the linear solver.
+    pub fn with_linear_solver(mut self, s: LinearSolverKind) -> Self {
+        self.linear_solver = s;
+        self
+    }
+
+    /// Sets the relative and absolute error tolerances.
+    pub fn with_tolerances(mut self, relative: f64, absolute: f64) -> Self {
+        self.relative_error_tol = relative;
+        self.absolute_error_tol = absolute;
+        self
+    }
+
+    /// Sets the step tolerance.
+    pub fn with_step_tol(mut self, t: f64) -> Self {
+        self.step_tol = t;
+        self
+    }
+
+    /// Checks ranges.
+    ///
+    /// # Errors
+    /// [`FactorGraphError::InvalidParameter`] naming the offending field.
+    pub fn validate(&self) -> Result<()> {
+        let nonneg = [
+            ("relative_error_tol", self.relative_error_tol),
+            ("absolute_error_tol", self.absolute_error_tol),
+            ("error_tol", self.error_tol),
+            ("step_tol", self.step_tol),
+            ("lambda_initial", self.lambda_initial),
+            ("lambda_lower_bound", self.lambda_lower_bound),
+            ("min_model_fidelity", self.min_model_fidelity),
+        ];
+        for (name, v) in nonneg {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(FactorGraphError::InvalidParameter(format!(
+                    "{name} must be finite and >= 0, got {v}"
+                )));
+            }
+        }
+        if !(self.lambda_factor.is_finite() && self.lambda_factor > 1.0) {
+            return Err(FactorGraphError::InvalidParameter(format!(
+                "lambda_factor must be > 1, got {}",
+                self.lambda_factor
+            )));
+        }
+        if self.lambda_upper_bound.is_nan() || self.lambda_upper_bound < self.lambda_initial {
+            return Err(FactorGraphError::InvalidParameter(
+                "lambda_upper_bound must be >= lambda_initial".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Why an optimisation stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Status {
+    /// The relative error decrease fell below its tolerance.
+    RelativeDecrease,
+    /// The absolute error decrease fell below its tolerance.
+    AbsoluteDecrease,
+    /// The error fell below `error_tol`.
+    ErrorBelowTolerance,
+    /// The step fell below `step_tol`.
+    StepBelowTolerance,
+    /// The iteration cap was reached.
+    MaxIterations,
+    /// Levenberg-Marquardt's damping exceeded its upper bound without an accepted step.
+    LambdaExceeded,
+}
+
+impl Status {
+    /// Whether this counts as converged (error, step or decrease tolerances met).
+    pub fn converged(self) -> bool {
+        matches!(
+            self,
+            Status::RelativeDecrease
+                | Status::AbsoluteDecrease
+                | Status::ErrorBelowTolerance
+                | Status::StepBelowTolerance
+        )
+    }
+}
+
+/// One accepted iteration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IterationRecord {
+    /// Error after the iteration.
+    pub error: f64,
+    /// Damping with which the step was accepted (0 for Gauss-Newton).
+    pub lambda: f64,
+    /// `‖δ‖_∞` of the step.
+    pub step_norm: f64,
+    /// Linear solves tried for this iteration.
+    pub solves: usize,
+}
+
+/// The outcome of an optimisation.
+#[derive(Debug, Clone)]
+pub struct OptimizationReport {
+    /// The final values.
+    pub values: Values,
+    /// How it ended.
+    pub status: Status,
+    /// Error at the initial values.
+    pub initial_error: f64,
+    /// Error at the final values.
+    pub final_error: f64,
+    /// One record per accepted iteration.
+    pub iterations: Vec<IterationRecord>,
+}
+
+impl OptimizationReport {
+    /// The final error.
+    pub fn final_error(&self) -> f64 {
+        self.final_error
+    }
+}
+
+/// The linear back ends behind one interface: load a linearisation, solve it with damping.
+enum Backend {
+    Elimination { ordering: Option<Ordering>, graph: GaussianFactorGraph },
+    Sparse(Box<SparseNormalEquations>),
+}
+
+impl Backend {
+    fn new(kind: LinearSolverKind) -> Self {
+        match kind {
+            LinearSolverKind::Elimination => {
+                Backend::Elimination { ordering: None, graph: GaussianFactorGraph::new() }
+            }
+            LinearSolverKind::SparseCholesky => Backend::Sparse(Box::default()),
+        }
+    }
+
+    fn load(&mut self, g: GaussianFactorGraph) -> Result<()> {
+        match self {
+            Backend::Elimination { ordering, graph } => {
+                if ordering.as_ref().is_none_or(|o| o.len() != g.dims().map(|d| d.len()).unwrap_or(0)) {
+                    *ordering = Some(Ordering::amd(&g)?);
+                }
+                *graph = g;
+                Ok(())
+            }
+            Backend::Sparse(s) => s.load(&g),
+        }
+    }
+
+    fn solve(&mut self, lambda: f64) -> Result<VectorValues> {
+        match self {
+            Backend::Elimination { ordering, graph } => {
+                let Some(ordering) = ordering else {
+                    return Err(FactorGraphError::InvalidParameter("no system loaded".into()));
+                };
+                if lambda > 0.0 {
+                    let mut damped = graph.clone();
+                    let s = lambda.sqrt();
+                    for (k, d) in graph.dims()? {
+                        let a = Mat::from_fn(d, d, |i, j| if i == j { s } else { 0.0 });
+                        damped.add(JacobianFactor::from_matrix(&[(k, d)], a, vec![0.0; d], vec![])?);
+                    }
+                    eliminate_sequential(&damped, ordering)?.back_substitute()
+                } else {
+                    eliminate_sequential(graph, ordering)?.back_substitute()
+                }
+            }
+            Backend::Sparse(s) => s.solve(lambda),
+        }
+    }
+}
+
+fn check_inputs(graph: &NonlinearFactorGraph, values: &Values, fixed: &BTreeSet<Key>) -> Result<()> {
+    if let Some(k) = values.first_non_finite() {
+        return Err(FactorGraphError::NonFinite { what: format!("value {k}") });
+    }
+    for k in graph.keys() {
+        if !values.contains(k) {
+            return Err(FactorGraphError::KeyNotFound(k));
+        }
+    }
+    for k in fixed {
+        if !values.contains(*k) {
+            return Err(FactorGraphError::KeyNotFound(*k));
+        }
+    }
+    Ok(())
+}
+
+fn convergence(params: &LmParams, old: f64, new: f64, step: f64) -> Option<Status> {
+    if new <= params.error_tol {
+        return Some(Status::ErrorBelowTolerance);
+    }
+    if step < params.step_tol {
+        return Some(Status::StepBelowTolerance);
+    }
+    let decrease = old - new;
+    if params.absolute_error_tol > 0.0 && decrease <= params.absolute_error_tol {
+        return Some(Status::AbsoluteDecrease);
+    }
+    if params.relative_error_tol > 0.0 && old > 0.0 && decrease / old <= params.relative_error_tol {
+        return Some(Status::RelativeDecrease);
+    }
+    None
+}
+
+/// Levenberg-Marquardt.
+#[derive(Debug, Clone, Default)]
+pub struct LevenbergMarquardt {
+    params: LmParams,
+}
+
+impl LevenbergMarquardt {
+    /// With these settings.
+    pub fn new(params: LmParams) -> Self {
+        LevenbergMarquardt { params }
+    }
+
+    /// Minimises the graph's error from `initial`.
+    ///
+    /// # Errors
+    /// Invalid settings, missing or non-finite values, and linear-solver errors that damping
+    /// cannot cure.
+    pub fn optimize(&self, graph: &NonlinearFactorGraph, initial: Values) -> Result<OptimizationReport> {
+        self.optimize_with_fixed(graph, initial, &BTreeSet::new())
+    }
+
+    /// As [`LevenbergMarquardt::optimize`], holding the `fixed` keys at their initial values.
+    ///
+    /// # Errors
+    /// As [`LevenbergMarquardt::optimize`].
+    pub fn optimize_with_fixed(
+        &self,
+        graph: &NonlinearFactorGraph,
+        initial: Values,
+        fixed: &BTreeSet<Key>,
+    ) -> Result<OptimizationReport> {
+        let p = &self.params;
+        p.validate()?;
+        check_inputs(graph, &initial, fixed)?;
+        let mut values = initial;
+        let initial_error = graph.error(&values)?;
+        let mut error = initial_error;
+        let mut lambda = p.lambda_initial;
+        let mut backend = Backend::new(p.linear_solver);
+        let mut iterations = Vec::new();
+        let mut status = Status::MaxIterations;
+        'outer: for _ in 0..p.max_iterations {
+            if error <= p.error_tol {
+                status = Status::ErrorBelowTolerance;
+                break;
+            }
+            let linear = graph.linearize(&values, fixed)?;
+            let model_error_at_zero = linear.error(&VectorValues::new());
+            backend.load(linear.clone())?;
+            let mut solves = 0;
+            loop {
+                solves += 1;
+                let step = match backend.solve(lambda) {
+                    Ok(d) => Some(d),
+                    Err(FactorGraphError::RankDeficient { .. } | FactorGraphError::SparseCholesky(_))
+                        if lambda < p.lambda_upper_bound && solves < 64 && lambda > 0.0 =>
+                    {
+                        None
+                    }
+                    Err(e) => return Err(e),
+                };
+                if let Some(delta) = step {
+                    let candidate = values.retract(&delta)?;
+                    let new_error = graph.error(&candidate).unwrap_or(f64::INFINITY);
+                    let predicted = model_error_at_zero - linear.error(&delta);
+                    let actual = error - new_error;
+                    let accepted = new_error.is_finite()
+                        && if predicted > 0.0 {
+                            actual / predicted > p.min_model_fidelity
+                        } else {
+                            actual >= 0.0
+                        };
+                    if accepted {
+                        let step_norm = delta.norm_inf();
+                        iterations.push(IterationRecord { error: new_error, lambda, step_norm, solves });
+                        values = candidate;
+                        let old = error;
+                        error = new_error;
+                        lambda = (lambda / p.lambda_factor).max(p.lambda_lower_bound);
+                        if let Some(s) = convergence(p, old, new_error, step_norm) {
+                            status = s;
+                            break 'outer;
+                        }
+                        continue 'outer;
+                    }
+                }
+                lambda =
+                    if lambda == 0.0 { 1e-12f64.max(p.lambda_initial) } else { lambda * p.lambda_factor };
+                if lambda > p.lambda_upper_bound {
+                    status = Status::LambdaExceeded;
+                    break 'outer;
+                }
+            }
+        }
+        Ok(OptimizationReport { values, status, initial_error, final_error: error, iterations })
+    }
+}
+
+/// Gauss-Newton: undamped steps, always accepted.
+#[derive(Debug, Clone, Default)]
+pub struct GaussNewton {
+    params: LmParams,
+}
+
+impl GaussNewton {
+    /// With these settings (the damping fields are ignored).
+    pub fn new(params: LmParams) -> Self {
+        GaussNewton { params }
+    }
+
+    /// Minimises the graph's error from `initial`.
+    ///
+    /// # Errors
+    /// As [`LevenbergMarquardt::optimize`]; a rank-deficient system is an error here.
+    pub fn optimize(&self, graph: &NonlinearFactorGraph, initial: Values) -> Result<OptimizationReport> {
+        self.optimize_with_fixed(graph, initial, &BTreeSet::new())
+    }
+
+    /// As [`GaussNewton::optimize`], holding the `fixed` keys constant.
+    ///
+    /// # Errors
+    /// As [`GaussNewton::optimize`].
+    pub fn optimize_with_fixed(
+        &self,
+        graph: &NonlinearFactorGraph,
+        initial: Values,
+        fixed: &BTreeSet<Key>,
+    ) -> Result<OptimizationReport> {
+        let p = &self.params;
+        p.validate()?;
+        check_inputs(graph, &initial, fixed)?;
+        let mut values = initial;
+        let initial_error = graph.error(&values)?;
+        let mut error = initial_error;
+        let mut backend = Backend::new(p.linear_solver);
+        let mut iterations = Vec::new();
+        let mut status = Status::MaxIterations;
+        for _ in 0..p.max_iterations {
+            if error <= p.error_tol {
+                status = Status::ErrorBelowTolerance;
+                break;
+            }
+            backend.load(graph.linearize(&values, fixed)?)?;
+            let delta = backend.solve(0.0)?;
+            values.retract_in_place(&delta)?;
+            let new_error = graph.error(&values)?;
+            let step_norm = delta.norm_inf();
+            iterations.push(IterationRecord { error: new_error, lambda: 0.0, step_norm, solves: 1 });
+            let old = error;
+            error = new_error;
+            if let Some(s) = convergence(p, old, new_error, step_norm) {
+                status = s;
+                break;
+            }
+        }
+        Ok(OptimizationReport { values, status, initial_error, final_error: error, iterations })
+    }
+}

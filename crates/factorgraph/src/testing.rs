@@ -1,0 +1,189 @@
+//! Test helpers shared by every crate: numerical Jacobians through `retract`, and manifold laws.
+//!
+//! `assert_jacobians_match(&factor, &values, 1e-6, 1e-7)` compares each analytic Jacobian with
+//! central differences `(r(x ⊕ h e_i) − r(x ⊕ −h e_i)) / 2h` of the unwhitened residual and
+//! names the key whose block differs.
+
+use crate::factor::Factor;
+use crate::manifold::Manifold;
+use crate::values::{Values, VectorValues};
+use crate::{Key, Result};
+use nalgebra::DMatrix;
+
+/// Central-difference Jacobian of `f`'s residual with respect to `key`, perturbing through
+/// `retract` with step `h`.
+///
+/// # Errors
+/// As [`Factor::evaluate`].
+pub fn numerical_jacobian(f: &dyn Factor, values: &Values, key: Key, h: f64) -> Result<DMatrix<f64>> {
+    let d = values.dim(key)?;
+    let mut j = DMatrix::zeros(f.dim(), d);
+    for i in 0..d {
+        let mut plus = VectorValues::new();
+        let mut e = vec![0.0; d];
+        e[i] = h;
+        plus.insert(key, e.clone());
+        e[i] = -h;
+        let mut minus = VectorValues::new();
+        minus.insert(key, e);
+        let rp = f.evaluate(&values.retract(&plus)?, false)?.residual;
+        let rm = f.evaluate(&values.retract(&minus)?, false)?.residual;
+        j.set_column(i, &((rp - rm) / (2.0 * h)));
+    }
+    Ok(j)
+}
+
+/// Largest absolute difference between the analytic and numerical Jacobians, per key.
+///
+/// # Errors
+/// As [`Factor::evaluate`].
+pub fn jacobian_differences(f: &dyn Factor, values: &Values, h: f64) -> Result<Vec<(Key, f64)>> {
+    let analytic = f.evaluate(values, true)?.jacobians;
+    let mut out = Vec::new();
+    for (k, a) in f.keys().iter().zip(&analytic) {
+        let n = numerical_jacobian(f, values, *k, h)?;
+        let diff = if a.shape() == n.shape() { (a - &n).abs().max() } else { f64::INFINITY };
+        out.push((*k, diff));
+    }
+    Ok(out)
+}
+
+/// Asserts that every analytic Jacobian of `f` matches central differences within `tol`
+/// (absolute, on unwhitened residuals).
+///
+/// # Panics
+/// Naming the key whose block differs, or if evaluation fails.
+#[track_caller]
+pub fn assert_jacobians_match(f: &dyn Factor, values: &Values, h: f64, tol: f64) {
+    let analytic = f.evaluate(values, true).unwrap_or_else(|e| panic!("evaluate failed: {e}"));
+    assert_eq!(analytic.jacobians.len(), f.keys().len(), "one Jacobian per key");
+    for (k, a) in f.keys().iter().zip(&analytic.jacobians) {
+        let n =
+            numerical_jacobian(f, values, *k, h).unwrap_or_else(|e| panic!("numerical Jacobian failed: {e}"));
+        assert_eq!(a.shape(), n.shape(), "Jacobian shape for {k}");
+        let diff = (a - &n).abs().max();
+        assert!(
+            diff <= tol,
+            "Jacobian for {k} differs by {diff:e} (tol {tol:e})\nanalytic {a}\nnumerical {n}"
+        );
+    }
+}
+
+/// Checks the manifold laws at each sample: `x.local(x) = 0`, `x.retract(x.local(y)) ≈ y` for
+/// every pair, and `x.local(x.retract(v)) ≈ v` for small `v`.
+///
+/// # Panics
+/// On the first law that fails, naming the sample.
+#[track_caller]
+pub fn check_manifold_laws<T: Manifold>(samples: &[T], tol: f64) {
+    for (i, x) in samples.iter().enumerate() {
+        let zero = x.local(x);
+        assert!(zero.iter().all(|v| v.abs() < tol), "local(x, x) != 0 at sample {i}: {zero:?}");
+        for (j, y) in samples.iter().enumerate() {
+            let v = x.local(y);
+            let back = x.retract(&v);
+            let err = y.local(&back);
+            assert!(err.iter().all(|e| e.abs() < tol), "retract(local) != id for samples {i},{j}: {err:?}");
+        }
+        let v: Vec<f64> =
+            (0..T::DIM).map(|k| 0.1 * (k as f64 + 1.0) * if k % 2 == 0 { 1.0 } else { -1.0 }).collect();
+        let back = x.local(&x.retract(&v));
+        for (a, b) in back.iter().zip(&v) {
+            assert!((a - b).abs() < tol, "local(retract) != id at sample {i}: {back:?} vs {v:?}");
+        }
+    }
+}
+
+/// Fixtures with known structure, shared by tests and benchmarks.
+pub mod fixtures {
+    use crate::factor::{Evaluation, Factor, NonlinearFactorGraph};
+    use crate::noise::NoiseModel;
+    use crate::values::Values;
+    use crate::{Key, Result};
+    use nalgebra::{DMatrix, DVector, Vector2};
+
+    /// `q − p = z` between two 2D points.
+    #[derive(Debug, Clone)]
+    pub struct PointOffset {
+        /// `[p, q]`.
+        pub keys: [Key; 2],
+        /// The measured offset.
+        pub z: Vector2<f64>,
+        /// Its noise.
+        pub noise: NoiseModel,
+    }
+
+    impl Factor for PointOffset {
+        fn keys(&self) -> &[Key] {
+            &self.keys
+        }
+        fn noise_model(&self) -> &NoiseModel {
+            &self.noise
+        }
+        fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
+            let p: &Vector2<f64> = v.get(self.keys[0])?;
+            let q: &Vector2<f64> = v.get(self.keys[1])?;
+            let jacobians =
+                if jac { vec![-DMatrix::identity(2, 2), DMatrix::identity(2, 2)] } else { vec![] };
+            Ok(Evaluation { residual: DVector::from_column_slice((q - p - self.z).as_slice()), jacobians })
+        }
+    }
+
+    /// `p = z` for a 2D point.
+    #[derive(Debug, Clone)]
+    pub struct PointPrior {
+        /// `[p]`.
+        pub keys: [Key; 1],
+        /// The prior mean.
+        pub z: Vector2<f64>,
+        /// Its noise.
+        pub noise: NoiseModel,
+    }
+
+    impl Factor for PointPrior {
+        fn keys(&self) -> &[Key] {
+            &self.keys
+        }
+        fn noise_model(&self) -> &NoiseModel {
+            &self.noise
+        }
+        fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
+            let p: &Vector2<f64> = v.get(self.keys[0])?;
+            let jacobians = if jac { vec![DMatrix::identity(2, 2)] } else { vec![] };
+            Ok(Evaluation { residual: DVector::from_column_slice((p - self.z).as_slice()), jacobians })
+        }
+    }
+
+    /// A chain of `n` 2D points along a spiral, an offset between consecutive points, a loop
+    /// closure from every 20th point to the one 10 before it, and a prior on the first point.
+    /// Measurements carry deterministic pseudo-noise; the initial values are dead reckoning.
+    pub fn point_chain(n: usize, seed: u64) -> (NonlinearFactorGraph, Values) {
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let mut noise = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.02
+        };
+        let truth = |i: usize| {
+            let t = i as f64 * 0.05;
+            Vector2::new((1.0 + 0.01 * t) * t.cos() * 10.0, (1.0 + 0.01 * t) * t.sin() * 10.0)
+        };
+        let key = |i: usize| Key::symbol('p', i as u64);
+        let mut g = NonlinearFactorGraph::new();
+        let odo = NoiseModel::isotropic(2, 0.01).unwrap_or_else(|_| unreachable!());
+        g.add(PointPrior { keys: [key(0)], z: truth(0), noise: odo.clone() });
+        let mut values = Values::new();
+        let mut pos = truth(0);
+        values.insert(key(0), pos);
+        for i in 1..n {
+            let z = truth(i) - truth(i - 1) + Vector2::new(noise(), noise());
+            pos += z;
+            values.insert(key(i), pos);
+            g.add(PointOffset { keys: [key(i - 1), key(i)], z, noise: odo.clone() });
+            if i % 20 == 0 && i >= 10 {
+                let z = truth(i) - truth(i - 10) + Vector2::new(noise(), noise());
+                g.add(PointOffset { keys: [key(i - 10), key(i)], z, noise: odo.clone() });
+            }
+        }
+        (g, values)
+    }
+}

@@ -1,0 +1,314 @@
+//! Elimination against dense oracles: least squares, equality-constrained least squares (KKT),
+//! Schur complements, marginal covariances; and every rank-deficiency / bad-input error.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use factorgraph::linear::JacobianFactor;
+use factorgraph::{
+    FactorGraphError, GaussianFactorGraph, Key, Ordering, VectorValues, eliminate_partial,
+    eliminate_sequential, marginal_covariance,
+};
+use faer::prelude::*;
+use faer::{Mat, MatRef};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn k(i: usize) -> Key {
+    Key::symbol('v', i as u64)
+}
+
+fn random_mat(rng: &mut ChaCha8Rng, r: usize, c: usize) -> Mat<f64> {
+    Mat::from_fn(r, c, |_, _| rng.random_range(-1.0..1.0))
+}
+
+/// A random sparse system: `n` variables of dimension 1-3, a unary factor on each (so that `A`
+/// has full column rank) and `extra` factors over 2-3 random variables.
+fn random_soft_graph(seed: u64, n: usize, extra: usize) -> (GaussianFactorGraph, Vec<usize>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let dims: Vec<usize> = (0..n).map(|_| rng.random_range(1..=3)).collect();
+    let mut g = GaussianFactorGraph::new();
+    for i in 0..n {
+        let rows = dims[i] + rng.random_range(0..2);
+        let b = (0..rows).map(|_| rng.random_range(-1.0..1.0)).collect();
+        g.add(JacobianFactor::new(vec![(k(i), random_mat(&mut rng, rows, dims[i]))], b, vec![]).unwrap());
+    }
+    for _ in 0..extra {
+        let arity = rng.random_range(2..=3).min(n);
+        let mut ks: Vec<usize> = Vec::new();
+        while ks.len() < arity {
+            let c = rng.random_range(0..n);
+            if !ks.contains(&c) {
+                ks.push(c);
+            }
+        }
+        let rows = rng.random_range(1..=4);
+        let blocks = ks.iter().map(|&i| (k(i), random_mat(&mut rng, rows, dims[i]))).collect();
+        let b = (0..rows).map(|_| rng.random_range(-1.0..1.0)).collect();
+        g.add(JacobianFactor::new(blocks, b, vec![]).unwrap());
+    }
+    (g, dims)
+}
+
+fn order_of(n: usize) -> Vec<Key> {
+    (0..n).map(k).collect()
+}
+
+fn flatten(x: &VectorValues, order: &[Key]) -> Vec<f64> {
+    order.iter().flat_map(|key| x.get(*key).unwrap().to_vec()).collect()
+}
+
+fn dense_lstsq(a: MatRef<'_, f64>, b: &[f64]) -> Vec<f64> {
+    let bc = Col::from_fn(b.len(), |i| b[i]);
+    let x: Col<f64> = a.qr().solve_lstsq(&bc);
+    x.iter().copied().collect()
+}
+
+fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    let num = a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    let den = b.iter().fold(0.0f64, |m, y| m.max(y.abs())).max(1.0);
+    num / den
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    /// Sequential elimination (AMD and natural orders) equals the dense least-squares solution.
+    #[test]
+    fn elimination_matches_dense_least_squares(seed in 0u64..1_000_000, n in 2usize..14, extra in 0usize..20) {
+        let (g, _) = random_soft_graph(seed, n, extra);
+        let order = order_of(n);
+        let (a, b, _) = g.to_dense(&order).unwrap();
+        let expected = dense_lstsq(a.as_ref(), &b);
+        for ordering in [Ordering::amd(&g).unwrap(), Ordering::natural(&g).unwrap()] {
+            let x = eliminate_sequential(&g, &ordering).unwrap().back_substitute().unwrap();
+            let got = flatten(&x, &order);
+            prop_assert!(rel_diff(&got, &expected) < 1e-9, "diff {}", rel_diff(&got, &expected));
+        }
+    }
+
+    /// Hard rows: elimination with constrained rows equals the dense KKT solution of
+    /// `min ‖A x − b‖² s.t. C x = d`, and the hard rows hold to 1e-12.
+    #[test]
+    fn direct_elimination_matches_kkt(seed in 0u64..1_000_000, n in 2usize..10, extra in 0usize..10, p_frac in 0.1f64..0.9) {
+        let (mut g, dims) = random_soft_graph(seed, n, extra);
+        let total: usize = dims.iter().sum();
+        let p = ((total as f64 * p_frac) as usize).clamp(1, total - 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xdead_beef);
+        // p hard rows, each over one or two random variables.
+        let mut hard_factors = Vec::new();
+        for _ in 0..p {
+            let a = rng.random_range(0..n);
+            let bk = rng.random_range(0..n);
+            let ks: Vec<usize> = if a == bk { vec![a] } else { vec![a, bk] };
+            let blocks = ks.iter().map(|&i| (k(i), random_mat(&mut rng, 1, dims[i]))).collect();
+            hard_factors.push(JacobianFactor::new(blocks, vec![rng.random_range(-1.0..1.0)], vec![true]).unwrap());
+        }
+        let mut hard_graph = GaussianFactorGraph::new();
+        for f in &hard_factors {
+            hard_graph.add(f.clone());
+            g.add(f.clone());
+        }
+        let order = order_of(n);
+        let (c, d, _) = {
+            let mut with_all = hard_graph.clone();
+            // make sure every key is present for to_dense
+            for i in 0..n {
+                with_all.add(JacobianFactor::new(vec![(k(i), Mat::zeros(0, dims[i]))], vec![], vec![]).unwrap());
+            }
+            with_all.to_dense(&order).unwrap()
+        };
+        // Skip the rare draws where C is rank-deficient (a valid DependentConstraints case).
+        let sv = c.as_ref().singular_values().unwrap();
+        prop_assume!(sv.iter().copied().fold(f64::INFINITY, f64::min) > 1e-6);
+        let mut soft_graph = GaussianFactorGraph::new();
+        for f in g.factors().iter().filter(|f| !f.has_hard_rows()) {
+            soft_graph.add(f.clone());
+        }
+        let (a, b, _) = soft_graph.to_dense(&order).unwrap();
+        // KKT: [2AᵀA Cᵀ; C 0] [x; λ] = [2Aᵀb; d]
+        let nn = total;
+        let mut kkt = Mat::<f64>::zeros(nn + p, nn + p);
+        let ata = a.transpose() * &a;
+        let bcol = Col::from_fn(b.len(), |i| b[i]);
+        let atb = a.transpose() * &bcol;
+        let mut rhs = Col::<f64>::zeros(nn + p);
+        for i in 0..nn {
+            for j in 0..nn { kkt[(i, j)] = 2.0 * ata[(i, j)]; }
+            for j in 0..p { kkt[(i, nn + j)] = c[(j, i)]; kkt[(nn + j, i)] = c[(j, i)]; }
+            rhs[i] = 2.0 * atb[i];
+        }
+        for j in 0..p { rhs[nn + j] = d[j]; }
+        let sol: Col<f64> = kkt.partial_piv_lu().solve(&rhs);
+        let expected: Vec<f64> = (0..nn).map(|i| sol[i]).collect();
+        let x = eliminate_sequential(&g, &Ordering::amd(&g).unwrap()).unwrap().back_substitute().unwrap();
+        let got = flatten(&x, &order);
+        prop_assert!(rel_diff(&got, &expected) < 1e-9, "diff {}", rel_diff(&got, &expected));
+        prop_assert!(g.constraint_violation(&x) < 1e-12, "violation {}", g.constraint_violation(&x));
+    }
+
+    /// Partial elimination: the information of the remaining dense factor is the Schur
+    /// complement of the full information matrix on the kept keys.
+    #[test]
+    fn partial_elimination_is_the_schur_complement(seed in 0u64..1_000_000, n in 3usize..12, extra in 0usize..16, kept in 1usize..3) {
+        let (g, dims) = random_soft_graph(seed, n, extra);
+        let kept = kept.min(n - 1);
+        let eliminated: Vec<Key> = (0..n - kept).map(k).collect();
+        let kept_keys: Vec<Key> = (n - kept..n).map(k).collect();
+        let (net, rest) = eliminate_partial(&g, &eliminated).unwrap();
+        prop_assert_eq!(net.len(), n - kept);
+        let dense = rest.to_dense_factor(&kept_keys).unwrap();
+        let order = order_of(n);
+        let (a, _, _) = g.to_dense(&order).unwrap();
+        let h = a.transpose() * &a;
+        let ne: usize = dims[..n - kept].iter().sum();
+        let nk: usize = dims[n - kept..].iter().sum();
+        let hee = h.as_ref().submatrix(0, 0, ne, ne).to_owned();
+        let hek = h.as_ref().submatrix(0, ne, ne, nk).to_owned();
+        let hkk = h.as_ref().submatrix(ne, ne, nk, nk).to_owned();
+        let y: Mat<f64> = hee.partial_piv_lu().solve(&hek);
+        let schur = &hkk - hek.transpose() * &y;
+        let info = dense.information();
+        let scale = (0..nk).map(|i| schur[(i, i)].abs()).fold(1.0f64, f64::max);
+        let diff = (0..nk).flat_map(|i| (0..nk).map(move |j| (i, j))).fold(0.0f64, |m, (i, j)| m.max((info[(i, j)] - schur[(i, j)]).abs()));
+        prop_assert!(diff / scale < 1e-9, "diff {}", diff / scale);
+        // Back-substituting the Bayes net with the kept keys' joint solution gives the full solution.
+        let (a_full, b_full, _) = g.to_dense(&order).unwrap();
+        let full = dense_lstsq(a_full.as_ref(), &b_full);
+        let kept_solution = factorgraph::elimination::DenseFactor::clone(&dense);
+        let xs = {
+            let mut given = VectorValues::new();
+            let mut o = ne;
+            for (key, d) in &kept_solution.keys { given.insert(*key, full[o..o + d].to_vec()); o += d; }
+            given
+        };
+        let x = net.back_substitute_given(xs).unwrap();
+        prop_assert!(rel_diff(&flatten(&x, &order), &full) < 1e-9);
+    }
+}
+
+/// Marginal covariance equals the block of the inverse information matrix.
+#[test]
+fn marginal_covariance_matches_dense_inverse() {
+    let (g, dims) = random_soft_graph(7, 8, 12);
+    let order = order_of(8);
+    let (a, _, _) = g.to_dense(&order).unwrap();
+    let h = a.transpose() * &a;
+    let n = h.nrows();
+    let inv: Mat<f64> = h.partial_piv_lu().solve(Mat::<f64>::identity(n, n));
+    let keys = [k(2), k(5)];
+    let cov = marginal_covariance(&g, &keys).unwrap();
+    let off = |i: usize| dims[..i].iter().sum::<usize>();
+    let idx: Vec<usize> =
+        [2usize, 5].iter().flat_map(|&v| (off(v)..off(v) + dims[v]).collect::<Vec<_>>()).collect();
+    for (ci, &i) in idx.iter().enumerate() {
+        for (cj, &j) in idx.iter().enumerate() {
+            assert!((cov[(ci, cj)] - inv[(i, j)]).abs() < 1e-9 * inv[(i, i)].abs().max(1.0));
+        }
+    }
+}
+
+fn eye(d: usize) -> Mat<f64> {
+    Mat::identity(d, d)
+}
+
+/// A variable partly fixed by a hard row, with a hard row beyond its dimension that carries on
+/// to the separator.
+///
+///   x0 (2D) --hard: x0[0] = 1, and x0[1] + x1 = 3 carried--  x1 (1D)
+#[test]
+fn partially_fixed_variable_and_carried_hard_rows() {
+    let x0 = k(0);
+    let x1 = k(1);
+    let mut g = GaussianFactorGraph::new();
+    // hard: x0[0] = 1
+    g.add(
+        JacobianFactor::new(
+            vec![(x0, Mat::from_fn(1, 2, |_, j| if j == 0 { 1.0 } else { 0.0 }))],
+            vec![1.0],
+            vec![true],
+        )
+        .unwrap(),
+    );
+    // hard: x0[0] + x0[1] + x1 = 4 (two hard rows touch x0: more than fix x0[0])
+    g.add(
+        JacobianFactor::new(vec![(x0, Mat::from_fn(1, 2, |_, _| 1.0)), (x1, eye(1))], vec![4.0], vec![true])
+            .unwrap(),
+    );
+    // soft: x0 ≈ (0, 0), x1 ≈ 0
+    g.add(JacobianFactor::new(vec![(x0, eye(2))], vec![0.0, 0.0], vec![]).unwrap());
+    g.add(JacobianFactor::new(vec![(x1, eye(1))], vec![0.0], vec![]).unwrap());
+    let x =
+        eliminate_sequential(&g, &Ordering::new(vec![x0, x1]).unwrap()).unwrap().back_substitute().unwrap();
+    // x0[0] = 1 exactly; x0[1] + x1 = 3 with both weighted equally: 1.5 each.
+    assert!((x.get(x0).unwrap()[0] - 1.0).abs() < 1e-14);
+    assert!((x.get(x0).unwrap()[1] - 1.5).abs() < 1e-12);
+    assert!((x.get(x1).unwrap()[0] - 1.5).abs() < 1e-12);
+    // The other order (x1 first) gives the same.
+    let y =
+        eliminate_sequential(&g, &Ordering::new(vec![x1, x0]).unwrap()).unwrap().back_substitute().unwrap();
+    assert!((y.get(x1).unwrap()[0] - 1.5).abs() < 1e-12);
+}
+
+#[test]
+fn dependent_and_inconsistent_hard_rows_are_errors() {
+    let x0 = k(0);
+    let build = |second_rhs: f64| {
+        let mut g = GaussianFactorGraph::new();
+        g.add(JacobianFactor::new(vec![(x0, eye(1))], vec![1.0], vec![true]).unwrap());
+        g.add(
+            JacobianFactor::new(vec![(x0, Mat::from_fn(1, 1, |_, _| 2.0))], vec![second_rhs], vec![true])
+                .unwrap(),
+        );
+        g
+    };
+    let dep = eliminate_sequential(&build(2.0), &Ordering::new(vec![x0]).unwrap());
+    assert_eq!(dep.unwrap_err(), FactorGraphError::DependentConstraints { near: x0 });
+    let inc = eliminate_sequential(&build(3.0), &Ordering::new(vec![x0]).unwrap());
+    assert_eq!(inc.unwrap_err(), FactorGraphError::InconsistentConstraints { near: x0 });
+}
+
+/// Gauge freedom: two variables only related to each other (no prior).
+#[test]
+fn rank_deficiency_names_the_variable() {
+    let (a, b) = (k(0), k(1));
+    let mut g = GaussianFactorGraph::new();
+    g.add(JacobianFactor::new(vec![(a, eye(2)), (b, -eye(2))], vec![1.0, 0.0], vec![]).unwrap());
+    let err = eliminate_sequential(&g, &Ordering::new(vec![a, b]).unwrap()).unwrap_err();
+    assert_eq!(err, FactorGraphError::RankDeficient { near: b });
+    // A variable observed in one direction only.
+    let mut g2 = GaussianFactorGraph::new();
+    g2.add(JacobianFactor::new(vec![(a, Mat::from_fn(1, 2, |_, j| j as f64))], vec![1.0], vec![]).unwrap());
+    assert_eq!(
+        eliminate_sequential(&g2, &Ordering::new(vec![a]).unwrap()).unwrap_err(),
+        FactorGraphError::RankDeficient { near: a }
+    );
+}
+
+#[test]
+fn bad_linear_input_is_an_error() {
+    let a = k(0);
+    assert!(matches!(
+        JacobianFactor::new(vec![(a, eye(2))], vec![1.0], vec![]),
+        Err(FactorGraphError::DimensionMismatch { .. })
+    ));
+    assert!(matches!(
+        JacobianFactor::new(vec![(a, eye(1))], vec![f64::NAN], vec![]),
+        Err(FactorGraphError::NonFinite { .. })
+    ));
+    assert!(matches!(
+        JacobianFactor::new(vec![(a, eye(1)), (a, eye(1))], vec![0.0], vec![]),
+        Err(FactorGraphError::DuplicateKey(_))
+    ));
+    let mut g = GaussianFactorGraph::new();
+    g.add(JacobianFactor::new(vec![(a, eye(1))], vec![0.0], vec![]).unwrap());
+    g.add(JacobianFactor::new(vec![(a, eye(2))], vec![0.0, 0.0], vec![]).unwrap());
+    assert!(matches!(g.dims(), Err(FactorGraphError::DimensionMismatch { .. })));
+    let mut g2 = GaussianFactorGraph::new();
+    g2.add(JacobianFactor::new(vec![(a, eye(1))], vec![0.0], vec![]).unwrap());
+    assert!(matches!(
+        eliminate_sequential(&g2, &Ordering::new(vec![a, k(9)]).unwrap()),
+        Err(FactorGraphError::InvalidOrdering(_))
+    ));
+    assert!(matches!(eliminate_partial(&g2, &[k(9)]), Err(FactorGraphError::KeyNotFound(_))));
+    assert!(g2.to_dense_factor(&[]).is_err());
+}

@@ -1,0 +1,239 @@
+//! Gauss-Newton and Levenberg-Marquardt on nonlinear problems with known minima, both linear
+//! back ends, and the input errors of the optimisers.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use factorgraph::testing::{assert_jacobians_match, check_manifold_laws};
+use factorgraph::{
+    Evaluation, Factor, FactorGraphError, GaussNewton, Key, LevenbergMarquardt, LinearSolverKind, LmParams,
+    NoiseModel, NonlinearFactorGraph, RobustKernel, Values,
+};
+use nalgebra::{DMatrix, DVector, Vector2};
+
+type P2 = Vector2<f64>;
+
+/// Rosenbrock as least squares: r = (10 (y − x²), 1 − x), minimum 0 at (1, 1).
+struct Rosenbrock {
+    keys: [Key; 1],
+    noise: NoiseModel,
+}
+
+impl Factor for Rosenbrock {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn noise_model(&self) -> &NoiseModel {
+        &self.noise
+    }
+    fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
+        let p: &P2 = v.get(self.keys[0])?;
+        let residual = DVector::from_vec(vec![10.0 * (p.y - p.x * p.x), 1.0 - p.x]);
+        let jacobians =
+            if jac { vec![DMatrix::from_row_slice(2, 2, &[-20.0 * p.x, 10.0, -1.0, 0.0])] } else { vec![] };
+        Ok(Evaluation { residual, jacobians })
+    }
+}
+
+/// Distance between two points: r = ‖q − p‖ − z.
+struct Range {
+    keys: [Key; 2],
+    z: f64,
+    noise: NoiseModel,
+}
+
+impl Factor for Range {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn noise_model(&self) -> &NoiseModel {
+        &self.noise
+    }
+    fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
+        let p: &P2 = v.get(self.keys[0])?;
+        let q: &P2 = v.get(self.keys[1])?;
+        let d = q - p;
+        let n = d.norm();
+        let u = d / n;
+        let jacobians = if jac {
+            vec![DMatrix::from_row_slice(1, 2, &[-u.x, -u.y]), DMatrix::from_row_slice(1, 2, &[u.x, u.y])]
+        } else {
+            vec![]
+        };
+        Ok(Evaluation { residual: DVector::from_vec(vec![n - self.z]), jacobians })
+    }
+}
+
+/// Prior on a point.
+struct Prior {
+    keys: [Key; 1],
+    z: P2,
+    noise: NoiseModel,
+}
+
+impl Factor for Prior {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn noise_model(&self) -> &NoiseModel {
+        &self.noise
+    }
+    fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
+        let p: &P2 = v.get(self.keys[0])?;
+        let jacobians = if jac { vec![DMatrix::identity(2, 2)] } else { vec![] };
+        Ok(Evaluation { residual: DVector::from_column_slice((p - self.z).as_slice()), jacobians })
+    }
+}
+
+fn p(i: u64) -> Key {
+    Key::symbol('p', i)
+}
+
+/// A rigid 4x4 grid of points with exact ranges between neighbours and diagonals, priors on two
+/// corners: the truth is the unique zero-error minimum.
+fn range_network() -> (NonlinearFactorGraph, Values, Values) {
+    let truth = |i: u64| P2::new((i % 4) as f64 * 2.0, (i / 4) as f64 * 1.5);
+    let mut g = NonlinearFactorGraph::new();
+    let noise = NoiseModel::isotropic(1, 0.05).unwrap();
+    for i in 0..16u64 {
+        for j in i + 1..16 {
+            let (a, b) = (truth(i), truth(j));
+            if (a - b).norm() < 3.0 {
+                g.add(Range { keys: [p(i), p(j)], z: (a - b).norm(), noise: noise.clone() });
+            }
+        }
+    }
+    for i in [0u64, 3] {
+        g.add(Prior { keys: [p(i)], z: truth(i), noise: NoiseModel::isotropic(2, 0.01).unwrap() });
+    }
+    let mut init = Values::new();
+    let mut t = Values::new();
+    for i in 0..16u64 {
+        let wobble = P2::new(((i * 7) % 5) as f64 * 0.08 - 0.16, ((i * 3) % 4) as f64 * 0.07 - 0.1);
+        init.insert(p(i), truth(i) + wobble);
+        t.insert(p(i), truth(i));
+    }
+    (g, init, t)
+}
+
+#[test]
+fn factor_jacobians_match_numerical_differentiation() {
+    let (g, init, _) = range_network();
+    for f in g.factors() {
+        assert_jacobians_match(f.as_ref(), &init, 1e-6, 1e-8);
+    }
+    let mut v = Values::new();
+    v.insert(p(0), P2::new(-1.2, 1.0));
+    assert_jacobians_match(&Rosenbrock { keys: [p(0)], noise: NoiseModel::unit(2).unwrap() }, &v, 1e-6, 1e-6);
+    check_manifold_laws(&[P2::new(1.0, 2.0), P2::new(-3.0, 0.5)], 1e-12);
+    check_manifold_laws(&[1.5f64, -2.0], 1e-12);
+}
+
+#[test]
+fn lm_solves_rosenbrock_from_the_classic_start() {
+    let mut g = NonlinearFactorGraph::new();
+    g.add(Rosenbrock { keys: [p(0)], noise: NoiseModel::unit(2).unwrap() });
+    let mut v = Values::new();
+    v.insert(p(0), P2::new(-1.2, 1.0));
+    let params = LmParams::tight().with_max_iterations(200);
+    let report = LevenbergMarquardt::new(params).optimize(&g, v).unwrap();
+    assert!(report.status.converged(), "{:?}", report.status);
+    let x: &P2 = report.values.get(p(0)).unwrap();
+    assert!((x - P2::new(1.0, 1.0)).norm() < 1e-6, "{x}");
+    assert!(report.final_error < 1e-12);
+    // The error never increases across accepted iterations.
+    let mut last = report.initial_error;
+    for it in &report.iterations {
+        assert!(it.error <= last + 1e-15);
+        last = it.error;
+    }
+}
+
+/// Both back ends, GN and LM, reach the known minimum; the two back ends give the same iterates.
+#[test]
+fn back_ends_agree_iterate_by_iterate() {
+    let (g, init, truth) = range_network();
+    for gn in [false, true] {
+        let mut runs = Vec::new();
+        for solver in [LinearSolverKind::Elimination, LinearSolverKind::SparseCholesky] {
+            let params = LmParams::tight().with_linear_solver(solver);
+            let r = if gn {
+                GaussNewton::new(params).optimize(&g, init.clone()).unwrap()
+            } else {
+                LevenbergMarquardt::new(params).optimize(&g, init.clone()).unwrap()
+            };
+            assert!(r.status.converged(), "{:?}", r.status);
+            assert!(r.final_error < 1e-16, "final error {}", r.final_error);
+            for i in 0..16u64 {
+                let a: &P2 = r.values.get(p(i)).unwrap();
+                let b: &P2 = truth.get(p(i)).unwrap();
+                assert!((a - b).norm() < 1e-8);
+            }
+            runs.push(r);
+        }
+        assert_eq!(runs[0].iterations.len(), runs[1].iterations.len());
+        for (a, b) in runs[0].iterations.iter().zip(&runs[1].iterations) {
+            // Relative 1e-9, with an absolute floor of 1e-20 once the error reaches round-off
+            // (residuals ~1e-9 m on coordinates ~6 m: the two solvers' last digits differ).
+            assert!((a.error - b.error).abs() <= 1e-9 * a.error + 1e-20, "{} vs {}", a.error, b.error);
+            // Steps: relative 1e-9 plus an absolute floor of 1e-15 (round-off on coordinates ~6).
+            assert!((a.step_norm - b.step_norm).abs() <= 1e-9 * a.step_norm + 1e-15);
+        }
+    }
+}
+
+/// A Cauchy kernel lets the inliers win against one wild prior; without it, the point is pulled.
+#[test]
+fn robust_kernel_rejects_an_outlier() {
+    let mut g = NonlinearFactorGraph::new();
+    let cauchy = NoiseModel::isotropic(2, 0.1).unwrap().with_robust(RobustKernel::Cauchy { k: 1.0 }).unwrap();
+    for z in [P2::new(1.0, 1.0), P2::new(1.01, 0.99), P2::new(0.99, 1.0), P2::new(8.0, -5.0)] {
+        g.add(Prior { keys: [p(0)], z, noise: cauchy.clone() });
+    }
+    let mut v = Values::new();
+    v.insert(p(0), P2::new(0.9, 0.9));
+    let r = LevenbergMarquardt::new(LmParams::tight()).optimize(&g, v).unwrap();
+    let x: &P2 = r.values.get(p(0)).unwrap();
+    assert!((x - P2::new(1.0, 1.0)).norm() < 0.02, "{x}");
+}
+
+#[test]
+fn optimiser_input_errors() {
+    let (g, init, _) = range_network();
+    let mut missing = init.clone();
+    missing.remove(p(5));
+    assert_eq!(
+        LevenbergMarquardt::default().optimize(&g, missing).unwrap_err(),
+        FactorGraphError::KeyNotFound(p(5))
+    );
+    let mut nan = init.clone();
+    nan.insert(p(2), P2::new(f64::NAN, 0.0));
+    assert!(matches!(
+        LevenbergMarquardt::default().optimize(&g, nan),
+        Err(FactorGraphError::NonFinite { .. })
+    ));
+    let mut wrong = init.clone();
+    wrong.insert(p(1), 3.0f64);
+    assert!(matches!(
+        LevenbergMarquardt::default().optimize(&g, wrong),
+        Err(FactorGraphError::WrongType { .. })
+    ));
+    let bad = LmParams { lambda_factor: 0.5, ..LmParams::default() };
+    assert!(matches!(
+        LevenbergMarquardt::new(bad).optimize(&g, init.clone()),
+        Err(FactorGraphError::InvalidParameter(_))
+    ));
+    // Gauge freedom: ranges only, no prior. Gauss-Newton reports it; sparse Cholesky too.
+    let mut free = NonlinearFactorGraph::new();
+    for f in [(0u64, 1u64, 2.0), (1, 2, 2.0), (0, 2, 2.0)] {
+        free.add(Range { keys: [p(f.0), p(f.1)], z: f.2, noise: NoiseModel::unit(1).unwrap() });
+    }
+    let mut v = Values::new();
+    v.insert(p(0), P2::new(0.0, 0.0));
+    v.insert(p(1), P2::new(2.1, 0.0));
+    v.insert(p(2), P2::new(1.0, 1.6));
+    assert!(matches!(
+        GaussNewton::default().optimize(&free, v.clone()),
+        Err(FactorGraphError::RankDeficient { .. })
+    ));
+    let sparse = LmParams::default().with_linear_solver(LinearSolverKind::SparseCholesky);
+    assert!(matches!(GaussNewton::new(sparse).optimize(&free, v), Err(FactorGraphError::SparseCholesky(_))));
+}

@@ -1,0 +1,1 @@
+//! sqp (work in progress).
