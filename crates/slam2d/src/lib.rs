@@ -1,1 +1,16 @@
-//! slam2d (work in progress).
+//! Planar landmark SLAM on [`factorgraph`]: the models, the shared scenario format, the paper's
+//! simulated scenarios, scoring, and the solvers (centralized and distributed).
+#![warn(missing_docs)]
+
+pub mod centralized;
+pub mod error;
+pub mod factors;
+pub mod format;
+pub mod geometry;
+pub mod graph;
+pub mod score;
+
+pub use centralized::{CentralizedOptions, CentralizedSolution, solve_centralized};
+pub use error::{Result, Slam2dError};
+pub use format::{GlobalMap, RobotFile, RobotMeasurement, Scenario, SharedFile, SharedMeasurement};
+pub use geometry::{Point2, Pose2};

@@ -1,0 +1,166 @@
+//! The paper's naive approach (section II-B): one global graph with every robot's poses and
+//! measurements, solved by Levenberg-Marquardt.
+//!
+//! The default anchor (first robot by name) keeps its `FIX` pose fixed, which defines the global
+//! frame (and the frame of `shared.g2o`). Other robots' poses are free and initialised through
+//! their base frames ([`crate::score::initialise_base_frames`] on their initial landmark
+//! estimates); their `EDGE_PRIOR_SE2` lines become relative factors from their `FIX` pose
+//! ([`crate::graph::PriorFrame::RelativeToFix`]). A different anchor only changes the frame the
+//! result is expressed in: the optimum is the same up to that rigid transform.
+
+use crate::error::{Result, Slam2dError};
+use crate::format::{GlobalMap, Scenario};
+use crate::geometry::{Point2, Pose2};
+use crate::graph::{
+    FactorOptions, PriorFrame, initialise_shared_points, insert_poses, landmark_key, pose_key, robot_factors,
+    robot_label, shared_factors,
+};
+use crate::score::initialise_base_frames;
+use factorgraph::{
+    GaussNewton, LevenbergMarquardt, LmParams, NonlinearFactorGraph, OptimizationReport, Values, VectorValues,
+};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Options of the centralized solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CentralizedOptions {
+    /// The robot whose frame the result is expressed in (default: first by name).
+    pub anchor: Option<String>,
+    /// Levenberg-Marquardt settings (default: [`LmParams::tight`], as the reference solutions).
+    pub lm: LmParams,
+    /// After LM, Gauss-Newton steps until `‖δ‖_∞` falls below this (0: none, the default).
+    pub polish_step_tol: f64,
+    /// Factor options (robust kernels).
+    pub factors: FactorOptions,
+}
+
+impl Default for CentralizedOptions {
+    fn default() -> Self {
+        CentralizedOptions {
+            anchor: None,
+            lm: LmParams::tight(),
+            polish_step_tol: 0.0,
+            factors: FactorOptions::default(),
+        }
+    }
+}
+
+/// The centralized solution.
+#[derive(Debug, Clone)]
+pub struct CentralizedSolution {
+    /// Landmarks and base frames in the anchor's frame.
+    pub map: GlobalMap,
+    /// Every placed robot's trajectory in the anchor's frame.
+    pub trajectories: BTreeMap<String, BTreeMap<u64, Pose2>>,
+    /// The optimiser's report (values in the default anchor's frame).
+    pub report: OptimizationReport,
+    /// Robots left out because they share fewer than two landmarks with the others.
+    pub unplaced: Vec<String>,
+    /// `‖Aᵀb‖_∞` of the whitened linearisation at the solution: the gradient norm.
+    pub gradient_norm: f64,
+    /// Number of factors in the graph.
+    pub factor_count: usize,
+}
+
+/// Builds and solves the centralized graph.
+///
+/// # Errors
+/// [`Slam2dError::UnknownRobot`] for an unknown anchor, [`Slam2dError::InvalidParameter`] if the
+/// chosen anchor cannot be placed; the optimiser's errors.
+pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> Result<CentralizedSolution> {
+    let anchor_out = match &options.anchor {
+        Some(name) => scenario.robot_index(name)?,
+        None => 0,
+    };
+    let local: Vec<BTreeMap<u64, Point2>> = scenario.robots.iter().map(|r| r.initial_landmarks()).collect();
+    let frames = initialise_base_frames(&local, 0);
+    let mut graph = NonlinearFactorGraph::new();
+    let mut values = Values::new();
+    let mut fixed = BTreeSet::new();
+    for &r in &frames.order {
+        let robot = &scenario.robots[r];
+        let label = robot_label(r)?;
+        let base = frames.bases[r].unwrap_or_else(Pose2::identity);
+        let prior_frame = if r == 0 { PriorFrame::Local } else { PriorFrame::RelativeToFix };
+        for f in robot_factors(robot, label, prior_frame, &options.factors)? {
+            graph.add_boxed(f);
+        }
+        insert_poses(&mut values, robot, label, &base)?;
+        if r == 0 {
+            fixed.insert(pose_key(label, robot.fix)?);
+        }
+    }
+    let mut landmarks = frames.landmarks.clone();
+    if let Some(shared) = &scenario.shared {
+        initialise_shared_points(shared, &mut landmarks);
+        for f in shared_factors(shared)? {
+            graph.add_boxed(f);
+        }
+    }
+    let used = graph.keys();
+    for (id, p) in &landmarks {
+        let k = landmark_key(*id)?;
+        if used.contains(&k) {
+            values.insert(k, *p);
+        }
+    }
+    let mut report =
+        LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
+    if options.polish_step_tol > 0.0 {
+        let gn = LmParams {
+            relative_error_tol: 0.0,
+            absolute_error_tol: 0.0,
+            step_tol: options.polish_step_tol,
+            max_iterations: 20,
+            ..options.lm.clone()
+        };
+        let polished = GaussNewton::new(gn).optimize_with_fixed(&graph, report.values.clone(), &fixed)?;
+        report.final_error = polished.final_error;
+        report.iterations.extend(polished.iterations);
+        report.values = polished.values;
+    }
+    let linear = graph.linearize(&report.values, &fixed)?;
+    let gradient_norm = linear.gradient(&VectorValues::new()).norm_inf();
+
+    // Express the result in the chosen anchor's frame.
+    let base_of = |r: usize| -> Result<Option<Pose2>> {
+        let robot = &scenario.robots[r];
+        let key = pose_key(robot_label(r)?, robot.fix)?;
+        Ok(match report.values.get::<Pose2>(key) {
+            Ok(x) => Some(x.compose(&robot.poses[&robot.fix].inverse())),
+            Err(_) => None,
+        })
+    };
+    let to_out = match base_of(anchor_out)? {
+        Some(b) => b.inverse(),
+        None => {
+            return Err(Slam2dError::InvalidParameter(format!(
+                "anchor {} shares fewer than two landmarks with the others and cannot be placed",
+                scenario.robots[anchor_out].name
+            )));
+        }
+    };
+    let mut map = GlobalMap::default();
+    let mut trajectories = BTreeMap::new();
+    for &r in &frames.order {
+        let robot = &scenario.robots[r];
+        if let Some(b) = base_of(r)? {
+            map.bases.insert(robot.name.clone(), to_out.compose(&b));
+        }
+        let label = robot_label(r)?;
+        let mut traj = BTreeMap::new();
+        for id in robot.poses.keys() {
+            if let Ok(x) = report.values.get::<Pose2>(pose_key(label, *id)?) {
+                traj.insert(*id, to_out.compose(x));
+            }
+        }
+        trajectories.insert(robot.name.clone(), traj);
+    }
+    for id in landmarks.keys() {
+        if let Ok(p) = report.values.get::<Point2>(landmark_key(*id)?) {
+            map.landmarks.insert(*id, to_out.transform_from(p));
+        }
+    }
+    let unplaced = frames.unplaced().into_iter().map(|r| scenario.robots[r].name.clone()).collect();
+    Ok(CentralizedSolution { map, trajectories, report, unplaced, gradient_norm, factor_count: graph.len() })
+}

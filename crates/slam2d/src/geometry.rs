@@ -1,0 +1,223 @@
+//! SE(2) poses and planar points.
+//!
+//! **Chart.** `Pose2` uses GTSAM's default chart (not the exponential map):
+//! `x.retract(v) = x ∘ Pose2(v₀, v₁, v₂)` and `x.local(y) = (t, θ)` of `x⁻¹ ∘ y`, angles wrapped to
+//! (−π, π]. Every Jacobian in this crate is with respect to that chart, and factor errors on poses
+//! (`EDGE_SE2`, `EDGE_PRIOR_SE2`) are `local(z, h(x))`, as GTSAM's `BetweenFactor` and
+//! `PriorFactor` define them, so that costs and optima match GTSAM's.
+
+use factorgraph::Manifold;
+use nalgebra::{Matrix2, Vector2};
+use std::f64::consts::PI;
+
+/// A planar point.
+pub type Point2 = Vector2<f64>;
+
+/// Wraps an angle to (−π, π].
+pub fn wrap_angle(a: f64) -> f64 {
+    let w = a - 2.0 * PI * ((a + PI) / (2.0 * PI)).floor();
+    if w <= -PI { w + 2.0 * PI } else { w }
+}
+
+/// `perp(v) = (−v_y, v_x)`: the derivative of `R(φ) v` with respect to `φ` at `φ = 0`.
+pub fn perp(v: &Point2) -> Point2 {
+    Point2::new(-v.y, v.x)
+}
+
+/// A rigid planar transform: rotation by `theta`, then translation `(x, y)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose2 {
+    /// Translation x.
+    pub x: f64,
+    /// Translation y.
+    pub y: f64,
+    /// Heading in (−π, π].
+    pub theta: f64,
+}
+
+impl Pose2 {
+    /// A pose; `theta` is wrapped to (−π, π].
+    pub fn new(x: f64, y: f64, theta: f64) -> Self {
+        Pose2 { x, y, theta: wrap_angle(theta) }
+    }
+
+    /// The identity.
+    pub fn identity() -> Self {
+        Pose2 { x: 0.0, y: 0.0, theta: 0.0 }
+    }
+
+    /// Translation.
+    pub fn translation(&self) -> Point2 {
+        Point2::new(self.x, self.y)
+    }
+
+    /// Rotation matrix.
+    pub fn rotation(&self) -> Matrix2<f64> {
+        let (s, c) = self.theta.sin_cos();
+        Matrix2::new(c, -s, s, c)
+    }
+
+    /// `self ∘ other`.
+    pub fn compose(&self, other: &Pose2) -> Pose2 {
+        let t = self.translation() + self.rotation() * other.translation();
+        Pose2::new(t.x, t.y, self.theta + other.theta)
+    }
+
+    /// `self⁻¹`.
+    pub fn inverse(&self) -> Pose2 {
+        let t = -(self.rotation().transpose() * self.translation());
+        Pose2::new(t.x, t.y, -self.theta)
+    }
+
+    /// `self⁻¹ ∘ other`: `other` seen from `self`.
+    pub fn between(&self, other: &Pose2) -> Pose2 {
+        self.inverse().compose(other)
+    }
+
+    /// `R p + t`: a point in this pose's frame expressed in the outer frame.
+    pub fn transform_from(&self, p: &Point2) -> Point2 {
+        self.rotation() * p + self.translation()
+    }
+
+    /// `Rᵀ (p − t)`: a point of the outer frame seen from this pose.
+    pub fn transform_to(&self, p: &Point2) -> Point2 {
+        self.rotation().transpose() * (p - self.translation())
+    }
+
+    /// Bearing of `p` from this pose, in (−π, π].
+    pub fn bearing(&self, p: &Point2) -> f64 {
+        let d = self.transform_to(p);
+        d.y.atan2(d.x)
+    }
+
+    /// Distance to `p`.
+    pub fn range(&self, p: &Point2) -> f64 {
+        (p - self.translation()).norm()
+    }
+
+    /// `(x, y, θ)` as an array.
+    pub fn coords(&self) -> [f64; 3] {
+        [self.x, self.y, self.theta]
+    }
+}
+
+impl Manifold for Pose2 {
+    const DIM: usize = 3;
+    fn retract(&self, delta: &[f64]) -> Self {
+        self.compose(&Pose2::new(delta[0], delta[1], delta[2]))
+    }
+    fn local(&self, other: &Self) -> Vec<f64> {
+        self.between(other).coords().to_vec()
+    }
+    fn is_finite(&self) -> bool {
+        self.x.is_finite() && self.y.is_finite() && self.theta.is_finite()
+    }
+}
+
+/// The frame-of-reference relation of the paper's equation (4), `T ⊕ l = R_T l + t_T`: with
+/// `T` the global origin expressed in a robot's frame, it maps a global landmark into that
+/// robot's frame. Returns the value and the Jacobians with respect to `T` (GTSAM's chart) and `l`.
+pub fn frame_transform(t: &Pose2, l: &Point2) -> (Point2, nalgebra::Matrix2x3<f64>, Matrix2<f64>) {
+    let r = t.rotation();
+    let mut jt = nalgebra::Matrix2x3::zeros();
+    jt.fixed_view_mut::<2, 2>(0, 0).copy_from(&r);
+    jt.set_column(2, &(r * perp(l)));
+    (t.transform_from(l), jt, r)
+}
+
+/// Least-squares rigid alignment (Horn / Umeyama without scale): the pose `A` minimising
+/// `Σ ‖A ⊕ from_i − to_i‖²`. `None` for fewer than two pairs or coincident points.
+pub fn align(from: &[Point2], to: &[Point2]) -> Option<Pose2> {
+    if from.len() != to.len() || from.len() < 2 {
+        return None;
+    }
+    let n = from.len() as f64;
+    let cf = from.iter().sum::<Point2>() / n;
+    let ct = to.iter().sum::<Point2>() / n;
+    let (mut sxx, mut sxy, mut syx, mut syy) = (0.0, 0.0, 0.0, 0.0);
+    for (p, q) in from.iter().zip(to) {
+        let (a, b) = (p - cf, q - ct);
+        sxx += a.x * b.x;
+        sxy += a.x * b.y;
+        syx += a.y * b.x;
+        syy += a.y * b.y;
+    }
+    if (sxx.abs() + sxy.abs() + syx.abs() + syy.abs()) < 1e-300 {
+        return None;
+    }
+    let theta = (sxy - syx).atan2(sxx + syy);
+    let rot = Pose2::new(0.0, 0.0, theta).rotation();
+    let t = ct - rot * cf;
+    Some(Pose2::new(t.x, t.y, theta))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use factorgraph::testing::check_manifold_laws;
+
+    fn close(a: &Pose2, b: &Pose2, tol: f64) -> bool {
+        (a.x - b.x).abs() < tol && (a.y - b.y).abs() < tol && wrap_angle(a.theta - b.theta).abs() < tol
+    }
+
+    /// Values from GTSAM's `testPose2.cpp` (the numbers are facts; the code is ours).
+    #[test]
+    fn gtsam_pose2_reference_values() {
+        // TEST(Pose2, compose_a): pose1 = (M_PI/4, (sqrt(0.5), sqrt(0.5))), pose2 = (M_PI/2, (0, 2)).
+        let s = 0.5f64.sqrt();
+        let pose1 = Pose2::new(s, s, PI / 4.0);
+        let pose2 = Pose2::new(0.0, 2.0, PI / 2.0);
+        let expected = Pose2::new(-s, 3.0 * s, 3.0 * PI / 4.0);
+        assert!(close(&pose1.compose(&pose2), &expected, 1e-12));
+        // TEST(Pose2, between): gT1 = (M_PI/2, (1, 2)), gT2 = (M_PI, (-1, 4)); expected (M_PI/2, (2, 2)).
+        let g1 = Pose2::new(1.0, 2.0, PI / 2.0);
+        let g2 = Pose2::new(-1.0, 4.0, PI);
+        assert!(close(&g1.between(&g2), &Pose2::new(2.0, 2.0, PI / 2.0), 1e-12));
+        // TEST(Pose2, transformFrom): pose (M_PI/2, (1, 2)), point (2, 1) -> (0, 4).
+        let p = Pose2::new(1.0, 2.0, PI / 2.0);
+        assert!((p.transform_from(&Point2::new(2.0, 1.0)) - Point2::new(0.0, 4.0)).norm() < 1e-12);
+        // TEST(Pose2, transformTo): pose (M_PI/2, (1, 2)), point (-1, 4) -> (2, 2).
+        assert!((p.transform_to(&Point2::new(-1.0, 4.0)) - Point2::new(2.0, 2.0)).norm() < 1e-12);
+        // TEST(Pose2, bearing): x1 = (0,0,0), x2 = (1, 0, M_PI/2), l1 = (1, 0), l2 = (1, 1):
+        // bearing(x1, l1) = 0, bearing(x1, l2) = π/4, bearing(x2, l2) = 0.
+        let x1 = Pose2::identity();
+        let x2 = Pose2::new(1.0, 0.0, PI / 2.0);
+        assert!(x1.bearing(&Point2::new(1.0, 0.0)).abs() < 1e-12);
+        assert!((x1.bearing(&Point2::new(1.0, 1.0)) - PI / 4.0).abs() < 1e-12);
+        assert!(x2.bearing(&Point2::new(1.0, 1.0)).abs() < 1e-12);
+        // TEST(Pose2, range): x2 = (1, 0, π/2), l1 = (1, 0), l2 = (1, 1), x3 = (1, 1, π/4):
+        // range(x2, l1) = 0? (GTSAM checks x1-l1 = 1, x1-l2 = √2, x2-l2 = 1).
+        assert!((x1.range(&Point2::new(1.0, 0.0)) - 1.0).abs() < 1e-12);
+        assert!((x1.range(&Point2::new(1.0, 1.0)) - 2f64.sqrt()).abs() < 1e-12);
+        assert!((x2.range(&Point2::new(1.0, 1.0)) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn manifold_laws_hold_including_near_pi() {
+        let samples = [
+            Pose2::new(1.0, 2.0, 0.3),
+            Pose2::new(-3.0, 0.5, PI - 1e-4),
+            Pose2::new(0.2, -7.0, -PI + 1e-4),
+            Pose2::new(0.0, 0.0, PI),
+        ];
+        check_manifold_laws(&samples, 1e-9);
+    }
+
+    #[test]
+    fn wrapping_is_half_open() {
+        assert_eq!(wrap_angle(PI), PI);
+        assert!((wrap_angle(-PI) - PI).abs() < 1e-15);
+        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
+        assert!((wrap_angle(7.0) - (7.0 - 2.0 * PI)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn alignment_recovers_a_rigid_transform() {
+        let a = Pose2::new(3.0, -2.0, 2.5);
+        let from: Vec<Point2> = (0..6).map(|i| Point2::new(i as f64, (i * i) as f64 * 0.3)).collect();
+        let to: Vec<Point2> = from.iter().map(|p| a.transform_from(p)).collect();
+        let got = align(&from, &to).unwrap();
+        assert!(close(&got, &a, 1e-12));
+        assert!(align(&from[..1], &to[..1]).is_none());
+    }
+}

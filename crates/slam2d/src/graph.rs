@@ -1,0 +1,190 @@
+//! Factor graphs from scenario files: one robot's graph in its own frame, and the keys used for
+//! multi-robot graphs.
+//!
+//! Keys: landmark `j` is `l{j}` (landmark ids are global); robot `r`'s pose `i` is `x{i}`
+//! in its own graph and `x{label}{i}` (label `r + 1`) in multi-robot graphs; robot `r`'s base
+//! frame `T^r` is `t{label}0` and its copy of landmark `j` is `l{label}{j}`.
+
+use crate::error::{Result, Slam2dError};
+use crate::factors::{BearingRange, Between, PointDisplacement, PointInPose, PointPrior, PosePrior};
+use crate::format::{RobotFile, RobotMeasurement, SharedFile, SharedMeasurement};
+use crate::geometry::{Point2, Pose2};
+use factorgraph::{Factor, Key, NoiseModel, RobustKernel, Values};
+use nalgebra::DMatrix;
+use std::collections::BTreeMap;
+
+/// Landmark `j`'s key.
+///
+/// # Errors
+/// If the id does not fit a key (48 bits).
+pub fn landmark_key(j: u64) -> Result<Key> {
+    Ok(Key::try_symbol('l', j)?)
+}
+
+/// Robot number `label`'s pose `i` (label 0: a single-robot graph).
+///
+/// # Errors
+/// If the id does not fit a key.
+pub fn pose_key(label: u8, i: u64) -> Result<Key> {
+    Ok(Key::try_labeled('x', label, i)?)
+}
+
+/// The label of robot index `r` in multi-robot graphs (`r + 1`).
+///
+/// # Errors
+/// [`Slam2dError::InvalidParameter`] beyond 255 robots.
+pub fn robot_label(r: usize) -> Result<u8> {
+    u8::try_from(r + 1).map_err(|_| {
+        Slam2dError::InvalidParameter(format!("at most 255 robots are supported, got index {r}"))
+    })
+}
+
+/// Options for turning measurements into factors.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FactorOptions {
+    /// Robust kernel on landmark observations (`BR`, `EDGE_SE2_XY`), none by default.
+    pub robust: Option<RobustKernel>,
+}
+
+fn info_noise(m: DMatrix<f64>) -> Result<NoiseModel> {
+    Ok(NoiseModel::from_information(&m)?)
+}
+
+fn observation_noise(noise: NoiseModel, options: &FactorOptions) -> Result<NoiseModel> {
+    Ok(match options.robust {
+        Some(k) => noise.with_robust(k)?,
+        None => noise,
+    })
+}
+
+/// How a robot's `EDGE_PRIOR_SE2` (a prior in its local frame) enters a graph.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PriorFrame {
+    /// The graph is in this robot's frame: the prior is used as is.
+    Local,
+    /// The graph is in another frame: the prior becomes the equivalent relative-pose factor
+    /// from the robot's `FIX` pose, `local(fix⁻¹ z, x_fix⁻¹ x)`, which is exact because the
+    /// local frame is defined by that pose.
+    RelativeToFix,
+}
+
+/// The factors of one robot's measurements, with poses keyed by `label`.
+///
+/// # Errors
+/// Invalid ids or noise.
+pub fn robot_factors(
+    robot: &RobotFile,
+    label: u8,
+    prior_frame: PriorFrame,
+    options: &FactorOptions,
+) -> Result<Vec<Box<dyn Factor>>> {
+    let mut out: Vec<Box<dyn Factor>> = Vec::with_capacity(robot.measurements.len());
+    let fix_value = robot.poses.get(&robot.fix).copied().unwrap_or_else(Pose2::identity);
+    for m in &robot.measurements {
+        match m {
+            RobotMeasurement::Between { i, j, z, information } => {
+                let noise = info_noise(DMatrix::from_column_slice(3, 3, information.as_slice()))?;
+                out.push(Box::new(Between::new(pose_key(label, *i)?, pose_key(label, *j)?, *z, noise)));
+            }
+            RobotMeasurement::PosePrior { i, z, information } => {
+                let noise = info_noise(DMatrix::from_column_slice(3, 3, information.as_slice()))?;
+                match prior_frame {
+                    PriorFrame::Local => out.push(Box::new(PosePrior::new(pose_key(label, *i)?, *z, noise))),
+                    PriorFrame::RelativeToFix => {
+                        if *i == robot.fix {
+                            // A prior on the pose that defines the frame carries no information.
+                            continue;
+                        }
+                        let rel = fix_value.between(z);
+                        out.push(Box::new(Between::new(
+                            pose_key(label, robot.fix)?,
+                            pose_key(label, *i)?,
+                            rel,
+                            noise,
+                        )));
+                    }
+                }
+            }
+            RobotMeasurement::BearingRange { i, l, bearing, range, bearing_sigma, range_sigma } => {
+                let noise =
+                    observation_noise(NoiseModel::from_sigmas(&[*bearing_sigma, *range_sigma])?, options)?;
+                out.push(Box::new(BearingRange::new(
+                    pose_key(label, *i)?,
+                    landmark_key(*l)?,
+                    *bearing,
+                    *range,
+                    noise,
+                )));
+            }
+            RobotMeasurement::PointInPose { i, l, z, information } => {
+                let noise = observation_noise(
+                    info_noise(DMatrix::from_column_slice(2, 2, information.as_slice()))?,
+                    options,
+                )?;
+                out.push(Box::new(PointInPose::new(pose_key(label, *i)?, landmark_key(*l)?, *z, noise)));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The factors of `shared.g2o` (global frame), to be counted once.
+///
+/// # Errors
+/// Invalid ids or noise.
+pub fn shared_factors(shared: &SharedFile) -> Result<Vec<Box<dyn Factor>>> {
+    let mut out: Vec<Box<dyn Factor>> = Vec::new();
+    for m in &shared.measurements {
+        match m {
+            SharedMeasurement::Displacement { a, b, z, information } => {
+                let noise = info_noise(DMatrix::from_column_slice(2, 2, information.as_slice()))?;
+                out.push(Box::new(PointDisplacement::new(landmark_key(*a)?, landmark_key(*b)?, *z, noise)));
+            }
+            SharedMeasurement::PointPrior { a, z, information } => {
+                let noise = info_noise(DMatrix::from_column_slice(2, 2, information.as_slice()))?;
+                out.push(Box::new(PointPrior::new(landmark_key(*a)?, *z, noise)));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Inserts a robot's initial poses (through its base frame `base`) into `values`.
+///
+/// # Errors
+/// Invalid ids.
+pub fn insert_poses(values: &mut Values, robot: &RobotFile, label: u8, base: &Pose2) -> Result<()> {
+    for (id, p) in &robot.poses {
+        values.insert(pose_key(label, *id)?, base.compose(p));
+    }
+    Ok(())
+}
+
+/// Initial estimates for shared-only points: `VERTEX_XY` of `shared.g2o`, else propagated along
+/// `EDGE_XY_XY` from points already initialised (breadth-first, in file order).
+pub fn initialise_shared_points(shared: &SharedFile, known: &mut BTreeMap<u64, Point2>) {
+    for (id, p) in &shared.points {
+        known.entry(*id).or_insert(*p);
+    }
+    loop {
+        let mut changed = false;
+        for m in &shared.measurements {
+            if let SharedMeasurement::Displacement { a, b, z, .. } = m {
+                match (known.get(a).copied(), known.get(b).copied()) {
+                    (Some(pa), None) => {
+                        known.insert(*b, pa + z);
+                        changed = true;
+                    }
+                    (None, Some(pb)) => {
+                        known.insert(*a, pb - z);
+                        changed = true;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        if !changed {
+            return;
+        }
+    }
+}
