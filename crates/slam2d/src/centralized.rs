@@ -17,7 +17,8 @@ use crate::graph::{
 };
 use crate::score::initialise_base_frames;
 use factorgraph::{
-    GaussNewton, LevenbergMarquardt, LmParams, NonlinearFactorGraph, OptimizationReport, Values, VectorValues,
+    GaussNewton, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, OptimizationReport,
+    Values, VectorValues,
 };
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -26,7 +27,8 @@ use std::collections::{BTreeMap, BTreeSet};
 pub struct CentralizedOptions {
     /// The robot whose frame the result is expressed in (default: first by name).
     pub anchor: Option<String>,
-    /// Levenberg-Marquardt settings (default: [`LmParams::tight`], as the reference solutions).
+    /// Levenberg-Marquardt settings (default: [`LmParams::tight`], as the reference solutions,
+    /// with the sparse Cholesky back end: there are no hard rows here, and it is the faster one).
     pub lm: LmParams,
     /// After LM, Gauss-Newton steps until `‖δ‖_∞` falls below this (0: none, the default).
     pub polish_step_tol: f64,
@@ -38,7 +40,7 @@ impl Default for CentralizedOptions {
     fn default() -> Self {
         CentralizedOptions {
             anchor: None,
-            lm: LmParams::tight(),
+            lm: LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky),
             polish_step_tol: 0.0,
             factors: FactorOptions::default(),
         }

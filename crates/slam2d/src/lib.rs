@@ -9,8 +9,10 @@ pub mod format;
 pub mod geometry;
 pub mod graph;
 pub mod score;
+pub mod sim;
 
 pub use centralized::{CentralizedOptions, CentralizedSolution, solve_centralized};
 pub use error::{Result, Slam2dError};
 pub use format::{GlobalMap, RobotFile, RobotMeasurement, Scenario, SharedFile, SharedMeasurement};
 pub use geometry::{Point2, Pose2};
+pub use sim::{ScenarioKind, SimParams, simulate};
