@@ -127,6 +127,20 @@ pub fn eliminate(
     factors: &[&JacobianFactor],
     frontals: &[Key],
 ) -> Result<(GaussianConditional, Option<JacobianFactor>)> {
+    eliminate_ranked(factors, frontals, None)
+}
+
+/// [`eliminate`] with the separator's columns ordered by `rank` (position in the elimination
+/// order; keys without a rank go last, by key). Sequential elimination passes its ordering so
+/// that each new factor is upper triangular in the order its variables will be eliminated: the
+/// next elimination then finds the frontal column in the factor's first rows only, and the QR
+/// that compresses the separator touches only the few new rows (O(s²) per step instead of O(s³)
+/// for a dense separator of width s).
+fn eliminate_ranked(
+    factors: &[&JacobianFactor],
+    frontals: &[Key],
+    rank: Option<&HashMap<Key, usize>>,
+) -> Result<(GaussianConditional, Option<JacobianFactor>)> {
     if frontals.is_empty() {
         return Err(FactorGraphError::InvalidOrdering("no frontal variables to eliminate".into()));
     }
@@ -154,14 +168,15 @@ pub fn eliminate(
         nf += d;
     }
     let frontal_set: BTreeSet<Key> = frontals.iter().copied().collect();
-    let mut separators = Vec::new();
+    let mut separators: Vec<(Key, usize)> =
+        dims.iter().filter(|(k, _)| !frontal_set.contains(k)).map(|(k, d)| (*k, *d)).collect();
+    if let Some(rank) = rank {
+        separators.sort_by_key(|(k, _)| (rank.get(k).copied().unwrap_or(usize::MAX), *k));
+    }
     let mut ncols = nf;
-    for (k, d) in &dims {
-        if !frontal_set.contains(k) {
-            col_of.insert(*k, ncols);
-            separators.push((*k, *d));
-            ncols += d;
-        }
+    for (k, d) in &separators {
+        col_of.insert(*k, ncols);
+        ncols += d;
     }
     let ns = ncols - nf;
     let rhs_col = ncols;
@@ -311,6 +326,7 @@ fn eliminate_keys(factors: Vec<JacobianFactor>, order: &[Key]) -> Result<(BayesN
         }
     }
     let mut slots: Vec<Option<JacobianFactor>> = factors.into_iter().map(Some).collect();
+    let rank: HashMap<Key, usize> = order.iter().enumerate().map(|(i, k)| (*k, i)).collect();
     let mut net = BayesNet::default();
     for &key in order {
         let ids = involved.remove(&key).unwrap_or_default();
@@ -319,7 +335,7 @@ fn eliminate_keys(factors: Vec<JacobianFactor>, order: &[Key]) -> Result<(BayesN
             return Err(FactorGraphError::RankDeficient { near: key });
         }
         let refs: Vec<&JacobianFactor> = taken.iter().collect();
-        let (conditional, new_factor) = eliminate(&refs, &[key])?;
+        let (conditional, new_factor) = eliminate_ranked(&refs, &[key], Some(&rank))?;
         net.conditionals.push(conditional);
         if let Some(f) = new_factor {
             let id = slots.len();

@@ -170,3 +170,91 @@ impl NonlinearFactorGraph {
         Ok(g)
     }
 }
+
+/// A linear (Gaussian) factor held at a linearisation point, used as a nonlinear factor:
+/// `r(x) = Σ_k A_k local(x0_k, x_k) − b`, whitened already (unit noise).
+///
+/// For variables in vector spaces (points) this is exact: it is how a robot's contributed map
+/// `‖R (l − l*) − d‖²` enters the global graph. For other manifolds the Jacobian `A_k` assumes
+/// the chart's derivative is the identity at `x0`, which holds to first order near `x0`.
+pub struct LinearizedFactor {
+    keys: Vec<Key>,
+    linear: JacobianFactor,
+    point: Values,
+    noise: NoiseModel,
+}
+
+impl std::fmt::Debug for LinearizedFactor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "LinearizedFactor({:?}, {} rows)", self.keys, self.linear.rows())
+    }
+}
+
+impl LinearizedFactor {
+    /// Holds `linear` at the linearisation point `point` (which must hold its keys).
+    ///
+    /// # Errors
+    /// [`FactorGraphError::KeyNotFound`] / [`FactorGraphError::DimensionMismatch`] if `point`
+    /// does not match the factor's blocks; [`FactorGraphError::Unsupported`] for hard rows.
+    pub fn new(linear: JacobianFactor, point: &Values) -> Result<Self> {
+        if linear.has_hard_rows() {
+            return Err(FactorGraphError::Unsupported("a linearized factor cannot hold hard rows".into()));
+        }
+        if linear.rows() == 0 || linear.keys().is_empty() {
+            return Err(FactorGraphError::InvalidParameter("a linearized factor needs rows and keys".into()));
+        }
+        let mut held = Values::new();
+        for (i, k) in linear.keys().iter().enumerate() {
+            let v = point.get_dyn(*k)?;
+            if v.dim() != linear.block_dim(i) {
+                return Err(FactorGraphError::DimensionMismatch {
+                    key: *k,
+                    expected: linear.block_dim(i),
+                    found: v.dim(),
+                });
+            }
+            held.insert_boxed(*k, v.clone_boxed());
+        }
+        let noise = NoiseModel::unit(linear.rows().max(1))?;
+        Ok(LinearizedFactor { keys: linear.keys().to_vec(), linear, point: held, noise })
+    }
+
+    /// The linear factor.
+    pub fn linear(&self) -> &JacobianFactor {
+        &self.linear
+    }
+
+    /// The linearisation point.
+    pub fn linearization_point(&self) -> &Values {
+        &self.point
+    }
+}
+
+impl Factor for LinearizedFactor {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn noise_model(&self) -> &NoiseModel {
+        &self.noise
+    }
+    fn evaluate(&self, values: &Values, jacobians: bool) -> Result<Evaluation> {
+        let mut delta = crate::values::VectorValues::new();
+        for k in &self.keys {
+            let x0 = self.point.get_dyn(*k)?;
+            let x = values.get_dyn(*k)?;
+            let d = x0.local_dyn(x).ok_or(FactorGraphError::WrongType {
+                key: *k,
+                expected: x0.type_name(),
+                found: x.type_name(),
+            })?;
+            delta.insert(*k, d);
+        }
+        let r = self.linear.residual(&delta);
+        let jac = if jacobians {
+            (0..self.keys.len()).map(|i| crate::linalg::to_nalgebra(self.linear.block(i))).collect()
+        } else {
+            vec![]
+        };
+        Ok(Evaluation { residual: DVector::from_vec(r), jacobians: jac })
+    }
+}

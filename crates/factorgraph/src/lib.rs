@@ -95,7 +95,7 @@ pub mod values;
 
 pub use elimination::{DenseFactor, eliminate, eliminate_partial, eliminate_sequential, marginal_covariance};
 pub use error::{FactorGraphError, Result};
-pub use factor::{Evaluation, Factor, NonlinearFactorGraph};
+pub use factor::{Evaluation, Factor, LinearizedFactor, NonlinearFactorGraph};
 pub use key::{Key, L, X};
 pub use linear::{BayesNet, GaussianConditional, GaussianFactorGraph, JacobianFactor};
 pub use manifold::{Manifold, Variable};

@@ -1,1 +1,56 @@
-fn main() {}
+//! Centralized solves on simulated `city` at two sizes, and the distributed method's costs:
+//! condensation against trajectory length (fixed landmarks) and one merge against robots.
+//! Run: `cargo bench -p slam2d --bench centralized`.
+#![allow(clippy::expect_used, missing_docs)]
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use slam2d::distributed::{LocalOptions, MergeOptions, condense, merge};
+use slam2d::{CentralizedOptions, ScenarioKind, SimParams, simulate, solve_centralized};
+use std::time::Duration;
+
+fn city(robots: usize, steps: usize, landmarks: usize) -> slam2d::Scenario {
+    let p = SimParams { robots, steps, landmarks, ..SimParams::for_kind(ScenarioKind::City) };
+    simulate(ScenarioKind::City, &p, 1).expect("simulate")
+}
+
+fn bench(c: &mut Criterion) {
+    faer::set_global_parallelism(faer::Par::Seq);
+    let mut g = c.benchmark_group("centralized_city");
+    for (robots, steps, landmarks) in [(2usize, 250usize, 100usize), (4, 500, 200)] {
+        let scenario = city(robots, steps, landmarks);
+        g.bench_with_input(BenchmarkId::from_parameter(format!("{robots}x{steps}")), &(), |b, _| {
+            b.iter(|| solve_centralized(&scenario, &CentralizedOptions::default()).expect("solve"))
+        });
+    }
+    g.finish();
+    let mut g = c.benchmark_group("condense_vs_poses");
+    for steps in [125usize, 250, 500, 1000] {
+        let scenario = city(1, steps, 60);
+        g.bench_with_input(BenchmarkId::from_parameter(steps), &(), |b, _| {
+            b.iter(|| condense(&scenario.robots[0], 1, &LocalOptions::default()).expect("condense"))
+        });
+    }
+    g.finish();
+    let mut g = c.benchmark_group("merge_vs_robots");
+    for robots in [2usize, 4, 8] {
+        let scenario = city(robots, 150, 60);
+        let maps: Vec<_> = scenario
+            .robots
+            .iter()
+            .map(|r| condense(r, 1, &LocalOptions::default()).expect("condense").map)
+            .collect();
+        let options = MergeOptions { covariance_limit: 0, ..MergeOptions::default() };
+        g.bench_with_input(BenchmarkId::from_parameter(robots), &(), |b, _| {
+            b.iter(|| merge(&maps, None, &options).expect("merge"))
+        });
+    }
+    g.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(10).warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_secs(2)).without_plots();
+    targets = bench
+}
+criterion_main!(benches);

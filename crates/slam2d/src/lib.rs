@@ -3,6 +3,7 @@
 #![warn(missing_docs)]
 
 pub mod centralized;
+pub mod distributed;
 pub mod error;
 pub mod factors;
 pub mod format;
@@ -12,6 +13,9 @@ pub mod score;
 pub mod sim;
 
 pub use centralized::{CentralizedOptions, CentralizedSolution, solve_centralized};
+pub use distributed::{
+    ContributedMap, DistributedOptions, DistributedSolution, MergeOptions, condense, merge, solve_distributed,
+};
 pub use error::{Result, Slam2dError};
 pub use format::{GlobalMap, RobotFile, RobotMeasurement, Scenario, SharedFile, SharedMeasurement};
 pub use geometry::{Point2, Pose2};

@@ -1,0 +1,677 @@
+//! The paper's method (section II-C): each robot condenses its own measurements into a
+//! *contributed map*, and any robot merges the contributed maps it holds into a global map by
+//! solving a constrained factor graph.
+//!
+//! **Local module** ([`condense`]): optimise the robot's graph in its own frame (its `FIX` pose
+//! held), relinearise at the optimum `X*`, and partially eliminate every variable that is not
+//! shared (by default: all poses). What remains is the exact Gaussian density on the shared
+//! variables implied by everything the robot measured: `‖R_r (s − s*) − d_r‖²`, with `R_r` dense
+//! upper triangular ([`ContributedMap`]).
+//!
+//! **Global module** ([`merge`]): from any set of contributed maps (newest version per robot),
+//! build the graph of the paper's Fig. 3c: a base frame `T^r` per robot (the global origin in
+//! `r`'s frame), a global landmark `l_j` for every landmark in any map, the robot's copies `l^r_j`
+//! under its condensed factor, the hard constraint `T^r ⊕ l_j = l^r_j` for each (robot,
+//! landmark) ([`FrameConstraint`], eq. 4), `shared.g2o`'s factors once, and the anchor's `T` held
+//! at the identity. The base frames are initialised by closed-form alignment
+//! ([`crate::score::initialise_base_frames`]); the problem is solved by [`sqp`] (direct
+//! elimination by default). Robots sharing fewer than two landmarks with the rest are left out
+//! and named.
+
+use crate::error::{Result, Slam2dError};
+use crate::format::{GlobalMap, RobotFile, Scenario, SharedFile};
+use crate::geometry::{Point2, Pose2, frame_transform};
+use crate::graph::{
+    FactorOptions, PriorFrame, initialise_shared_points, landmark_key, pose_key, robot_factors,
+    shared_factors,
+};
+use crate::score::initialise_base_frames;
+use factorgraph::{
+    Factor, GaussianFactorGraph, JacobianFactor, Key, LevenbergMarquardt, LinearSolverKind, LinearizedFactor,
+    LmParams, NonlinearFactorGraph, Values, eliminate_partial, marginal_covariance,
+};
+use faer::Mat;
+use nalgebra::{DMatrix, DVector, Matrix2};
+use sqp::{ConstrainedFactorGraph, Constraint, QpBackend, Sqp, SqpParams, SqpReport};
+use std::collections::{BTreeMap, BTreeSet};
+use std::time::Instant;
+
+/// A variable a robot shares with the team.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum SharedVariable {
+    /// Landmark `j` (ids are global).
+    Landmark(u64),
+    /// One of the robot's own poses, kept in its frame (e.g. the latest, for cooperative
+    /// localisation); it belongs to that robot only, so the global graph needs no constraint for it.
+    Pose(u64),
+}
+
+impl SharedVariable {
+    /// Tangent dimension.
+    pub fn dim(self) -> usize {
+        match self {
+            SharedVariable::Landmark(_) => 2,
+            SharedVariable::Pose(_) => 3,
+        }
+    }
+}
+
+/// What a robot shares besides its landmarks.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Partition {
+    /// Also share the robot's latest pose (highest id).
+    pub latest_pose: bool,
+}
+
+/// A dense Gaussian factor `‖R (s ⊖ s*) − d‖²` over some of a map's variables.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapFactor {
+    /// Indices into [`ContributedMap::variables`], in column order.
+    pub variables: Vec<usize>,
+    /// Row-major `rows × cols` square-root information (upper triangular for a dense map).
+    pub r: Vec<f64>,
+    /// Right-hand side (length `rows`).
+    pub d: Vec<f64>,
+}
+
+impl MapFactor {
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.d.len()
+    }
+}
+
+/// A robot's contributed map `M_r`: the exact density on its shared variables.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ContributedMap {
+    /// The robot.
+    pub robot: String,
+    /// Monotone version (a timestamp); a newer one replaces an older one.
+    pub version: u64,
+    /// The shared variables, in a fixed order (landmarks by id, then poses).
+    pub variables: Vec<SharedVariable>,
+    /// Their local estimates `s*` (the linearisation point), in the robot's frame: 2 numbers per
+    /// landmark, 3 per pose.
+    pub estimates: Vec<Vec<f64>>,
+    /// The factors: one dense factor per connected component of the density (the paper's method
+    /// gives one for a robot that moves; a stationary robot's independent sightings give one each).
+    pub factors: Vec<MapFactor>,
+}
+
+impl ContributedMap {
+    /// Landmark ids in this map.
+    pub fn landmark_ids(&self) -> Vec<u64> {
+        self.variables
+            .iter()
+            .filter_map(|v| if let SharedVariable::Landmark(j) = v { Some(*j) } else { None })
+            .collect()
+    }
+
+    /// The local estimate of landmark `j`.
+    pub fn landmark_estimate(&self, j: u64) -> Option<Point2> {
+        let i = self.variables.iter().position(|v| *v == SharedVariable::Landmark(j))?;
+        Some(Point2::new(self.estimates[i][0], self.estimates[i][1]))
+    }
+
+    /// Numbers that travel: the estimates and, per factor, its upper triangle (a dense factor's
+    /// lower part is zero) and right-hand side. Ids are counted too.
+    pub fn floats(&self) -> usize {
+        let est: usize = self.estimates.iter().map(|e| e.len()).sum();
+        let fac: usize = self
+            .factors
+            .iter()
+            .map(|f| {
+                let cols = f.variables.iter().map(|&i| self.variables[i].dim()).sum::<usize>();
+                let rows = f.rows();
+                // Upper-trapezoidal storage: row i holds cols - i entries.
+                (0..rows).map(|i| cols.saturating_sub(i)).sum::<usize>() + rows + f.variables.len()
+            })
+            .sum();
+        est + fac + self.variables.len()
+    }
+
+    /// Size in bytes as it would travel (8 bytes a number, plus name and version).
+    pub fn size_bytes(&self) -> usize {
+        8 * self.floats() + self.robot.len() + 16
+    }
+
+    /// Checks internal consistency (sizes, finiteness).
+    ///
+    /// # Errors
+    /// [`Slam2dError::InvalidParameter`] naming what is inconsistent.
+    pub fn validate(&self) -> Result<()> {
+        let bad =
+            |m: &str| Err(Slam2dError::InvalidParameter(format!("contributed map of {}: {m}", self.robot)));
+        if self.variables.len() != self.estimates.len() {
+            return bad("variables and estimates differ in number");
+        }
+        for (v, e) in self.variables.iter().zip(&self.estimates) {
+            if v.dim() != e.len() || e.iter().any(|x| !x.is_finite()) {
+                return bad("an estimate has the wrong size or a non-finite number");
+            }
+        }
+        for f in &self.factors {
+            if f.variables.iter().any(|&i| i >= self.variables.len()) {
+                return bad("a factor names a variable out of range");
+            }
+            let cols: usize = f.variables.iter().map(|&i| self.variables[i].dim()).sum();
+            if f.r.len() != f.rows() * cols || f.r.iter().chain(&f.d).any(|x| !x.is_finite()) {
+                return bad("a factor has the wrong size or a non-finite number");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Settings of the local module.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocalOptions {
+    /// Levenberg-Marquardt for the robot's own graph (default: tight tolerances, sparse Cholesky).
+    pub lm: LmParams,
+    /// What to share besides landmarks.
+    pub partition: Partition,
+    /// Robust kernels on observations.
+    pub factors: FactorOptions,
+}
+
+impl Default for LocalOptions {
+    fn default() -> Self {
+        LocalOptions {
+            lm: LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky),
+            partition: Partition::default(),
+            factors: FactorOptions::default(),
+        }
+    }
+}
+
+/// A robot's condensation: its contributed map plus what the robot keeps for itself.
+#[derive(Debug, Clone)]
+pub struct Condensation {
+    /// The contributed map.
+    pub map: ContributedMap,
+    /// The local optimum `X*` (poses and landmarks in the robot's frame).
+    pub optimum: Values,
+    /// Error of the robot's graph at its optimum.
+    pub local_error: f64,
+    /// LM iterations.
+    pub iterations: usize,
+    /// Seconds spent (optimisation and partial elimination).
+    pub seconds: f64,
+    /// Raw measurement numbers of the robot (what the naive approach sends).
+    pub raw_floats: usize,
+}
+
+/// The local graph of one robot, in its own frame, with its initial values and the fixed key.
+///
+/// # Errors
+/// Invalid ids or noise.
+pub fn local_graph(
+    robot: &RobotFile,
+    options: &FactorOptions,
+) -> Result<(NonlinearFactorGraph, Values, Key)> {
+    let mut graph = NonlinearFactorGraph::new();
+    for f in robot_factors(robot, 0, PriorFrame::Local, options)? {
+        graph.add_boxed(f);
+    }
+    let mut values = Values::new();
+    for (id, p) in &robot.poses {
+        values.insert(pose_key(0, *id)?, *p);
+    }
+    let used = graph.keys();
+    for (id, p) in robot.initial_landmarks() {
+        let k = landmark_key(id)?;
+        if used.contains(&k) {
+            values.insert(k, p);
+        }
+    }
+    Ok((graph, values, pose_key(0, robot.fix)?))
+}
+
+/// The local module: optimise, relinearise at the optimum, partially eliminate the private
+/// variables, and package the density on the shared ones.
+///
+/// # Errors
+/// Optimiser errors; [`factorgraph::FactorGraphError::RankDeficient`] (wrapped) if a shared
+/// landmark is not determined by the robot's measurements.
+pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Result<Condensation> {
+    let start = Instant::now();
+    let (graph, values, fix) = local_graph(robot, &options.factors)?;
+    let fixed: BTreeSet<Key> = [fix].into();
+    let report = LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
+    let optimum = report.values;
+    let linear = graph.linearize(&optimum, &fixed)?;
+    let mut shared: Vec<SharedVariable> = robot
+        .landmark_ids()
+        .into_iter()
+        .filter(|j| landmark_key(*j).map(|k| optimum.contains(k)).unwrap_or(false))
+        .map(SharedVariable::Landmark)
+        .collect();
+    if options.partition.latest_pose
+        && let Some((&last, _)) = robot.poses.iter().next_back()
+        && last != robot.fix
+    {
+        shared.push(SharedVariable::Pose(last));
+    }
+    let key_of = |v: &SharedVariable| -> Result<Key> {
+        match v {
+            SharedVariable::Landmark(j) => landmark_key(*j),
+            SharedVariable::Pose(i) => pose_key(0, *i),
+        }
+    };
+    let shared_keys: Vec<Key> = shared.iter().map(key_of).collect::<Result<_>>()?;
+    let shared_set: BTreeSet<Key> = shared_keys.iter().copied().collect();
+    let dims = linear.dims()?;
+    let private: Vec<Key> = dims.keys().copied().filter(|k| !shared_set.contains(k)).collect();
+    let (_net, rest) = eliminate_partial(&linear, &private)?;
+    // One dense factor per connected component of what remains: the density is block diagonal
+    // across components (e.g. a stationary robot's independent sightings), and densifying across
+    // them would only add zeros.
+    let index_of: BTreeMap<Key, usize> = shared_keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+    let mut parent: Vec<usize> = (0..shared_keys.len()).collect();
+    fn find(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            p[i] = p[p[i]];
+            i = p[i];
+        }
+        i
+    }
+    for f in rest.factors() {
+        let ids: Vec<usize> = f.keys().iter().filter_map(|k| index_of.get(k).copied()).collect();
+        for w in ids.windows(2) {
+            let (a, b) = (find(&mut parent, w[0]), find(&mut parent, w[1]));
+            parent[a.max(b)] = a.min(b);
+        }
+    }
+    let mut components: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for i in 0..shared_keys.len() {
+        let root = find(&mut parent, i);
+        components.entry(root).or_default().push(i);
+    }
+    let mut by_component: BTreeMap<usize, GaussianFactorGraph> = BTreeMap::new();
+    for f in rest.into_factors() {
+        let Some(first) = f.keys().iter().find_map(|k| index_of.get(k).copied()) else { continue };
+        let root = find(&mut parent, first);
+        by_component.entry(root).or_default().add(f);
+    }
+    let mut factors = Vec::with_capacity(components.len());
+    for (root, members) in &components {
+        let keys: Vec<Key> = members.iter().map(|&i| shared_keys[i]).collect();
+        let Some(graph) = by_component.get(root) else {
+            return Err(factorgraph::FactorGraphError::RankDeficient { near: keys[0] }.into());
+        };
+        let dense = graph.to_dense_factor(&keys)?;
+        let (rows, cols) = (dense.r.nrows(), dense.r.ncols());
+        let mut r = Vec::with_capacity(rows * cols);
+        for i in 0..rows {
+            for j in 0..cols {
+                r.push(dense.r[(i, j)]);
+            }
+        }
+        factors.push(MapFactor { variables: members.clone(), r, d: dense.d });
+    }
+    let estimates = shared_keys
+        .iter()
+        .zip(&shared)
+        .map(|(k, v)| match v {
+            SharedVariable::Landmark(_) => optimum.get::<Point2>(*k).map(|p| vec![p.x, p.y]),
+            SharedVariable::Pose(_) => optimum.get::<Pose2>(*k).map(|p| p.coords().to_vec()),
+        })
+        .collect::<factorgraph::Result<Vec<_>>>()?;
+    let map =
+        ContributedMap { robot: robot.name.clone(), version, variables: shared.clone(), estimates, factors };
+    Ok(Condensation {
+        map,
+        optimum,
+        local_error: report.final_error,
+        iterations: report.iterations.len(),
+        seconds: start.elapsed().as_secs_f64(),
+        raw_floats: robot.raw_floats(),
+    })
+}
+
+/// The frame-of-reference constraint `T^r ⊕ l_j − l^r_j = 0` (paper, eq. 4).
+#[derive(Debug, Clone)]
+pub struct FrameConstraint {
+    keys: [Key; 3],
+}
+
+impl FrameConstraint {
+    /// Over `[T^r, l_j, l^r_j]`.
+    pub fn new(base: Key, global: Key, local: Key) -> Self {
+        FrameConstraint { keys: [base, global, local] }
+    }
+}
+
+impl Constraint for FrameConstraint {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn dim(&self) -> usize {
+        2
+    }
+    fn evaluate(
+        &self,
+        values: &Values,
+        jacobians: bool,
+    ) -> factorgraph::Result<(DVector<f64>, Vec<DMatrix<f64>>)> {
+        let t: &Pose2 = values.get(self.keys[0])?;
+        let l: &Point2 = values.get(self.keys[1])?;
+        let lr: &Point2 = values.get(self.keys[2])?;
+        let (p, jt, jl) = frame_transform(t, l);
+        let c = p - lr;
+        let jac = if jacobians {
+            vec![
+                DMatrix::from_column_slice(2, 3, jt.as_slice()),
+                DMatrix::from_column_slice(2, 2, jl.as_slice()),
+                -DMatrix::identity(2, 2),
+            ]
+        } else {
+            vec![]
+        };
+        Ok((DVector::from_column_slice(c.as_slice()), jac))
+    }
+}
+
+/// Settings of the global module.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MergeOptions {
+    /// The robot whose frame the map is expressed in (default: first by name among the maps).
+    pub anchor: Option<String>,
+    /// The robot whose local frame `shared.g2o` is written in (the scenario's first robot by
+    /// name). If its map is not among those merged, the shared factors cannot be placed and are
+    /// left out.
+    pub shared_frame: Option<String>,
+    /// SQP settings (backend: direct elimination by default).
+    pub sqp: SqpParams,
+    /// Compute each landmark's marginal covariance (skipped above this many landmarks, as the
+    /// joint covariance is dense).
+    pub covariance_limit: usize,
+}
+
+impl Default for MergeOptions {
+    fn default() -> Self {
+        MergeOptions { anchor: None, shared_frame: None, sqp: SqpParams::default(), covariance_limit: 600 }
+    }
+}
+
+impl MergeOptions {
+    /// Sets the QP backend.
+    pub fn with_backend(mut self, b: QpBackend) -> Self {
+        self.sqp.backend = b;
+        self
+    }
+}
+
+/// A merged global map.
+#[derive(Debug, Clone)]
+pub struct MergeResult {
+    /// Landmarks and base frames, in the anchor's frame.
+    pub map: GlobalMap,
+    /// Marginal covariance of each landmark (empty above [`MergeOptions::covariance_limit`]).
+    pub covariances: BTreeMap<u64, Matrix2<f64>>,
+    /// The maps merged: (robot, version).
+    pub merged: Vec<(String, u64)>,
+    /// Robots left out because they share fewer than two landmarks with the rest.
+    pub excluded: Vec<String>,
+    /// Whether `shared.g2o`'s factors were used.
+    pub used_shared: bool,
+    /// The SQP report.
+    pub report: SqpReport,
+    /// Seconds spent.
+    pub seconds: f64,
+}
+
+fn base_key(label: u8) -> Key {
+    Key::labeled('t', label, 0)
+}
+
+/// The global module: merges contributed maps (the newest version per robot) into a global map.
+///
+/// # Errors
+/// [`Slam2dError::InvalidParameter`] for no maps or an inconsistent map, [`Slam2dError::UnknownRobot`]
+/// for an anchor without a map; SQP errors.
+pub fn merge(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+) -> Result<MergeResult> {
+    let start = Instant::now();
+    let mut newest: BTreeMap<String, &ContributedMap> = BTreeMap::new();
+    for m in maps {
+        m.validate()?;
+        match newest.get(&m.robot) {
+            Some(old) if old.version >= m.version => {}
+            _ => {
+                newest.insert(m.robot.clone(), m);
+            }
+        }
+    }
+    if newest.is_empty() {
+        return Err(Slam2dError::InvalidParameter("no contributed maps to merge".into()));
+    }
+    if newest.len() > 255 {
+        return Err(Slam2dError::InvalidParameter("at most 255 robots can be merged".into()));
+    }
+    let robots: Vec<&ContributedMap> = newest.values().copied().collect();
+    let index_of = |name: &str| robots.iter().position(|m| m.robot == name);
+    let out_anchor = match &options.anchor {
+        Some(a) => index_of(a).ok_or_else(|| Slam2dError::UnknownRobot(a.clone()))?,
+        None => 0,
+    };
+    let shared_robot = options.shared_frame.as_deref().and_then(index_of);
+    let use_shared = shared.is_some() && shared_robot.is_some();
+    let solve_anchor = if use_shared { shared_robot.unwrap_or(out_anchor) } else { out_anchor };
+
+    let local: Vec<BTreeMap<u64, Point2>> = robots
+        .iter()
+        .map(|m| {
+            m.landmark_ids().into_iter().filter_map(|j| m.landmark_estimate(j).map(|p| (j, p))).collect()
+        })
+        .collect();
+    let frames = initialise_base_frames(&local, solve_anchor);
+    let mut problem = ConstrainedFactorGraph::new();
+    let mut values = Values::new();
+    let mut landmarks = frames.landmarks.clone();
+    if use_shared && let Some(s) = shared {
+        initialise_shared_points(s, &mut landmarks);
+        for f in shared_factors(s)? {
+            problem.soft.add_boxed(f);
+        }
+    }
+    for &r in &frames.order {
+        let m = robots[r];
+        let label =
+            u8::try_from(r + 1).map_err(|_| Slam2dError::InvalidParameter("too many robots".into()))?;
+        let base = frames.bases[r].unwrap_or_else(Pose2::identity);
+        let t_key = base_key(label);
+        values.insert(t_key, base.inverse());
+        if r == solve_anchor {
+            problem.fixed.insert(t_key);
+        }
+        let mut point = Values::new();
+        let mut keys = Vec::with_capacity(m.variables.len());
+        for (v, e) in m.variables.iter().zip(&m.estimates) {
+            let k = match v {
+                SharedVariable::Landmark(j) => {
+                    let k = Key::try_labeled('l', label, *j)?;
+                    point.insert(k, Point2::new(e[0], e[1]));
+                    problem.add_constraint(FrameConstraint::new(t_key, landmark_key(*j)?, k));
+                    k
+                }
+                SharedVariable::Pose(i) => {
+                    let k = Key::try_labeled('x', label, *i)?;
+                    point.insert(k, Pose2::new(e[0], e[1], e[2]));
+                    k
+                }
+            };
+            keys.push((k, v.dim()));
+        }
+        for f in &m.factors {
+            let cols: usize = f.variables.iter().map(|&i| keys[i].1).sum();
+            let a = Mat::from_fn(f.rows(), cols, |i, j| f.r[i * cols + j]);
+            let fkeys: Vec<(Key, usize)> = f.variables.iter().map(|&i| keys[i]).collect();
+            let jf = JacobianFactor::from_matrix(&fkeys, a, f.d.clone(), vec![])?;
+            problem.soft.add(LinearizedFactor::new(jf, &point)?);
+        }
+        for (k, v) in point.iter() {
+            values.insert_boxed(k, v.clone_boxed());
+        }
+    }
+    let used: BTreeSet<Key> = problem.keys();
+    for (j, p) in &landmarks {
+        let k = landmark_key(*j)?;
+        if used.contains(&k) {
+            values.insert(k, *p);
+        }
+    }
+    let report = Sqp::new(options.sqp.clone()).optimize(&problem, values)?;
+
+    // Output frame: the chosen anchor's.
+    let label_of = |r: usize| (r + 1) as u8;
+    let base_of = |r: usize| report.values.get::<Pose2>(base_key(label_of(r))).ok().map(|t| t.inverse());
+    let to_out = base_of(out_anchor)
+        .ok_or_else(|| {
+            Slam2dError::InvalidParameter(format!("anchor {} could not be placed", robots[out_anchor].robot))
+        })?
+        .inverse();
+    let mut map = GlobalMap::default();
+    for &r in &frames.order {
+        if let Some(b) = base_of(r) {
+            map.bases.insert(robots[r].robot.clone(), to_out.compose(&b));
+        }
+    }
+    let mut landmark_keys = Vec::new();
+    for j in landmarks.keys() {
+        let k = landmark_key(*j)?;
+        if let Ok(p) = report.values.get::<Point2>(k) {
+            map.landmarks.insert(*j, to_out.transform_from(p));
+            landmark_keys.push((*j, k));
+        }
+    }
+    let mut covariances = BTreeMap::new();
+    if landmark_keys.len() <= options.covariance_limit {
+        let mut linear = GaussianFactorGraph::new();
+        for f in problem.soft.linearize(&report.values, &problem.fixed)?.into_factors() {
+            linear.add(f);
+        }
+        for c in &problem.constraints {
+            let (value, jac) = c.evaluate(&report.values, true)?;
+            let blocks: Vec<(Key, Mat<f64>)> = c
+                .keys()
+                .iter()
+                .zip(&jac)
+                .filter(|(k, _)| !problem.fixed.contains(k))
+                .map(|(k, j)| (*k, factorgraph::linalg::to_faer(j)))
+                .collect();
+            linear.add(JacobianFactor::new(
+                blocks,
+                value.iter().map(|v| -v).collect(),
+                vec![true; value.len()],
+            )?);
+        }
+        let keys: Vec<Key> = landmark_keys.iter().map(|(_, k)| *k).collect();
+        let joint = marginal_covariance(&linear, &keys)?;
+        let rot = to_out.rotation();
+        for (i, (j, _)) in landmark_keys.iter().enumerate() {
+            let c = Matrix2::new(
+                joint[(2 * i, 2 * i)],
+                joint[(2 * i, 2 * i + 1)],
+                joint[(2 * i + 1, 2 * i)],
+                joint[(2 * i + 1, 2 * i + 1)],
+            );
+            covariances.insert(*j, rot * c * rot.transpose());
+        }
+    }
+    Ok(MergeResult {
+        map,
+        covariances,
+        merged: frames.order.iter().map(|&r| (robots[r].robot.clone(), robots[r].version)).collect(),
+        excluded: frames.unplaced().into_iter().map(|r| robots[r].robot.clone()).collect(),
+        used_shared: use_shared,
+        report,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Options of a whole distributed solve.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DistributedOptions {
+    /// The local module.
+    pub local: LocalOptions,
+    /// The global module.
+    pub merge: MergeOptions,
+}
+
+/// Every robot's condensation and one merge of all of them.
+#[derive(Debug, Clone)]
+pub struct DistributedSolution {
+    /// Per robot, in name order.
+    pub condensations: Vec<Condensation>,
+    /// The merge of all contributed maps.
+    pub merged: MergeResult,
+}
+
+impl DistributedSolution {
+    /// Bytes of all contributed maps.
+    pub fn contributed_bytes(&self) -> usize {
+        self.condensations.iter().map(|c| c.map.size_bytes()).sum()
+    }
+
+    /// Bytes of all raw measurements (8 a number).
+    pub fn raw_bytes(&self) -> usize {
+        self.condensations.iter().map(|c| 8 * c.raw_floats).sum()
+    }
+}
+
+/// Condenses every robot and merges all maps (offline, as if every slot were full).
+///
+/// # Errors
+/// As [`condense`] and [`merge`].
+pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> Result<DistributedSolution> {
+    let condensations: Vec<Condensation> =
+        scenario.robots.iter().map(|r| condense(r, 1, &options.local)).collect::<Result<_>>()?;
+    let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
+    let mut merge_options = options.merge.clone();
+    if merge_options.shared_frame.is_none() {
+        merge_options.shared_frame = scenario.robots.first().map(|r| r.name.clone());
+    }
+    let merged = merge(&maps, scenario.shared.as_ref(), &merge_options)?;
+    Ok(DistributedSolution { condensations, merged })
+}
+
+/// The factor of a contributed map as a nonlinear factor over its keys in robot `label`'s
+/// namespace (for tests and tools that evaluate a map's density).
+///
+/// # Errors
+/// Inconsistent maps.
+pub fn map_factors(map: &ContributedMap, label: u8) -> Result<Vec<Box<dyn Factor>>> {
+    map.validate()?;
+    let mut point = Values::new();
+    let mut keys = Vec::new();
+    for (v, e) in map.variables.iter().zip(&map.estimates) {
+        let k = match v {
+            SharedVariable::Landmark(j) => {
+                let k = Key::try_labeled('l', label, *j)?;
+                point.insert(k, Point2::new(e[0], e[1]));
+                k
+            }
+            SharedVariable::Pose(i) => {
+                let k = Key::try_labeled('x', label, *i)?;
+                point.insert(k, Pose2::new(e[0], e[1], e[2]));
+                k
+            }
+        };
+        keys.push((k, v.dim()));
+    }
+    let mut out: Vec<Box<dyn Factor>> = Vec::new();
+    for f in &map.factors {
+        let cols: usize = f.variables.iter().map(|&i| keys[i].1).sum();
+        let a = Mat::from_fn(f.rows(), cols, |i, j| f.r[i * cols + j]);
+        let fkeys: Vec<(Key, usize)> = f.variables.iter().map(|&i| keys[i]).collect();
+        out.push(Box::new(LinearizedFactor::new(
+            JacobianFactor::from_matrix(&fkeys, a, f.d.clone(), vec![])?,
+            &point,
+        )?));
+    }
+    Ok(out)
+}

@@ -1,0 +1,177 @@
+//! The distributed map merge against the centralized solution, across SQP back ends, with
+//! information counted once and partial slots.
+
+use slam2d::distributed::{ContributedMap, LocalOptions, MergeOptions, condense, merge};
+use slam2d::score::{aligned_error, raw_difference};
+use slam2d::sim::ObservationModel;
+use slam2d::{
+    CentralizedOptions, DistributedOptions, ScenarioKind, SimParams, simulate, solve_centralized,
+    solve_distributed,
+};
+use sqp::QpBackend;
+
+/// Exactness on a linear problem: the tracking scenario with `EDGE_SE2_XY` observations. Each
+/// robot has one (fixed) pose and sees points linearly, so its condensed factor is exactly its
+/// measurement term, and `T^r ⊕ l = l^r` reproduces the centralized measurement model
+/// `x_r⁻¹ ⊕ l` exactly (a single pose at the local origin is the base frame). Both problems are
+/// then the same least-squares problem: the maps agree to round-off once both are converged
+/// tightly.
+#[test]
+fn distributed_equals_centralized_on_a_linear_problem() {
+    let params = SimParams {
+        observation: ObservationModel::PointInPose,
+        ..SimParams::for_kind(ScenarioKind::Tracking)
+    };
+    let scenario = simulate(ScenarioKind::Tracking, &params, 4).unwrap();
+    let central =
+        solve_centralized(&scenario, &CentralizedOptions { polish_step_tol: 1e-12, ..Default::default() })
+            .unwrap();
+    let mut options = DistributedOptions::default();
+    options.merge.sqp.step_tol = 1e-13;
+    options.merge.sqp.stationarity_tol = 1e-12;
+    let dist = solve_distributed(&scenario, &options).unwrap();
+    assert!(dist.merged.report.status.converged());
+    let (max, _, n) = raw_difference(&dist.merged.map.landmarks, &central.map.landmarks);
+    assert_eq!(n, 200);
+    eprintln!("linear tracking: distributed vs centralized max {max:.2e} m");
+    assert!(max < 1e-9, "{max}");
+}
+
+/// On box, hallway and tracking, the paper's method agrees with the centralized solution. The
+/// bound: the difference comes only from each robot linearising at its own optimum, so the
+/// *shape* of the map (difference after a rigid alignment of one map onto the other) must be
+/// small next to the estimation error itself: aligned max difference < 0.5 × the centralized
+/// landmark RMSE (the reference measured 0.5/1.9/28 mm against 24/55/103 mm). As they stand
+/// (raw), the maps also differ by the placement of the whole map in the anchor's frame, which a
+/// small rotation about the anchor's start magnifies over a long hallway; we bound it by
+/// 5 × RMSE, and the distributed map's own RMSE by 1.5 × the centralized one.
+#[test]
+fn distributed_agrees_with_centralized_on_the_paper_scenarios() {
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::Tracking] {
+        let scenario = simulate(kind, &SimParams::for_kind(kind), 2).unwrap();
+        let truth = scenario.truth_landmarks.clone().unwrap();
+        let central = solve_centralized(&scenario, &CentralizedOptions::default()).unwrap();
+        let dist = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
+        assert!(dist.merged.report.status.converged(), "{kind:?}");
+        let (max, rms, _) = raw_difference(&dist.merged.map.landmarks, &central.map.landmarks);
+        let shape = aligned_error(&dist.merged.map.landmarks, &central.map.landmarks).unwrap();
+        let rc = aligned_error(&central.map.landmarks, &truth).unwrap().rmse;
+        let rd = aligned_error(&dist.merged.map.landmarks, &truth).unwrap().rmse;
+        eprintln!(
+            "{kind:?}: raw max/rms {:.1}/{:.1} mm, aligned max/rms {:.1}/{:.1} mm; RMSE centralized {:.1} mm, distributed {:.1} mm; contributed {} B vs raw {} B",
+            max * 1e3,
+            rms * 1e3,
+            shape.max * 1e3,
+            shape.rmse * 1e3,
+            rc * 1e3,
+            rd * 1e3,
+            dist.contributed_bytes(),
+            dist.raw_bytes()
+        );
+        assert!(shape.max < 0.5 * rc, "{kind:?}: aligned {} vs rmse {rc}", shape.max);
+        assert!(max < 5.0 * rc, "{kind:?}: raw {max} vs rmse {rc}");
+        assert!(rd < 1.5 * rc);
+        // Covariances exist and are positive definite.
+        for c in dist.merged.covariances.values() {
+            assert!(c[(0, 0)] > 0.0 && c.determinant() > 0.0);
+        }
+    }
+}
+
+fn box_maps(seed: u64) -> (slam2d::Scenario, Vec<ContributedMap>) {
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), seed).unwrap();
+    let maps =
+        scenario.robots.iter().map(|r| condense(r, 1, &LocalOptions::default()).unwrap().map).collect();
+    (scenario, maps)
+}
+
+/// Direct elimination and Clarabel give the same global map.
+#[test]
+fn both_sqp_back_ends_give_the_same_map() {
+    let (_, maps) = box_maps(3);
+    let direct = merge(&maps, None, &MergeOptions::default()).unwrap();
+    let clarabel = merge(&maps, None, &MergeOptions::default().with_backend(QpBackend::Clarabel)).unwrap();
+    let (max, _, _) = raw_difference(&direct.map.landmarks, &clarabel.map.landmarks);
+    eprintln!("direct vs Clarabel: {max:.2e} m");
+    assert!(max < 1e-7, "{max}");
+}
+
+/// An old and a new version of one robot's map: only the newer counts, and the information on
+/// the landmarks is the sum over distinct robots.
+#[test]
+fn information_is_counted_once() {
+    let (scenario, maps) = box_maps(4);
+    let mut old = condense(&scenario.robots[1], 0, &LocalOptions::default()).unwrap().map;
+    // Make the old version different, so that using it would show.
+    for e in &mut old.estimates {
+        e[0] += 0.5;
+    }
+    let mut with_old = maps.clone();
+    with_old.push(old);
+    let a = merge(&maps, None, &MergeOptions::default()).unwrap();
+    let b = merge(&with_old, None, &MergeOptions::default()).unwrap();
+    assert_eq!(a.merged, b.merged);
+    assert_eq!(a.map.landmarks, b.map.landmarks);
+    // Duplicates of the same version are counted once too.
+    let mut twice = maps.clone();
+    twice.push(maps[2].clone());
+    let c = merge(&twice, None, &MergeOptions::default()).unwrap();
+    assert_eq!(c.map.landmarks, a.map.landmarks);
+    // The landmark covariance shrinks when a robot's map is added (information adds up).
+    let fewer = merge(&maps[..3], None, &MergeOptions::default()).unwrap();
+    let shared_landmark = fewer.covariances.keys().find(|j| maps[3].landmark_ids().contains(j)).copied();
+    if let Some(j) = shared_landmark {
+        assert!(a.covariances[&j].determinant() < fewer.covariances[&j].determinant());
+    }
+}
+
+/// Global maps from subsets of slots are valid maps of the robots they contain: they hold those
+/// robots' landmarks and agree in shape with the centralized solution of those robots alone
+/// (the bound of the test above).
+#[test]
+fn partial_slots_give_valid_maps() {
+    let (scenario, maps) = box_maps(5);
+    for subset in [vec![0usize], vec![0, 1], vec![1, 3], vec![0, 2, 3]] {
+        let chosen: Vec<ContributedMap> = subset.iter().map(|&i| maps[i].clone()).collect();
+        let m = merge(&chosen, None, &MergeOptions::default()).unwrap();
+        let expected: std::collections::BTreeSet<u64> =
+            chosen.iter().flat_map(|c| c.landmark_ids()).collect();
+        let got: std::collections::BTreeSet<u64> = m.map.landmarks.keys().copied().collect();
+        if m.excluded.is_empty() {
+            assert_eq!(got, expected, "{subset:?}");
+        }
+        assert_eq!(m.map.bases.len() + m.excluded.len(), subset.len());
+        let mut sub = scenario.clone();
+        sub.robots = subset.iter().map(|&i| scenario.robots[i].clone()).collect();
+        let central = solve_centralized(&sub, &CentralizedOptions::default()).unwrap();
+        let truth = scenario.truth_landmarks.clone().unwrap();
+        let rc = aligned_error(&central.map.landmarks, &truth).unwrap().rmse;
+        let shape = aligned_error(&m.map.landmarks, &central.map.landmarks).unwrap();
+        assert!(shape.max < 0.5 * rc, "{subset:?}: {} vs {rc}", shape.max);
+    }
+}
+
+/// A robot that shares fewer than two landmarks is left out and named, not allowed to make the
+/// problem singular.
+#[test]
+fn isolated_robots_are_excluded() {
+    let (_, maps) = box_maps(6);
+    let mut lonely = maps[1].clone();
+    lonely.robot = "zz_lonely".into();
+    // Keep one landmark only, renamed to an id nobody else has.
+    lonely.variables.truncate(1);
+    lonely.estimates.truncate(1);
+    lonely.variables[0] = slam2d::distributed::SharedVariable::Landmark(9_999);
+    let f = &maps[1].factors[0];
+    let cols = f.variables.len() * 2;
+    lonely.factors = vec![slam2d::distributed::MapFactor {
+        variables: vec![0],
+        r: vec![f.r[0], f.r[1], 0.0, f.r[cols + 1]],
+        d: vec![f.d[0], f.d[1]],
+    }];
+    let mut all = maps.clone();
+    all.push(lonely);
+    let m = merge(&all, None, &MergeOptions::default()).unwrap();
+    assert_eq!(m.excluded, vec!["zz_lonely".to_string()]);
+    assert!(!m.map.landmarks.contains_key(&9_999));
+}

@@ -1,0 +1,5 @@
+//! Cross-crate tests, one binary.
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+mod distributed;
+mod reference;
