@@ -1,3 +1,524 @@
-//! The `cfgslam` command (work in progress).
+//! `cfgslam`: multi-robot landmark SLAM with constrained factor graphs, from the command line.
+//!
+//! Exit codes: 0 success, 1 bad input or usage, 2 the solver failed.
 
-fn main() {}
+mod svg;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use serde_json::json;
+use slam2d::distributed::{DistributedOptions, MergeResult};
+use slam2d::format::{GlobalMap, read_map, write_map};
+use slam2d::score::aligned_error;
+use slam2d::sim::tracking_occluders;
+use slam2d::{
+    CentralizedOptions, Scenario, ScenarioKind, SimParams, Slam2dError, simulate, solve_centralized,
+    solve_distributed,
+};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+use svg::Figure;
+
+#[derive(Parser)]
+#[command(name = "cfgslam", version, about = "Fully distributed multi-robot SLAM with constrained factor graphs", long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate the paper's box scenario, condense every robot's map, merge them, and compare
+    /// with the centralized solution; writes an SVG of the global map.
+    #[command(after_help = "Example:\n  cfgslam demo --svg demo.svg")]
+    Demo {
+        /// Where to write the picture.
+        #[arg(long, default_value = "cfgslam-demo.svg")]
+        svg: PathBuf,
+        /// Simulation seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Write a simulated scenario directory (the format of docs/FORMAT.md).
+    #[command(
+        after_help = "Examples:\n  cfgslam simulate box --seed 1 --out /tmp/box\n  cfgslam simulate city --robots 8 --steps 1000 --landmarks 500 --out /tmp/city"
+    )]
+    Simulate {
+        /// Which scenario.
+        kind: Kind,
+        /// Seed of the noise and of the city layout.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output directory (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of robots (default: the scenario's).
+        #[arg(long)]
+        robots: Option<usize>,
+        /// Steps per robot (default: the scenario's).
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Number of landmarks (default: the scenario's).
+        #[arg(long)]
+        landmarks: Option<usize>,
+        /// Sensor range in metres.
+        #[arg(long)]
+        range: Option<f64>,
+        /// Field of view in degrees.
+        #[arg(long)]
+        fov: Option<f64>,
+        /// Odometry translation sigma (m).
+        #[arg(long)]
+        odometry_sigma: Option<f64>,
+        /// Bearing sigma (rad).
+        #[arg(long)]
+        bearing_sigma: Option<f64>,
+        /// Range sigma (m).
+        #[arg(long)]
+        range_sigma: Option<f64>,
+    },
+    /// Solve a scenario and write the global map.
+    #[command(
+        after_help = "Examples:\n  cfgslam solve /tmp/box --method distributed --out map.g2o --report report.json --svg map.svg\n  cfgslam solve /tmp/box --method centralized --anchor r2 --out central.g2o"
+    )]
+    Solve {
+        /// Scenario directory.
+        dir: PathBuf,
+        /// Which method.
+        #[arg(long, value_enum, default_value_t = Method::Distributed)]
+        method: Method,
+        /// QP back end of the distributed merge.
+        #[arg(long, value_enum, default_value_t = Backend::Direct)]
+        backend: Backend,
+        /// The robot whose frame the map is written in (default: first by name).
+        #[arg(long)]
+        anchor: Option<String>,
+        /// The map file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// A JSON report to write.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// An SVG picture to write.
+        #[arg(long)]
+        svg: Option<PathBuf>,
+    },
+    /// Landmark RMSE (and base-frame error) of a map after SE(2) alignment onto the truth.
+    #[command(after_help = "Example:\n  cfgslam score /tmp/box map.g2o")]
+    Score {
+        /// Scenario directory (with truth_landmarks.g2o).
+        dir: PathBuf,
+        /// The map to score.
+        map: PathBuf,
+    },
+    /// Draw truth and maps: landmarks, base frames, covariance-free crosses.
+    #[command(after_help = "Example:\n  cfgslam plot /tmp/box map.g2o central.g2o --out maps.svg")]
+    Plot {
+        /// Scenario directory.
+        dir: PathBuf,
+        /// Maps to draw (aligned onto the truth when it is present).
+        maps: Vec<PathBuf>,
+        /// The SVG to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Kind {
+    Box,
+    Hallway,
+    Tracking,
+    City,
+}
+
+impl From<Kind> for ScenarioKind {
+    fn from(k: Kind) -> Self {
+        match k {
+            Kind::Box => ScenarioKind::Box,
+            Kind::Hallway => ScenarioKind::Hallway,
+            Kind::Tracking => ScenarioKind::Tracking,
+            Kind::City => ScenarioKind::City,
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Method {
+    /// The paper's method: contributed maps merged by SQP.
+    Distributed,
+    /// The naive approach: one graph with every measurement.
+    Centralized,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Backend {
+    /// Direct elimination of the constraints (the paper's method).
+    Direct,
+    /// Clarabel's interior-point QP solver (a cross-check).
+    Clarabel,
+}
+
+/// An error with the exit code it maps to.
+enum Failure {
+    Input(String),
+    Solver(String),
+}
+
+impl From<Slam2dError> for Failure {
+    fn from(e: Slam2dError) -> Self {
+        match e {
+            Slam2dError::FactorGraph(_) | Slam2dError::Sqp(_) => Failure::Solver(e.to_string()),
+            other => Failure::Input(other.to_string()),
+        }
+    }
+}
+
+fn write_file(path: &Path, text: &str) -> Result<(), Failure> {
+    std::fs::write(path, text).map_err(|e| Failure::Input(format!("{}: {e}", path.display())))
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo { svg, seed } => demo(&svg, seed),
+        Command::Simulate {
+            kind,
+            seed,
+            out,
+            robots,
+            steps,
+            landmarks,
+            range,
+            fov,
+            odometry_sigma,
+            bearing_sigma,
+            range_sigma,
+        } => {
+            let kind = ScenarioKind::from(kind);
+            let d = SimParams::for_kind(kind);
+            let p = SimParams {
+                robots: robots.unwrap_or(d.robots),
+                steps: steps.unwrap_or(d.steps),
+                landmarks: landmarks.unwrap_or(d.landmarks),
+                max_range: range.unwrap_or(d.max_range),
+                fov_degrees: fov.unwrap_or(d.fov_degrees),
+                odometry_sigma: odometry_sigma.unwrap_or(d.odometry_sigma),
+                bearing_sigma: bearing_sigma.unwrap_or(d.bearing_sigma),
+                range_sigma: range_sigma.unwrap_or(d.range_sigma),
+                ..d
+            };
+            simulate_cmd(kind, &p, seed, &out)
+        }
+        Command::Solve { dir, method, backend, anchor, out, report, svg } => {
+            solve_cmd(&dir, method, backend, anchor, &out, report.as_deref(), svg.as_deref())
+        }
+        Command::Score { dir, map } => score_cmd(&dir, &map),
+        Command::Plot { dir, maps, out } => plot_cmd(&dir, &maps, &out),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Input(m)) => {
+            eprintln!("error: {m}");
+            ExitCode::from(1)
+        }
+        Err(Failure::Solver(m)) => {
+            eprintln!("solver failed: {m}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn simulate_cmd(kind: ScenarioKind, p: &SimParams, seed: u64, out: &Path) -> Result<(), Failure> {
+    let scenario = simulate(kind, p, seed)?;
+    let header = format!(
+        "cfgslam simulate {} --seed {seed} --robots {} --steps {} --landmarks {} --range {} --fov {}",
+        kind.name(),
+        p.robots,
+        p.steps,
+        p.landmarks,
+        p.max_range,
+        p.fov_degrees
+    );
+    scenario.write(out, &header)?;
+    let measurements: usize = scenario.robots.iter().map(|r| r.measurements.len()).sum();
+    println!(
+        "wrote {} ({} robots, {} measurements) to {}",
+        kind.name(),
+        scenario.robots.len(),
+        measurements,
+        out.display()
+    );
+    Ok(())
+}
+
+fn landmark_rmse(map: &GlobalMap, scenario: &Scenario) -> Option<f64> {
+    scenario.truth_landmarks.as_ref().and_then(|t| aligned_error(&map.landmarks, t)).map(|s| s.rmse)
+}
+
+/// A map to draw: its label, landmarks and base frames, and landmark covariances.
+type LabeledMap = (String, GlobalMap, BTreeMap<u64, nalgebra::Matrix2<f64>>);
+
+fn figure_for(scenario: &Scenario, title: &str, maps: &[LabeledMap]) -> Figure {
+    let mut fig = Figure { title: title.to_string(), ..Figure::default() };
+    let truth = scenario.truth_landmarks.clone().unwrap_or_default();
+    fig.truth = truth.values().copied().collect();
+    for (i, r) in scenario.robots.iter().enumerate() {
+        if let Some(t) = scenario.truth_poses.get(&r.name)
+            && t.len() > 1
+        {
+            fig.trajectories.push((
+                format!("{} (true path)", r.name),
+                i,
+                t.values().map(|p| p.translation()).collect(),
+            ));
+        }
+    }
+    if scenario.shared.is_some() {
+        fig.boxes = tracking_occluders();
+    }
+    for (mi, (name, map, covariances)) in maps.iter().enumerate() {
+        // Align onto the truth when there is one, so that maps in other frames overlay.
+        let a = aligned_error(&map.landmarks, &truth)
+            .map(|s| s.alignment)
+            .unwrap_or_else(slam2d::Pose2::identity);
+        let rot = a.rotation();
+        let pts: Vec<svg::MarkedPoint> = map
+            .landmarks
+            .iter()
+            .map(|(j, p)| (a.transform_from(p), covariances.get(j).map(|c| rot * c * rot.transpose())))
+            .collect();
+        fig.maps.push((name.clone(), mi, pts));
+        if mi == 0 {
+            for (bi, (robot, b)) in map.bases.iter().enumerate() {
+                fig.bases.push((robot.clone(), bi, a.compose(b)));
+            }
+        }
+    }
+    fig
+}
+
+fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
+    let kind = ScenarioKind::Box;
+    let scenario = simulate(kind, &SimParams::for_kind(kind), seed)?;
+    println!("cfgslam demo: the paper's box scenario (4 robots x 80 steps, 24 landmarks, seed {seed})\n");
+    let t = Instant::now();
+    let dist = solve_distributed(&scenario, &DistributedOptions::default())?;
+    let dist_time = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let central = solve_centralized(&scenario, &CentralizedOptions::default())?;
+    let central_time = t.elapsed().as_secs_f64();
+    let truth = scenario.truth_landmarks.clone().unwrap_or_default();
+    println!(
+        "{:<8} {:>10} {:>14} {:>16} {:>14}",
+        "robot", "slots", "landmarks", "map RMSE (mm)", "map bytes"
+    );
+    let maps: Vec<_> = dist.condensations.iter().map(|c| c.map.clone()).collect();
+    for c in &dist.condensations {
+        // Every robot holds every slot here (no link is lost in the demo): its global map is
+        // computed from all of them, on its own.
+        let own: MergeResult = slam2d::merge(
+            &maps,
+            scenario.shared.as_ref(),
+            &slam2d::MergeOptions {
+                anchor: Some(c.map.robot.clone()),
+                covariance_limit: 0,
+                ..Default::default()
+            },
+        )?;
+        let rmse = aligned_error(&own.map.landmarks, &truth).map(|s| s.rmse * 1e3).unwrap_or(f64::NAN);
+        println!(
+            "{:<8} {:>10} {:>14} {:>16.1} {:>14}",
+            c.map.robot,
+            format!("{}/{}", maps.len(), maps.len()),
+            own.map.landmarks.len(),
+            rmse,
+            c.map.size_bytes()
+        );
+    }
+    let rd = landmark_rmse(&dist.merged.map, &scenario).unwrap_or(f64::NAN) * 1e3;
+    let rc = landmark_rmse(&central.map, &scenario).unwrap_or(f64::NAN) * 1e3;
+    let (max, _, _) = slam2d::score::raw_difference(&dist.merged.map.landmarks, &central.map.landmarks);
+    println!();
+    println!(
+        "distributed (paper's method): landmark RMSE {rd:.1} mm, {} SQP iterations, {dist_time:.2} s",
+        dist.merged.report.iterations.len()
+    );
+    println!(
+        "centralized (naive approach): landmark RMSE {rc:.1} mm, {} LM iterations, {central_time:.2} s",
+        central.report.iterations.len()
+    );
+    println!("largest landmark difference between the two: {:.2} mm", max * 1e3);
+    println!(
+        "contributed maps: {} bytes in all; raw measurements: {} bytes ({:.2}x)",
+        dist.contributed_bytes(),
+        dist.raw_bytes(),
+        dist.contributed_bytes() as f64 / dist.raw_bytes().max(1) as f64
+    );
+    let fig = figure_for(
+        &scenario,
+        &format!("box scenario, seed {seed}: landmark RMSE distributed {rd:.1} mm, centralized {rc:.1} mm"),
+        &[
+            (
+                "distributed global map (paper's method), 95% ellipses".into(),
+                dist.merged.map.clone(),
+                dist.merged.covariances.clone(),
+            ),
+            ("centralized (naive approach)".into(), central.map.clone(), BTreeMap::new()),
+        ],
+    );
+    write_file(svg_path, &fig.render())?;
+    println!("wrote {}", svg_path.display());
+    Ok(())
+}
+
+fn solve_cmd(
+    dir: &Path,
+    method: Method,
+    backend: Backend,
+    anchor: Option<String>,
+    out: &Path,
+    report_path: Option<&Path>,
+    svg_path: Option<&Path>,
+) -> Result<(), Failure> {
+    let scenario = Scenario::load(dir)?;
+    if let Some(a) = &anchor {
+        scenario.robot(a)?;
+    }
+    if method == Method::Centralized && backend == Backend::Clarabel {
+        return Err(Failure::Input("--backend applies to --method distributed only".into()));
+    }
+    let raw_bytes: usize = scenario.raw_floats() * 8;
+    let start = Instant::now();
+    let (map, covariances, report) = match method {
+        Method::Centralized => {
+            let s = solve_centralized(
+                &scenario,
+                &CentralizedOptions { anchor: anchor.clone(), ..Default::default() },
+            )?;
+            let report = json!({
+                "method": "centralized",
+                "backend": "levenberg-marquardt (sparse cholesky)",
+                "status": format!("{:?}", s.report.status),
+                "iterations": s.report.iterations.len(),
+                "initial_error": s.report.initial_error,
+                "final_error": s.report.final_error,
+                "gradient_norm": s.gradient_norm,
+                "constraint_violation": 0.0,
+                "raw_measurement_bytes": raw_bytes,
+                "unplaced_robots": s.unplaced,
+            });
+            (s.map, BTreeMap::new(), report)
+        }
+        Method::Distributed => {
+            let mut options = DistributedOptions::default();
+            options.merge.anchor = anchor.clone();
+            options.merge.sqp.backend = if backend == Backend::Clarabel {
+                sqp::QpBackend::Clarabel
+            } else {
+                sqp::QpBackend::DirectElimination
+            };
+            let d = solve_distributed(&scenario, &options)?;
+            let r = &d.merged.report;
+            let report = json!({
+                "method": "distributed",
+                "backend": if backend == Backend::Clarabel { "clarabel" } else { "direct-elimination" },
+                "status": format!("{:?}", r.status),
+                "iterations": r.iterations.len(),
+                "final_error": r.objective / 2.0,
+                "constraint_violation": r.constraint_violation,
+                "stationarity": r.stationarity,
+                "contributed_map_bytes": d.contributed_bytes(),
+                "raw_measurement_bytes": raw_bytes,
+                "condensation_seconds": d.condensations.iter().map(|c| c.seconds).collect::<Vec<_>>(),
+                "merge_seconds": d.merged.seconds,
+                "excluded_robots": d.merged.excluded,
+            });
+            (d.merged.map, d.merged.covariances, report)
+        }
+    };
+    let seconds = start.elapsed().as_secs_f64();
+    write_map(
+        out,
+        &map,
+        &format!(
+            "cfgslam solve {} --method {}",
+            dir.display(),
+            if method == Method::Centralized { "centralized" } else { "distributed" }
+        ),
+    )?;
+    let rmse = landmark_rmse(&map, &scenario);
+    let mut report = report;
+    report["solve_seconds"] = json!(seconds);
+    report["landmarks"] = json!(map.landmarks.len());
+    if let Some(r) = rmse {
+        report["landmark_rmse"] = json!(r);
+    }
+    println!(
+        "{}: {} landmarks, {} base frames, {:.3} s{}; wrote {}",
+        report["method"].as_str().unwrap_or(""),
+        map.landmarks.len(),
+        map.bases.len(),
+        seconds,
+        rmse.map(|r| format!(", landmark RMSE {:.1} mm", r * 1e3)).unwrap_or_default(),
+        out.display()
+    );
+    if let Some(p) = report_path {
+        write_file(p, &format!("{report:#}\n"))?;
+    }
+    if let Some(p) = svg_path {
+        let fig = figure_for(
+            &scenario,
+            &format!("{}: {}", dir.display(), report["method"].as_str().unwrap_or("")),
+            &[("global map".into(), map, covariances)],
+        );
+        write_file(p, &fig.render())?;
+    }
+    Ok(())
+}
+
+fn score_cmd(dir: &Path, map_path: &Path) -> Result<(), Failure> {
+    let scenario = Scenario::load(dir)?;
+    let map = read_map(map_path)?;
+    let truth = scenario.truth_landmarks.as_ref().ok_or_else(|| {
+        Failure::Input(format!("{}: no truth_landmarks.g2o to score against", dir.display()))
+    })?;
+    let s = aligned_error(&map.landmarks, truth).ok_or_else(|| {
+        Failure::Input(format!("{}: fewer than two landmarks in common with the truth", map_path.display()))
+    })?;
+    println!(
+        "landmarks: RMSE {:.6} m, max {:.6} m over {} landmarks (after SE(2) alignment)",
+        s.rmse, s.max, s.count
+    );
+    // Base frames against the truth of each robot's FIX pose, in the same alignment.
+    let mut from = BTreeMap::new();
+    let mut to = BTreeMap::new();
+    for (i, r) in scenario.robots.iter().enumerate() {
+        if let (Some(b), Some(t)) =
+            (map.bases.get(&r.name), scenario.truth_poses.get(&r.name).and_then(|t| t.get(&r.fix)))
+        {
+            from.insert(i, b.compose(&r.poses[&r.fix]).translation());
+            to.insert(i, t.translation());
+        }
+    }
+    if let Some(p) = aligned_error(&from, &to) {
+        println!(
+            "base frames: RMSE {:.6} m over {} robots (ATE of each robot's fixed pose)",
+            p.rmse, p.count
+        );
+    }
+    Ok(())
+}
+
+fn plot_cmd(dir: &Path, maps: &[PathBuf], out: &Path) -> Result<(), Failure> {
+    let scenario = Scenario::load(dir)?;
+    let mut loaded = Vec::new();
+    for m in maps {
+        loaded.push((m.display().to_string(), read_map(m)?, BTreeMap::new()));
+    }
+    let fig = figure_for(&scenario, &dir.display().to_string(), &loaded);
+    write_file(out, &fig.render())?;
+    println!("wrote {}", out.display());
+    Ok(())
+}

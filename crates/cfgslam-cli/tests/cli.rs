@@ -1,0 +1,135 @@
+//! The binary end to end: demo, simulate → solve → score on each scenario kind, plot, and the
+//! error paths (exit 1 with a one-line message).
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn cfgslam(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cfgslam")).args(args).output().expect("run cfgslam")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cfgslam-cli-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn demo_writes_a_valid_svg() {
+    let dir = tmp("demo");
+    let svg = dir.join("demo.svg");
+    let out = cfgslam(&["demo", "--svg", s(&svg)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("distributed (paper's method)") && stdout.contains("centralized"));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(text.starts_with("<svg") && text.trim_end().ends_with("</svg>"));
+    assert!(text.matches("<ellipse").count() >= 24, "one covariance ellipse per landmark");
+}
+
+#[test]
+fn simulate_solve_score_round_trip_on_each_kind() {
+    for kind in ["box", "hallway", "tracking", "city"] {
+        let dir = tmp(kind);
+        let scen = dir.join("scenario");
+        let mut args = vec!["simulate", kind, "--seed", "3", "--out", s(&scen)];
+        if kind == "city" {
+            args.extend(["--robots", "3", "--steps", "150", "--landmarks", "60"]);
+        }
+        let out = cfgslam(&args);
+        assert!(out.status.success(), "{kind}: {}", String::from_utf8_lossy(&out.stderr));
+        let mut rmse = Vec::new();
+        for method in ["distributed", "centralized"] {
+            let map = dir.join(format!("{method}.g2o"));
+            let report = dir.join(format!("{method}.json"));
+            let out =
+                cfgslam(&["solve", s(&scen), "--method", method, "--out", s(&map), "--report", s(&report)]);
+            assert!(out.status.success(), "{kind} {method}: {}", String::from_utf8_lossy(&out.stderr));
+            let json = std::fs::read_to_string(&report).unwrap();
+            for field in [
+                "\"method\"",
+                "\"iterations\"",
+                "\"final_error\"",
+                "\"constraint_violation\"",
+                "\"solve_seconds\"",
+                "\"raw_measurement_bytes\"",
+                "\"landmark_rmse\"",
+            ] {
+                assert!(json.contains(field), "{kind} {method}: report lacks {field}");
+            }
+            let out = cfgslam(&["score", s(&scen), s(&map)]);
+            assert!(out.status.success());
+            let text = String::from_utf8_lossy(&out.stdout).to_string();
+            let value: f64 = text.split_whitespace().nth(2).unwrap().parse().unwrap();
+            rmse.push(value);
+        }
+        // The two methods agree as the distributed-merge tests bound them (RMSE within 1.5x).
+        assert!(rmse[0] < 1.5 * rmse[1] + 0.01, "{kind}: {rmse:?}");
+        let svg = dir.join("plot.svg");
+        let out = cfgslam(&[
+            "plot",
+            s(&scen),
+            s(&dir.join("distributed.g2o")),
+            s(&dir.join("centralized.g2o")),
+            "--out",
+            s(&svg),
+        ]);
+        assert!(out.status.success());
+        assert!(std::fs::read_to_string(&svg).unwrap().contains("</svg>"));
+    }
+}
+
+fn assert_one_line_error(out: &Output, code: i32, needle: &str) {
+    assert_eq!(out.status.code(), Some(code), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+    assert!(err.contains(needle), "{err} should mention {needle}");
+}
+
+#[test]
+fn error_paths_exit_1_with_one_line() {
+    let dir = tmp("errors");
+    let out = cfgslam(&["solve", "/nonexistent/dir", "--out", "/tmp/x.g2o"]);
+    assert_one_line_error(&out, 1, "/nonexistent/dir");
+    // A bad line in a robot file names the file and the line.
+    let scen = dir.join("bad");
+    std::fs::create_dir_all(&scen).unwrap();
+    std::fs::write(
+        scen.join("robot_a.g2o"),
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 100 0 0 100 0\n",
+    )
+    .unwrap();
+    let out = cfgslam(&["solve", s(&scen), "--out", s(&dir.join("m.g2o"))]);
+    assert_one_line_error(&out, 1, "robot_a.g2o:3");
+    // An unknown anchor.
+    let good = dir.join("good");
+    assert!(cfgslam(&["simulate", "box", "--out", s(&good)]).status.success());
+    let out = cfgslam(&["solve", s(&good), "--anchor", "nobody", "--out", s(&dir.join("m.g2o"))]);
+    assert_one_line_error(&out, 1, "nobody");
+    // Conflicting flags.
+    let out = cfgslam(&[
+        "solve",
+        s(&good),
+        "--method",
+        "centralized",
+        "--backend",
+        "clarabel",
+        "--out",
+        s(&dir.join("m.g2o")),
+    ]);
+    assert_one_line_error(&out, 1, "--backend");
+    // An empty directory.
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = cfgslam(&["solve", s(&empty), "--out", s(&dir.join("m.g2o"))]);
+    assert_one_line_error(&out, 1, "no robot_");
+    // Score without truth.
+    let out = cfgslam(&["score", s(&scen), s(&dir.join("none.g2o"))]);
+    assert_eq!(out.status.code(), Some(1));
+}

@@ -1,0 +1,143 @@
+//! The scenario format (round trips, every bad-input case) and the centralized solver on the
+//! simulated paper scenarios.
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use slam2d::format::{format_map, parse_map, parse_robot_file, parse_shared_file};
+use slam2d::score::aligned_error;
+use slam2d::{
+    CentralizedOptions, Scenario, ScenarioKind, SimParams, Slam2dError, simulate, solve_centralized,
+};
+use std::path::{Path, PathBuf};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("slam2d-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn scenarios_and_maps_round_trip_exactly() {
+    for kind in [ScenarioKind::Box, ScenarioKind::Tracking] {
+        let s = simulate(kind, &SimParams::for_kind(kind), 9).unwrap();
+        let dir = tmp(kind.name());
+        s.write(&dir, "round trip").unwrap();
+        let back = Scenario::load(&dir).unwrap();
+        assert_eq!(back, s, "{kind:?}");
+    }
+    let sol = solve_centralized(
+        &simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 2).unwrap(),
+        &CentralizedOptions::default(),
+    )
+    .unwrap();
+    let text = format_map(&sol.map, "test");
+    let back = parse_map(Path::new("m.g2o"), &text).unwrap();
+    assert_eq!(back, sol.map);
+}
+
+/// Parses a one-robot file and returns the error message.
+fn robot_error(text: &str) -> String {
+    match parse_robot_file(Path::new("robot_a.g2o"), "a", text) {
+        Ok(_) => panic!("accepted: {text}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn every_bad_robot_line_is_an_error_naming_file_and_line() {
+    let head = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\n";
+    let cases = [
+        ("BOGUS 1 2\n", "robot_a.g2o:3", "unknown tag"),
+        ("EDGE_SE2 0 1 1 0 0 100 0 0 100 0\n", "robot_a.g2o:3", "takes 11 fields"),
+        ("EDGE_SE2 0 1 1 0 0 100 0 0 100 0 100 7\n", "robot_a.g2o:3", "takes 11 fields"),
+        ("EDGE_SE2 0 1 nan 0 0 100 0 0 100 0 100\n", "robot_a.g2o:3", "not finite"),
+        ("EDGE_SE2 0 1 inf 0 0 100 0 0 100 0 100\n", "robot_a.g2o:3", "not finite"),
+        ("EDGE_SE2 0 1 x 0 0 100 0 0 100 0 100\n", "robot_a.g2o:3", "not a number"),
+        ("BR 1 7 0.1 5 0 0.1\n", "robot_a.g2o:3", "sigma must be > 0"),
+        ("BR 1 7 0.1 5 0.1 -1\n", "robot_a.g2o:3", "sigma must be > 0"),
+        ("BR 1 7 0.1 -5 0.1 0.1\n", "robot_a.g2o:3", "range must be > 0"),
+        ("EDGE_SE2 0 1 1 0 0 1 2 0 1 0 1\n", "robot_a.g2o:3", "not positive definite"),
+        ("EDGE_SE2_XY 1 7 1 1 -1 0 1\n", "robot_a.g2o:3", "not positive definite"),
+        ("EDGE_SE2 0 9 1 0 0 100 0 0 100 0 100\n", "robot_a.g2o:3", "pose 9 has no VERTEX_SE2"),
+        ("BR 1 0 0.1 5 0.1 0.1\n", "robot_a.g2o:3", "both a pose and a landmark"),
+        ("VERTEX_XY 1 3 4\n", "robot_a.g2o:3", "both a pose and a landmark"),
+        ("VERTEX_SE2 1 0 0 0\n", "robot_a.g2o:3", "duplicate VERTEX_SE2"),
+        ("VERTEX_XY 5 1 1\nVERTEX_XY 5 1 1\n", "robot_a.g2o:4", "duplicate VERTEX_XY"),
+        ("FIX 0\nFIX 1\n", "robot_a.g2o:4", "second FIX"),
+        ("FIX 4\n", "robot_a.g2o:3", "pose 4 has no VERTEX_SE2"),
+        ("EDGE_SE2 -1 1 1 0 0 100 0 0 100 0 100\n", "robot_a.g2o:3", "non-negative integer"),
+    ];
+    for (line, place, what) in cases {
+        let msg = robot_error(&format!("{head}{line}"));
+        assert!(msg.contains(place) && msg.contains(what), "{line:?} -> {msg}");
+    }
+    // No poses at all.
+    assert!(robot_error("VERTEX_XY 1 0 0\n").contains("no VERTEX_SE2"));
+    // Comments and blank lines are fine; FIX defaults to the lowest pose id.
+    let ok = parse_robot_file(Path::new("robot_a.g2o"), "a", &format!("# c\n\n{head}VERTEX_SE2 3 0 0 0\n"))
+        .unwrap();
+    assert_eq!(ok.fix, 0);
+}
+
+#[test]
+fn bad_shared_lines_and_directories_are_errors() {
+    let p = Path::new("shared.g2o");
+    assert!(
+        parse_shared_file(p, "EDGE_XY_XY 1 1 0 0 1 0 1\n").unwrap_err().to_string().contains("shared.g2o:1")
+    );
+    assert!(parse_shared_file(p, "VERTEX_SE2 1 0 0 0\n").unwrap_err().to_string().contains("unknown tag"));
+    assert!(
+        parse_shared_file(p, "EDGE_PRIOR_XY 1 0 0 1 0 0\n")
+            .unwrap_err()
+            .to_string()
+            .contains("not positive definite")
+    );
+    // An empty directory, a missing one, and a bad robot name.
+    let empty = tmp("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert!(matches!(Scenario::load(&empty), Err(Slam2dError::Scenario { .. })));
+    assert!(matches!(Scenario::load(Path::new("/nonexistent/x")), Err(Slam2dError::Io { .. })));
+    let bad = tmp("badname");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::write(bad.join("robot_a b.g2o"), "VERTEX_SE2 0 0 0 0\n").unwrap();
+    assert!(Scenario::load(&bad).unwrap_err().to_string().contains("must match"));
+    // A shared point nothing defines.
+    let orphan = tmp("orphan");
+    std::fs::create_dir_all(&orphan).unwrap();
+    std::fs::write(orphan.join("robot_a.g2o"), "VERTEX_SE2 0 0 0 0\nBR 0 1 0 1 0.1 0.1\n").unwrap();
+    std::fs::write(orphan.join("shared.g2o"), "EDGE_PRIOR_XY 77 0 0 1 0 1\n").unwrap();
+    assert!(Scenario::load(&orphan).unwrap_err().to_string().contains("point 77"));
+}
+
+/// On the simulated paper scenarios the centralized solution is at a minimum (gradient norm near
+/// zero), its final error is consistent with the noise (twice the error is a chi-square with
+/// m − n degrees of freedom: within 5 standard deviations, sqrt(2(m − n))), and the landmark RMSE
+/// is of the order of the measurement noise averaged over the sightings.
+#[test]
+fn centralized_is_at_a_noise_consistent_minimum() {
+    for (kind, rmse_bound) in
+        [(ScenarioKind::Box, 0.05), (ScenarioKind::Hallway, 0.08), (ScenarioKind::Tracking, 0.2)]
+    {
+        let s = simulate(kind, &SimParams::for_kind(kind), 7).unwrap();
+        let sol = solve_centralized(&s, &CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() })
+            .unwrap();
+        assert!(sol.report.status.converged());
+        let m: usize = s
+            .robots
+            .iter()
+            .flat_map(|r| r.measurements.iter())
+            .map(|m| match m {
+                slam2d::RobotMeasurement::Between { .. } | slam2d::RobotMeasurement::PosePrior { .. } => 3,
+                _ => 2,
+            })
+            .sum::<usize>()
+            + s.shared.as_ref().map_or(0, |sh| 2 * sh.measurements.len());
+        let n = sol.report.values.total_dim() - 3;
+        let dof = (m - n) as f64;
+        let chi2 = 2.0 * sol.report.final_error;
+        assert!((chi2 - dof).abs() < 5.0 * (2.0 * dof).sqrt(), "{kind:?}: chi2 {chi2} dof {dof}");
+        assert!(sol.gradient_norm < 1e-6, "{kind:?}: gradient {}", sol.gradient_norm);
+        let r = aligned_error(&sol.map.landmarks, s.truth_landmarks.as_ref().unwrap()).unwrap();
+        eprintln!("{kind:?}: RMSE {:.1} mm, chi2 {chi2:.0} / dof {dof:.0}", r.rmse * 1e3);
+        assert!(r.rmse < rmse_bound, "{kind:?}: {}", r.rmse);
+    }
+}
