@@ -34,6 +34,10 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 const HARD_PIVOT_TOL: f64 = 1e-10;
 /// A soft pivot below this fraction of its column's original norm means rank deficiency.
 const RANK_TOL: f64 = 1e-10;
+/// Group keys into one elimination step while the separator is at least this wide ...
+const SUPERNODE_MIN_SEPARATOR: usize = 24;
+/// ... and the group's frontal dimension below this.
+const SUPERNODE_MAX_DIM: usize = 48;
 
 /// Dense row-major working matrix for one elimination step.
 struct Stack {
@@ -328,14 +332,43 @@ fn eliminate_keys(factors: Vec<JacobianFactor>, order: &[Key]) -> Result<(BayesN
     let mut slots: Vec<Option<JacobianFactor>> = factors.into_iter().map(Some).collect();
     let rank: HashMap<Key, usize> = order.iter().enumerate().map(|(i, k)| (*k, i)).collect();
     let mut net = BayesNet::default();
-    for &key in order {
+    let mut pos = 0;
+    while pos < order.len() {
+        let key = order[pos];
         let ids = involved.remove(&key).unwrap_or_default();
-        let taken: Vec<JacobianFactor> = ids.into_iter().filter_map(|i| slots[i].take()).collect();
+        let mut taken: Vec<JacobianFactor> = ids.into_iter().filter_map(|i| slots[i].take()).collect();
         if taken.is_empty() {
             return Err(FactorGraphError::RankDeficient { near: key });
         }
+        // Supernode: while the separator is wide, eliminate the next keys of the order that lie
+        // in it together with this one, so that the wide dense block is stacked once per group
+        // rather than once per key. (Joint elimination of any set of keys with all their
+        // factors is exact; the grouping only changes the cost.)
+        let mut frontals = vec![key];
+        let mut frontal_dim: usize =
+            taken[0].keys().iter().position(|k| *k == key).map_or(0, |i| taken[0].block_dim(i));
+        while pos + frontals.len() < order.len() && frontal_dim < SUPERNODE_MAX_DIM {
+            let next = order[pos + frontals.len()];
+            let mut sep: HashMap<Key, usize> = HashMap::new();
+            for f in &taken {
+                for (i, k) in f.keys().iter().enumerate() {
+                    if !frontals.contains(k) {
+                        sep.insert(*k, f.block_dim(i));
+                    }
+                }
+            }
+            let sep_dim: usize = sep.values().sum();
+            let Some(&next_dim) = sep.get(&next) else { break };
+            if sep_dim < SUPERNODE_MIN_SEPARATOR {
+                break;
+            }
+            let ids = involved.remove(&next).unwrap_or_default();
+            taken.extend(ids.into_iter().filter_map(|i| slots[i].take()));
+            frontals.push(next);
+            frontal_dim += next_dim;
+        }
         let refs: Vec<&JacobianFactor> = taken.iter().collect();
-        let (conditional, new_factor) = eliminate_ranked(&refs, &[key], Some(&rank))?;
+        let (conditional, new_factor) = eliminate_ranked(&refs, &frontals, Some(&rank))?;
         net.conditionals.push(conditional);
         if let Some(f) = new_factor {
             let id = slots.len();
@@ -344,6 +377,7 @@ fn eliminate_keys(factors: Vec<JacobianFactor>, order: &[Key]) -> Result<(BayesN
             }
             slots.push(Some(f));
         }
+        pos += frontals.len();
     }
     Ok((net, slots.into_iter().flatten().collect()))
 }
