@@ -175,3 +175,42 @@ fn isolated_robots_are_excluded() {
     assert_eq!(m.excluded, vec!["zz_lonely".to_string()]);
     assert!(!m.map.landmarks.contains_key(&9_999));
 }
+
+/// The frame constraint's Jacobians against central differences (the shared helper), including
+/// base-frame headings near ±π.
+#[test]
+fn frame_constraint_jacobians_match_numerical_differentiation() {
+    use factorgraph::testing::assert_jacobians_match;
+    use factorgraph::{Key, Values};
+    use slam2d::distributed::FrameConstraint;
+    use slam2d::{Point2, Pose2};
+    use sqp::ConstraintAsFactor;
+    let (t, l, lr) = (Key::labeled('t', 1, 0), Key::symbol('l', 3), Key::labeled('l', 1, 3));
+    for theta in [0.3, 3.1414, -3.1414, -1.2] {
+        let mut v = Values::new();
+        v.insert(t, Pose2::new(1.5, -2.0, theta));
+        v.insert(l, Point2::new(7.0, 4.0));
+        v.insert(lr, Point2::new(-3.0, 0.5));
+        let c = FrameConstraint::new(t, l, lr);
+        assert_jacobians_match(&ConstraintAsFactor::new(&c).unwrap(), &v, 1e-6, 1e-7);
+    }
+}
+
+/// Sharing the latest pose too (cooperative localisation): the contributed map carries it, the
+/// merge accepts it as a private variable of that robot, and the landmarks are unchanged (the
+/// pose adds no information on them).
+#[test]
+fn sharing_the_latest_pose_keeps_the_landmark_map() {
+    use slam2d::distributed::{Partition, SharedVariable};
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 8).unwrap();
+    let with_pose = LocalOptions { partition: Partition { latest_pose: true }, ..LocalOptions::default() };
+    let maps: Vec<ContributedMap> =
+        scenario.robots.iter().map(|r| condense(r, 1, &with_pose).unwrap().map).collect();
+    assert!(maps.iter().all(|m| matches!(m.variables.last(), Some(SharedVariable::Pose(_)))));
+    let plain: Vec<ContributedMap> =
+        scenario.robots.iter().map(|r| condense(r, 1, &LocalOptions::default()).unwrap().map).collect();
+    let a = merge(&maps, None, &MergeOptions::default()).unwrap();
+    let b = merge(&plain, None, &MergeOptions::default()).unwrap();
+    let (max, _, _) = raw_difference(&a.map.landmarks, &b.map.landmarks);
+    assert!(max < 1e-6, "{max}");
+}
