@@ -488,30 +488,18 @@ pub fn merge(
         if r == solve_anchor {
             problem.fixed.insert(t_key);
         }
-        let mut point = Values::new();
-        let mut keys = Vec::with_capacity(m.variables.len());
-        for (v, e) in m.variables.iter().zip(&m.estimates) {
-            let k = match v {
-                SharedVariable::Landmark(j) => {
-                    let k = Key::try_labeled('l', label, *j)?;
-                    point.insert(k, Point2::new(e[0], e[1]));
-                    problem.add_constraint(FrameConstraint::new(t_key, landmark_key(*j)?, k));
-                    k
-                }
-                SharedVariable::Pose(i) => {
-                    let k = Key::try_labeled('x', label, *i)?;
-                    point.insert(k, Pose2::new(e[0], e[1], e[2]));
-                    k
-                }
-            };
-            keys.push((k, v.dim()));
+        for v in &m.variables {
+            if let SharedVariable::Landmark(j) = v {
+                problem.add_constraint(FrameConstraint::new(
+                    t_key,
+                    landmark_key(*j)?,
+                    Key::try_labeled('l', label, *j)?,
+                ));
+            }
         }
-        for f in &m.factors {
-            let cols: usize = f.variables.iter().map(|&i| keys[i].1).sum();
-            let a = Mat::from_fn(f.rows(), cols, |i, j| f.r[i * cols + j]);
-            let fkeys: Vec<(Key, usize)> = f.variables.iter().map(|&i| keys[i]).collect();
-            let jf = JacobianFactor::from_matrix(&fkeys, a, f.d.clone(), vec![])?;
-            problem.soft.add(LinearizedFactor::new(jf, &point)?);
+        let (_, point) = map_variables(m, label)?;
+        for f in map_factors(m, label)? {
+            problem.soft.add_boxed(f);
         }
         for (k, v) in point.iter() {
             values.insert_boxed(k, v.clone_boxed());
@@ -639,15 +627,11 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     Ok(DistributedSolution { condensations, merged })
 }
 
-/// The factor of a contributed map as a nonlinear factor over its keys in robot `label`'s
-/// namespace (for tests and tools that evaluate a map's density).
-///
-/// # Errors
-/// Inconsistent maps.
-pub fn map_factors(map: &ContributedMap, label: u8) -> Result<Vec<Box<dyn Factor>>> {
-    map.validate()?;
+/// A map's variables in robot `label`'s namespace of the global graph: their keys with
+/// dimensions, and the linearisation point (the robot's local estimates).
+fn map_variables(map: &ContributedMap, label: u8) -> Result<(Vec<(Key, usize)>, Values)> {
     let mut point = Values::new();
-    let mut keys = Vec::new();
+    let mut keys = Vec::with_capacity(map.variables.len());
     for (v, e) in map.variables.iter().zip(&map.estimates) {
         let k = match v {
             SharedVariable::Landmark(j) => {
@@ -663,6 +647,17 @@ pub fn map_factors(map: &ContributedMap, label: u8) -> Result<Vec<Box<dyn Factor
         };
         keys.push((k, v.dim()));
     }
+    Ok((keys, point))
+}
+
+/// The factors of a contributed map as nonlinear factors over its keys in robot `label`'s
+/// namespace: `‖R (s ⊖ s*) − d‖²` held at the robot's estimates.
+///
+/// # Errors
+/// Inconsistent maps.
+pub fn map_factors(map: &ContributedMap, label: u8) -> Result<Vec<Box<dyn Factor>>> {
+    map.validate()?;
+    let (keys, point) = map_variables(map, label)?;
     let mut out: Vec<Box<dyn Factor>> = Vec::new();
     for f in &map.factors {
         let cols: usize = f.variables.iter().map(|&i| keys[i].1).sum();
