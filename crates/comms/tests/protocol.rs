@@ -33,7 +33,7 @@ struct Toy {
 impl Agent for Toy {
     type Payload = Map;
     fn step(&mut self, t: u64) -> Option<(Version, Map)> {
-        (t % self.every == 0 && t < self.stop).then(|| {
+        (t.is_multiple_of(self.every) && t < self.stop).then(|| {
             let v = t + 1;
             (v, Map { origin: self.id, version: v, data: vec![v as u32; 3] })
         })
