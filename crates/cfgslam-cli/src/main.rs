@@ -6,7 +6,8 @@ mod svg;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use serde_json::json;
-use slam2d::distributed::{DistributedOptions, MergeResult};
+use slam2d::agent::{AsyncOptions, run_scenario};
+use slam2d::distributed::DistributedOptions;
 use slam2d::format::{GlobalMap, read_map, write_map};
 use slam2d::score::aligned_error;
 use slam2d::sim::tracking_occluders;
@@ -103,6 +104,40 @@ enum Command {
         /// An SVG picture to write.
         #[arg(long)]
         svg: Option<PathBuf>,
+    },
+    /// The asynchronous multi-robot run: robots move, condense periodically, gossip their slots
+    /// over a simulated radio network with faults, and merge; writes each robot's final global
+    /// map and a JSON timeline.
+    #[command(
+        after_help = "Examples:\n  cfgslam run /tmp/box --out /tmp/box-run\n  cfgslam run /tmp/city --radio-range 30 --loss 0.3 --fail r1@200 --seed 7 --out /tmp/city-run"
+    )]
+    Run {
+        /// Scenario directory (truth poses give the robots' positions for the radio range).
+        dir: PathBuf,
+        /// Radio range in metres (default: everyone always in range).
+        #[arg(long)]
+        radio_range: Option<f64>,
+        /// Message loss probability.
+        #[arg(long, default_value_t = 0.0)]
+        loss: f64,
+        /// Message duplication probability.
+        #[arg(long, default_value_t = 0.0)]
+        duplicate: f64,
+        /// Largest delivery delay in ticks (delays are uniform in 1..=this).
+        #[arg(long, default_value_t = 1)]
+        max_delay: u64,
+        /// A robot that fails at a mission step, as NAME@STEP (repeatable).
+        #[arg(long = "fail")]
+        failures: Vec<String>,
+        /// Publish a new contributed map every this many steps.
+        #[arg(long, default_value_t = 10)]
+        condense_every: u64,
+        /// Seed of the network faults.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output directory (created): map_<NAME>.g2o per robot and timeline.json.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Landmark RMSE (and base-frame error) of a map after SE(2) alignment onto the truth.
     #[command(after_help = "Example:\n  cfgslam score /tmp/box map.g2o")]
@@ -215,6 +250,17 @@ fn main() -> ExitCode {
             solve_cmd(&dir, method, backend, anchor, &out, report.as_deref(), svg.as_deref())
         }
         Command::Score { dir, map } => score_cmd(&dir, &map),
+        Command::Run {
+            dir,
+            radio_range,
+            loss,
+            duplicate,
+            max_delay,
+            failures,
+            condense_every,
+            seed,
+            out,
+        } => run_cmd(&dir, radio_range, loss, duplicate, max_delay, &failures, condense_every, seed, &out),
         Command::Plot { dir, maps, out } => plot_cmd(&dir, &maps, &out),
     };
     match result {
@@ -310,33 +356,38 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
     let central = solve_centralized(&scenario, &CentralizedOptions::default())?;
     let central_time = t.elapsed().as_secs_f64();
     let truth = scenario.truth_landmarks.clone().unwrap_or_default();
+    // Every robot gossips its slots and merges on its own (complete network, no faults here;
+    // `cfgslam run` adds radio range, loss and failures).
+    let gossip = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {})?;
     println!(
-        "{:<8} {:>10} {:>14} {:>16} {:>14}",
-        "robot", "slots", "landmarks", "map RMSE (mm)", "map bytes"
+        "{:<8} {:>8} {:>12} {:>16} {:>12}",
+        "robot", "slots", "landmarks", "map RMSE (mm)", "bytes sent"
     );
-    let maps: Vec<_> = dist.condensations.iter().map(|c| c.map.clone()).collect();
-    for c in &dist.condensations {
-        // Every robot holds every slot here (no link is lost in the demo): its global map is
-        // computed from all of them, on its own.
-        let own: MergeResult = slam2d::merge(
-            &maps,
-            scenario.shared.as_ref(),
-            &slam2d::MergeOptions {
-                anchor: Some(c.map.robot.clone()),
-                covariance_limit: 0,
-                ..Default::default()
-            },
-        )?;
-        let rmse = aligned_error(&own.map.landmarks, &truth).map(|s| s.rmse * 1e3).unwrap_or(f64::NAN);
+    for (i, name) in gossip.robots.iter().enumerate() {
+        let held = gossip.outcome.slots[i].len();
+        let (landmarks, rmse) = match &gossip.finals[i] {
+            Some(m) => (
+                m.map.landmarks.len(),
+                aligned_error(&m.map.landmarks, &truth).map_or(f64::NAN, |s| s.rmse * 1e3),
+            ),
+            None => (0, f64::NAN),
+        };
         println!(
-            "{:<8} {:>10} {:>14} {:>16.1} {:>14}",
-            c.map.robot,
-            format!("{}/{}", maps.len(), maps.len()),
-            own.map.landmarks.len(),
+            "{:<8} {:>8} {:>12} {:>16.1} {:>12}",
+            name,
+            format!("{held}/{}", gossip.robots.len()),
+            landmarks,
             rmse,
-            c.map.size_bytes()
+            gossip.outcome.nodes[i].0.bytes_sent
         );
     }
+    println!(
+        "gossip: {} bytes sent in all ({} messages); the naive approach would send {} bytes; all global maps {}",
+        gossip.bytes_sent(),
+        gossip.outcome.nodes.iter().map(|(s, _)| s.messages_sent).sum::<u64>(),
+        gossip.naive_bytes,
+        if gossip.disagreement == 0.0 { "identical" } else { "differ" }
+    );
     let rd = landmark_rmse(&dist.merged.map, &scenario).unwrap_or(f64::NAN) * 1e3;
     let rc = landmark_rmse(&central.map, &scenario).unwrap_or(f64::NAN) * 1e3;
     let (max, _, _) = slam2d::score::raw_difference(&dist.merged.map.landmarks, &central.map.landmarks);
@@ -351,7 +402,7 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
     );
     println!("largest landmark difference between the two: {:.2} mm", max * 1e3);
     println!(
-        "contributed maps: {} bytes in all; raw measurements: {} bytes ({:.2}x)",
+        "one contributed map per robot: {} bytes in all; raw measurements: {} bytes ({:.2}x)",
         dist.contributed_bytes(),
         dist.raw_bytes(),
         dist.contributed_bytes() as f64 / dist.raw_bytes().max(1) as f64
@@ -520,5 +571,124 @@ fn plot_cmd(dir: &Path, maps: &[PathBuf], out: &Path) -> Result<(), Failure> {
     let fig = figure_for(&scenario, &dir.display().to_string(), &loaded);
     write_file(out, &fig.render())?;
     println!("wrote {}", out.display());
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_cmd(
+    dir: &Path,
+    radio_range: Option<f64>,
+    loss: f64,
+    duplicate: f64,
+    max_delay: u64,
+    failures: &[String],
+    condense_every: u64,
+    seed: u64,
+    out: &Path,
+) -> Result<(), Failure> {
+    let scenario = Scenario::load(dir)?;
+    for (name, p) in [("--loss", loss), ("--duplicate", duplicate)] {
+        if !(0.0..1.0).contains(&p) {
+            return Err(Failure::Input(format!("{name} must be in [0, 1), got {p}")));
+        }
+    }
+    if radio_range.is_some_and(|r| r.is_nan() || r <= 0.0) {
+        return Err(Failure::Input("--radio-range must be positive".into()));
+    }
+    if condense_every == 0 || max_delay == 0 {
+        return Err(Failure::Input("--condense-every and --max-delay must be at least 1".into()));
+    }
+    let mut fail = Vec::new();
+    for f in failures {
+        let (name, step) =
+            f.split_once('@').ok_or_else(|| Failure::Input(format!("--fail {f:?}: expected NAME@STEP")))?;
+        let step: u64 = step
+            .parse()
+            .map_err(|_| Failure::Input(format!("--fail {f:?}: STEP must be a non-negative integer")))?;
+        scenario.robot(name)?;
+        fail.push((name.to_string(), step));
+    }
+    let options = AsyncOptions {
+        radio_range,
+        faults: comms::sim::Faults { loss, duplicate, min_delay: 1, max_delay, seed },
+        failures: fail,
+        condense_every,
+        ..AsyncOptions::default()
+    };
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:40}] step {pos}/{len} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let started = Instant::now();
+    let run = run_scenario(&scenario, &options, |t, steps| {
+        bar.set_length(steps);
+        bar.set_position(t);
+        if t >= steps {
+            bar.set_message("settling");
+        }
+    })?;
+    bar.finish_and_clear();
+    std::fs::create_dir_all(out).map_err(|e| Failure::Input(format!("{}: {e}", out.display())))?;
+    let truth = scenario.truth_landmarks.clone().unwrap_or_default();
+    let mut robots = Vec::new();
+    for (i, name) in run.robots.iter().enumerate() {
+        let (stats, alive) = &run.outcome.nodes[i];
+        let rmse =
+            run.finals[i].as_ref().and_then(|m| aligned_error(&m.map.landmarks, &truth)).map(|s| s.rmse);
+        if let Some(m) = &run.finals[i] {
+            write_map(
+                &out.join(format!("map_{name}.g2o")),
+                &m.map,
+                &format!("cfgslam run {}: global map of robot {name}", dir.display()),
+            )?;
+        }
+        println!(
+            "{name:<8} {} slots {:>3}  RMSE {:>8}  sent {:>10} B  received {:>10} B",
+            if *alive { "alive " } else { "failed" },
+            run.outcome.slots[i].len(),
+            rmse.map_or("-".to_string(), |r| format!("{:.1} mm", r * 1e3)),
+            stats.bytes_sent,
+            stats.bytes_received
+        );
+        robots.push(json!({
+            "name": name,
+            "alive": alive,
+            "slots": run.outcome.slots[i],
+            "final_landmark_rmse": rmse,
+            "stats": stats,
+            "timeline": run.timelines[i],
+        }));
+    }
+    println!(
+        "{} after {} settle ticks; survivors' maps {}; {} bytes sent in all, naive approach {} bytes; {:.1} s",
+        if run.outcome.converged { "converged" } else { "did NOT converge" },
+        run.outcome.settle_ticks,
+        if run.disagreement == 0.0 {
+            "identical".to_string()
+        } else {
+            format!("differ by up to {:.3} m", run.disagreement)
+        },
+        run.bytes_sent(),
+        run.naive_bytes,
+        started.elapsed().as_secs_f64()
+    );
+    let timeline = json!({
+        "scenario": dir.display().to_string(),
+        "converged": run.outcome.converged,
+        "settle_ticks": run.outcome.settle_ticks,
+        "disagreement_m": run.disagreement,
+        "bytes_sent": run.bytes_sent(),
+        "naive_bytes": run.naive_bytes,
+        "network": {
+            "sent": run.outcome.network.sent,
+            "delivered": run.outcome.network.delivered,
+            "lost": run.outcome.network.lost,
+            "unreachable": run.outcome.network.unreachable,
+            "duplicated": run.outcome.network.duplicated,
+        },
+        "robots": robots,
+    });
+    write_file(&out.join("timeline.json"), &format!("{timeline:#}\n"))?;
     Ok(())
 }

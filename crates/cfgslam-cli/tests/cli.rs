@@ -133,3 +133,36 @@ fn error_paths_exit_1_with_one_line() {
     let out = cfgslam(&["score", s(&scen), s(&dir.join("none.g2o"))]);
     assert_eq!(out.status.code(), Some(1));
 }
+
+#[test]
+fn run_writes_maps_and_a_timeline() {
+    let dir = tmp("run");
+    let scen = dir.join("box");
+    assert!(cfgslam(&["simulate", "box", "--out", s(&scen)]).status.success());
+    let out_dir = dir.join("out");
+    let out = cfgslam(&[
+        "run",
+        s(&scen),
+        "--radio-range",
+        "30",
+        "--loss",
+        "0.3",
+        "--fail",
+        "r1@40",
+        "--out",
+        s(&out_dir),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("converged"));
+    let timeline = std::fs::read_to_string(out_dir.join("timeline.json")).unwrap();
+    assert!(timeline.contains("\"naive_bytes\"") && timeline.contains("\"timeline\""));
+    for r in ["r0", "r2", "r3"] {
+        assert!(out_dir.join(format!("map_{r}.g2o")).exists());
+    }
+    let bad = cfgslam(&["run", s(&scen), "--fail", "nobody@3", "--out", s(&out_dir)]);
+    assert_one_line_error(&bad, 1, "nobody");
+    let bad = cfgslam(&["run", s(&scen), "--fail", "r1", "--out", s(&out_dir)]);
+    assert_one_line_error(&bad, 1, "NAME@STEP");
+    let bad = cfgslam(&["run", s(&scen), "--loss", "1.5", "--out", s(&out_dir)]);
+    assert_one_line_error(&bad, 1, "--loss");
+}

@@ -37,7 +37,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::time::Instant;
 
 /// A variable a robot shares with the team.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize)]
 pub enum SharedVariable {
     /// Landmark `j` (ids are global).
     Landmark(u64),
@@ -64,7 +64,7 @@ pub struct Partition {
 }
 
 /// A dense Gaussian factor `‖R (s ⊖ s*) − d‖²` over some of a map's variables.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MapFactor {
     /// Indices into [`ContributedMap::variables`], in column order.
     pub variables: Vec<usize>,
@@ -82,7 +82,7 @@ impl MapFactor {
 }
 
 /// A robot's contributed map `M_r`: the exact density on its shared variables.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ContributedMap {
     /// The robot.
     pub robot: String,

@@ -2,6 +2,7 @@
 //! simulated scenarios, scoring, and the solvers (centralized and distributed).
 #![warn(missing_docs)]
 
+pub mod agent;
 pub mod centralized;
 pub mod distributed;
 pub mod error;

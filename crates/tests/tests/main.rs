@@ -1,5 +1,6 @@
 //! Cross-crate tests, one binary.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
+mod asynchronous;
 mod distributed;
 mod reference;

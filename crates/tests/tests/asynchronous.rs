@@ -1,0 +1,69 @@
+//! Asynchronous runs of the whole system over the simulated network.
+
+use comms::sim::Faults;
+use slam2d::agent::{AsyncOptions, run_scenario};
+use slam2d::score::{aligned_error, raw_difference};
+use slam2d::{DistributedOptions, ScenarioKind, SimParams, simulate, solve_distributed};
+
+/// With a perfect, complete network every robot ends with every robot's final map, all global
+/// maps are identical, and equal to the offline distributed solve of the whole scenario.
+#[test]
+fn a_perfect_network_reproduces_the_offline_solution() {
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 3).unwrap();
+    let run = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
+    assert!(run.outcome.converged);
+    assert_eq!(run.disagreement, 0.0);
+    let offline = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
+    let ours = run.finals[0].as_ref().unwrap();
+    let (max, _, _) = raw_difference(&ours.map.landmarks, &offline.merged.map.landmarks);
+    assert!(max < 1e-9, "{max}");
+    eprintln!("box over gossip: {} bytes sent vs naive {} bytes", run.bytes_sent(), run.naive_bytes);
+}
+
+/// Radio range, 30% loss, duplication, delays, and a robot that dies mid-run: the survivors
+/// converge to identical global maps that still contain the dead robot's last map.
+#[test]
+fn loss_delay_and_a_failure_still_converge() {
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 4).unwrap();
+    let options = AsyncOptions {
+        radio_range: Some(25.0),
+        faults: Faults { loss: 0.3, duplicate: 0.2, min_delay: 1, max_delay: 4, seed: 9 },
+        failures: vec![("r2".into(), 45)],
+        ..AsyncOptions::default()
+    };
+    let run = run_scenario(&scenario, &options, |_, _| {}).unwrap();
+    assert!(run.outcome.converged, "settled in {}", run.outcome.settle_ticks);
+    assert!(!run.outcome.nodes[2].1);
+    assert_eq!(run.disagreement, 0.0);
+    for (i, (_, alive)) in run.outcome.nodes.iter().enumerate() {
+        if *alive {
+            let m = run.finals[i].as_ref().unwrap();
+            assert!(
+                m.merged.iter().any(|(name, v)| name == "r2" && *v <= 45),
+                "robot {i} keeps r2's last map"
+            );
+            let truth = scenario.truth_landmarks.as_ref().unwrap();
+            assert!(aligned_error(&m.map.landmarks, truth).unwrap().rmse < 0.1);
+        }
+    }
+}
+
+/// 30% loss, duplication, delays and a partition that heals: all robots converge to the same
+/// global map as over a perfect network (the same newest slots, merged the same way).
+#[test]
+fn loss_and_a_healing_partition_give_the_perfect_network_map() {
+    let scenario = simulate(ScenarioKind::Hallway, &SimParams::for_kind(ScenarioKind::Hallway), 5).unwrap();
+    let perfect = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
+    let faulty = AsyncOptions {
+        faults: Faults { loss: 0.3, duplicate: 0.3, min_delay: 1, max_delay: 5, seed: 3 },
+        partitions: vec![comms::sim::Partition { from: 10, until: 70, groups: vec![[0].into(), [1].into()] }],
+        ..AsyncOptions::default()
+    };
+    let run = run_scenario(&scenario, &faulty, |_, _| {}).unwrap();
+    assert!(run.outcome.converged && perfect.outcome.converged);
+    assert_eq!(run.outcome.slots, perfect.outcome.slots);
+    for (a, b) in run.finals.iter().zip(&perfect.finals) {
+        assert_eq!(a.as_ref().unwrap().map.landmarks, b.as_ref().unwrap().map.landmarks);
+    }
+    assert!(run.outcome.network.lost > 0 && run.outcome.network.unreachable > 0);
+}
