@@ -147,13 +147,20 @@ enum Command {
         /// The map to score.
         map: PathBuf,
     },
-    /// Draw truth and maps: landmarks, base frames, covariance-free crosses.
-    #[command(after_help = "Example:\n  cfgslam plot /tmp/box map.g2o central.g2o --out maps.svg")]
+    /// Draw truth landmarks and true paths, maps from files (aligned onto the truth when it is
+    /// present) and, with --solve, a solution computed now: its estimated paths in the global
+    /// frame, base frames and 95% covariance ellipses.
+    #[command(
+        after_help = "Examples:\n  cfgslam plot /tmp/box map.g2o central.g2o --out maps.svg\n  cfgslam plot /tmp/box --solve distributed --out solved.svg"
+    )]
     Plot {
         /// Scenario directory.
         dir: PathBuf,
         /// Maps to draw (aligned onto the truth when it is present).
         maps: Vec<PathBuf>,
+        /// Also solve the scenario with this method and draw its paths, base frames and ellipses.
+        #[arg(long, value_enum)]
+        solve: Option<Method>,
         /// The SVG to write.
         #[arg(long)]
         out: PathBuf,
@@ -261,7 +268,7 @@ fn main() -> ExitCode {
             seed,
             out,
         } => run_cmd(&dir, radio_range, loss, duplicate, max_delay, &failures, condense_every, seed, &out),
-        Command::Plot { dir, maps, out } => plot_cmd(&dir, &maps, &out),
+        Command::Plot { dir, maps, solve, out } => plot_cmd(&dir, &maps, solve, &out),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -303,8 +310,17 @@ fn landmark_rmse(map: &GlobalMap, scenario: &Scenario) -> Option<f64> {
     scenario.truth_landmarks.as_ref().and_then(|t| aligned_error(&map.landmarks, t)).map(|s| s.rmse)
 }
 
-/// A map to draw: its label, landmarks and base frames, and landmark covariances.
-type LabeledMap = (String, GlobalMap, BTreeMap<u64, nalgebra::Matrix2<f64>>);
+/// Estimated trajectories per robot, in a map's frame.
+type Trajectories = BTreeMap<String, BTreeMap<u64, slam2d::Pose2>>;
+
+/// A map to draw: its label, landmarks and base frames, landmark covariances, and estimated
+/// trajectories.
+struct LabeledMap {
+    label: String,
+    map: GlobalMap,
+    covariances: BTreeMap<u64, nalgebra::Matrix2<f64>>,
+    trajectories: Trajectories,
+}
 
 fn figure_for(scenario: &Scenario, title: &str, maps: &[LabeledMap]) -> Figure {
     let mut fig = Figure { title: title.to_string(), ..Figure::default() };
@@ -324,7 +340,7 @@ fn figure_for(scenario: &Scenario, title: &str, maps: &[LabeledMap]) -> Figure {
     if scenario.shared.is_some() {
         fig.boxes = tracking_occluders();
     }
-    for (mi, (name, map, covariances)) in maps.iter().enumerate() {
+    for (mi, LabeledMap { label: name, map, covariances, trajectories }) in maps.iter().enumerate() {
         // Align onto the truth when there is one, so that maps in other frames overlay.
         let a = aligned_error(&map.landmarks, &truth)
             .map(|s| s.alignment)
@@ -339,6 +355,11 @@ fn figure_for(scenario: &Scenario, title: &str, maps: &[LabeledMap]) -> Figure {
         if mi == 0 {
             for (bi, (robot, b)) in map.bases.iter().enumerate() {
                 fig.bases.push((robot.clone(), bi, a.compose(b)));
+            }
+            for (robot, traj) in trajectories.iter().filter(|(_, t)| t.len() > 1) {
+                let index = scenario.robots.iter().position(|r| &r.name == robot).unwrap_or(0);
+                let pts = traj.values().map(|x| a.transform_from(&x.translation())).collect();
+                fig.estimated.push((format!("{robot} (estimated path)"), index, pts));
             }
         }
     }
@@ -411,12 +432,18 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
         &scenario,
         &format!("box scenario, seed {seed}: landmark RMSE distributed {rd:.1} mm, centralized {rc:.1} mm"),
         &[
-            (
-                "distributed global map (paper's method), 95% ellipses".into(),
-                dist.merged.map.clone(),
-                dist.merged.covariances.clone(),
-            ),
-            ("centralized (naive approach)".into(), central.map.clone(), BTreeMap::new()),
+            LabeledMap {
+                label: "distributed global map (paper's method), 95% ellipses".into(),
+                map: dist.merged.map.clone(),
+                covariances: dist.merged.covariances.clone(),
+                trajectories: dist.trajectories(),
+            },
+            LabeledMap {
+                label: "centralized (naive approach)".into(),
+                map: central.map.clone(),
+                covariances: BTreeMap::new(),
+                trajectories: BTreeMap::new(),
+            },
         ],
     );
     write_file(svg_path, &fig.render())?;
@@ -442,7 +469,7 @@ fn solve_cmd(
     }
     let raw_bytes: usize = scenario.raw_floats() * 8;
     let start = Instant::now();
-    let (map, covariances, report) = match method {
+    let (map, covariances, trajectories, report) = match method {
         Method::Centralized => {
             let s = solve_centralized(
                 &scenario,
@@ -460,7 +487,7 @@ fn solve_cmd(
                 "raw_measurement_bytes": raw_bytes,
                 "unplaced_robots": s.unplaced,
             });
-            (s.map, BTreeMap::new(), report)
+            (s.map, BTreeMap::new(), s.trajectories, report)
         }
         Method::Distributed => {
             let mut options = DistributedOptions::default();
@@ -486,7 +513,8 @@ fn solve_cmd(
                 "merge_seconds": d.merged.seconds,
                 "excluded_robots": d.merged.excluded,
             });
-            (d.merged.map, d.merged.covariances, report)
+            let trajectories = d.trajectories();
+            (d.merged.map, d.merged.covariances, trajectories, report)
         }
     };
     let seconds = start.elapsed().as_secs_f64();
@@ -522,7 +550,7 @@ fn solve_cmd(
         let fig = figure_for(
             &scenario,
             &format!("{}: {}", dir.display(), report["method"].as_str().unwrap_or("")),
-            &[("global map".into(), map, covariances)],
+            &[LabeledMap { label: "global map, 95% ellipses".into(), map, covariances, trajectories }],
         );
         write_file(p, &fig.render())?;
     }
@@ -562,11 +590,38 @@ fn score_cmd(dir: &Path, map_path: &Path) -> Result<(), Failure> {
     Ok(())
 }
 
-fn plot_cmd(dir: &Path, maps: &[PathBuf], out: &Path) -> Result<(), Failure> {
+fn plot_cmd(dir: &Path, maps: &[PathBuf], solve: Option<Method>, out: &Path) -> Result<(), Failure> {
     let scenario = Scenario::load(dir)?;
     let mut loaded = Vec::new();
+    match solve {
+        Some(Method::Distributed) => {
+            let d = solve_distributed(&scenario, &DistributedOptions::default())?;
+            let trajectories = d.trajectories();
+            loaded.push(LabeledMap {
+                label: "distributed (solved now), 95% ellipses".into(),
+                map: d.merged.map,
+                covariances: d.merged.covariances,
+                trajectories,
+            });
+        }
+        Some(Method::Centralized) => {
+            let c = solve_centralized(&scenario, &CentralizedOptions::default())?;
+            loaded.push(LabeledMap {
+                label: "centralized (solved now)".into(),
+                map: c.map,
+                covariances: BTreeMap::new(),
+                trajectories: c.trajectories,
+            });
+        }
+        None => {}
+    }
     for m in maps {
-        loaded.push((m.display().to_string(), read_map(m)?, BTreeMap::new()));
+        loaded.push(LabeledMap {
+            label: m.display().to_string(),
+            map: read_map(m)?,
+            covariances: BTreeMap::new(),
+            trajectories: BTreeMap::new(),
+        });
     }
     let fig = figure_for(&scenario, &dir.display().to_string(), &loaded);
     write_file(out, &fig.render())?;

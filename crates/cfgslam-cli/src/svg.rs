@@ -20,8 +20,10 @@ pub struct Figure {
     pub title: String,
     /// Truth landmarks.
     pub truth: Vec<Point2>,
-    /// Named trajectories with a colour index.
+    /// Named true trajectories with a colour index (solid, light).
     pub trajectories: Vec<(String, usize, Vec<Point2>)>,
+    /// Named estimated trajectories with a colour index (dashed).
+    pub estimated: Vec<(String, usize, Vec<Point2>)>,
     /// Named landmark sets with a colour index and optional covariances.
     pub maps: Vec<(String, usize, Vec<MarkedPoint>)>,
     /// Base frames: name, colour index, pose.
@@ -35,6 +37,7 @@ impl Figure {
     pub fn render(&self) -> String {
         let mut pts: Vec<Point2> = self.truth.clone();
         pts.extend(self.trajectories.iter().flat_map(|t| t.2.iter().copied()));
+        pts.extend(self.estimated.iter().flat_map(|t| t.2.iter().copied()));
         pts.extend(self.maps.iter().flat_map(|m| m.2.iter().map(|p| p.0)));
         pts.extend(self.bases.iter().map(|b| b.2.translation()));
         for b in &self.boxes {
@@ -59,7 +62,8 @@ impl Figure {
         let width = 900.0;
         let scale = width / w_world.max(h_world * 0.75);
         let (w, h) = (w_world * scale, h_world * scale);
-        let legend_h = 24.0 * (1 + self.maps.len() + self.trajectories.len().min(8)) as f64;
+        let legend_h = 24.0
+            * (1 + self.maps.len() + self.trajectories.len().min(8) + self.estimated.len().min(8)) as f64;
         let top = 40.0;
         let total_h = h + top + legend_h.max(40.0) + 10.0;
         let tx = |p: &Point2| ((p.x - x0) * scale, top + h - (p.y - y0) * scale);
@@ -118,6 +122,21 @@ impl Figure {
             let _ = writeln!(
                 s,
                 r#"<polyline points="{}" fill="none" stroke="{}" stroke-width="1.5" stroke-opacity="0.6"/>"#,
+                pts.join(" "),
+                PALETTE[c % PALETTE.len()]
+            );
+        }
+        for (_, c, traj) in &self.estimated {
+            let pts: Vec<String> = traj
+                .iter()
+                .map(|p| {
+                    let (a, b) = tx(p);
+                    format!("{a:.1},{b:.1}")
+                })
+                .collect();
+            let _ = writeln!(
+                s,
+                r#"<polyline points="{}" fill="none" stroke="{}" stroke-width="1.2" stroke-dasharray="5,3"/>"#,
                 pts.join(" "),
                 PALETTE[c % PALETTE.len()]
             );
@@ -193,6 +212,18 @@ impl Figure {
                 ly,
                 ly,
                 ly - 8.0,
+                PALETTE[c % PALETTE.len()],
+                ly,
+                escape(name)
+            );
+        }
+        for (name, c, _) in self.estimated.iter().take(8) {
+            ly += 22.0;
+            let _ = writeln!(
+                s,
+                r##"<line x1="14" y1="{:.1}" x2="26" y2="{:.1}" stroke="{}" stroke-width="2" stroke-dasharray="4,2"/><text x="32" y="{:.1}" font-size="13" fill="#333">{}</text>"##,
+                ly - 4.0,
+                ly - 4.0,
                 PALETTE[c % PALETTE.len()],
                 ly,
                 escape(name)

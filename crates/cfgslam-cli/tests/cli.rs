@@ -166,3 +166,15 @@ fn run_writes_maps_and_a_timeline() {
     let bad = cfgslam(&["run", s(&scen), "--loss", "1.5", "--out", s(&out_dir)]);
     assert_one_line_error(&bad, 1, "--loss");
 }
+
+#[test]
+fn plot_can_solve_and_draw_paths_and_ellipses() {
+    let dir = tmp("plot");
+    let scen = dir.join("box");
+    assert!(cfgslam(&["simulate", "box", "--out", s(&scen)]).status.success());
+    let svg = dir.join("p.svg");
+    let out = cfgslam(&["plot", s(&scen), "--solve", "distributed", "--out", s(&svg)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(text.contains("estimated path") && text.matches("<ellipse").count() >= 24);
+}

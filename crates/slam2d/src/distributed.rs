@@ -609,6 +609,24 @@ impl DistributedSolution {
     pub fn raw_bytes(&self) -> usize {
         self.condensations.iter().map(|c| 8 * c.raw_floats).sum()
     }
+
+    /// Every merged robot's trajectory in the global map's frame: its local optimum seen through
+    /// its base frame (`B_r ∘ x`). The merge does not refine poses, so these are the robots' own
+    /// estimates, placed.
+    pub fn trajectories(&self) -> BTreeMap<String, BTreeMap<u64, Pose2>> {
+        let mut out = BTreeMap::new();
+        for c in &self.condensations {
+            let Some(base) = self.merged.map.bases.get(&c.map.robot) else { continue };
+            let traj: BTreeMap<u64, Pose2> = c
+                .optimum
+                .keys()
+                .filter(|k| k.chr() == 'x' && k.label() == 0)
+                .filter_map(|k| c.optimum.get::<Pose2>(k).ok().map(|x| (k.index(), base.compose(x))))
+                .collect();
+            out.insert(c.map.robot.clone(), traj);
+        }
+        out
+    }
 }
 
 /// Condenses every robot and merges all maps (offline, as if every slot were full).
