@@ -104,6 +104,11 @@ enum Command {
         /// An SVG picture to write.
         #[arg(long)]
         svg: Option<PathBuf>,
+        /// Rounds of relinearisation with global feedback after the first merge (distributed
+        /// only; 0 is the paper's method). Each round brings the map closer to the centralized
+        /// optimum.
+        #[arg(long, default_value_t = 0)]
+        feedback: usize,
     },
     /// The asynchronous multi-robot run: robots move, condense periodically, gossip their slots
     /// over a simulated radio network with faults, and merge; writes each robot's final global
@@ -253,8 +258,8 @@ fn main() -> ExitCode {
             };
             simulate_cmd(kind, &p, seed, &out)
         }
-        Command::Solve { dir, method, backend, anchor, out, report, svg } => {
-            solve_cmd(&dir, method, backend, anchor, &out, report.as_deref(), svg.as_deref())
+        Command::Solve { dir, method, backend, anchor, out, report, svg, feedback } => {
+            solve_cmd(&dir, method, backend, anchor, feedback, &out, report.as_deref(), svg.as_deref())
         }
         Command::Score { dir, map } => score_cmd(&dir, &map),
         Command::Run {
@@ -451,11 +456,13 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn solve_cmd(
     dir: &Path,
     method: Method,
     backend: Backend,
     anchor: Option<String>,
+    feedback: usize,
     out: &Path,
     report_path: Option<&Path>,
     svg_path: Option<&Path>,
@@ -466,6 +473,9 @@ fn solve_cmd(
     }
     if method == Method::Centralized && backend == Backend::Clarabel {
         return Err(Failure::Input("--backend applies to --method distributed only".into()));
+    }
+    if method == Method::Centralized && feedback > 0 {
+        return Err(Failure::Input("--feedback applies to --method distributed only".into()));
     }
     let raw_bytes: usize = scenario.raw_floats() * 8;
     let start = Instant::now();
@@ -490,7 +500,8 @@ fn solve_cmd(
             (s.map, BTreeMap::new(), s.trajectories, report)
         }
         Method::Distributed => {
-            let mut options = DistributedOptions::default();
+            let mut options =
+                DistributedOptions { feedback_rounds: feedback, ..DistributedOptions::default() };
             options.merge.anchor = anchor.clone();
             options.merge.sqp.backend = if backend == Backend::Clarabel {
                 sqp::QpBackend::Clarabel
@@ -512,6 +523,7 @@ fn solve_cmd(
                 "condensation_seconds": d.condensations.iter().map(|c| c.seconds).collect::<Vec<_>>(),
                 "merge_seconds": d.merged.seconds,
                 "excluded_robots": d.merged.excluded,
+                "feedback_rounds": feedback,
             });
             let trajectories = d.trajectories();
             (d.merged.map, d.merged.covariances, trajectories, report)

@@ -191,7 +191,11 @@ pub struct Condensation {
     pub map: ContributedMap,
     /// The local optimum `X*` (poses and landmarks in the robot's frame).
     pub optimum: Values,
-    /// Error of the robot's graph at its optimum.
+    /// The linearisation point of this condensation (`X*`, or a point from global feedback).
+    pub point: Values,
+    /// The Bayes net over the eliminated (private) variables given the shared ones.
+    pub bayes_net: factorgraph::BayesNet,
+    /// Error of the robot's graph at the linearisation point.
     pub local_error: f64,
     /// LM iterations.
     pub iterations: usize,
@@ -238,12 +242,10 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
     let (graph, values, fix) = local_graph(robot, &options.factors)?;
     let fixed: BTreeSet<Key> = [fix].into();
     let report = LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
-    let optimum = report.values;
-    let linear = graph.linearize(&optimum, &fixed)?;
     let mut shared: Vec<SharedVariable> = robot
         .landmark_ids()
         .into_iter()
-        .filter(|j| landmark_key(*j).map(|k| optimum.contains(k)).unwrap_or(false))
+        .filter(|j| landmark_key(*j).map(|k| report.values.contains(k)).unwrap_or(false))
         .map(SharedVariable::Landmark)
         .collect();
     if options.partition.latest_pose
@@ -252,17 +254,43 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
     {
         shared.push(SharedVariable::Pose(last));
     }
-    let key_of = |v: &SharedVariable| -> Result<Key> {
-        match v {
-            SharedVariable::Landmark(j) => landmark_key(*j),
-            SharedVariable::Pose(i) => pose_key(0, *i),
-        }
-    };
-    let shared_keys: Vec<Key> = shared.iter().map(key_of).collect::<Result<_>>()?;
+    let (map, bayes_net) = condense_at(robot, &graph, &fixed, &report.values, &shared, version)?;
+    Ok(Condensation {
+        map,
+        point: report.values.clone(),
+        optimum: report.values,
+        bayes_net,
+        local_error: report.final_error,
+        iterations: report.iterations.len(),
+        seconds: start.elapsed().as_secs_f64(),
+        raw_floats: robot.raw_floats(),
+    })
+}
+
+fn shared_key(v: &SharedVariable) -> Result<Key> {
+    match v {
+        SharedVariable::Landmark(j) => landmark_key(*j),
+        SharedVariable::Pose(i) => pose_key(0, *i),
+    }
+}
+
+/// Linearises the robot's graph at `point`, partially eliminates every variable not in `shared`,
+/// and packages the remaining density (one dense factor per connected component); also returns
+/// the Bayes net over the eliminated variables, which gives them from the shared ones.
+fn condense_at(
+    robot: &RobotFile,
+    graph: &NonlinearFactorGraph,
+    fixed: &BTreeSet<Key>,
+    point: &Values,
+    shared: &[SharedVariable],
+    version: u64,
+) -> Result<(ContributedMap, factorgraph::BayesNet)> {
+    let linear = graph.linearize(point, fixed)?;
+    let shared_keys: Vec<Key> = shared.iter().map(shared_key).collect::<Result<_>>()?;
     let shared_set: BTreeSet<Key> = shared_keys.iter().copied().collect();
     let dims = linear.dims()?;
     let private: Vec<Key> = dims.keys().copied().filter(|k| !shared_set.contains(k)).collect();
-    let (_net, rest) = eliminate_partial(&linear, &private)?;
+    let (net, rest) = eliminate_partial(&linear, &private)?;
     // One dense factor per connected component of what remains: the density is block diagonal
     // across components (e.g. a stationary robot's independent sightings), and densifying across
     // them would only add zeros.
@@ -311,19 +339,77 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
     }
     let estimates = shared_keys
         .iter()
-        .zip(&shared)
+        .zip(shared)
         .map(|(k, v)| match v {
-            SharedVariable::Landmark(_) => optimum.get::<Point2>(*k).map(|p| vec![p.x, p.y]),
-            SharedVariable::Pose(_) => optimum.get::<Pose2>(*k).map(|p| p.coords().to_vec()),
+            SharedVariable::Landmark(_) => point.get::<Point2>(*k).map(|p| vec![p.x, p.y]),
+            SharedVariable::Pose(_) => point.get::<Pose2>(*k).map(|p| p.coords().to_vec()),
         })
         .collect::<factorgraph::Result<Vec<_>>>()?;
     let map =
-        ContributedMap { robot: robot.name.clone(), version, variables: shared.clone(), estimates, factors };
+        ContributedMap { robot: robot.name.clone(), version, variables: shared.to_vec(), estimates, factors };
+    Ok((map, net))
+}
+
+/// Relinearisation with global feedback: re-condenses the robot's own measurements at a better
+/// linearisation point taken from a global map. Its landmarks are the global landmarks seen
+/// through its base frame (`T^r ⊕ l_j`); its poses (and other private variables) follow from
+/// back-substituting the Bayes net of the previous condensation with the landmarks' change. The
+/// result is still the density of the robot's own measurements only, a new version that
+/// replaces the old one; iterated, this is Gauss-Newton on the whole team's problem through the
+/// Schur complement, so the merged map converges to the centralized optimum.
+///
+/// # Errors
+/// [`Slam2dError::InvalidParameter`] if `global` has no base frame for this robot; factor-graph
+/// errors.
+pub fn recondense(
+    robot: &RobotFile,
+    previous: &Condensation,
+    global: &GlobalMap,
+    version: u64,
+    options: &LocalOptions,
+) -> Result<Condensation> {
+    let start = Instant::now();
+    let base = global.bases.get(&robot.name).ok_or_else(|| {
+        Slam2dError::InvalidParameter(format!("the global map has no base frame for {}", robot.name))
+    })?;
+    let to_local = base.inverse();
+    let mut delta = factorgraph::VectorValues::new();
+    for v in &previous.map.variables {
+        let k = shared_key(v)?;
+        let d = match v {
+            SharedVariable::Landmark(j) => match global.landmarks.get(j) {
+                Some(g) => {
+                    let old: &Point2 = previous.point.get(k)?;
+                    let new = to_local.transform_from(g);
+                    vec![new.x - old.x, new.y - old.y]
+                }
+                None => vec![0.0; 2],
+            },
+            SharedVariable::Pose(_) => vec![0.0; 3],
+        };
+        delta.insert(k, d);
+    }
+    let full = previous.bayes_net.back_substitute_given(delta)?;
+    let start_point = previous.point.retract(&full)?;
+    let (graph, _, fix) = local_graph(robot, &options.factors)?;
+    let fixed: BTreeSet<Key> = [fix].into();
+    // With the shared variables held at the team's estimate, the robot's own poses are solved
+    // exactly (not just one Gauss-Newton step): the fixed point is the same, the convergence
+    // faster.
+    let mut held = fixed.clone();
+    for v in &previous.map.variables {
+        held.insert(shared_key(v)?);
+    }
+    let point =
+        LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, start_point, &held)?.values;
+    let (map, bayes_net) = condense_at(robot, &graph, &fixed, &point, &previous.map.variables, version)?;
     Ok(Condensation {
         map,
-        optimum,
-        local_error: report.final_error,
-        iterations: report.iterations.len(),
+        local_error: graph.error(&point)?,
+        point,
+        optimum: previous.optimum.clone(),
+        bayes_net,
+        iterations: 0,
         seconds: start.elapsed().as_secs_f64(),
         raw_floats: robot.raw_floats(),
     })
@@ -588,6 +674,9 @@ pub struct DistributedOptions {
     pub local: LocalOptions,
     /// The global module.
     pub merge: MergeOptions,
+    /// Rounds of relinearisation with global feedback ([`recondense`]) after the first merge
+    /// (default 0: the paper's method).
+    pub feedback_rounds: usize,
 }
 
 /// Every robot's condensation and one merge of all of them.
@@ -595,8 +684,10 @@ pub struct DistributedOptions {
 pub struct DistributedSolution {
     /// Per robot, in name order.
     pub condensations: Vec<Condensation>,
-    /// The merge of all contributed maps.
+    /// The merge of all contributed maps (after the last feedback round).
     pub merged: MergeResult,
+    /// The global map after the first merge and after each feedback round.
+    pub history: Vec<GlobalMap>,
 }
 
 impl DistributedSolution {
@@ -618,10 +709,10 @@ impl DistributedSolution {
         for c in &self.condensations {
             let Some(base) = self.merged.map.bases.get(&c.map.robot) else { continue };
             let traj: BTreeMap<u64, Pose2> = c
-                .optimum
+                .point
                 .keys()
                 .filter(|k| k.chr() == 'x' && k.label() == 0)
-                .filter_map(|k| c.optimum.get::<Pose2>(k).ok().map(|x| (k.index(), base.compose(x))))
+                .filter_map(|k| c.point.get::<Pose2>(k).ok().map(|x| (k.index(), base.compose(x))))
                 .collect();
             out.insert(c.map.robot.clone(), traj);
         }
@@ -641,8 +732,28 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     if merge_options.shared_frame.is_none() {
         merge_options.shared_frame = scenario.robots.first().map(|r| r.name.clone());
     }
-    let merged = merge(&maps, scenario.shared.as_ref(), &merge_options)?;
-    Ok(DistributedSolution { condensations, merged })
+    let mut merged = merge(&maps, scenario.shared.as_ref(), &merge_options)?;
+    let mut history = vec![merged.map.clone()];
+    let mut condensations = condensations;
+    for round in 0..options.feedback_rounds {
+        let version = 2 + round as u64;
+        condensations = scenario
+            .robots
+            .iter()
+            .zip(&condensations)
+            .map(|(r, c)| {
+                if merged.map.bases.contains_key(&r.name) {
+                    recondense(r, c, &merged.map, version, &options.local)
+                } else {
+                    Ok(c.clone())
+                }
+            })
+            .collect::<Result<_>>()?;
+        let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
+        merged = merge(&maps, scenario.shared.as_ref(), &merge_options)?;
+        history.push(merged.map.clone());
+    }
+    Ok(DistributedSolution { condensations, merged, history })
 }
 
 /// A map's variables in robot `label`'s namespace of the global graph: their keys with

@@ -7,6 +7,9 @@ use factorgraph::{FactorGraphError, JacobianFactor, Key, Values, VectorValues};
 use faer::Mat;
 use std::collections::BTreeSet;
 
+/// Relative size of the merit function's round-off: decreases below this are not measurable.
+const MERIT_ROUNDOFF: f64 = 1e-12;
+
 /// SQP settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SqpParams {
@@ -300,7 +303,13 @@ impl Sqp {
                     if let Ok(phi) = merit(problem, &candidate, mu)
                         && phi.is_finite()
                         && (phi <= phi0 + p.armijo * alpha * directional.min(0.0)
-                            || directional >= -1e-15 * phi0.abs().max(1.0) && phi <= phi0)
+                            // Near the solution the merit's change is below its round-off
+                            // (f is a sum of many squares): a full step whose predicted
+                            // decrease is that small cannot be judged by the merit, so it is
+                            // accepted when the merit does not grow beyond round-off.
+                            || (alpha == 1.0
+                                && -directional <= MERIT_ROUNDOFF * phi0.abs().max(1.0)
+                                && phi <= phi0 + MERIT_ROUNDOFF * phi0.abs().max(1.0)))
                     {
                         found = Some((candidate, phi));
                         break;

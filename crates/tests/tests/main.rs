@@ -3,4 +3,5 @@
 
 mod asynchronous;
 mod distributed;
+mod feedback;
 mod reference;
