@@ -799,3 +799,171 @@ pub fn map_factors(map: &ContributedMap, label: u8) -> Result<Vec<Box<dyn Factor
     }
     Ok(out)
 }
+
+/// A contributed map with its frame constraints substituted: `‖R (T ⊕ l − s*) − d‖²` over the
+/// robot's base frame `T` and the global landmarks it holds (the formulation of GTSAM's
+/// reference solutions: constraints eliminated by substitution, an unconstrained problem).
+struct SubstitutedMapFactor {
+    keys: Vec<Key>,
+    r: DMatrix<f64>,
+    d: DVector<f64>,
+    estimates: Vec<Point2>,
+    noise: factorgraph::NoiseModel,
+}
+
+impl Factor for SubstitutedMapFactor {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn noise_model(&self) -> &factorgraph::NoiseModel {
+        &self.noise
+    }
+    fn evaluate(&self, values: &Values, jacobians: bool) -> factorgraph::Result<factorgraph::Evaluation> {
+        let t: &Pose2 = values.get(self.keys[0])?;
+        let m = self.estimates.len();
+        let mut delta = DVector::zeros(2 * m);
+        let mut jt = DMatrix::zeros(2 * m, 3);
+        let mut jl = Vec::with_capacity(m);
+        for (i, (k, e)) in self.keys[1..].iter().zip(&self.estimates).enumerate() {
+            let l: &Point2 = values.get(*k)?;
+            let (p, dt, dl) = frame_transform(t, l);
+            delta[2 * i] = p.x - e.x;
+            delta[2 * i + 1] = p.y - e.y;
+            jt.view_mut((2 * i, 0), (2, 3)).copy_from(&dt);
+            jl.push(dl);
+        }
+        let residual = &self.r * delta - &self.d;
+        let jac = if jacobians {
+            let mut out = vec![&self.r * jt];
+            for (i, dl) in jl.iter().enumerate() {
+                let mut block = DMatrix::zeros(2 * m, 2);
+                block.view_mut((2 * i, 0), (2, 2)).copy_from(dl);
+                out.push(&self.r * block);
+            }
+            out
+        } else {
+            vec![]
+        };
+        Ok(factorgraph::Evaluation { residual, jacobians: jac })
+    }
+}
+
+/// The global module by substitution instead of SQP: each landmark-only contributed map becomes
+/// `‖R (T^r ⊕ l − s*) − d‖²` and the unconstrained problem over base frames and landmarks is
+/// solved by Levenberg-Marquardt, then Gauss-Newton to a step below `polish_step_tol`. A
+/// cross-check of [`merge`] (same optimum), and the formulation of GTSAM's reference solutions.
+///
+/// # Errors
+/// [`Slam2dError::InvalidParameter`] for maps that share poses or have several factors;
+/// optimiser errors.
+pub fn merge_by_substitution(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    polish_step_tol: f64,
+) -> Result<GlobalMap> {
+    let mut newest: BTreeMap<String, &ContributedMap> = BTreeMap::new();
+    for m in maps {
+        m.validate()?;
+        if newest.get(&m.robot).is_none_or(|old| old.version < m.version) {
+            newest.insert(m.robot.clone(), m);
+        }
+    }
+    let robots: Vec<&ContributedMap> = newest.values().copied().collect();
+    if robots.is_empty() {
+        return Err(Slam2dError::InvalidParameter("no contributed maps to merge".into()));
+    }
+    let index_of = |name: &str| robots.iter().position(|m| m.robot == name);
+    let shared_robot = options.shared_frame.as_deref().and_then(index_of);
+    let use_shared = shared.is_some() && shared_robot.is_some();
+    let out_anchor = match &options.anchor {
+        Some(a) => index_of(a).ok_or_else(|| Slam2dError::UnknownRobot(a.clone()))?,
+        None => 0,
+    };
+    let solve_anchor = if use_shared { shared_robot.unwrap_or(out_anchor) } else { out_anchor };
+    let local: Vec<BTreeMap<u64, Point2>> = robots
+        .iter()
+        .map(|m| {
+            m.landmark_ids().into_iter().filter_map(|j| m.landmark_estimate(j).map(|p| (j, p))).collect()
+        })
+        .collect();
+    let frames = initialise_base_frames(&local, solve_anchor);
+    let mut graph = NonlinearFactorGraph::new();
+    let mut values = Values::new();
+    let mut fixed = BTreeSet::new();
+    let mut landmarks = frames.landmarks.clone();
+    if use_shared && let Some(s) = shared {
+        initialise_shared_points(s, &mut landmarks);
+        for f in shared_factors(s)? {
+            graph.add_boxed(f);
+        }
+    }
+    for &r in &frames.order {
+        let m = robots[r];
+        if m.factors.len() != 1 || m.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_))) {
+            return Err(Slam2dError::InvalidParameter(format!(
+                "substitution needs one dense factor on landmarks only ({})",
+                m.robot
+            )));
+        }
+        let label =
+            u8::try_from(r + 1).map_err(|_| Slam2dError::InvalidParameter("too many robots".into()))?;
+        let t_key = base_key(label);
+        values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
+        if r == solve_anchor {
+            fixed.insert(t_key);
+        }
+        let f = &m.factors[0];
+        let cols = 2 * f.variables.len();
+        let mut keys = vec![t_key];
+        let mut estimates = Vec::new();
+        for &i in &f.variables {
+            let SharedVariable::Landmark(j) = m.variables[i] else { continue };
+            keys.push(landmark_key(j)?);
+            estimates.push(Point2::new(m.estimates[i][0], m.estimates[i][1]));
+        }
+        graph.add(SubstitutedMapFactor {
+            keys,
+            r: DMatrix::from_row_slice(f.rows(), cols, &f.r),
+            d: DVector::from_column_slice(&f.d),
+            estimates,
+            noise: factorgraph::NoiseModel::unit(f.rows().max(1))?,
+        });
+    }
+    let used = graph.keys();
+    for (j, p) in &landmarks {
+        let k = landmark_key(*j)?;
+        if used.contains(&k) {
+            values.insert(k, *p);
+        }
+    }
+    let lm = LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky);
+    let mut report = LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
+    if polish_step_tol > 0.0 {
+        let gn = LmParams {
+            relative_error_tol: 0.0,
+            absolute_error_tol: 0.0,
+            step_tol: polish_step_tol,
+            max_iterations: 30,
+            ..lm
+        };
+        report = factorgraph::GaussNewton::new(gn).optimize_with_fixed(&graph, report.values, &fixed)?;
+    }
+    let label_of = |r: usize| (r + 1) as u8;
+    let base_of = |r: usize| report.values.get::<Pose2>(base_key(label_of(r))).ok().map(|t| t.inverse());
+    let to_out = base_of(out_anchor)
+        .ok_or_else(|| Slam2dError::InvalidParameter("the anchor could not be placed".into()))?
+        .inverse();
+    let mut map = GlobalMap::default();
+    for &r in &frames.order {
+        if let Some(b) = base_of(r) {
+            map.bases.insert(robots[r].robot.clone(), to_out.compose(&b));
+        }
+    }
+    for j in landmarks.keys() {
+        if let Ok(p) = report.values.get::<Point2>(landmark_key(*j)?) {
+            map.landmarks.insert(*j, to_out.transform_from(p));
+        }
+    }
+    Ok(map)
+}

@@ -214,3 +214,25 @@ fn sharing_the_latest_pose_keeps_the_landmark_map() {
     let (max, _, _) = raw_difference(&a.map.landmarks, &b.map.landmarks);
     assert!(max < 1e-6, "{max}");
 }
+
+/// The SQP merge (constraints eliminated directly inside each QP) against the reference
+/// formulation (constraints substituted, unconstrained LM + Gauss-Newton): the same optimum.
+#[test]
+fn sqp_merge_equals_merge_by_substitution() {
+    use slam2d::distributed::merge_by_substitution;
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway] {
+        let scenario = simulate(kind, &SimParams::for_kind(kind), 7).unwrap();
+        let maps: Vec<ContributedMap> =
+            scenario.robots.iter().map(|r| condense(r, 1, &LocalOptions::default()).unwrap().map).collect();
+        let mut options = MergeOptions { covariance_limit: 0, ..MergeOptions::default() };
+        options.sqp.step_tol = 1e-13;
+        let sqp = merge(&maps, None, &options).unwrap();
+        let sub = merge_by_substitution(&maps, None, &options, 1e-12).unwrap();
+        let (max, _, _) = raw_difference(&sqp.map.landmarks, &sub.landmarks);
+        eprintln!("{kind:?}: SQP vs substitution {max:.2e} m");
+        // Measured 3.6e-11 (box) and 2.1e-9 m (hallway): SQP converges only linearly along the
+        // constraint curvature and stops on a 1e-13 step, which a long hallway's lever arm makes
+        // nanometres. 1e-7 m leaves a margin of 50.
+        assert!(max < 1e-7, "{kind:?}: {max}");
+    }
+}

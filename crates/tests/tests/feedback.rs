@@ -19,7 +19,9 @@ fn tight_distributed(rounds: usize) -> DistributedOptions {
 /// The rounds contract geometrically towards the centralized optimum, which is their fixed point.
 /// Measured: box 1.4e-2, 6.4e-4, 4.0e-5, 2.2e-6, 9.6e-8 m after 0-4 rounds (about 0.05 a round,
 /// 1.0e-10 m after 6); hallway only about 0.4 a round (1.2e-1 to 2.7e-3 m after 4), which is
-/// slower than centralized Gauss-Newton on the same problem and not yet understood. We assert
+/// slower than centralized Gauss-Newton on the same problem and not yet understood (one
+/// centralized GN step from the state after the first round reaches 3.6e-4 m where the round
+/// reaches 4.2e-2 m; the merge itself is exact, see the substitution cross-check). We assert
 /// what holds: below 1e-6 m after 4 rounds on box, and a tenfold contraction over 4 rounds on
 /// every kind.
 #[test]
