@@ -104,6 +104,10 @@ enum Command {
         /// An SVG picture to write.
         #[arg(long)]
         svg: Option<PathBuf>,
+        /// Also write the centralized graph (global frame, initial values, anchor FIX) as one g2o
+        /// file for another solver (e.g. bench/compare_gtsam.py).
+        #[arg(long)]
+        export_graph: Option<PathBuf>,
         /// Rounds of relinearisation with global feedback after the first merge (distributed
         /// only; 0 is the paper's method). Each round brings the map closer to the centralized
         /// optimum.
@@ -258,8 +262,18 @@ fn main() -> ExitCode {
             };
             simulate_cmd(kind, &p, seed, &out)
         }
-        Command::Solve { dir, method, backend, anchor, out, report, svg, feedback } => {
-            solve_cmd(&dir, method, backend, anchor, feedback, &out, report.as_deref(), svg.as_deref())
+        Command::Solve { dir, method, backend, anchor, out, report, svg, feedback, export_graph } => {
+            solve_cmd(
+                &dir,
+                method,
+                backend,
+                anchor,
+                feedback,
+                export_graph.as_deref(),
+                &out,
+                report.as_deref(),
+                svg.as_deref(),
+            )
         }
         Command::Score { dir, map } => score_cmd(&dir, &map),
         Command::Run {
@@ -463,6 +477,7 @@ fn solve_cmd(
     backend: Backend,
     anchor: Option<String>,
     feedback: usize,
+    export_graph: Option<&Path>,
     out: &Path,
     report_path: Option<&Path>,
     svg_path: Option<&Path>,
@@ -478,6 +493,9 @@ fn solve_cmd(
         return Err(Failure::Input("--feedback applies to --method distributed only".into()));
     }
     let raw_bytes: usize = scenario.raw_floats() * 8;
+    if let Some(p) = export_graph {
+        slam2d::centralized::export_global_graph(&scenario, p)?;
+    }
     let start = Instant::now();
     let (map, covariances, trajectories, report) = match method {
         Method::Centralized => {
@@ -493,6 +511,7 @@ fn solve_cmd(
                 "initial_error": s.report.initial_error,
                 "final_error": s.report.final_error,
                 "gradient_norm": s.gradient_norm,
+                "optimize_seconds": s.optimize_seconds,
                 "constraint_violation": 0.0,
                 "raw_measurement_bytes": raw_bytes,
                 "unplaced_robots": s.unplaced,

@@ -62,6 +62,8 @@ pub struct CentralizedSolution {
     pub gradient_norm: f64,
     /// Number of factors in the graph.
     pub factor_count: usize,
+    /// Seconds spent in the optimiser alone (LM and the optional Gauss-Newton polish).
+    pub optimize_seconds: f64,
 }
 
 /// Builds and solves the centralized graph.
@@ -106,6 +108,7 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
             values.insert(k, *p);
         }
     }
+    let started = std::time::Instant::now();
     let mut report =
         LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
     if options.polish_step_tol > 0.0 {
@@ -121,6 +124,7 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
         report.iterations.extend(polished.iterations);
         report.values = polished.values;
     }
+    let optimize_seconds = started.elapsed().as_secs_f64();
     let linear = graph.linearize(&report.values, &fixed)?;
     let gradient_norm = linear.gradient(&VectorValues::new()).norm_inf();
 
@@ -164,5 +168,163 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
         }
     }
     let unplaced = frames.unplaced().into_iter().map(|r| scenario.robots[r].name.clone()).collect();
-    Ok(CentralizedSolution { map, trajectories, report, unplaced, gradient_norm, factor_count: graph.len() })
+    Ok(CentralizedSolution {
+        map,
+        trajectories,
+        report,
+        unplaced,
+        gradient_norm,
+        factor_count: graph.len(),
+        optimize_seconds,
+    })
+}
+
+/// The id of robot `r`'s pose `i` in an exported global graph: `(r + 1) · 10⁷ + i`.
+pub fn exported_pose_id(r: usize, i: u64) -> u64 {
+    (r as u64 + 1) * 10_000_000 + i
+}
+
+/// Writes the centralized graph exactly as [`solve_centralized`] builds it (same factors, noise,
+/// anchor and initial values, all in the global frame) as one g2o file that another solver
+/// (GTSAM) can read: `VERTEX_SE2`/`VERTEX_XY` with the initial values, `FIX` for the anchor's
+/// fixed pose, and the factor lines with pose ids from [`exported_pose_id`]. Returns the number
+/// of factor lines.
+///
+/// # Errors
+/// Landmark ids of 10⁷ and above (they would collide with pose ids); I/O errors.
+pub fn export_global_graph(scenario: &Scenario, path: &std::path::Path) -> Result<usize> {
+    use crate::format::{RobotMeasurement, SharedMeasurement};
+    use std::fmt::Write as _;
+    let local: Vec<BTreeMap<u64, Point2>> = scenario.robots.iter().map(|r| r.initial_landmarks()).collect();
+    let frames = initialise_base_frames(&local, 0);
+    let mut landmarks = frames.landmarks.clone();
+    if let Some(shared) = &scenario.shared {
+        initialise_shared_points(shared, &mut landmarks);
+    }
+    if landmarks.keys().any(|j| *j >= 10_000_000) {
+        return Err(Slam2dError::InvalidParameter("landmark ids must be below 10^7 to export".into()));
+    }
+    let mut s = String::from("# cfgslam centralized graph, global frame (anchor: first robot by name)\n");
+    let mut edges = String::new();
+    let mut count = 0;
+    let mut used_landmarks = std::collections::BTreeSet::new();
+    let info3 = |m: &nalgebra::Matrix3<f64>| {
+        format!("{} {} {} {} {} {}", m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 1)], m[(1, 2)], m[(2, 2)])
+    };
+    for &r in &frames.order {
+        let robot = &scenario.robots[r];
+        let base = frames.bases[r].unwrap_or_else(Pose2::identity);
+        for (id, p) in &robot.poses {
+            let g = base.compose(p);
+            let _ = writeln!(s, "VERTEX_SE2 {} {} {} {}", exported_pose_id(r, *id), g.x, g.y, g.theta);
+        }
+        if r == 0 {
+            let _ = writeln!(s, "FIX {}", exported_pose_id(r, robot.fix));
+        }
+        let fix_value = robot.poses.get(&robot.fix).copied().unwrap_or_else(Pose2::identity);
+        for m in &robot.measurements {
+            count += 1;
+            match m {
+                RobotMeasurement::Between { i, j, z, information } => {
+                    let _ = writeln!(
+                        edges,
+                        "EDGE_SE2 {} {} {} {} {} {}",
+                        exported_pose_id(r, *i),
+                        exported_pose_id(r, *j),
+                        z.x,
+                        z.y,
+                        z.theta,
+                        info3(information)
+                    );
+                }
+                RobotMeasurement::PosePrior { i, z, information } => {
+                    if r == 0 {
+                        let _ = writeln!(
+                            edges,
+                            "EDGE_PRIOR_SE2 {} {} {} {} {}",
+                            exported_pose_id(r, *i),
+                            z.x,
+                            z.y,
+                            z.theta,
+                            info3(information)
+                        );
+                    } else if *i != robot.fix {
+                        let rel = fix_value.between(z);
+                        let _ = writeln!(
+                            edges,
+                            "EDGE_SE2 {} {} {} {} {} {}",
+                            exported_pose_id(r, robot.fix),
+                            exported_pose_id(r, *i),
+                            rel.x,
+                            rel.y,
+                            rel.theta,
+                            info3(information)
+                        );
+                    } else {
+                        count -= 1;
+                    }
+                }
+                RobotMeasurement::BearingRange { i, l, bearing, range, bearing_sigma, range_sigma } => {
+                    used_landmarks.insert(*l);
+                    let _ = writeln!(
+                        edges,
+                        "BR {} {l} {bearing} {range} {bearing_sigma} {range_sigma}",
+                        exported_pose_id(r, *i)
+                    );
+                }
+                RobotMeasurement::PointInPose { i, l, z, information } => {
+                    used_landmarks.insert(*l);
+                    let _ = writeln!(
+                        edges,
+                        "EDGE_SE2_XY {} {l} {} {} {} {} {}",
+                        exported_pose_id(r, *i),
+                        z.x,
+                        z.y,
+                        information[(0, 0)],
+                        information[(0, 1)],
+                        information[(1, 1)]
+                    );
+                }
+            }
+        }
+    }
+    if let Some(shared) = &scenario.shared {
+        for m in &shared.measurements {
+            count += 1;
+            match m {
+                SharedMeasurement::Displacement { a, b, z, information } => {
+                    used_landmarks.extend([*a, *b]);
+                    let _ = writeln!(
+                        edges,
+                        "EDGE_XY_XY {a} {b} {} {} {} {} {}",
+                        z.x,
+                        z.y,
+                        information[(0, 0)],
+                        information[(0, 1)],
+                        information[(1, 1)]
+                    );
+                }
+                SharedMeasurement::PointPrior { a, z, information } => {
+                    used_landmarks.insert(*a);
+                    let _ = writeln!(
+                        edges,
+                        "EDGE_PRIOR_XY {a} {} {} {} {} {}",
+                        z.x,
+                        z.y,
+                        information[(0, 0)],
+                        information[(0, 1)],
+                        information[(1, 1)]
+                    );
+                }
+            }
+        }
+    }
+    for (j, p) in &landmarks {
+        if used_landmarks.contains(j) {
+            let _ = writeln!(s, "VERTEX_XY {j} {} {}", p.x, p.y);
+        }
+    }
+    s.push_str(&edges);
+    std::fs::write(path, s).map_err(|source| Slam2dError::Io { path: path.to_path_buf(), source })?;
+    Ok(count)
 }
