@@ -175,7 +175,28 @@ impl JacobianFactor {
 
     /// `½‖A x − b‖²` over the soft rows.
     pub fn error(&self, x: &VectorValues) -> f64 {
-        let r = self.residual(x);
+        // Small factors (the common case) need no allocation.
+        let mut small = [0.0f64; 8];
+        let mut large = Vec::new();
+        let r: &mut [f64] = if self.rows() <= small.len() {
+            &mut small[..self.rows()]
+        } else {
+            large.resize(self.rows(), 0.0);
+            &mut large
+        };
+        for (ri, b) in r.iter_mut().zip(&self.b) {
+            *ri = -b;
+        }
+        for (i, k) in self.keys.iter().enumerate() {
+            if let Some(xk) = x.get(*k) {
+                let blk = self.block(i);
+                for (c, xv) in xk.iter().enumerate().take(blk.ncols()) {
+                    for (row, ri) in r.iter_mut().enumerate() {
+                        *ri += blk[(row, c)] * xv;
+                    }
+                }
+            }
+        }
         0.5 * r.iter().zip(&self.hard).filter(|(_, h)| !**h).map(|(v, _)| v * v).sum::<f64>()
     }
 

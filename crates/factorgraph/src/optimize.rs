@@ -224,16 +224,16 @@ impl Backend {
         }
     }
 
-    fn load(&mut self, g: GaussianFactorGraph) -> Result<()> {
+    fn load(&mut self, g: &GaussianFactorGraph) -> Result<()> {
         match self {
             Backend::Elimination { ordering, graph } => {
                 if ordering.as_ref().is_none_or(|o| o.len() != g.dims().map(|d| d.len()).unwrap_or(0)) {
-                    *ordering = Some(Ordering::amd(&g)?);
+                    *ordering = Some(Ordering::amd(g)?);
                 }
-                *graph = g;
+                *graph = g.clone();
                 Ok(())
             }
-            Backend::Sparse(s) => s.load(&g),
+            Backend::Sparse(s) => s.load(g),
         }
     }
 
@@ -342,7 +342,7 @@ impl LevenbergMarquardt {
             }
             let linear = graph.linearize(&values, fixed)?;
             let model_error_at_zero = linear.error(&VectorValues::new());
-            backend.load(linear.clone())?;
+            backend.load(&linear)?;
             let mut solves = 0;
             loop {
                 solves += 1;
@@ -436,7 +436,7 @@ impl GaussNewton {
                 status = Status::ErrorBelowTolerance;
                 break;
             }
-            backend.load(graph.linearize(&values, fixed)?)?;
+            backend.load(&graph.linearize(&values, fixed)?)?;
             let delta = backend.solve(0.0)?;
             values.retract_in_place(&delta)?;
             let new_error = graph.error(&values)?;
