@@ -228,12 +228,27 @@ impl VectorValues {
         self.map.values().flat_map(|v| v.iter()).map(|x| x * x).sum()
     }
 
-    /// Inner product over the keys both hold.
+    /// Inner product over the keys both hold (a merge of the two sorted maps).
     pub fn dot(&self, other: &VectorValues) -> f64 {
-        self.map
-            .iter()
-            .filter_map(|(k, v)| other.get(*k).map(|o| v.iter().zip(o).map(|(a, b)| a * b).sum::<f64>()))
-            .sum()
+        let mut a = self.map.iter().peekable();
+        let mut b = other.map.iter().peekable();
+        let mut sum = 0.0;
+        while let (Some((ka, va)), Some((kb, vb))) = (a.peek(), b.peek()) {
+            match ka.cmp(kb) {
+                std::cmp::Ordering::Less => {
+                    a.next();
+                }
+                std::cmp::Ordering::Greater => {
+                    b.next();
+                }
+                std::cmp::Ordering::Equal => {
+                    sum += va.iter().zip(vb.iter()).map(|(x, y)| x * y).sum::<f64>();
+                    a.next();
+                    b.next();
+                }
+            }
+        }
+        sum
     }
 }
 
