@@ -5,7 +5,6 @@
 //! through `retract`). Its noise model turns that into the error `ρ(‖W r‖)` (`½‖W r‖²` without a
 //! robust kernel) and the linear factor `W J δ = −W r`, scaled by `√w` under IRLS.
 
-use crate::linalg::to_faer;
 use crate::linear::{GaussianFactorGraph, JacobianFactor};
 use crate::noise::NoiseModel;
 use crate::values::Values;
@@ -73,19 +72,36 @@ pub trait Factor: Send + Sync {
         }
         let noise = self.noise_model();
         let scale = noise.robust_row_scale(&e.residual);
-        let b = noise.whiten(&e.residual) * (-scale);
-        let mut blocks = Vec::with_capacity(keys.len());
+        let rows = self.dim();
+        let mut columns = Vec::with_capacity(keys.len());
         for (k, j) in keys.iter().zip(&e.jacobians) {
             let expected = values.dim(*k)?;
-            if j.nrows() != self.dim() || j.ncols() != expected {
+            if j.nrows() != rows || j.ncols() != expected {
                 return Err(FactorGraphError::DimensionMismatch { key: *k, expected, found: j.ncols() });
             }
+            if !fixed.contains(k) {
+                columns.push((*k, expected));
+            }
+        }
+        // Whiten into one matrix, block after block (no per-block temporaries).
+        let total: usize = columns.iter().map(|(_, d)| d).sum();
+        let mut a = faer::Mat::<f64>::zeros(rows, total);
+        let mut offset = 0;
+        for (k, j) in keys.iter().zip(e.jacobians) {
             if fixed.contains(k) {
                 continue;
             }
-            blocks.push((*k, to_faer(&(noise.whiten_matrix(j) * scale))));
+            let w = noise.whiten_matrix(&j);
+            for c in 0..w.ncols() {
+                for r in 0..rows {
+                    a[(r, offset + c)] = w[(r, c)] * scale;
+                }
+            }
+            offset += w.ncols();
         }
-        Ok(Some(JacobianFactor::new(blocks, b.iter().copied().collect(), noise.hard_rows())?))
+        let b: Vec<f64> = noise.whiten(&e.residual).iter().map(|v| -v * scale).collect();
+        let hard = if noise.has_hard_rows() { noise.hard_rows() } else { Vec::new() };
+        Ok(Some(JacobianFactor::from_matrix(&columns, a, b, hard)?))
     }
 }
 
