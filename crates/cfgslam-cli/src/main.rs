@@ -24,6 +24,9 @@ use svg::Figure;
 #[derive(Parser)]
 #[command(name = "cfgslam", version, about = "Fully distributed multi-robot SLAM with constrained factor graphs", long_about = None)]
 struct Cli {
+    /// Threads for the sparse and dense factorisations (1: sequential, deterministic).
+    #[arg(long, global = true, default_value_t = 1)]
+    threads: usize,
     #[command(subcommand)]
     command: Command,
 }
@@ -232,6 +235,10 @@ fn write_file(path: &Path, text: &str) -> Result<(), Failure> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Err(e) = factorgraph::set_threads(cli.threads) {
+        eprintln!("error: {e}");
+        return ExitCode::from(1);
+    }
     let result = match cli.command {
         Command::Demo { svg, seed } => demo(&svg, seed),
         Command::Simulate {

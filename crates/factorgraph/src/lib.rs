@@ -106,6 +106,30 @@ pub use optimize::{
 pub use ordering::Ordering;
 pub use values::{Values, VectorValues};
 
+/// Sets how many threads faer's dense and sparse factorisations use. 1 (the default) is
+/// sequential and deterministic; more needs the `parallel` feature (rayon).
+///
+/// # Errors
+/// [`FactorGraphError::InvalidParameter`] for more than one thread without the `parallel`
+/// feature.
+pub fn set_threads(threads: usize) -> Result<()> {
+    if threads <= 1 {
+        faer::set_global_parallelism(faer::Par::Seq);
+        return Ok(());
+    }
+    #[cfg(feature = "parallel")]
+    {
+        faer::set_global_parallelism(faer::Par::rayon(threads));
+        Ok(())
+    }
+    #[cfg(not(feature = "parallel"))]
+    {
+        Err(FactorGraphError::InvalidParameter(format!(
+            "{threads} threads asked for, but factorgraph was built without the `parallel` feature"
+        )))
+    }
+}
+
 /// The traits and types most users need: `use factorgraph::prelude::*;`.
 pub mod prelude {
     pub use crate::{
