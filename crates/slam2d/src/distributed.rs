@@ -25,7 +25,7 @@ use crate::graph::{
     FactorOptions, PriorFrame, initialise_shared_points, landmark_key, pose_key, robot_factors,
     shared_factors,
 };
-use crate::score::initialise_base_frames;
+use crate::score::{BaseFrames, initialise_base_frames};
 use factorgraph::{
     Factor, GaussianFactorGraph, JacobianFactor, Key, LevenbergMarquardt, LinearSolverKind, LinearizedFactor,
     LmParams, NonlinearFactorGraph, Values, eliminate_partial, marginal_covariance,
@@ -507,6 +507,100 @@ pub struct MergeResult {
     pub seconds: f64,
 }
 
+/// What both formulations of the global module share: the newest map per robot, the anchors,
+/// the base-frame initialisation and the initial global landmarks.
+struct MergePlan<'a> {
+    robots: Vec<&'a ContributedMap>,
+    out_anchor: usize,
+    solve_anchor: usize,
+    use_shared: bool,
+    frames: BaseFrames,
+    landmarks: BTreeMap<u64, Point2>,
+}
+
+impl<'a> MergePlan<'a> {
+    fn new(maps: &'a [ContributedMap], shared: Option<&SharedFile>, options: &MergeOptions) -> Result<Self> {
+        let mut newest: BTreeMap<String, &ContributedMap> = BTreeMap::new();
+        for m in maps {
+            m.validate()?;
+            if newest.get(&m.robot).is_none_or(|old| old.version < m.version) {
+                newest.insert(m.robot.clone(), m);
+            }
+        }
+        if newest.is_empty() {
+            return Err(Slam2dError::InvalidParameter("no contributed maps to merge".into()));
+        }
+        if newest.len() > 255 {
+            return Err(Slam2dError::InvalidParameter("at most 255 robots can be merged".into()));
+        }
+        let robots: Vec<&ContributedMap> = newest.values().copied().collect();
+        let index_of = |name: &str| robots.iter().position(|m| m.robot == name);
+        let out_anchor = match &options.anchor {
+            Some(a) => index_of(a).ok_or_else(|| Slam2dError::UnknownRobot(a.clone()))?,
+            None => 0,
+        };
+        let shared_robot = options.shared_frame.as_deref().and_then(index_of);
+        let use_shared = shared.is_some() && shared_robot.is_some();
+        let solve_anchor = if use_shared { shared_robot.unwrap_or(out_anchor) } else { out_anchor };
+        let local: Vec<BTreeMap<u64, Point2>> = robots
+            .iter()
+            .map(|m| {
+                m.landmark_ids().into_iter().filter_map(|j| m.landmark_estimate(j).map(|p| (j, p))).collect()
+            })
+            .collect();
+        let frames = initialise_base_frames(&local, solve_anchor);
+        let mut landmarks = frames.landmarks.clone();
+        if use_shared && let Some(s) = shared {
+            initialise_shared_points(s, &mut landmarks);
+        }
+        Ok(MergePlan { robots, out_anchor, solve_anchor, use_shared, frames, landmarks })
+    }
+
+    /// Robot `r`'s label in the global graph's keys.
+    fn label(r: usize) -> Result<u8> {
+        u8::try_from(r + 1).map_err(|_| Slam2dError::InvalidParameter("too many robots".into()))
+    }
+
+    /// Initial values of the global landmarks among `used`.
+    fn insert_landmarks(&self, values: &mut Values, used: &BTreeSet<Key>) -> Result<()> {
+        for (j, p) in &self.landmarks {
+            let k = landmark_key(*j)?;
+            if used.contains(&k) {
+                values.insert(k, *p);
+            }
+        }
+        Ok(())
+    }
+
+    /// The solution as a map in the output anchor's frame, and the transform that took it there.
+    fn global_map(&self, values: &Values) -> Result<(GlobalMap, Pose2)> {
+        let base_of = |r: usize| -> Option<Pose2> {
+            let label = Self::label(r).ok()?;
+            values.get::<Pose2>(base_key(label)).ok().map(|t| t.inverse())
+        };
+        let to_out = base_of(self.out_anchor)
+            .ok_or_else(|| {
+                Slam2dError::InvalidParameter(format!(
+                    "anchor {} could not be placed",
+                    self.robots[self.out_anchor].robot
+                ))
+            })?
+            .inverse();
+        let mut map = GlobalMap::default();
+        for &r in &self.frames.order {
+            if let Some(b) = base_of(r) {
+                map.bases.insert(self.robots[r].robot.clone(), to_out.compose(&b));
+            }
+        }
+        for j in self.landmarks.keys() {
+            if let Ok(p) = values.get::<Point2>(landmark_key(*j)?) {
+                map.landmarks.insert(*j, to_out.transform_from(p));
+            }
+        }
+        Ok((map, to_out))
+    }
+}
+
 fn base_key(label: u8) -> Key {
     Key::labeled('t', label, 0)
 }
@@ -522,55 +616,22 @@ pub fn merge(
     options: &MergeOptions,
 ) -> Result<MergeResult> {
     let start = Instant::now();
-    let mut newest: BTreeMap<String, &ContributedMap> = BTreeMap::new();
-    for m in maps {
-        m.validate()?;
-        match newest.get(&m.robot) {
-            Some(old) if old.version >= m.version => {}
-            _ => {
-                newest.insert(m.robot.clone(), m);
-            }
-        }
-    }
-    if newest.is_empty() {
-        return Err(Slam2dError::InvalidParameter("no contributed maps to merge".into()));
-    }
-    if newest.len() > 255 {
-        return Err(Slam2dError::InvalidParameter("at most 255 robots can be merged".into()));
-    }
-    let robots: Vec<&ContributedMap> = newest.values().copied().collect();
-    let index_of = |name: &str| robots.iter().position(|m| m.robot == name);
-    let out_anchor = match &options.anchor {
-        Some(a) => index_of(a).ok_or_else(|| Slam2dError::UnknownRobot(a.clone()))?,
-        None => 0,
-    };
-    let shared_robot = options.shared_frame.as_deref().and_then(index_of);
-    let use_shared = shared.is_some() && shared_robot.is_some();
-    let solve_anchor = if use_shared { shared_robot.unwrap_or(out_anchor) } else { out_anchor };
-
-    let local: Vec<BTreeMap<u64, Point2>> = robots
-        .iter()
-        .map(|m| {
-            m.landmark_ids().into_iter().filter_map(|j| m.landmark_estimate(j).map(|p| (j, p))).collect()
-        })
-        .collect();
-    let frames = initialise_base_frames(&local, solve_anchor);
+    let plan = MergePlan::new(maps, shared, options)?;
+    let (robots, frames, solve_anchor) = (&plan.robots, &plan.frames, plan.solve_anchor);
     let mut problem = ConstrainedFactorGraph::new();
     let mut values = Values::new();
-    let mut landmarks = frames.landmarks.clone();
-    if use_shared && let Some(s) = shared {
-        initialise_shared_points(s, &mut landmarks);
+    if plan.use_shared
+        && let Some(s) = shared
+    {
         for f in shared_factors(s)? {
             problem.soft.add_boxed(f);
         }
     }
     for &r in &frames.order {
         let m = robots[r];
-        let label =
-            u8::try_from(r + 1).map_err(|_| Slam2dError::InvalidParameter("too many robots".into()))?;
-        let base = frames.bases[r].unwrap_or_else(Pose2::identity);
+        let label = MergePlan::label(r)?;
         let t_key = base_key(label);
-        values.insert(t_key, base.inverse());
+        values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
         if r == solve_anchor {
             problem.fixed.insert(t_key);
         }
@@ -591,37 +652,11 @@ pub fn merge(
             values.insert_boxed(k, v.clone_boxed());
         }
     }
-    let used: BTreeSet<Key> = problem.keys();
-    for (j, p) in &landmarks {
-        let k = landmark_key(*j)?;
-        if used.contains(&k) {
-            values.insert(k, *p);
-        }
-    }
+    plan.insert_landmarks(&mut values, &problem.keys())?;
     let report = Sqp::new(options.sqp.clone()).optimize(&problem, values)?;
-
-    // Output frame: the chosen anchor's.
-    let label_of = |r: usize| (r + 1) as u8;
-    let base_of = |r: usize| report.values.get::<Pose2>(base_key(label_of(r))).ok().map(|t| t.inverse());
-    let to_out = base_of(out_anchor)
-        .ok_or_else(|| {
-            Slam2dError::InvalidParameter(format!("anchor {} could not be placed", robots[out_anchor].robot))
-        })?
-        .inverse();
-    let mut map = GlobalMap::default();
-    for &r in &frames.order {
-        if let Some(b) = base_of(r) {
-            map.bases.insert(robots[r].robot.clone(), to_out.compose(&b));
-        }
-    }
-    let mut landmark_keys = Vec::new();
-    for j in landmarks.keys() {
-        let k = landmark_key(*j)?;
-        if let Ok(p) = report.values.get::<Point2>(k) {
-            map.landmarks.insert(*j, to_out.transform_from(p));
-            landmark_keys.push((*j, k));
-        }
-    }
+    let (map, to_out) = plan.global_map(&report.values)?;
+    let landmark_keys: Vec<(u64, Key)> =
+        map.landmarks.keys().map(|j| landmark_key(*j).map(|k| (*j, k))).collect::<Result<_>>()?;
     let mut covariances = BTreeMap::new();
     if landmark_keys.len() <= options.covariance_limit {
         let mut linear = GaussianFactorGraph::new();
@@ -661,7 +696,7 @@ pub fn merge(
         covariances,
         merged: frames.order.iter().map(|&r| (robots[r].robot.clone(), robots[r].version)).collect(),
         excluded: frames.unplaced().into_iter().map(|r| robots[r].robot.clone()).collect(),
-        used_shared: use_shared,
+        used_shared: plan.use_shared,
         report,
         seconds: start.elapsed().as_secs_f64(),
     })
@@ -862,38 +897,14 @@ pub fn merge_by_substitution(
     options: &MergeOptions,
     polish_step_tol: f64,
 ) -> Result<GlobalMap> {
-    let mut newest: BTreeMap<String, &ContributedMap> = BTreeMap::new();
-    for m in maps {
-        m.validate()?;
-        if newest.get(&m.robot).is_none_or(|old| old.version < m.version) {
-            newest.insert(m.robot.clone(), m);
-        }
-    }
-    let robots: Vec<&ContributedMap> = newest.values().copied().collect();
-    if robots.is_empty() {
-        return Err(Slam2dError::InvalidParameter("no contributed maps to merge".into()));
-    }
-    let index_of = |name: &str| robots.iter().position(|m| m.robot == name);
-    let shared_robot = options.shared_frame.as_deref().and_then(index_of);
-    let use_shared = shared.is_some() && shared_robot.is_some();
-    let out_anchor = match &options.anchor {
-        Some(a) => index_of(a).ok_or_else(|| Slam2dError::UnknownRobot(a.clone()))?,
-        None => 0,
-    };
-    let solve_anchor = if use_shared { shared_robot.unwrap_or(out_anchor) } else { out_anchor };
-    let local: Vec<BTreeMap<u64, Point2>> = robots
-        .iter()
-        .map(|m| {
-            m.landmark_ids().into_iter().filter_map(|j| m.landmark_estimate(j).map(|p| (j, p))).collect()
-        })
-        .collect();
-    let frames = initialise_base_frames(&local, solve_anchor);
+    let plan = MergePlan::new(maps, shared, options)?;
+    let (robots, frames) = (&plan.robots, &plan.frames);
     let mut graph = NonlinearFactorGraph::new();
     let mut values = Values::new();
     let mut fixed = BTreeSet::new();
-    let mut landmarks = frames.landmarks.clone();
-    if use_shared && let Some(s) = shared {
-        initialise_shared_points(s, &mut landmarks);
+    if plan.use_shared
+        && let Some(s) = shared
+    {
         for f in shared_factors(s)? {
             graph.add_boxed(f);
         }
@@ -906,11 +917,9 @@ pub fn merge_by_substitution(
                 m.robot
             )));
         }
-        let label =
-            u8::try_from(r + 1).map_err(|_| Slam2dError::InvalidParameter("too many robots".into()))?;
-        let t_key = base_key(label);
+        let t_key = base_key(MergePlan::label(r)?);
         values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
-        if r == solve_anchor {
+        if r == plan.solve_anchor {
             fixed.insert(t_key);
         }
         let f = &m.factors[0];
@@ -930,13 +939,7 @@ pub fn merge_by_substitution(
             noise: factorgraph::NoiseModel::unit(f.rows().max(1))?,
         });
     }
-    let used = graph.keys();
-    for (j, p) in &landmarks {
-        let k = landmark_key(*j)?;
-        if used.contains(&k) {
-            values.insert(k, *p);
-        }
-    }
+    plan.insert_landmarks(&mut values, &graph.keys())?;
     let lm = LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky);
     let mut report = LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
     if polish_step_tol > 0.0 {
@@ -949,21 +952,6 @@ pub fn merge_by_substitution(
         };
         report = factorgraph::GaussNewton::new(gn).optimize_with_fixed(&graph, report.values, &fixed)?;
     }
-    let label_of = |r: usize| (r + 1) as u8;
-    let base_of = |r: usize| report.values.get::<Pose2>(base_key(label_of(r))).ok().map(|t| t.inverse());
-    let to_out = base_of(out_anchor)
-        .ok_or_else(|| Slam2dError::InvalidParameter("the anchor could not be placed".into()))?
-        .inverse();
-    let mut map = GlobalMap::default();
-    for &r in &frames.order {
-        if let Some(b) = base_of(r) {
-            map.bases.insert(robots[r].robot.clone(), to_out.compose(&b));
-        }
-    }
-    for j in landmarks.keys() {
-        if let Ok(p) = report.values.get::<Point2>(landmark_key(*j)?) {
-            map.landmarks.insert(*j, to_out.transform_from(p));
-        }
-    }
+    let (map, _) = plan.global_map(&report.values)?;
     Ok(map)
 }
