@@ -111,6 +111,13 @@ enum Command {
         /// file for another solver (e.g. bench/compare_gtsam.py).
         #[arg(long)]
         export_graph: Option<PathBuf>,
+        /// Robust kernel on landmark observations (BR, EDGE_SE2_XY), in the local and the
+        /// centralized solves.
+        #[arg(long, value_enum, default_value_t = Robust::None)]
+        robust: Robust,
+        /// Scale of the robust kernel, in sigmas of the whitened residual.
+        #[arg(long, default_value_t = 1.0)]
+        robust_scale: f64,
         /// Rounds of relinearisation with global feedback after the first merge (distributed
         /// only; 0 is the paper's method). Each round brings the map closer to the centralized
         /// optimum.
@@ -207,6 +214,16 @@ enum Method {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Robust {
+    /// Plain least squares.
+    None,
+    /// Huber: quadratic within the scale, linear beyond.
+    Huber,
+    /// Cauchy: redescending, for gross outliers.
+    Cauchy,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Backend {
     /// Direct elimination of the constraints (the paper's method).
     Direct,
@@ -269,19 +286,29 @@ fn main() -> ExitCode {
             };
             simulate_cmd(kind, &p, seed, &out)
         }
-        Command::Solve { dir, method, backend, anchor, out, report, svg, feedback, export_graph } => {
-            solve_cmd(
+        Command::Solve {
+            dir,
+            method,
+            backend,
+            anchor,
+            out,
+            report,
+            svg,
+            feedback,
+            export_graph,
+            robust,
+            robust_scale,
+        } => match robust_options(robust, robust_scale) {
+            Ok(factors) => solve_cmd(
                 &dir,
-                method,
-                backend,
-                anchor,
-                feedback,
+                SolveChoices { method, backend, anchor, feedback, factors },
                 export_graph.as_deref(),
                 &out,
                 report.as_deref(),
                 svg.as_deref(),
-            )
-        }
+            ),
+            Err(e) => Err(e),
+        },
         Command::Score { dir, map } => score_cmd(&dir, &map),
         Command::Run {
             dir,
@@ -477,18 +504,36 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn solve_cmd(
-    dir: &Path,
+/// The solve command's choices of method and model.
+struct SolveChoices {
     method: Method,
     backend: Backend,
     anchor: Option<String>,
     feedback: usize,
+    factors: slam2d::graph::FactorOptions,
+}
+
+fn robust_options(robust: Robust, scale: f64) -> Result<slam2d::graph::FactorOptions, Failure> {
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(Failure::Input(format!("--robust-scale must be positive, got {scale}")));
+    }
+    let kernel = match robust {
+        Robust::None => None,
+        Robust::Huber => Some(factorgraph::RobustKernel::Huber { k: scale }),
+        Robust::Cauchy => Some(factorgraph::RobustKernel::Cauchy { k: scale }),
+    };
+    Ok(slam2d::graph::FactorOptions { robust: kernel })
+}
+
+fn solve_cmd(
+    dir: &Path,
+    choices: SolveChoices,
     export_graph: Option<&Path>,
     out: &Path,
     report_path: Option<&Path>,
     svg_path: Option<&Path>,
 ) -> Result<(), Failure> {
+    let SolveChoices { method, backend, anchor, feedback, factors } = choices;
     let scenario = Scenario::load(dir)?;
     if let Some(a) = &anchor {
         scenario.robot(a)?;
@@ -508,7 +553,7 @@ fn solve_cmd(
         Method::Centralized => {
             let s = solve_centralized(
                 &scenario,
-                &CentralizedOptions { anchor: anchor.clone(), ..Default::default() },
+                &CentralizedOptions { anchor: anchor.clone(), factors, ..Default::default() },
             )?;
             let report = json!({
                 "method": "centralized",
@@ -522,12 +567,14 @@ fn solve_cmd(
                 "constraint_violation": 0.0,
                 "raw_measurement_bytes": raw_bytes,
                 "unplaced_robots": s.unplaced,
+                "robust": format!("{:?}", factors.robust),
             });
             (s.map, BTreeMap::new(), s.trajectories, report)
         }
         Method::Distributed => {
             let mut options =
                 DistributedOptions { feedback_rounds: feedback, ..DistributedOptions::default() };
+            options.local.factors = factors;
             options.merge.anchor = anchor.clone();
             options.merge.sqp.backend = if backend == Backend::Clarabel {
                 sqp::QpBackend::Clarabel
@@ -549,6 +596,7 @@ fn solve_cmd(
                 "condensation_seconds": d.condensations.iter().map(|c| c.seconds).collect::<Vec<_>>(),
                 "merge_seconds": d.merged.seconds,
                 "excluded_robots": d.merged.excluded,
+                "robust": format!("{:?}", factors.robust),
                 "feedback_rounds": feedback,
             });
             let trajectories = d.trajectories();

@@ -178,3 +178,39 @@ fn plot_can_solve_and_draw_paths_and_ellipses() {
     let text = std::fs::read_to_string(&svg).unwrap();
     assert!(text.contains("estimated path") && text.matches("<ellipse").count() >= 24);
 }
+
+#[test]
+fn robust_kernels_from_the_command_line() {
+    let dir = tmp("robust");
+    let scen = dir.join("box");
+    assert!(cfgslam(&["simulate", "box", "--out", s(&scen)]).status.success());
+    for method in ["distributed", "centralized"] {
+        let out = cfgslam(&[
+            "solve",
+            s(&scen),
+            "--method",
+            method,
+            "--robust",
+            "cauchy",
+            "--robust-scale",
+            "2",
+            "--out",
+            s(&dir.join("m.g2o")),
+            "--report",
+            s(&dir.join("r.json")),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(std::fs::read_to_string(dir.join("r.json")).unwrap().contains("Cauchy"));
+    }
+    let bad = cfgslam(&[
+        "solve",
+        s(&scen),
+        "--robust",
+        "huber",
+        "--robust-scale",
+        "0",
+        "--out",
+        s(&dir.join("m.g2o")),
+    ]);
+    assert_one_line_error(&bad, 1, "--robust-scale");
+}

@@ -236,3 +236,39 @@ fn sqp_merge_equals_merge_by_substitution() {
         assert!(max < 1e-7, "{kind:?}: {max}");
     }
 }
+
+/// Gross outliers in landmark sightings (5% of one robot's ranges off by 3 m): a Cauchy kernel
+/// on the observations keeps both the centralized and the distributed maps near the truth,
+/// where plain least squares is pulled away.
+#[test]
+fn a_cauchy_kernel_rejects_gross_range_outliers() {
+    use slam2d::RobotMeasurement;
+    use slam2d::graph::FactorOptions;
+    let mut scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 11).unwrap();
+    for (k, m) in scenario.robots[1].measurements.iter_mut().enumerate() {
+        if let RobotMeasurement::BearingRange { range, .. } = m
+            && k % 20 == 0
+        {
+            *range += 3.0;
+        }
+    }
+    let truth = scenario.truth_landmarks.clone().unwrap();
+    let robust = FactorOptions { robust: Some(factorgraph::RobustKernel::Cauchy { k: 1.0 }) };
+    let plain_c = solve_centralized(&scenario, &CentralizedOptions::default()).unwrap();
+    let robust_c =
+        solve_centralized(&scenario, &CentralizedOptions { factors: robust, ..Default::default() }).unwrap();
+    let mut d = DistributedOptions::default();
+    d.local.factors = robust;
+    let robust_d = solve_distributed(&scenario, &d).unwrap();
+    let rmse = |m: &std::collections::BTreeMap<u64, slam2d::Point2>| aligned_error(m, &truth).unwrap().rmse;
+    let (p, rc, rd) =
+        (rmse(&plain_c.map.landmarks), rmse(&robust_c.map.landmarks), rmse(&robust_d.merged.map.landmarks));
+    eprintln!(
+        "outliers: plain {:.1} mm, Cauchy centralized {:.1} mm, Cauchy distributed {:.1} mm",
+        p * 1e3,
+        rc * 1e3,
+        rd * 1e3
+    );
+    assert!(rc < 0.7 * p && rd < 0.7 * p, "{p} {rc} {rd}");
+    assert!(rc < 0.04 && rd < 0.04);
+}
