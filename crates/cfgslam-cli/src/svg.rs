@@ -111,7 +111,11 @@ impl Figure {
                 (b[3] - b[1]) * scale
             );
         }
-        for (_, c, traj) in &self.trajectories {
+        // True paths solid and light, estimated paths dashed.
+        let paths = self.trajectories.iter().map(|t| (t, r#"stroke-width="1.5" stroke-opacity="0.6""#));
+        let paths =
+            paths.chain(self.estimated.iter().map(|t| (t, r#"stroke-width="1.2" stroke-dasharray="5,3""#)));
+        for ((_, c, traj), style) in paths {
             let pts: Vec<String> = traj
                 .iter()
                 .map(|p| {
@@ -119,26 +123,11 @@ impl Figure {
                     format!("{a:.1},{b:.1}")
                 })
                 .collect();
+            let colour = PALETTE[c % PALETTE.len()];
             let _ = writeln!(
                 s,
-                r#"<polyline points="{}" fill="none" stroke="{}" stroke-width="1.5" stroke-opacity="0.6"/>"#,
-                pts.join(" "),
-                PALETTE[c % PALETTE.len()]
-            );
-        }
-        for (_, c, traj) in &self.estimated {
-            let pts: Vec<String> = traj
-                .iter()
-                .map(|p| {
-                    let (a, b) = tx(p);
-                    format!("{a:.1},{b:.1}")
-                })
-                .collect();
-            let _ = writeln!(
-                s,
-                r#"<polyline points="{}" fill="none" stroke="{}" stroke-width="1.2" stroke-dasharray="5,3"/>"#,
-                pts.join(" "),
-                PALETTE[c % PALETTE.len()]
+                r#"<polyline points="{}" fill="none" stroke="{colour}" {style}/>"#,
+                pts.join(" ")
             );
         }
         for p in &self.truth {
