@@ -193,7 +193,7 @@ pub fn exported_pose_id(r: usize, i: u64) -> u64 {
 /// # Errors
 /// Landmark ids of 10⁷ and above (they would collide with pose ids); I/O errors.
 pub fn export_global_graph(scenario: &Scenario, path: &std::path::Path) -> Result<usize> {
-    use crate::format::{RobotMeasurement, SharedMeasurement};
+    use crate::format::{RobotMeasurement, format_robot_measurement, format_shared_measurement};
     use std::fmt::Write as _;
     let local: Vec<BTreeMap<u64, Point2>> = scenario.robots.iter().map(|r| r.initial_landmarks()).collect();
     let frames = initialise_base_frames(&local, 0);
@@ -208,9 +208,6 @@ pub fn export_global_graph(scenario: &Scenario, path: &std::path::Path) -> Resul
     let mut edges = String::new();
     let mut count = 0;
     let mut used_landmarks = std::collections::BTreeSet::new();
-    let info3 = |m: &nalgebra::Matrix3<f64>| {
-        format!("{} {} {} {} {} {}", m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 1)], m[(1, 2)], m[(2, 2)])
-    };
     for &r in &frames.order {
         let robot = &scenario.robots[r];
         let base = frames.bases[r].unwrap_or_else(Pose2::identity);
@@ -222,101 +219,34 @@ pub fn export_global_graph(scenario: &Scenario, path: &std::path::Path) -> Resul
             let _ = writeln!(s, "FIX {}", exported_pose_id(r, robot.fix));
         }
         let fix_value = robot.poses.get(&robot.fix).copied().unwrap_or_else(Pose2::identity);
+        let id = |i: u64| exported_pose_id(r, i);
         for m in &robot.measurements {
-            count += 1;
+            used_landmarks.extend(m.landmark());
             match m {
-                RobotMeasurement::Between { i, j, z, information } => {
-                    let _ = writeln!(
-                        edges,
-                        "EDGE_SE2 {} {} {} {} {} {}",
-                        exported_pose_id(r, *i),
-                        exported_pose_id(r, *j),
-                        z.x,
-                        z.y,
-                        z.theta,
-                        info3(information)
-                    );
-                }
-                RobotMeasurement::PosePrior { i, z, information } => {
-                    if r == 0 {
-                        let _ = writeln!(
-                            edges,
-                            "EDGE_PRIOR_SE2 {} {} {} {} {}",
-                            exported_pose_id(r, *i),
-                            z.x,
-                            z.y,
-                            z.theta,
-                            info3(information)
-                        );
-                    } else if *i != robot.fix {
-                        let rel = fix_value.between(z);
-                        let _ = writeln!(
-                            edges,
-                            "EDGE_SE2 {} {} {} {} {} {}",
-                            exported_pose_id(r, robot.fix),
-                            exported_pose_id(r, *i),
-                            rel.x,
-                            rel.y,
-                            rel.theta,
-                            info3(information)
-                        );
-                    } else {
-                        count -= 1;
+                // As in the centralized graph: a non-anchor robot's prior in its local frame is
+                // the equivalent relative-pose factor from its FIX pose.
+                RobotMeasurement::PosePrior { i, z, information } if r != 0 => {
+                    if *i == robot.fix {
+                        continue;
                     }
+                    let rel = RobotMeasurement::Between {
+                        i: robot.fix,
+                        j: *i,
+                        z: fix_value.between(z),
+                        information: *information,
+                    };
+                    format_robot_measurement(&mut edges, &rel, id);
                 }
-                RobotMeasurement::BearingRange { i, l, bearing, range, bearing_sigma, range_sigma } => {
-                    used_landmarks.insert(*l);
-                    let _ = writeln!(
-                        edges,
-                        "BR {} {l} {bearing} {range} {bearing_sigma} {range_sigma}",
-                        exported_pose_id(r, *i)
-                    );
-                }
-                RobotMeasurement::PointInPose { i, l, z, information } => {
-                    used_landmarks.insert(*l);
-                    let _ = writeln!(
-                        edges,
-                        "EDGE_SE2_XY {} {l} {} {} {} {} {}",
-                        exported_pose_id(r, *i),
-                        z.x,
-                        z.y,
-                        information[(0, 0)],
-                        information[(0, 1)],
-                        information[(1, 1)]
-                    );
-                }
+                _ => format_robot_measurement(&mut edges, m, id),
             }
+            count += 1;
         }
     }
     if let Some(shared) = &scenario.shared {
         for m in &shared.measurements {
+            used_landmarks.extend(m.points());
+            format_shared_measurement(&mut edges, m);
             count += 1;
-            match m {
-                SharedMeasurement::Displacement { a, b, z, information } => {
-                    used_landmarks.extend([*a, *b]);
-                    let _ = writeln!(
-                        edges,
-                        "EDGE_XY_XY {a} {b} {} {} {} {} {}",
-                        z.x,
-                        z.y,
-                        information[(0, 0)],
-                        information[(0, 1)],
-                        information[(1, 1)]
-                    );
-                }
-                SharedMeasurement::PointPrior { a, z, information } => {
-                    used_landmarks.insert(*a);
-                    let _ = writeln!(
-                        edges,
-                        "EDGE_PRIOR_XY {a} {} {} {} {} {}",
-                        z.x,
-                        z.y,
-                        information[(0, 0)],
-                        information[(0, 1)],
-                        information[(1, 1)]
-                    );
-                }
-            }
         }
     }
     for (j, p) in &landmarks {

@@ -517,6 +517,44 @@ fn fmt_info2(s: &mut String, m: &Matrix2<f64>) {
     let _ = write!(s, " {} {} {}", m[(0, 0)], m[(0, 1)], m[(1, 1)]);
 }
 
+/// Appends one robot-file measurement line, with pose ids mapped by `pose_id` (the identity for
+/// a robot file; a renumbering when several robots share one file).
+pub fn format_robot_measurement(s: &mut String, m: &RobotMeasurement, pose_id: impl Fn(u64) -> u64) {
+    match m {
+        RobotMeasurement::Between { i, j, z, information } => {
+            let _ = write!(s, "EDGE_SE2 {} {} {} {} {}", pose_id(*i), pose_id(*j), z.x, z.y, z.theta);
+            fmt_info3(s, information);
+        }
+        RobotMeasurement::PointInPose { i, l, z, information } => {
+            let _ = write!(s, "EDGE_SE2_XY {} {l} {} {}", pose_id(*i), z.x, z.y);
+            fmt_info2(s, information);
+        }
+        RobotMeasurement::BearingRange { i, l, bearing, range, bearing_sigma, range_sigma } => {
+            let _ = write!(s, "BR {} {l} {bearing} {range} {bearing_sigma} {range_sigma}", pose_id(*i));
+        }
+        RobotMeasurement::PosePrior { i, z, information } => {
+            let _ = write!(s, "EDGE_PRIOR_SE2 {} {} {} {}", pose_id(*i), z.x, z.y, z.theta);
+            fmt_info3(s, information);
+        }
+    }
+    s.push('\n');
+}
+
+/// Appends one `shared.g2o` factor line.
+pub fn format_shared_measurement(s: &mut String, m: &SharedMeasurement) {
+    match m {
+        SharedMeasurement::Displacement { a, b, z, information } => {
+            let _ = write!(s, "EDGE_XY_XY {a} {b} {} {}", z.x, z.y);
+            fmt_info2(s, information);
+        }
+        SharedMeasurement::PointPrior { a, z, information } => {
+            let _ = write!(s, "EDGE_PRIOR_XY {a} {} {}", z.x, z.y);
+            fmt_info2(s, information);
+        }
+    }
+    s.push('\n');
+}
+
 /// A robot file's text.
 pub fn format_robot_file(r: &RobotFile, header: &str) -> String {
     let mut s = String::new();
@@ -531,24 +569,7 @@ pub fn format_robot_file(r: &RobotFile, header: &str) -> String {
     }
     let _ = writeln!(s, "FIX {}", r.fix);
     for m in &r.measurements {
-        match m {
-            RobotMeasurement::Between { i, j, z, information } => {
-                let _ = write!(s, "EDGE_SE2 {i} {j} {} {} {}", z.x, z.y, z.theta);
-                fmt_info3(&mut s, information);
-            }
-            RobotMeasurement::PointInPose { i, l, z, information } => {
-                let _ = write!(s, "EDGE_SE2_XY {i} {l} {} {}", z.x, z.y);
-                fmt_info2(&mut s, information);
-            }
-            RobotMeasurement::BearingRange { i, l, bearing, range, bearing_sigma, range_sigma } => {
-                let _ = write!(s, "BR {i} {l} {bearing} {range} {bearing_sigma} {range_sigma}");
-            }
-            RobotMeasurement::PosePrior { i, z, information } => {
-                let _ = write!(s, "EDGE_PRIOR_SE2 {i} {} {} {}", z.x, z.y, z.theta);
-                fmt_info3(&mut s, information);
-            }
-        }
-        s.push('\n');
+        format_robot_measurement(&mut s, m, |id| id);
     }
     s
 }
@@ -563,17 +584,7 @@ pub fn format_shared_file(f: &SharedFile, header: &str) -> String {
         let _ = writeln!(s, "VERTEX_XY {id} {} {}", p.x, p.y);
     }
     for m in &f.measurements {
-        match m {
-            SharedMeasurement::Displacement { a, b, z, information } => {
-                let _ = write!(s, "EDGE_XY_XY {a} {b} {} {}", z.x, z.y);
-                fmt_info2(&mut s, information);
-            }
-            SharedMeasurement::PointPrior { a, z, information } => {
-                let _ = write!(s, "EDGE_PRIOR_XY {a} {} {}", z.x, z.y);
-                fmt_info2(&mut s, information);
-            }
-        }
-        s.push('\n');
+        format_shared_measurement(&mut s, m);
     }
     s
 }
