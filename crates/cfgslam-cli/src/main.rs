@@ -2,6 +2,19 @@
 //!
 //! Exit codes: 0 success, 1 bad input or usage, 2 the solver failed.
 
+/// `println!` that ends the process quietly (exit 141, as a shell reports SIGPIPE) when stdout
+/// is a closed pipe (`cfgslam ... | head`), instead of panicking.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout(), $($arg)*)
+            && e.kind() == std::io::ErrorKind::BrokenPipe
+        {
+            std::process::exit(141);
+        }
+    }};
+}
+
 mod svg;
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -158,6 +171,9 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Convert a real data set into a scenario directory (docs/FORMAT.md).
+    #[command(subcommand)]
+    Import(ImportCommand),
     /// Landmark RMSE (and base-frame error) of a map after SE(2) alignment onto the truth.
     #[command(after_help = "Example:\n  cfgslam score /tmp/box map.g2o")]
     Score {
@@ -183,6 +199,55 @@ enum Command {
         /// The SVG to write.
         #[arg(long)]
         out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum ImportCommand {
+    /// A UTIAS MRCLAM folder (plain or gzipped files): one pose per camera image with landmarks,
+    /// exact unicycle integration of the held velocity commands, odometry noise growing with the
+    /// elapsed time, range sigma growing with the range; robot sightings and misread barcodes
+    /// dropped and counted; Vicon truth interpolated at the pose times.
+    #[command(
+        after_help = "Examples:\n  cfgslam import mrclam ../shared/data/mrclam6 --out /tmp/mrclam6\n  cfgslam import mrclam ../shared/data/mrclam1 --fix-truth-swap 11,17 --out /tmp/mrclam1"
+    )]
+    Mrclam {
+        /// The MRCLAM folder (Barcodes.dat, Landmark_Groundtruth.dat, RobotN_*.dat[.gz]).
+        dir: PathBuf,
+        /// Output scenario directory (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Exchange the truth positions of two landmark subjects, as A,B (repeatable); data set
+        /// 1 needs 11,17.
+        #[arg(long = "fix-truth-swap", value_name = "A,B")]
+        swaps: Vec<String>,
+        /// Odometry translation error after --odometry-period seconds (m).
+        #[arg(long, default_value_t = 0.03)]
+        odometry_sigma_xy: f64,
+        /// Odometry heading error after --odometry-period seconds (rad).
+        #[arg(long, default_value_t = 0.04)]
+        odometry_sigma_theta: f64,
+        /// The period of the two odometry sigmas (s); variances scale with the elapsed time.
+        #[arg(long, default_value_t = 5.0)]
+        odometry_period: f64,
+        /// Bearing sigma (rad).
+        #[arg(long, default_value_t = 0.02)]
+        bearing_sigma: f64,
+        /// Range sigma as a fraction of the range.
+        #[arg(long, default_value_t = 0.04)]
+        range_sigma_per_metre: f64,
+        /// Smallest range sigma (m).
+        #[arg(long, default_value_t = 0.1)]
+        range_sigma_min: f64,
+        /// Drop a landmark from a robot's file if that robot saw it fewer times than this.
+        #[arg(long, default_value_t = 3)]
+        min_sightings: usize,
+        /// Add poses so that consecutive poses are at most this many seconds apart.
+        #[arg(long)]
+        max_pose_gap: Option<f64>,
+        /// Only the first this many seconds of the data set.
+        #[arg(long)]
+        duration: Option<f64>,
     },
 }
 
@@ -309,6 +374,35 @@ fn main() -> ExitCode {
             ),
             Err(e) => Err(e),
         },
+        Command::Import(ImportCommand::Mrclam {
+            dir,
+            out,
+            swaps,
+            odometry_sigma_xy,
+            odometry_sigma_theta,
+            odometry_period,
+            bearing_sigma,
+            range_sigma_per_metre,
+            range_sigma_min,
+            min_sightings,
+            max_pose_gap,
+            duration,
+        }) => parse_swaps(&swaps).and_then(|truth_swaps| {
+            let options = slam2d::mrclam::MrclamOptions {
+                odometry_sigma_xy,
+                odometry_sigma_theta,
+                odometry_period,
+                bearing_sigma,
+                range_sigma_per_metre,
+                range_sigma_min,
+                min_sightings,
+                max_pose_gap,
+                duration,
+                truth_swaps,
+                ..Default::default()
+            };
+            import_mrclam_cmd(&dir, &options, &out)
+        }),
         Command::Score { dir, map } => score_cmd(&dir, &map),
         Command::Run {
             dir,
@@ -349,13 +443,83 @@ fn simulate_cmd(kind: ScenarioKind, p: &SimParams, seed: u64, out: &Path) -> Res
     );
     scenario.write(out, &header)?;
     let measurements: usize = scenario.robots.iter().map(|r| r.measurements.len()).sum();
-    println!(
+    say!(
         "wrote {} ({} robots, {} measurements) to {}",
         kind.name(),
         scenario.robots.len(),
         measurements,
         out.display()
     );
+    Ok(())
+}
+
+fn parse_swaps(swaps: &[String]) -> Result<Vec<(u64, u64)>, Failure> {
+    swaps
+        .iter()
+        .map(|s| {
+            let parsed =
+                s.split_once(',').and_then(|(a, b)| Some((a.trim().parse().ok()?, b.trim().parse().ok()?)));
+            parsed.ok_or_else(|| {
+                Failure::Input(format!("--fix-truth-swap expects A,B (two landmark ids), got {s:?}"))
+            })
+        })
+        .collect()
+}
+
+fn import_mrclam_cmd(dir: &Path, options: &slam2d::mrclam::MrclamOptions, out: &Path) -> Result<(), Failure> {
+    let import = slam2d::mrclam::import_mrclam(dir, options)?;
+    let o = options;
+    let header = format!(
+        "cfgslam import mrclam {}: odometry sigma {} m / {} rad per {} s (variance linear in time), \
+         bearing sigma {} rad, range sigma max({} r, {} m), min sightings {}{}",
+        dir.display(),
+        o.odometry_sigma_xy,
+        o.odometry_sigma_theta,
+        o.odometry_period,
+        o.bearing_sigma,
+        o.range_sigma_per_metre,
+        o.range_sigma_min,
+        o.min_sightings,
+        if o.truth_swaps.is_empty() { String::new() } else { format!(", truth swaps {:?}", o.truth_swaps) }
+    );
+    import.scenario.write(out, &header)?;
+    say!(
+        "{:<8} {:>9} {:>8} {:>10} {:>8} {:>8} {:>8} {:>7} {:>7} {:>10}",
+        "robot",
+        "odometry",
+        "repeats",
+        "landmark",
+        "robots",
+        "unknown",
+        "sparse",
+        "poses",
+        "truth",
+        "landmarks"
+    );
+    for s in &import.stats {
+        say!(
+            "{:<8} {:>9} {:>8} {:>10} {:>8} {:>8} {:>8} {:>7} {:>7} {:>10}",
+            s.name,
+            s.odometry_records,
+            s.repeated_odometry_times,
+            s.landmark_measurements,
+            s.robot_sightings,
+            s.unknown_barcodes,
+            s.sparse_landmark_measurements,
+            s.poses,
+            s.truth_poses,
+            s.landmarks
+        );
+    }
+    say!(
+        "(landmark: BR lines kept; robots: sightings of robots, dropped; unknown: misread barcodes, dropped; \
+         sparse: sightings of landmarks seen < {} times, dropped; truth: poses with Vicon truth)",
+        o.min_sightings
+    );
+    for n in &import.notes {
+        say!("note: {n}");
+    }
+    say!("wrote {} robots to {}", import.scenario.robots.len(), out.display());
     Ok(())
 }
 
@@ -422,7 +586,7 @@ fn figure_for(scenario: &Scenario, title: &str, maps: &[LabeledMap]) -> Figure {
 fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
     let kind = ScenarioKind::Box;
     let scenario = simulate(kind, &SimParams::for_kind(kind), seed)?;
-    println!("cfgslam demo: the paper's box scenario (4 robots x 80 steps, 24 landmarks, seed {seed})\n");
+    say!("cfgslam demo: the paper's box scenario (4 robots x 80 steps, 24 landmarks, seed {seed})\n");
     let t = Instant::now();
     let dist = solve_distributed(&scenario, &DistributedOptions::default())?;
     let dist_time = t.elapsed().as_secs_f64();
@@ -433,10 +597,7 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
     // Every robot gossips its slots and merges on its own (complete network, no faults here;
     // `cfgslam run` adds radio range, loss and failures).
     let gossip = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {})?;
-    println!(
-        "{:<8} {:>8} {:>12} {:>16} {:>12}",
-        "robot", "slots", "landmarks", "map RMSE (mm)", "bytes sent"
-    );
+    say!("{:<8} {:>8} {:>12} {:>16} {:>12}", "robot", "slots", "landmarks", "map RMSE (mm)", "bytes sent");
     for (i, name) in gossip.robots.iter().enumerate() {
         let held = gossip.outcome.slots[i].len();
         let (landmarks, rmse) = match &gossip.finals[i] {
@@ -446,7 +607,7 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
             ),
             None => (0, f64::NAN),
         };
-        println!(
+        say!(
             "{:<8} {:>8} {:>12} {:>16.1} {:>12}",
             name,
             format!("{held}/{}", gossip.robots.len()),
@@ -455,7 +616,7 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
             gossip.outcome.nodes[i].0.bytes_sent
         );
     }
-    println!(
+    say!(
         "gossip: {} bytes sent in all ({} messages); the naive approach would send {} bytes; all global maps {}",
         gossip.bytes_sent(),
         gossip.outcome.nodes.iter().map(|(s, _)| s.messages_sent).sum::<u64>(),
@@ -465,17 +626,17 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
     let rd = landmark_rmse(&dist.merged.map, &scenario).unwrap_or(f64::NAN) * 1e3;
     let rc = landmark_rmse(&central.map, &scenario).unwrap_or(f64::NAN) * 1e3;
     let (max, _, _) = slam2d::score::raw_difference(&dist.merged.map.landmarks, &central.map.landmarks);
-    println!();
-    println!(
+    say!();
+    say!(
         "distributed (paper's method): landmark RMSE {rd:.1} mm, {} SQP iterations, {dist_time:.2} s",
         dist.merged.report.iterations.len()
     );
-    println!(
+    say!(
         "centralized (naive approach): landmark RMSE {rc:.1} mm, {} LM iterations, {central_time:.2} s",
         central.report.iterations.len()
     );
-    println!("largest landmark difference between the two: {:.2} mm", max * 1e3);
-    println!(
+    say!("largest landmark difference between the two: {:.2} mm", max * 1e3);
+    say!(
         "one contributed map per robot: {} bytes in all; raw measurements: {} bytes ({:.2}x)",
         dist.contributed_bytes(),
         dist.raw_bytes(),
@@ -500,7 +661,7 @@ fn demo(svg_path: &Path, seed: u64) -> Result<(), Failure> {
         ],
     );
     write_file(svg_path, &fig.render())?;
-    println!("wrote {}", svg_path.display());
+    say!("wrote {}", svg_path.display());
     Ok(())
 }
 
@@ -620,7 +781,7 @@ fn solve_cmd(
     if let Some(r) = rmse {
         report["landmark_rmse"] = json!(r);
     }
-    println!(
+    say!(
         "{}: {} landmarks, {} base frames, {:.3} s{}; wrote {}",
         report["method"].as_str().unwrap_or(""),
         map.landmarks.len(),
@@ -652,9 +813,11 @@ fn score_cmd(dir: &Path, map_path: &Path) -> Result<(), Failure> {
     let s = aligned_error(&map.landmarks, truth).ok_or_else(|| {
         Failure::Input(format!("{}: fewer than two landmarks in common with the truth", map_path.display()))
     })?;
-    println!(
+    say!(
         "landmarks: RMSE {:.6} m, max {:.6} m over {} landmarks (after SE(2) alignment)",
-        s.rmse, s.max, s.count
+        s.rmse,
+        s.max,
+        s.count
     );
     // Base frames against the truth of each robot's FIX pose, in the same alignment.
     let mut from = BTreeMap::new();
@@ -668,10 +831,7 @@ fn score_cmd(dir: &Path, map_path: &Path) -> Result<(), Failure> {
         }
     }
     if let Some(p) = aligned_error(&from, &to) {
-        println!(
-            "base frames: RMSE {:.6} m over {} robots (ATE of each robot's fixed pose)",
-            p.rmse, p.count
-        );
+        say!("base frames: RMSE {:.6} m over {} robots (ATE of each robot's fixed pose)", p.rmse, p.count);
     }
     Ok(())
 }
@@ -711,7 +871,7 @@ fn plot_cmd(dir: &Path, maps: &[PathBuf], solve: Option<Method>, out: &Path) -> 
     }
     let fig = figure_for(&scenario, &dir.display().to_string(), &loaded);
     write_file(out, &fig.render())?;
-    println!("wrote {}", out.display());
+    say!("wrote {}", out.display());
     Ok(())
 }
 
@@ -784,7 +944,7 @@ fn run_cmd(
                 &format!("cfgslam run {}: global map of robot {name}", dir.display()),
             )?;
         }
-        println!(
+        say!(
             "{name:<8} {} slots {:>3}  RMSE {:>8}  sent {:>10} B  received {:>10} B",
             if *alive { "alive " } else { "failed" },
             run.outcome.slots[i].len(),
@@ -801,7 +961,7 @@ fn run_cmd(
             "timeline": run.timelines[i],
         }));
     }
-    println!(
+    say!(
         "{} after {} settle ticks; survivors' maps {}; {} bytes sent in all, naive approach {} bytes; {:.1} s",
         if run.outcome.converged { "converged" } else { "did NOT converge" },
         run.outcome.settle_ticks,

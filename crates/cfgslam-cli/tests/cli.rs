@@ -214,3 +214,33 @@ fn robust_kernels_from_the_command_line() {
     ]);
     assert_one_line_error(&bad, 1, "--robust-scale");
 }
+
+#[test]
+fn import_mrclam_excerpt_then_solve() {
+    let dir = tmp("mrclam");
+    let scen = dir.join("scenario");
+    let excerpt = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mrclam6_excerpt");
+    let out = cfgslam(&["import", "mrclam", s(&excerpt), "--out", s(&scen)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("note: Robot4: no landmark measurements kept"), "{stdout}");
+    assert!(stdout.contains("wrote 4 robots"), "{stdout}");
+    for f in ["robot_Robot1.g2o", "truth_Robot1.g2o", "truth_landmarks.g2o"] {
+        assert!(scen.join(f).exists(), "{f}");
+    }
+    let header = std::fs::read_to_string(scen.join("robot_Robot1.g2o")).unwrap();
+    assert!(
+        header.starts_with("# cfgslam import mrclam") && header.contains("range sigma max(0.04 r, 0.1 m)")
+    );
+    let map = dir.join("map.g2o");
+    let out =
+        cfgslam(&["solve", s(&scen), "--method", "centralized", "--robust", "cauchy", "--out", s(&map)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    let bad = cfgslam(&["import", "mrclam", s(&excerpt), "--fix-truth-swap", "11", "--out", s(&scen)]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--fix-truth-swap expects A,B"));
+    let bad = cfgslam(&["import", "mrclam", s(&dir), "--out", s(&scen)]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("not a MRCLAM folder"));
+}

@@ -6,3 +6,8 @@ use std::path::PathBuf;
 pub fn reference_dir(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference").join(name)
 }
+
+/// This crate's test data folder `name` (`crates/tests/data/`).
+pub fn data_dir(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data").join(name)
+}

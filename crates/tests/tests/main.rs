@@ -4,4 +4,5 @@
 mod asynchronous;
 mod distributed;
 mod feedback;
+mod mrclam;
 mod reference;
