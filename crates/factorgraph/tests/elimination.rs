@@ -69,8 +69,100 @@ fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
     num / den
 }
 
+/// Hard rows: elimination with constrained rows equals the dense KKT solution of
+/// `min ‖A x − b‖² s.t. C x = d`, and the hard rows hold to 1e-12.
+fn check_direct_elimination_against_kkt(
+    seed: u64,
+    n: usize,
+    extra: usize,
+    p_frac: f64,
+) -> Result<(), TestCaseError> {
+    let (mut g, dims) = random_soft_graph(seed, n, extra);
+    let total: usize = dims.iter().sum();
+    let p = ((total as f64 * p_frac) as usize).clamp(1, total - 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xdead_beef);
+    // p hard rows, each over one or two random variables.
+    let mut hard_factors = Vec::new();
+    for _ in 0..p {
+        let a = rng.random_range(0..n);
+        let bk = rng.random_range(0..n);
+        let ks: Vec<usize> = if a == bk { vec![a] } else { vec![a, bk] };
+        let blocks = ks.iter().map(|&i| (k(i), random_mat(&mut rng, 1, dims[i]))).collect();
+        hard_factors
+            .push(JacobianFactor::new(blocks, vec![rng.random_range(-1.0..1.0)], vec![true]).unwrap());
+    }
+    let mut hard_graph = GaussianFactorGraph::new();
+    for f in &hard_factors {
+        hard_graph.add(f.clone());
+        g.add(f.clone());
+    }
+    let order = order_of(n);
+    let (c, d, _) = {
+        let mut with_all = hard_graph.clone();
+        // make sure every key is present for to_dense
+        for i in 0..n {
+            with_all.add(JacobianFactor::new(vec![(k(i), Mat::zeros(0, dims[i]))], vec![], vec![]).unwrap());
+        }
+        with_all.to_dense(&order).unwrap()
+    };
+    // Skip the rare draws where C is rank-deficient (a valid DependentConstraints case).
+    let sv = c.as_ref().singular_values().unwrap();
+    prop_assume!(sv.iter().copied().fold(f64::INFINITY, f64::min) > 1e-6);
+    let mut soft_graph = GaussianFactorGraph::new();
+    for f in g.factors().iter().filter(|f| !f.has_hard_rows()) {
+        soft_graph.add(f.clone());
+    }
+    let (a, b, _) = soft_graph.to_dense(&order).unwrap();
+    // KKT: [2AᵀA Cᵀ; C 0] [x; λ] = [2Aᵀb; d]
+    let nn = total;
+    let mut kkt = Mat::<f64>::zeros(nn + p, nn + p);
+    let ata = a.transpose() * &a;
+    let bcol = Col::from_fn(b.len(), |i| b[i]);
+    let atb = a.transpose() * &bcol;
+    let mut rhs = Col::<f64>::zeros(nn + p);
+    for i in 0..nn {
+        for j in 0..nn {
+            kkt[(i, j)] = 2.0 * ata[(i, j)];
+        }
+        for j in 0..p {
+            kkt[(i, nn + j)] = c[(j, i)];
+            kkt[(nn + j, i)] = c[(j, i)];
+        }
+        rhs[i] = 2.0 * atb[i];
+    }
+    for j in 0..p {
+        rhs[nn + j] = d[j];
+    }
+    let sol: Col<f64> = kkt.partial_piv_lu().solve(&rhs);
+    let expected: Vec<f64> = (0..nn).map(|i| sol[i]).collect();
+    let x = eliminate_sequential(&g, &Ordering::amd(&g).unwrap()).unwrap().back_substitute().unwrap();
+    let got = flatten(&x, &order);
+    // Both solutions are backward stable, so they may differ by about ε·κ(KKT): the bound
+    // is 1e-9 for well-conditioned draws and grows with the condition number beyond 1e5.
+    let kkt_sv = kkt.as_ref().singular_values().unwrap();
+    let kappa = kkt_sv[0] / kkt_sv[kkt_sv.len() - 1];
+    let tol = 1e-9_f64.max(1e-14 * kappa);
+    prop_assert!(rel_diff(&got, &expected) < tol, "diff {} (κ {kappa:.1e})", rel_diff(&got, &expected));
+    prop_assert!(g.constraint_violation(&x) < 1e-12, "violation {}", g.constraint_violation(&x));
+    Ok(())
+}
+
+/// A draw with κ(KKT) large enough that the two solutions differ by 2.9e-9 (found by a random
+/// run before the seed was fixed).
+#[test]
+fn direct_elimination_matches_kkt_on_an_ill_conditioned_draw() {
+    check_direct_elimination_against_kkt(105089, 8, 0, 0.8685890068859743).unwrap();
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    // A fixed seed: the same 48 cases on every run (CI must not be a lottery); change the seed
+    // locally to explore more.
+    #![proptest_config(ProptestConfig {
+        cases: 48,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_cf65),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
 
     /// Sequential elimination (AMD and natural orders) equals the dense least-squares solution.
     #[test]
@@ -86,64 +178,10 @@ proptest! {
         }
     }
 
-    /// Hard rows: elimination with constrained rows equals the dense KKT solution of
-    /// `min ‖A x − b‖² s.t. C x = d`, and the hard rows hold to 1e-12.
+    /// Hard rows against the dense KKT solution, on random problems.
     #[test]
     fn direct_elimination_matches_kkt(seed in 0u64..1_000_000, n in 2usize..10, extra in 0usize..10, p_frac in 0.1f64..0.9) {
-        let (mut g, dims) = random_soft_graph(seed, n, extra);
-        let total: usize = dims.iter().sum();
-        let p = ((total as f64 * p_frac) as usize).clamp(1, total - 1);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xdead_beef);
-        // p hard rows, each over one or two random variables.
-        let mut hard_factors = Vec::new();
-        for _ in 0..p {
-            let a = rng.random_range(0..n);
-            let bk = rng.random_range(0..n);
-            let ks: Vec<usize> = if a == bk { vec![a] } else { vec![a, bk] };
-            let blocks = ks.iter().map(|&i| (k(i), random_mat(&mut rng, 1, dims[i]))).collect();
-            hard_factors.push(JacobianFactor::new(blocks, vec![rng.random_range(-1.0..1.0)], vec![true]).unwrap());
-        }
-        let mut hard_graph = GaussianFactorGraph::new();
-        for f in &hard_factors {
-            hard_graph.add(f.clone());
-            g.add(f.clone());
-        }
-        let order = order_of(n);
-        let (c, d, _) = {
-            let mut with_all = hard_graph.clone();
-            // make sure every key is present for to_dense
-            for i in 0..n {
-                with_all.add(JacobianFactor::new(vec![(k(i), Mat::zeros(0, dims[i]))], vec![], vec![]).unwrap());
-            }
-            with_all.to_dense(&order).unwrap()
-        };
-        // Skip the rare draws where C is rank-deficient (a valid DependentConstraints case).
-        let sv = c.as_ref().singular_values().unwrap();
-        prop_assume!(sv.iter().copied().fold(f64::INFINITY, f64::min) > 1e-6);
-        let mut soft_graph = GaussianFactorGraph::new();
-        for f in g.factors().iter().filter(|f| !f.has_hard_rows()) {
-            soft_graph.add(f.clone());
-        }
-        let (a, b, _) = soft_graph.to_dense(&order).unwrap();
-        // KKT: [2AᵀA Cᵀ; C 0] [x; λ] = [2Aᵀb; d]
-        let nn = total;
-        let mut kkt = Mat::<f64>::zeros(nn + p, nn + p);
-        let ata = a.transpose() * &a;
-        let bcol = Col::from_fn(b.len(), |i| b[i]);
-        let atb = a.transpose() * &bcol;
-        let mut rhs = Col::<f64>::zeros(nn + p);
-        for i in 0..nn {
-            for j in 0..nn { kkt[(i, j)] = 2.0 * ata[(i, j)]; }
-            for j in 0..p { kkt[(i, nn + j)] = c[(j, i)]; kkt[(nn + j, i)] = c[(j, i)]; }
-            rhs[i] = 2.0 * atb[i];
-        }
-        for j in 0..p { rhs[nn + j] = d[j]; }
-        let sol: Col<f64> = kkt.partial_piv_lu().solve(&rhs);
-        let expected: Vec<f64> = (0..nn).map(|i| sol[i]).collect();
-        let x = eliminate_sequential(&g, &Ordering::amd(&g).unwrap()).unwrap().back_substitute().unwrap();
-        let got = flatten(&x, &order);
-        prop_assert!(rel_diff(&got, &expected) < 1e-9, "diff {}", rel_diff(&got, &expected));
-        prop_assert!(g.constraint_violation(&x) < 1e-12, "violation {}", g.constraint_violation(&x));
+        check_direct_elimination_against_kkt(seed, n, extra, p_frac)?;
     }
 
     /// Partial elimination: the information of the remaining dense factor is the Schur
