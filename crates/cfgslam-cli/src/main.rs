@@ -22,6 +22,7 @@ use serde_json::json;
 use slam2d::agent::{AsyncOptions, run_scenario};
 use slam2d::distributed::DistributedOptions;
 use slam2d::format::{GlobalMap, read_map, write_map};
+use slam2d::incremental::{IncrementalOptions, Initialisation};
 use slam2d::score::aligned_error;
 use slam2d::sim::tracking_occluders;
 use slam2d::{
@@ -128,9 +129,18 @@ enum Command {
         /// centralized solves.
         #[arg(long, value_enum, default_value_t = Robust::None)]
         robust: Robust,
-        /// Scale of the robust kernel, in sigmas of the whitened residual.
-        #[arg(long, default_value_t = 1.0)]
-        robust_scale: f64,
+        /// Scale of the robust kernel, in sigmas of the whitened residual (default 1 for huber
+        /// and cauchy, 3 for gnc).
+        #[arg(long)]
+        robust_scale: Option<f64>,
+        /// How each robot's estimate is initialised: from the file (dead reckoning), or
+        /// incrementally in time order (growing windows re-optimised with a Cauchy kernel), which
+        /// does not depend on how far dead reckoning drifts.
+        #[arg(long, value_enum, default_value_t = Init::File)]
+        init: Init,
+        /// Poses added per window of --init incremental.
+        #[arg(long, default_value_t = 25)]
+        window: usize,
         /// Rounds of relinearisation with global feedback after the first merge (distributed
         /// only; 0 is the paper's method). Each round brings the map closer to the centralized
         /// optimum.
@@ -286,6 +296,16 @@ enum Robust {
     Huber,
     /// Cauchy: redescending, for gross outliers.
     Cauchy,
+    /// Graduated non-convexity with Geman-McClure: starts convex, ends robust.
+    Gnc,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Init {
+    /// The file's initial values (dead reckoning).
+    File,
+    /// Growing windows in time order.
+    Incremental,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -363,10 +383,12 @@ fn main() -> ExitCode {
             export_graph,
             robust,
             robust_scale,
-        } => match robust_options(robust, robust_scale) {
-            Ok(factors) => solve_cmd(
+            init,
+            window,
+        } => match robust_options(robust, robust_scale).and_then(|f| Ok((f, init_options(init, window)?))) {
+            Ok((factors, init)) => solve_cmd(
                 &dir,
-                SolveChoices { method, backend, anchor, feedback, factors },
+                SolveChoices { method, backend, anchor, feedback, factors, init },
                 export_graph.as_deref(),
                 &out,
                 report.as_deref(),
@@ -672,18 +694,46 @@ struct SolveChoices {
     anchor: Option<String>,
     feedback: usize,
     factors: slam2d::graph::FactorOptions,
+    init: Initialisation,
 }
 
-fn robust_options(robust: Robust, scale: f64) -> Result<slam2d::graph::FactorOptions, Failure> {
+fn robust_options(robust: Robust, scale: Option<f64>) -> Result<slam2d::graph::FactorOptions, Failure> {
+    let scale = scale.unwrap_or(if robust == Robust::Gnc { 3.0 } else { 1.0 });
     if !(scale.is_finite() && scale > 0.0) {
         return Err(Failure::Input(format!("--robust-scale must be positive, got {scale}")));
     }
-    let kernel = match robust {
-        Robust::None => None,
-        Robust::Huber => Some(factorgraph::RobustKernel::Huber { k: scale }),
-        Robust::Cauchy => Some(factorgraph::RobustKernel::Cauchy { k: scale }),
+    let (robust, gnc) = match robust {
+        Robust::None => (None, None),
+        Robust::Huber => (Some(factorgraph::RobustKernel::Huber { k: scale }), None),
+        Robust::Cauchy => (Some(factorgraph::RobustKernel::Cauchy { k: scale }), None),
+        Robust::Gnc => (None, Some(scale)),
     };
-    Ok(slam2d::graph::FactorOptions { robust: kernel })
+    Ok(slam2d::graph::FactorOptions { robust, gnc })
+}
+
+fn init_options(init: Init, window: usize) -> Result<Initialisation, Failure> {
+    match init {
+        Init::File => Ok(Initialisation::FromFile),
+        Init::Incremental if window == 0 => Err(Failure::Input("--window must be at least 1".into())),
+        Init::Incremental => {
+            Ok(Initialisation::Incremental(IncrementalOptions { window, ..Default::default() }))
+        }
+    }
+}
+
+fn robust_name(f: &slam2d::graph::FactorOptions) -> String {
+    match (f.gnc, f.robust) {
+        (Some(k), _) => format!("gnc (Geman-McClure, k = {k})"),
+        (None, Some(kernel)) => format!("{kernel:?}"),
+        (None, None) => "none".into(),
+    }
+}
+
+fn init_name(i: &Initialisation) -> String {
+    match i {
+        Initialisation::FromFile => "file".into(),
+        Initialisation::Incremental(o) => format!("incremental (window {})", o.window),
+    }
 }
 
 fn solve_cmd(
@@ -694,7 +744,7 @@ fn solve_cmd(
     report_path: Option<&Path>,
     svg_path: Option<&Path>,
 ) -> Result<(), Failure> {
-    let SolveChoices { method, backend, anchor, feedback, factors } = choices;
+    let SolveChoices { method, backend, anchor, feedback, factors, init } = choices;
     let scenario = Scenario::load(dir)?;
     if let Some(a) = &anchor {
         scenario.robot(a)?;
@@ -714,7 +764,12 @@ fn solve_cmd(
         Method::Centralized => {
             let s = solve_centralized(
                 &scenario,
-                &CentralizedOptions { anchor: anchor.clone(), factors, ..Default::default() },
+                &CentralizedOptions {
+                    anchor: anchor.clone(),
+                    factors,
+                    init: init.clone(),
+                    ..Default::default()
+                },
             )?;
             let report = json!({
                 "method": "centralized",
@@ -728,7 +783,8 @@ fn solve_cmd(
                 "constraint_violation": 0.0,
                 "raw_measurement_bytes": raw_bytes,
                 "unplaced_robots": s.unplaced,
-                "robust": format!("{:?}", factors.robust),
+                "robust": robust_name(&factors),
+                "init": init_name(&init),
             });
             (s.map, BTreeMap::new(), s.trajectories, report)
         }
@@ -736,6 +792,7 @@ fn solve_cmd(
             let mut options =
                 DistributedOptions { feedback_rounds: feedback, ..DistributedOptions::default() };
             options.local.factors = factors;
+            options.local.init = init.clone();
             options.merge.anchor = anchor.clone();
             options.merge.sqp.backend = if backend == Backend::Clarabel {
                 sqp::QpBackend::Clarabel
@@ -757,7 +814,8 @@ fn solve_cmd(
                 "condensation_seconds": d.condensations.iter().map(|c| c.seconds).collect::<Vec<_>>(),
                 "merge_seconds": d.merged.seconds,
                 "excluded_robots": d.merged.excluded,
-                "robust": format!("{:?}", factors.robust),
+                "robust": robust_name(&factors),
+                "init": init_name(&init),
                 "feedback_rounds": feedback,
             });
             let trajectories = d.trajectories();

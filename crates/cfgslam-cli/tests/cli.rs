@@ -236,6 +236,29 @@ fn import_mrclam_excerpt_then_solve() {
     let out =
         cfgslam(&["solve", s(&scen), "--method", "centralized", "--robust", "cauchy", "--out", s(&map)]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = dir.join("report.json");
+    let out = cfgslam(&[
+        "solve",
+        s(&scen),
+        "--robust",
+        "gnc",
+        "--init",
+        "incremental",
+        "--window",
+        "10",
+        "--out",
+        s(&map),
+        "--report",
+        s(&report),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json = std::fs::read_to_string(&report).unwrap();
+    assert!(
+        json.contains("gnc (Geman-McClure, k = 3)") && json.contains("incremental (window 10)"),
+        "{json}"
+    );
+    let bad = cfgslam(&["solve", s(&scen), "--init", "incremental", "--window", "0", "--out", s(&map)]);
+    assert_eq!(bad.status.code(), Some(1));
 
     let bad = cfgslam(&["import", "mrclam", s(&excerpt), "--fix-truth-swap", "11", "--out", s(&scen)]);
     assert_eq!(bad.status.code(), Some(1));

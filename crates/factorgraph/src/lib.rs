@@ -82,6 +82,7 @@
 pub mod elimination;
 pub mod error;
 pub mod factor;
+pub mod gnc;
 pub mod key;
 pub mod linalg;
 pub mod linear;
@@ -96,6 +97,7 @@ pub mod values;
 pub use elimination::{DenseFactor, eliminate, eliminate_partial, eliminate_sequential, marginal_covariance};
 pub use error::{FactorGraphError, Result};
 pub use factor::{Evaluation, Factor, LinearizedFactor, NonlinearFactorGraph};
+pub use gnc::{GncParams, GncReport, optimize_gnc};
 pub use key::{Key, L, X};
 pub use linear::{BayesNet, GaussianConditional, GaussianFactorGraph, JacobianFactor};
 pub use manifold::{Manifold, Variable};

@@ -69,6 +69,51 @@ pub fn assert_jacobians_match(f: &dyn Factor, values: &Values, h: f64, tol: f64)
     }
 }
 
+/// Asserts that the linearisation of `f` at `values` has the gradient of the factor's own error
+/// (`ρ(‖W r‖)`, robust kernel included): the gradient of `½‖Aδ − b‖²` at `δ = 0` equals the
+/// central difference of `f.error(values ⊕ δ)`, each within `tol` relative to the gradient's
+/// size. For a kernel this checks the weight (iteratively reweighted least squares scales the
+/// whitened rows by `√w(e)`) together with the Jacobians.
+///
+/// # Panics
+/// Naming the key and the coordinate that differ, or if evaluation fails.
+#[track_caller]
+pub fn assert_gradient_matches(f: &dyn Factor, values: &Values, h: f64, tol: f64) {
+    let lin = f
+        .linearize(values, &std::collections::BTreeSet::new())
+        .unwrap_or_else(|e| panic!("linearize failed: {e}"))
+        .unwrap_or_else(|| panic!("nothing to linearise"));
+    let mut rows: Vec<(Key, usize, f64, f64)> = Vec::new();
+    for &k in f.keys() {
+        let d = values.dim(k).unwrap_or_else(|e| panic!("{e}"));
+        for i in 0..d {
+            let step = |s: f64| {
+                let mut e = vec![0.0; d];
+                e[i] = s;
+                let mut v = VectorValues::new();
+                v.insert(k, e);
+                v
+            };
+            let (plus, minus) = (step(h), step(-h));
+            let err = |v: &VectorValues| {
+                f.error(&values.retract(v).unwrap_or_else(|e| panic!("{e}")))
+                    .unwrap_or_else(|e| panic!("{e}"))
+            };
+            let numerical = (err(&plus) - err(&minus)) / (2.0 * h);
+            // The linear model is quadratic, so its central difference is exact.
+            let model = (lin.error(&plus) - lin.error(&minus)) / (2.0 * h);
+            rows.push((k, i, numerical, model));
+        }
+    }
+    let scale = rows.iter().fold(1e-12f64, |m, r| m.max(r.2.abs()));
+    for (k, i, numerical, model) in rows {
+        assert!(
+            (numerical - model).abs() <= tol * scale,
+            "gradient of {k}[{i}]: numerical {numerical:e}, linearisation {model:e} (scale {scale:e})"
+        );
+    }
+}
+
 /// Checks the manifold laws at each sample: `x.local(x) = 0`, `x.retract(x.local(y)) ≈ y` for
 /// every pair, and `x.local(x.retract(v)) ≈ v` for small `v`.
 ///

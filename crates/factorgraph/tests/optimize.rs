@@ -237,3 +237,56 @@ fn optimiser_input_errors() {
     let sparse = LmParams::default().with_linear_solver(LinearSolverKind::SparseCholesky);
     assert!(matches!(GaussNewton::new(sparse).optimize(&free, v), Err(FactorGraphError::SparseCholesky(_))));
 }
+
+/// A point seen by 12 inliers around the origin and 8 mutually consistent outliers around
+/// (5, 5), started at the outliers. Cauchy, a redescending kernel, stays in the outliers' basin;
+/// graduated non-convexity starts convex (the weighted mean, nearer the inliers) and ends at
+/// the inliers' mean.
+#[test]
+fn gnc_escapes_the_basin_a_redescending_kernel_is_stuck_in() {
+    use factorgraph::testing::fixtures::PointPrior;
+    use factorgraph::{GncParams, optimize_gnc};
+    let key = Key::symbol('p', 0);
+    let mut points = Vec::new();
+    for i in 0..12 {
+        let a = i as f64;
+        points.push(P2::new(0.05 * a.sin(), 0.05 * a.cos()));
+    }
+    for i in 0..8 {
+        let a = i as f64;
+        points.push(P2::new(5.0 + 0.05 * a.cos(), 5.0 + 0.05 * a.sin()));
+    }
+    let build = |kernel: Option<RobustKernel>| -> factorgraph::Result<NonlinearFactorGraph> {
+        let mut g = NonlinearFactorGraph::new();
+        for z in &points {
+            let mut noise = NoiseModel::isotropic(2, 0.1)?;
+            if let Some(k) = kernel {
+                noise = noise.with_robust(k)?;
+            }
+            g.add(PointPrior { keys: [key], z: *z, noise });
+        }
+        Ok(g)
+    };
+    let mut start = Values::new();
+    start.insert(key, P2::new(5.0, 5.0));
+    let inlier_mean = points[..12].iter().sum::<P2>() / 12.0;
+
+    let cauchy = build(Some(RobustKernel::Cauchy { k: 1.0 })).unwrap();
+    let stuck = LevenbergMarquardt::new(LmParams::tight()).optimize(&cauchy, start.clone()).unwrap();
+    let p: &P2 = stuck.values.get(key).unwrap();
+    assert!((p - P2::new(5.0, 5.0)).norm() < 0.1, "Cauchy stays with the outliers: {p}");
+
+    let (graph, report) =
+        optimize_gnc(|k| build(Some(k)), start, &std::collections::BTreeSet::new(), &GncParams::default())
+            .unwrap();
+    let p: &P2 = report.report.values.get(key).unwrap();
+    // Geman-McClure down-weights the inliers' tails a little too, so the optimum is a weighted
+    // inlier mean: within the inliers' 0.05 spread of their plain mean, far from the outliers.
+    assert!((p - inlier_mean).norm() < 0.01, "GNC ends at the inliers: {p} vs {inlier_mean}");
+    assert!(report.mus.len() > 5 && report.mus[0] > report.mus[1] && *report.mus.last().unwrap() == 1.0);
+    assert!(report.report.status.converged());
+    // The returned graph is the μ = 1 Geman-McClure graph: each outlier's loss is saturated at
+    // k²/2 = 4.5, each inlier (at most 0.5σ off) adds below ½·0.5².
+    let e = graph.error(&report.report.values).unwrap();
+    assert!(e > 8.0 * 4.4 && e < 8.0 * 4.5 + 12.0 * 0.125, "{e}");
+}

@@ -9,16 +9,16 @@
 //! result is expressed in: the optimum is the same up to that rigid transform.
 
 use crate::error::{Result, Slam2dError};
-use crate::format::{GlobalMap, Scenario};
+use crate::format::{GlobalMap, RobotFile, Scenario};
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{
-    FactorOptions, PriorFrame, initialise_shared_points, insert_poses, landmark_key, pose_key, robot_factors,
-    robot_label, shared_factors,
+    FactorOptions, PriorFrame, initialise_shared_points, insert_poses, landmark_key, optimize_graph,
+    pose_key, robot_factors, robot_label, shared_factors,
 };
+use crate::incremental::Initialisation;
 use crate::score::initialise_base_frames;
 use factorgraph::{
-    GaussNewton, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, OptimizationReport,
-    Values, VectorValues,
+    GaussNewton, LinearSolverKind, LmParams, NonlinearFactorGraph, OptimizationReport, Values, VectorValues,
 };
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -34,6 +34,9 @@ pub struct CentralizedOptions {
     pub polish_step_tol: f64,
     /// Factor options (robust kernels).
     pub factors: FactorOptions,
+    /// How each robot's estimate is initialised before the base frames are placed (default:
+    /// from the file).
+    pub init: Initialisation,
 }
 
 impl Default for CentralizedOptions {
@@ -43,6 +46,7 @@ impl Default for CentralizedOptions {
             lm: LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky),
             polish_step_tol: 0.0,
             factors: FactorOptions::default(),
+            init: Initialisation::default(),
         }
     }
 }
@@ -76,19 +80,31 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
         Some(name) => scenario.robot_index(name)?,
         None => 0,
     };
-    let local: Vec<BTreeMap<u64, Point2>> = scenario.robots.iter().map(|r| r.initial_landmarks()).collect();
+    let robots: Vec<RobotFile> =
+        scenario.robots.iter().map(|r| options.init.apply(r)).collect::<Result<_>>()?;
+    let local: Vec<BTreeMap<u64, Point2>> = robots.iter().map(|r| r.initial_landmarks()).collect();
     let frames = initialise_base_frames(&local, 0);
-    let mut graph = NonlinearFactorGraph::new();
+    let build = |factors: &FactorOptions| -> Result<NonlinearFactorGraph> {
+        let mut graph = NonlinearFactorGraph::new();
+        for &r in &frames.order {
+            let prior_frame = if r == 0 { PriorFrame::Local } else { PriorFrame::RelativeToFix };
+            for f in robot_factors(&robots[r], robot_label(r)?, prior_frame, factors)? {
+                graph.add_boxed(f);
+            }
+        }
+        if let Some(shared) = &scenario.shared {
+            for f in shared_factors(shared)? {
+                graph.add_boxed(f);
+            }
+        }
+        Ok(graph)
+    };
     let mut values = Values::new();
     let mut fixed = BTreeSet::new();
     for &r in &frames.order {
-        let robot = &scenario.robots[r];
+        let robot = &robots[r];
         let label = robot_label(r)?;
         let base = frames.bases[r].unwrap_or_else(Pose2::identity);
-        let prior_frame = if r == 0 { PriorFrame::Local } else { PriorFrame::RelativeToFix };
-        for f in robot_factors(robot, label, prior_frame, &options.factors)? {
-            graph.add_boxed(f);
-        }
         insert_poses(&mut values, robot, label, &base)?;
         if r == 0 {
             fixed.insert(pose_key(label, robot.fix)?);
@@ -97,11 +113,8 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
     let mut landmarks = frames.landmarks.clone();
     if let Some(shared) = &scenario.shared {
         initialise_shared_points(shared, &mut landmarks);
-        for f in shared_factors(shared)? {
-            graph.add_boxed(f);
-        }
     }
-    let used = graph.keys();
+    let used = build(&FactorOptions::default())?.keys();
     for (id, p) in &landmarks {
         let k = landmark_key(*id)?;
         if used.contains(&k) {
@@ -109,8 +122,7 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
         }
     }
     let started = std::time::Instant::now();
-    let mut report =
-        LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
+    let (graph, mut report, _) = optimize_graph(build, &options.factors, values, &fixed, &options.lm)?;
     if options.polish_step_tol > 0.0 {
         let gn = LmParams {
             relative_error_tol: 0.0,

@@ -22,9 +22,10 @@ use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, RobotFile, Scenario, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
 use crate::graph::{
-    FactorOptions, PriorFrame, initialise_shared_points, landmark_key, pose_key, robot_factors,
-    shared_factors,
+    FactorOptions, PriorFrame, initialise_shared_points, landmark_key, optimize_graph, pose_key,
+    robot_factors, shared_factors,
 };
+use crate::incremental::Initialisation;
 use crate::score::{BaseFrames, initialise_base_frames};
 use factorgraph::{
     Factor, GaussianFactorGraph, JacobianFactor, Key, LevenbergMarquardt, LinearSolverKind, LinearizedFactor,
@@ -172,6 +173,8 @@ pub struct LocalOptions {
     pub partition: Partition,
     /// Robust kernels on observations.
     pub factors: FactorOptions,
+    /// How the robot's estimate is initialised (default: from the file).
+    pub init: Initialisation,
 }
 
 impl Default for LocalOptions {
@@ -180,6 +183,7 @@ impl Default for LocalOptions {
             lm: LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky),
             partition: Partition::default(),
             factors: FactorOptions::default(),
+            init: Initialisation::default(),
         }
     }
 }
@@ -239,9 +243,12 @@ pub fn local_graph(
 /// landmark is not determined by the robot's measurements.
 pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Result<Condensation> {
     let start = Instant::now();
-    let (graph, values, fix) = local_graph(robot, &options.factors)?;
+    let initialised = options.init.apply(robot)?;
+    let robot = &initialised;
+    let (_, values, fix) = local_graph(robot, &FactorOptions::default())?;
     let fixed: BTreeSet<Key> = [fix].into();
-    let report = LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
+    let (graph, report, iterations) =
+        optimize_graph(|f| Ok(local_graph(robot, f)?.0), &options.factors, values, &fixed, &options.lm)?;
     let mut shared: Vec<SharedVariable> = robot
         .landmark_ids()
         .into_iter()
@@ -261,7 +268,7 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
         optimum: report.values,
         bayes_net,
         local_error: report.final_error,
-        iterations: report.iterations.len(),
+        iterations,
         seconds: start.elapsed().as_secs_f64(),
         raw_floats: robot.raw_floats(),
     })

@@ -319,6 +319,47 @@ mod tests {
         }
     }
 
+    /// Robust observations: the linearisation (Jacobians whitened and scaled by the kernel's
+    /// weight) has the gradient of the robust loss, for inliers and gross outliers alike.
+    #[test]
+    fn robust_linearisations_have_the_gradient_of_the_robust_loss() {
+        use factorgraph::RobustKernel;
+        use factorgraph::testing::assert_gradient_matches;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let kernels = [
+            RobustKernel::Huber { k: 1.345 },
+            RobustKernel::Cauchy { k: 1.0 },
+            RobustKernel::GemanMcClure { k: 3.0, mu: 1.0 },
+            RobustKernel::GemanMcClure { k: 3.0, mu: 40.0 },
+        ];
+        for trial in 0..24 {
+            let kernel = kernels[trial % kernels.len()];
+            let noise = NoiseModel::from_sigmas(&[0.02, 0.1]).unwrap().with_robust(kernel).unwrap();
+            let p0 = random_pose(&mut rng, None);
+            let pt = Point2::new(rng.random_range(-8.0..8.0), rng.random_range(-8.0..8.0));
+            // Residuals from a fraction of a sigma to dozens of sigmas.
+            let off = [0.3, 2.0, 30.0][trial % 3];
+            let zb = wrap_angle(p0.bearing(&pt) + 0.02 * off);
+            let zr = p0.range(&pt) + 0.1 * off;
+            let mut v = Values::new();
+            v.insert(x(0), p0);
+            v.insert(l(0), pt);
+            let local = p0.transform_to(&pt) + Point2::new(0.1 * off, -0.05 * off);
+            let factors: Vec<Box<dyn Factor>> = vec![
+                Box::new(BearingRange::new(x(0), l(0), zb, zr, noise.clone())),
+                Box::new(PointInPose::new(
+                    x(0),
+                    l(0),
+                    local,
+                    NoiseModel::isotropic(2, 0.1).unwrap().with_robust(kernel).unwrap(),
+                )),
+            ];
+            for f in &factors {
+                assert_gradient_matches(f.as_ref(), &v, 1e-6, 1e-5);
+            }
+        }
+    }
+
     /// Zero error at the ideal point, for each factor.
     #[test]
     fn zero_error_at_the_ideal_point() {

@@ -9,9 +9,12 @@ use crate::error::{Result, Slam2dError};
 use crate::factors::{BearingRange, Between, PointDisplacement, PointInPose, PointPrior, PosePrior};
 use crate::format::{RobotFile, RobotMeasurement, SharedFile, SharedMeasurement};
 use crate::geometry::{Point2, Pose2};
-use factorgraph::{Factor, Key, NoiseModel, RobustKernel, Values};
+use factorgraph::{
+    Factor, GncParams, Key, LevenbergMarquardt, LmParams, NoiseModel, NonlinearFactorGraph,
+    OptimizationReport, RobustKernel, Values, optimize_gnc,
+};
 use nalgebra::DMatrix;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// Landmark `j`'s key.
 ///
@@ -44,6 +47,54 @@ pub fn robot_label(r: usize) -> Result<u8> {
 pub struct FactorOptions {
     /// Robust kernel on landmark observations (`BR`, `EDGE_SE2_XY`), none by default.
     pub robust: Option<RobustKernel>,
+    /// Graduated non-convexity with the Geman-McClure kernel of this scale (in sigmas) on
+    /// landmark observations; overrides `robust`. A graph built with these options carries the
+    /// final kernel (`μ = 1`); the solvers reach its optimum through [`optimize_graph`].
+    pub gnc: Option<f64>,
+}
+
+impl FactorOptions {
+    /// The kernel the observations carry in the final problem.
+    pub fn kernel(&self) -> Option<RobustKernel> {
+        match self.gnc {
+            Some(k) => Some(RobustKernel::GemanMcClure { k, mu: 1.0 }),
+            None => self.robust,
+        }
+    }
+}
+
+/// Minimises the graph `build(options)` from `values`, holding `fixed`: Levenberg-Marquardt with
+/// `lm`, or, with [`FactorOptions::gnc`], graduated non-convexity ending with `lm`. Returns the
+/// final graph (to linearise consistently), the report and the iterations over all solves.
+///
+/// # Errors
+/// The builder's and the optimiser's errors.
+pub fn optimize_graph(
+    build: impl Fn(&FactorOptions) -> Result<NonlinearFactorGraph>,
+    options: &FactorOptions,
+    values: Values,
+    fixed: &BTreeSet<Key>,
+    lm: &LmParams,
+) -> Result<(NonlinearFactorGraph, OptimizationReport, usize)> {
+    match options.gnc {
+        None => {
+            let graph = build(options)?;
+            let report = LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&graph, values, fixed)?;
+            let n = report.iterations.len();
+            Ok((graph, report, n))
+        }
+        Some(k) => {
+            let params = GncParams { k, last: lm.clone(), ..GncParams::default() }
+                .with_linear_solver(lm.linear_solver);
+            let (graph, r) = optimize_gnc(
+                |kernel| build(&FactorOptions { robust: Some(kernel), gnc: None }),
+                values,
+                fixed,
+                &params,
+            )?;
+            Ok((graph, r.report, r.total_iterations))
+        }
+    }
 }
 
 fn info_noise(m: DMatrix<f64>) -> Result<NoiseModel> {
@@ -51,7 +102,7 @@ fn info_noise(m: DMatrix<f64>) -> Result<NoiseModel> {
 }
 
 fn observation_noise(noise: NoiseModel, options: &FactorOptions) -> Result<NoiseModel> {
-    Ok(match options.robust {
+    Ok(match options.kernel() {
         Some(k) => noise.with_robust(k)?,
         None => noise,
     })

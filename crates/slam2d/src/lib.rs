@@ -10,6 +10,7 @@ pub mod factors;
 pub mod format;
 pub mod geometry;
 pub mod graph;
+pub mod incremental;
 pub mod mrclam;
 pub mod score;
 pub mod sim;

@@ -6,3 +6,4 @@ mod distributed;
 mod feedback;
 mod mrclam;
 mod reference;
+mod robust;
