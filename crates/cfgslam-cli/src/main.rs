@@ -95,6 +95,11 @@ enum Command {
         /// Range sigma (m).
         #[arg(long)]
         range_sigma: Option<f64>,
+        /// Inject wrong data associations into the last robot's observations: each landmark it
+        /// shares with another robot is picked with this probability and the picked ones swap
+        /// labels in pairs; they are listed in wrong_associations.txt.
+        #[arg(long, default_value_t = 0.0)]
+        outliers: f64,
     },
     /// Solve a scenario and write the global map.
     #[command(
@@ -141,6 +146,12 @@ enum Command {
         /// Poses added per window of --init incremental.
         #[arg(long, default_value_t = 25)]
         window: usize,
+        /// Detect wrong inter-robot associations in the merge and release them (distributed
+        /// only): a copy is released when releasing it lowers the merge's χ² by more than the
+        /// χ²(2) quantile at 1e-6 (27.6). With wrong_associations.txt in the scenario, the
+        /// report gives precision and recall.
+        #[arg(long)]
+        reject_associations: bool,
         /// Rounds of relinearisation with global feedback after the first merge (distributed
         /// only; 0 is the paper's method). Each round brings the map closer to the centralized
         /// optimum.
@@ -355,6 +366,7 @@ fn main() -> ExitCode {
             odometry_sigma,
             bearing_sigma,
             range_sigma,
+            outliers,
         } => {
             let kind = ScenarioKind::from(kind);
             let d = SimParams::for_kind(kind);
@@ -369,7 +381,7 @@ fn main() -> ExitCode {
                 range_sigma: range_sigma.unwrap_or(d.range_sigma),
                 ..d
             };
-            simulate_cmd(kind, &p, seed, &out)
+            simulate_cmd(kind, &p, seed, outliers, &out)
         }
         Command::Solve {
             dir,
@@ -385,10 +397,11 @@ fn main() -> ExitCode {
             robust_scale,
             init,
             window,
+            reject_associations,
         } => match robust_options(robust, robust_scale).and_then(|f| Ok((f, init_options(init, window)?))) {
             Ok((factors, init)) => solve_cmd(
                 &dir,
-                SolveChoices { method, backend, anchor, feedback, factors, init },
+                SolveChoices { method, backend, anchor, feedback, factors, init, reject_associations },
                 export_graph.as_deref(),
                 &out,
                 report.as_deref(),
@@ -452,8 +465,20 @@ fn main() -> ExitCode {
     }
 }
 
-fn simulate_cmd(kind: ScenarioKind, p: &SimParams, seed: u64, out: &Path) -> Result<(), Failure> {
-    let scenario = simulate(kind, p, seed)?;
+fn simulate_cmd(
+    kind: ScenarioKind,
+    p: &SimParams,
+    seed: u64,
+    outliers: f64,
+    out: &Path,
+) -> Result<(), Failure> {
+    let mut scenario = simulate(kind, p, seed)?;
+    let wrong = if outliers > 0.0 {
+        let last = scenario.robots.len() - 1;
+        slam2d::sim::inject_wrong_associations(&mut scenario, last, outliers, seed)?
+    } else {
+        Vec::new()
+    };
     let header = format!(
         "cfgslam simulate {} --seed {seed} --robots {} --steps {} --landmarks {} --range {} --fov {}",
         kind.name(),
@@ -464,6 +489,14 @@ fn simulate_cmd(kind: ScenarioKind, p: &SimParams, seed: u64, out: &Path) -> Res
         p.fov_degrees
     );
     scenario.write(out, &header)?;
+    if outliers > 0.0 {
+        slam2d::sim::write_wrong_associations(out, &wrong)?;
+        say!(
+            "injected {} wrong associations (listed in {})",
+            wrong.len(),
+            slam2d::sim::WRONG_ASSOCIATIONS_FILE
+        );
+    }
     let measurements: usize = scenario.robots.iter().map(|r| r.measurements.len()).sum();
     say!(
         "wrote {} ({} robots, {} measurements) to {}",
@@ -695,6 +728,7 @@ struct SolveChoices {
     feedback: usize,
     factors: slam2d::graph::FactorOptions,
     init: Initialisation,
+    reject_associations: bool,
 }
 
 fn robust_options(robust: Robust, scale: Option<f64>) -> Result<slam2d::graph::FactorOptions, Failure> {
@@ -744,7 +778,7 @@ fn solve_cmd(
     report_path: Option<&Path>,
     svg_path: Option<&Path>,
 ) -> Result<(), Failure> {
-    let SolveChoices { method, backend, anchor, feedback, factors, init } = choices;
+    let SolveChoices { method, backend, anchor, feedback, factors, init, reject_associations } = choices;
     let scenario = Scenario::load(dir)?;
     if let Some(a) = &anchor {
         scenario.robot(a)?;
@@ -754,6 +788,9 @@ fn solve_cmd(
     }
     if method == Method::Centralized && feedback > 0 {
         return Err(Failure::Input("--feedback applies to --method distributed only".into()));
+    }
+    if method == Method::Centralized && reject_associations {
+        return Err(Failure::Input("--reject-associations applies to --method distributed only".into()));
     }
     let raw_bytes: usize = scenario.raw_floats() * 8;
     if let Some(p) = export_graph {
@@ -794,6 +831,9 @@ fn solve_cmd(
             options.local.factors = factors;
             options.local.init = init.clone();
             options.merge.anchor = anchor.clone();
+            if reject_associations {
+                options.merge.reject_associations = Some(slam2d::distributed::association_threshold(1e-6));
+            }
             options.merge.sqp.backend = if backend == Backend::Clarabel {
                 sqp::QpBackend::Clarabel
             } else {
@@ -817,7 +857,29 @@ fn solve_cmd(
                 "robust": robust_name(&factors),
                 "init": init_name(&init),
                 "feedback_rounds": feedback,
+                "rejected_associations": d.merged.rejected.iter().map(|t| json!({
+                    "robot": t.robot, "landmark": t.landmark, "d2": t.d2, "chi2_drop": t.drop,
+                })).collect::<Vec<_>>(),
+                "merges": d.merged.merges,
             });
+            let mut report = report;
+            if let Some(wrong) = slam2d::sim::read_wrong_associations(dir)? {
+                let truth: std::collections::BTreeSet<(String, u64)> =
+                    wrong.iter().map(|w| (w.robot.clone(), w.written)).collect();
+                let found: std::collections::BTreeSet<(String, u64)> =
+                    d.merged.rejected.iter().map(|t| (t.robot.clone(), t.landmark)).collect();
+                let hits = found.intersection(&truth).count();
+                report["association_precision"] =
+                    json!(if found.is_empty() { 1.0 } else { hits as f64 / found.len() as f64 });
+                report["association_recall"] =
+                    json!(if truth.is_empty() { 1.0 } else { hits as f64 / truth.len() as f64 });
+                say!(
+                    "wrong associations: {} injected, {} released, {} of them right",
+                    truth.len(),
+                    found.len(),
+                    hits
+                );
+            }
             let trajectories = d.trajectories();
             (d.merged.map, d.merged.covariances, trajectories, report)
         }

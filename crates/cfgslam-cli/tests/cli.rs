@@ -267,3 +267,23 @@ fn import_mrclam_excerpt_then_solve() {
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a MRCLAM folder"));
 }
+
+#[test]
+fn wrong_associations_are_injected_then_released() {
+    let dir = tmp("outliers");
+    let scen = dir.join("scenario");
+    let out = cfgslam(&["simulate", "box", "--seed", "1", "--outliers", "0.15", "--out", s(&scen)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("injected 2 wrong associations"));
+    let (map, report) = (dir.join("map.g2o"), dir.join("report.json"));
+    let out =
+        cfgslam(&["solve", s(&scen), "--reject-associations", "--out", s(&map), "--report", s(&report)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(json["association_precision"], 1.0);
+    assert_eq!(json["association_recall"], 1.0);
+    assert_eq!(json["rejected_associations"].as_array().unwrap().len(), 2);
+    let bad =
+        cfgslam(&["solve", s(&scen), "--method", "centralized", "--reject-associations", "--out", s(&map)]);
+    assert_eq!(bad.status.code(), Some(1));
+}

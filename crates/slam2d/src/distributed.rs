@@ -479,12 +479,47 @@ pub struct MergeOptions {
     /// Compute each landmark's marginal covariance (skipped above this many landmarks, as the
     /// joint covariance is dense).
     pub covariance_limit: usize,
+    /// Reject wrong inter-robot associations: after each merge, the few robot copies worst
+    /// explained ([`CopyTest::d2`]) are each tried released; the one whose release lowers the
+    /// objective `χ²` most is released if that drop exceeds this threshold, and so on until no
+    /// release passes (default `None`: every association is kept, the paper's method). The
+    /// drop of a right association is about χ²(2); see [`association_threshold`]. The kept
+    /// associations stay hard constraints.
+    pub reject_associations: Option<f64>,
 }
 
 impl Default for MergeOptions {
     fn default() -> Self {
-        MergeOptions { anchor: None, shared_frame: None, sqp: SqpParams::default(), covariance_limit: 600 }
+        MergeOptions {
+            anchor: None,
+            shared_frame: None,
+            sqp: SqpParams::default(),
+            covariance_limit: 600,
+            reject_associations: None,
+        }
     }
+}
+
+/// The χ²(2) quantile with false-alarm probability `p`: `−2 ln p` (for `p = 1e-6`, 27.6).
+pub fn association_threshold(p: f64) -> f64 {
+    -2.0 * p.ln()
+}
+
+/// How well the merged map explains one robot's copy of a landmark.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CopyTest {
+    /// The robot.
+    pub robot: String,
+    /// The landmark.
+    pub landmark: u64,
+    /// `eᵀ Σ⁻¹ e`, with `e = T^r ⊕ l_j − l̂^r_j` the merged landmark seen in the robot's frame
+    /// minus the robot's own estimate, and `Σ` the marginal covariance of that estimate in the
+    /// robot's contributed map: about χ²(2) for a right association, large for a wrong one.
+    /// The screen that picks which copies to try.
+    pub d2: f64,
+    /// For a released copy, how much the merge's objective `χ²` dropped when it was released
+    /// (about χ²(2) for a right association); 0 for a copy that was only tested.
+    pub drop: f64,
 }
 
 impl MergeOptions {
@@ -512,6 +547,11 @@ pub struct MergeResult {
     pub report: SqpReport,
     /// Seconds spent.
     pub seconds: f64,
+    /// Robot copies released as wrong associations, in the order they were found, with their
+    /// statistic when released (empty unless [`MergeOptions::reject_associations`]).
+    pub rejected: Vec<CopyTest>,
+    /// Merges solved (1, plus one per rejection).
+    pub merges: usize,
 }
 
 /// What both formulations of the global module share: the newest map per robot, the anchors,
@@ -623,6 +663,104 @@ pub fn merge(
     options: &MergeOptions,
 ) -> Result<MergeResult> {
     let start = Instant::now();
+    let Some(threshold) = options.reject_associations else {
+        let (mut result, _) = merge_releasing(maps, shared, options, &BTreeSet::new(), false, true)?;
+        result.seconds = start.elapsed().as_secs_f64();
+        return Ok(result);
+    };
+    let mut released: BTreeSet<(String, u64)> = BTreeSet::new();
+    let mut rejected = Vec::new();
+    let (mut current, mut tests) = merge_releasing(maps, shared, options, &released, true, false)?;
+    let mut merges = 1;
+    loop {
+        // Each robot keeps at least three associations, so its base frame stays determined.
+        let mut kept: BTreeMap<&str, usize> = BTreeMap::new();
+        for t in &tests {
+            *kept.entry(t.robot.as_str()).or_default() += 1;
+        }
+        let mut screened: Vec<&CopyTest> = tests.iter().collect();
+        screened.sort_by(|a, b| b.d2.total_cmp(&a.d2));
+        let suspects: BTreeSet<u64> =
+            screened.iter().take(ASSOCIATION_CANDIDATES).map(|t| t.landmark).collect();
+        // The screen (d²) can blame a precise right copy that an imprecise wrong one bent, so
+        // every copy of a suspect landmark is tried; the decision is the exact drop of the
+        // objective when a copy is released.
+        let candidates: Vec<&CopyTest> =
+            tests.iter().filter(|t| suspects.contains(&t.landmark) && kept[t.robot.as_str()] > 3).collect();
+        let mut best: Option<(f64, CopyTest, MergeResult, Vec<CopyTest>)> = None;
+        for c in candidates {
+            let mut trial = released.clone();
+            trial.insert((c.robot.clone(), c.landmark));
+            let (result, trial_tests) = merge_releasing(maps, shared, options, &trial, true, false)?;
+            merges += 1;
+            let drop = current.report.objective - result.report.objective;
+            if best.as_ref().is_none_or(|b| drop > b.0) {
+                best = Some((drop, CopyTest { drop, ..c.clone() }, result, trial_tests));
+            }
+        }
+        match best {
+            Some((drop, copy, result, trial_tests)) if drop > threshold => {
+                released.insert((copy.robot.clone(), copy.landmark));
+                rejected.push(copy);
+                current = result;
+                tests = trial_tests;
+            }
+            _ => {
+                // Covariances were skipped in the trials; the final merge computes them.
+                (current, _) = merge_releasing(maps, shared, options, &released, false, true)?;
+                current.rejected = rejected;
+                current.merges = merges + 1;
+                current.seconds = start.elapsed().as_secs_f64();
+                return Ok(current);
+            }
+        }
+    }
+}
+
+/// Landmarks (those with the largest screening statistics) whose copies are tried before each
+/// release.
+const ASSOCIATION_CANDIDATES: usize = 2;
+
+/// Marginal covariance of each landmark estimate of a contributed map, in the robot's frame:
+/// the inverse of the information `RᵀR` of the factor (connected component) that holds it.
+///
+/// # Errors
+/// An inconsistent map, or a singular information (a landmark the robot does not determine).
+pub fn landmark_marginals(map: &ContributedMap) -> Result<BTreeMap<u64, Matrix2<f64>>> {
+    map.validate()?;
+    let dims: Vec<usize> = map.variables.iter().map(|v| v.dim()).collect();
+    let mut out = BTreeMap::new();
+    for f in &map.factors {
+        let cols: usize = f.variables.iter().map(|&i| dims[i]).sum();
+        let r = DMatrix::from_row_slice(f.rows(), cols, &f.r);
+        let info = r.transpose() * &r;
+        let cov = info.cholesky().map(|c| c.inverse()).ok_or_else(|| {
+            Slam2dError::InvalidParameter(format!(
+                "{}'s contributed map has a singular information",
+                map.robot
+            ))
+        })?;
+        let mut offset = 0;
+        for &i in &f.variables {
+            if let SharedVariable::Landmark(j) = map.variables[i] {
+                out.insert(j, cov.fixed_view::<2, 2>(offset, offset).into_owned());
+            }
+            offset += dims[i];
+        }
+    }
+    Ok(out)
+}
+
+/// One merge with the copies in `released` not tied to their global landmark; with `test`, the
+/// statistic of every kept copy; with `with_covariances`, the landmarks' marginal covariances.
+fn merge_releasing(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    released: &BTreeSet<(String, u64)>,
+    test: bool,
+    with_covariances: bool,
+) -> Result<(MergeResult, Vec<CopyTest>)> {
     let plan = MergePlan::new(maps, shared, options)?;
     let (robots, frames, solve_anchor) = (&plan.robots, &plan.frames, plan.solve_anchor);
     let mut problem = ConstrainedFactorGraph::new();
@@ -643,7 +781,9 @@ pub fn merge(
             problem.fixed.insert(t_key);
         }
         for v in &m.variables {
-            if let SharedVariable::Landmark(j) = v {
+            if let SharedVariable::Landmark(j) = v
+                && !released.contains(&(m.robot.clone(), *j))
+            {
                 problem.add_constraint(FrameConstraint::new(
                     t_key,
                     landmark_key(*j)?,
@@ -665,7 +805,7 @@ pub fn merge(
     let landmark_keys: Vec<(u64, Key)> =
         map.landmarks.keys().map(|j| landmark_key(*j).map(|k| (*j, k))).collect::<Result<_>>()?;
     let mut covariances = BTreeMap::new();
-    if landmark_keys.len() <= options.covariance_limit {
+    if with_covariances && landmark_keys.len() <= options.covariance_limit {
         let mut linear = GaussianFactorGraph::new();
         for f in problem.soft.linearize(&report.values, &problem.fixed)?.into_factors() {
             linear.add(f);
@@ -698,15 +838,42 @@ pub fn merge(
             covariances.insert(*j, rot * c * rot.transpose());
         }
     }
-    Ok(MergeResult {
+    let mut tests = Vec::new();
+    if test {
+        for &r in &frames.order {
+            let m = robots[r];
+            let label = MergePlan::label(r)?;
+            let Ok(t) = report.values.get::<Pose2>(base_key(label)) else { continue };
+            let marginals = landmark_marginals(m)?;
+            for j in m.landmark_ids() {
+                if released.contains(&(m.robot.clone(), j)) {
+                    continue;
+                }
+                let (Ok(l), Some(own), Some(cov)) = (
+                    report.values.get::<Point2>(landmark_key(j)?),
+                    m.landmark_estimate(j),
+                    marginals.get(&j),
+                ) else {
+                    continue;
+                };
+                let e = frame_transform(t, l).0 - own;
+                let d2 = cov.cholesky().map_or(f64::INFINITY, |c| e.dot(&c.solve(&e)));
+                tests.push(CopyTest { robot: m.robot.clone(), landmark: j, d2, drop: 0.0 });
+            }
+        }
+    }
+    let result = MergeResult {
         map,
         covariances,
         merged: frames.order.iter().map(|&r| (robots[r].robot.clone(), robots[r].version)).collect(),
         excluded: frames.unplaced().into_iter().map(|r| robots[r].robot.clone()).collect(),
         used_shared: plan.use_shared,
         report,
-        seconds: start.elapsed().as_secs_f64(),
-    })
+        seconds: 0.0,
+        rejected: Vec::new(),
+        merges: 1,
+    };
+    Ok((result, tests))
 }
 
 /// Options of a whole distributed solve.

@@ -151,6 +151,48 @@ pub fn align(from: &[Point2], to: &[Point2]) -> Option<Pose2> {
     Some(Pose2::new(t.x, t.y, theta))
 }
 
+/// [`align`] that tolerates wrong correspondences (fewer than half): least median of squares
+/// over the transforms that align pairs of correspondences, then [`align`] on the
+/// correspondences within 3.5 robust sigmas (1.4826 √median) of that transform. With three or
+/// fewer correspondences it is [`align`].
+pub fn align_robust(from: &[Point2], to: &[Point2]) -> Option<Pose2> {
+    let n = from.len();
+    if n != to.len() || n <= 3 {
+        return align(from, to);
+    }
+    // All pairs up to 40 correspondences, else a deterministic spread of about 800 pairs.
+    let stride = if n <= 40 { 1 } else { n * (n - 1) / 2 / 800 + 1 };
+    let mut best: Option<(f64, Pose2)> = None;
+    let mut residuals = vec![0.0; n];
+    let mut count = 0usize;
+    for i in 0..n {
+        for j in (i + 1)..n {
+            count += 1;
+            if !count.is_multiple_of(stride) || (from[i] - from[j]).norm() < 1e-9 {
+                continue;
+            }
+            let Some(t) = align(&[from[i], from[j]], &[to[i], to[j]]) else { continue };
+            for (k, r) in residuals.iter_mut().enumerate() {
+                *r = (t.transform_from(&from[k]) - to[k]).norm_squared();
+            }
+            residuals.sort_by(f64::total_cmp);
+            let median = residuals[n / 2];
+            if best.is_none_or(|(m, _)| median < m) {
+                best = Some((median, t));
+            }
+        }
+    }
+    let (median, t) = best?;
+    let bound = (3.5 * 1.4826 * median.sqrt()).powi(2).max(1e-18);
+    let (f, g): (Vec<Point2>, Vec<Point2>) = from
+        .iter()
+        .zip(to)
+        .filter(|(p, q)| (t.transform_from(p) - *q).norm_squared() <= bound)
+        .map(|(p, q)| (*p, *q))
+        .unzip();
+    if f.len() >= 2 { align(&f, &g) } else { Some(t) }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -209,6 +251,28 @@ mod tests {
         assert!((wrap_angle(-PI) - PI).abs() < 1e-15);
         assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
         assert!((wrap_angle(7.0) - (7.0 - 2.0 * PI)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn robust_alignment_ignores_a_minority_of_wrong_correspondences() {
+        let t = Pose2::new(1.5, -2.0, 0.7);
+        let from: Vec<Point2> =
+            (0..12).map(|i| Point2::new((i as f64 * 1.7).sin() * 5.0, i as f64 * 0.8)).collect();
+        let mut to: Vec<Point2> = from.iter().map(|p| t.transform_from(p)).collect();
+        to.swap(0, 5);
+        to.swap(2, 9);
+        to[7] += Point2::new(3.0, -1.0);
+        let plain = align(&from, &to).expect("non-degenerate");
+        let robust = align_robust(&from, &to).expect("non-degenerate");
+        assert!(!close(&plain, &t, 1e-2), "the wrong pairs bias the plain fit");
+        assert!(close(&robust, &t, 1e-9), "{robust:?}");
+        // Without outliers both agree.
+        let clean: Vec<Point2> = from.iter().map(|p| t.transform_from(p)).collect();
+        assert!(close(
+            &align_robust(&from, &clean).expect("fit"),
+            &align(&from, &clean).expect("fit"),
+            1e-12
+        ));
     }
 
     #[test]

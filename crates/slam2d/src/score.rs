@@ -4,7 +4,7 @@
 //! least-squares SE(2) alignment of the estimate onto the truth (Horn/Umeyama without scale);
 //! pose error (ATE) is the same over pose positions.
 
-use crate::geometry::{Point2, Pose2, align};
+use crate::geometry::{Point2, Pose2, align, align_robust};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// An alignment score.
@@ -74,8 +74,9 @@ impl BaseFrames {
 }
 
 /// Base-frame initialisation: breadth-first from `anchor`, each step places the unplaced robot
-/// sharing the most landmarks (at least two) with those placed, by closed-form alignment of its
-/// landmark estimates onto theirs. Robots that never share two landmarks stay unplaced.
+/// sharing the most landmarks (at least two) with those placed, by robust closed-form alignment
+/// of its landmark estimates onto theirs ([`align_robust`], so that a few wrong associations do
+/// not throw a robot's frame off). Robots that never share two landmarks stay unplaced.
 pub fn initialise_base_frames(local_landmarks: &[BTreeMap<u64, Point2>], anchor: usize) -> BaseFrames {
     let n = local_landmarks.len();
     let mut bases: Vec<Option<Pose2>> = vec![None; n];
@@ -104,7 +105,7 @@ pub fn initialise_base_frames(local_landmarks: &[BTreeMap<u64, Point2>], anchor:
             local_landmarks[r].keys().filter(|k| global.contains_key(k)).copied().collect();
         let from: Vec<Point2> = common.iter().map(|k| local_landmarks[r][k]).collect();
         let to: Vec<Point2> = common.iter().map(|k| global[k]).collect();
-        match align(&from, &to) {
+        match align_robust(&from, &to) {
             Some(b) => {
                 for (k, v) in &local_landmarks[r] {
                     global.entry(*k).or_insert_with(|| b.transform_from(v));

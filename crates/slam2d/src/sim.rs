@@ -22,7 +22,7 @@ use crate::geometry::{Point2, Pose2, wrap_angle};
 use nalgebra::{Matrix2, Matrix3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::f64::consts::PI;
 
 /// First pose id of every robot: pose ids are `POSE_ID_BASE + step`.
@@ -536,4 +536,132 @@ mod tests {
         assert!(!segment_hits_box(&Point2::new(0.0, 2.0), &Point2::new(3.0, 2.0), &o));
         assert!(!segment_hits_box(&Point2::new(0.0, 0.0), &Point2::new(0.9, 0.0), &o));
     }
+}
+
+/// A wrong data association injected into a robot's observations: wherever the robot saw
+/// landmark `truth`, its file says `written`.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct WrongAssociation {
+    /// The robot.
+    pub robot: String,
+    /// The id in the robot's file.
+    pub written: u64,
+    /// The landmark it really is.
+    pub truth: u64,
+}
+
+/// The file next to a scenario that lists its injected wrong associations (not part of the
+/// format: readers of the scenario ignore it; scoring uses it).
+pub const WRONG_ASSOCIATIONS_FILE: &str = "wrong_associations.txt";
+
+/// Swaps landmark labels in robot `robot`'s observations: each landmark it observes that another
+/// robot also observes is picked with probability `p`; the picked ones are paired at random and
+/// the two labels of each pair exchanged. The robot's own map stays self-consistent (only its
+/// labels are wrong), so the damage shows only where maps meet: in the merge. Returns the wrong
+/// associations, two per swapped pair.
+///
+/// # Errors
+/// [`Slam2dError::InvalidParameter`] for `p` outside [0, 1] or an unknown robot index.
+pub fn inject_wrong_associations(
+    scenario: &mut Scenario,
+    robot: usize,
+    p: f64,
+    seed: u64,
+) -> Result<Vec<WrongAssociation>> {
+    if !(0.0..=1.0).contains(&p) {
+        return Err(Slam2dError::InvalidParameter(format!("outlier probability must be in [0, 1], got {p}")));
+    }
+    let Some(target) = scenario.robots.get(robot) else {
+        return Err(Slam2dError::InvalidParameter(format!("no robot with index {robot}")));
+    };
+    let others: BTreeSet<u64> = scenario
+        .robots
+        .iter()
+        .enumerate()
+        .filter(|(r, _)| *r != robot)
+        .flat_map(|(_, f)| f.landmark_ids())
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0a55_0c1a);
+    let mut picked: Vec<u64> =
+        target.landmark_ids().into_iter().filter(|j| others.contains(j) && rng.random_bool(p)).collect();
+    // Random pairs (an odd one out stays right).
+    for i in (1..picked.len()).rev() {
+        let k = rng.random_range(0..=i);
+        picked.swap(i, k);
+    }
+    let mut relabel: BTreeMap<u64, u64> = BTreeMap::new();
+    for pair in picked.chunks_exact(2) {
+        relabel.insert(pair[0], pair[1]);
+        relabel.insert(pair[1], pair[0]);
+    }
+    let file = &mut scenario.robots[robot];
+    for m in &mut file.measurements {
+        match m {
+            RobotMeasurement::BearingRange { l, .. } | RobotMeasurement::PointInPose { l, .. } => {
+                if let Some(w) = relabel.get(l) {
+                    *l = *w;
+                }
+            }
+            _ => {}
+        }
+    }
+    file.landmarks =
+        file.landmarks.iter().map(|(j, p)| (relabel.get(j).copied().unwrap_or(*j), *p)).collect();
+    Ok(relabel
+        .iter()
+        .map(|(truth, written)| WrongAssociation {
+            robot: file.name.clone(),
+            written: *written,
+            truth: *truth,
+        })
+        .collect())
+}
+
+/// Writes [`WRONG_ASSOCIATIONS_FILE`] into `dir`: a line `WRONG_ASSOCIATION robot written truth`
+/// per entry.
+///
+/// # Errors
+/// [`Slam2dError::Io`].
+pub fn write_wrong_associations(dir: &std::path::Path, wrong: &[WrongAssociation]) -> Result<()> {
+    let mut s = String::from("# injected wrong associations: robot, id in its file, true landmark\n");
+    for w in wrong {
+        s.push_str(&format!("WRONG_ASSOCIATION {} {} {}\n", w.robot, w.written, w.truth));
+    }
+    let path = dir.join(WRONG_ASSOCIATIONS_FILE);
+    std::fs::write(&path, s).map_err(|source| Slam2dError::Io { path, source })
+}
+
+/// Reads [`WRONG_ASSOCIATIONS_FILE`] from `dir`, `None` if there is none.
+///
+/// # Errors
+/// [`Slam2dError::Io`]; [`Slam2dError::Format`] naming the line.
+pub fn read_wrong_associations(dir: &std::path::Path) -> Result<Option<Vec<WrongAssociation>>> {
+    let path = dir.join(WRONG_ASSOCIATIONS_FILE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text =
+        std::fs::read_to_string(&path).map_err(|source| Slam2dError::Io { path: path.clone(), source })?;
+    let mut out = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let f: Vec<&str> = line.split_whitespace().collect();
+        let parsed = match f.as_slice() {
+            ["WRONG_ASSOCIATION", robot, w, t] => w
+                .parse()
+                .ok()
+                .zip(t.parse().ok())
+                .map(|(written, truth)| WrongAssociation { robot: robot.to_string(), written, truth }),
+            _ => None,
+        };
+        out.push(parsed.ok_or_else(|| Slam2dError::Format {
+            path: path.clone(),
+            line: n + 1,
+            message: "expected WRONG_ASSOCIATION robot written_id true_id".into(),
+        })?);
+    }
+    Ok(Some(out))
 }

@@ -54,3 +54,72 @@ fn incremental_initialisation_survives_heading_drift() {
         }
     }
 }
+
+/// Wrong inter-robot associations on the box scenario, seed `seed`: in the last robot's
+/// observations, pairs of shared landmarks (each picked with probability 0.3) have their labels
+/// swapped. The merge with rejection must release exactly those copies (precision and recall 1)
+/// and match the clean data's map; without rejection the map bends by metres; on clean data
+/// nothing is released.
+fn check_wrong_associations(seed: u64) {
+    use slam2d::distributed::{DistributedOptions, association_threshold, solve_distributed};
+    use slam2d::sim::inject_wrong_associations;
+    let kind = ScenarioKind::Box;
+    let clean = simulate(kind, &SimParams::for_kind(kind), seed).unwrap();
+    let mut scenario = clean.clone();
+    let last = scenario.robots.len() - 1;
+    let wrong = inject_wrong_associations(&mut scenario, last, 0.3, seed).unwrap();
+    assert!(wrong.len() >= 2, "seed {seed}: {} wrong", wrong.len());
+    let plain = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
+    let mut options = DistributedOptions::default();
+    options.merge.reject_associations = Some(association_threshold(1e-6));
+    let robust = solve_distributed(&scenario, &options).unwrap();
+    let reference = solve_distributed(&clean, &DistributedOptions::default()).unwrap();
+
+    let truth: std::collections::BTreeSet<(String, u64)> =
+        wrong.iter().map(|w| (w.robot.clone(), w.written)).collect();
+    let found: std::collections::BTreeSet<(String, u64)> =
+        robust.merged.rejected.iter().map(|t| (t.robot.clone(), t.landmark)).collect();
+    let hits = found.intersection(&truth).count();
+    let (precision, recall) = (hits as f64 / found.len().max(1) as f64, hits as f64 / truth.len() as f64);
+    let (r_plain, r_robust, r_clean) = (
+        rmse(&plain.merged.map, &scenario),
+        rmse(&robust.merged.map, &scenario),
+        rmse(&reference.merged.map, &clean),
+    );
+    eprintln!(
+        "seed {seed}: {} wrong, {} released, precision {precision:.2}, recall {recall:.2}; landmark RMSE \
+         {:.1} mm without rejection, {:.1} mm with, {:.1} mm on the clean data ({} merges, {:.1} s)",
+        truth.len(),
+        found.len(),
+        r_plain * 1e3,
+        r_robust * 1e3,
+        r_clean * 1e3,
+        robust.merged.merges,
+        robust.merged.seconds
+    );
+    assert_eq!((precision, recall), (1.0, 1.0), "seed {seed}: released {found:?}, wrong {truth:?}");
+    assert!(r_plain > 3.0 * r_clean, "seed {seed}: the wrong associations should bend the plain merge");
+    assert!(r_robust < 1.2 * r_clean, "seed {seed}: {r_robust} vs clean {r_clean}");
+    for t in &robust.merged.rejected {
+        assert!(t.drop > association_threshold(1e-6));
+    }
+    // On clean data the test releases nothing.
+    let mut clean_options = DistributedOptions::default();
+    clean_options.merge.reject_associations = Some(association_threshold(1e-6));
+    assert!(solve_distributed(&clean, &clean_options).unwrap().merged.rejected.is_empty());
+}
+
+#[test]
+fn wrong_associations_are_found_and_released_in_the_merge() {
+    check_wrong_associations(2);
+}
+
+/// Five seeds (about a minute): `cargo test --release -p tests -- --ignored wrong_associations
+/// --nocapture` prints the table of the README.
+#[test]
+#[ignore]
+fn wrong_associations_on_five_seeds() {
+    for seed in 1..=5 {
+        check_wrong_associations(seed);
+    }
+}
