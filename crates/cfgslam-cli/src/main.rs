@@ -217,6 +217,9 @@ enum Command {
         /// Also solve the scenario with this method and draw its paths, base frames and ellipses.
         #[arg(long, value_enum)]
         solve: Option<Method>,
+        /// The picture's title (default: the scenario directory).
+        #[arg(long)]
+        title: Option<String>,
         /// The SVG to write.
         #[arg(long)]
         out: PathBuf,
@@ -450,7 +453,9 @@ fn main() -> ExitCode {
             seed,
             out,
         } => run_cmd(&dir, radio_range, loss, duplicate, max_delay, &failures, condense_every, seed, &out),
-        Command::Plot { dir, maps, solve, out } => plot_cmd(&dir, &maps, solve, &out),
+        Command::Plot { dir, maps, solve, title, out } => {
+            plot_cmd(&dir, &maps, solve, title.as_deref(), &out)
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -956,7 +961,13 @@ fn score_cmd(dir: &Path, map_path: &Path) -> Result<(), Failure> {
     Ok(())
 }
 
-fn plot_cmd(dir: &Path, maps: &[PathBuf], solve: Option<Method>, out: &Path) -> Result<(), Failure> {
+fn plot_cmd(
+    dir: &Path,
+    maps: &[PathBuf],
+    solve: Option<Method>,
+    title: Option<&str>,
+    out: &Path,
+) -> Result<(), Failure> {
     let scenario = Scenario::load(dir)?;
     let mut loaded = Vec::new();
     match solve {
@@ -983,13 +994,14 @@ fn plot_cmd(dir: &Path, maps: &[PathBuf], solve: Option<Method>, out: &Path) -> 
     }
     for m in maps {
         loaded.push(LabeledMap {
-            label: m.display().to_string(),
+            label: m.file_stem().map_or_else(|| m.display().to_string(), |f| f.to_string_lossy().to_string()),
             map: read_map(m)?,
             covariances: BTreeMap::new(),
             trajectories: BTreeMap::new(),
         });
     }
-    let fig = figure_for(&scenario, &dir.display().to_string(), &loaded);
+    let fig =
+        figure_for(&scenario, &title.map_or_else(|| dir.display().to_string(), str::to_string), &loaded);
     write_file(out, &fig.render())?;
     say!("wrote {}", out.display());
     Ok(())
