@@ -479,10 +479,10 @@ pub struct MergeOptions {
     /// Compute each landmark's marginal covariance (skipped above this many landmarks, as the
     /// joint covariance is dense).
     pub covariance_limit: usize,
-    /// Reject wrong inter-robot associations: after each merge, the few robot copies worst
-    /// explained ([`CopyTest::d2`]) are each tried released; the one whose release lowers the
-    /// objective `χ²` most is released if that drop exceeds this threshold, and so on until no
-    /// release passes (default `None`: every association is kept, the paper's method). The
+    /// Reject wrong inter-robot associations: after each merge, every robot's copy of the two
+    /// landmarks worst explained ([`CopyTest::d2`]) is tried released; the one whose release
+    /// lowers the objective `χ²` most is released if that drop exceeds this threshold, and so on
+    /// until no release passes (default `None`: every association is kept, the paper's method). The
     /// drop of a right association is about χ²(2); see [`association_threshold`]. The kept
     /// associations stay hard constraints.
     pub reject_associations: Option<f64>,
@@ -550,7 +550,8 @@ pub struct MergeResult {
     /// Robot copies released as wrong associations, in the order they were found, with their
     /// statistic when released (empty unless [`MergeOptions::reject_associations`]).
     pub rejected: Vec<CopyTest>,
-    /// Merges solved (1, plus one per rejection).
+    /// Merges solved: 1 without rejection; with it, every trial, and a last one for the
+    /// covariances.
     pub merges: usize,
 }
 

@@ -48,3 +48,11 @@ pub enum Slam2dError {
 
 /// Result with this crate's error.
 pub type Result<T, E = Slam2dError> = std::result::Result<T, E>;
+
+/// [`Slam2dError::InvalidParameter`] naming the first of `fields` that is not positive and finite.
+pub(crate) fn require_positive(fields: &[(&str, f64)]) -> Result<()> {
+    match fields.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
+        Some((name, v)) => Err(Slam2dError::InvalidParameter(format!("{name} must be positive, got {v}"))),
+        None => Ok(()),
+    }
+}

@@ -92,11 +92,7 @@ impl MrclamOptions {
             ("bearing sigma", self.bearing_sigma),
             ("range sigma minimum", self.range_sigma_min),
         ];
-        for (what, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(Slam2dError::InvalidParameter(format!("{what} must be positive, got {v}")));
-            }
-        }
+        crate::error::require_positive(&positive)?;
         if !(self.range_sigma_per_metre.is_finite() && self.range_sigma_per_metre >= 0.0) {
             return Err(Slam2dError::InvalidParameter(format!(
                 "range sigma per metre must be non-negative, got {}",

@@ -136,11 +136,7 @@ impl SimParams {
             ("motion_sigma", self.motion_sigma),
             ("max_range", self.max_range),
         ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(Slam2dError::InvalidParameter(format!("{name} must be positive, got {v}")));
-            }
-        }
+        crate::error::require_positive(&positive)?;
         if !(self.fov_degrees > 0.0 && self.fov_degrees <= 360.0) {
             return Err(Slam2dError::InvalidParameter(format!(
                 "fov must be in (0, 360], got {}",
