@@ -152,6 +152,11 @@ enum Command {
         /// report gives precision and recall.
         #[arg(long)]
         reject_associations: bool,
+        /// Keyframes kept in each contributed map (distributed only): none (the paper's dense
+        /// maps), a number N (every N-th pose), or auto (the smallest map). The merged map is
+        /// the same; sparse maps are smaller on long trajectories.
+        #[arg(long, default_value = "none")]
+        keyframes: String,
         /// Rounds of relinearisation with global feedback after the first merge (distributed
         /// only; 0 is the paper's method). Each round brings the map closer to the centralized
         /// optimum.
@@ -401,10 +406,20 @@ fn main() -> ExitCode {
             init,
             window,
             reject_associations,
+            keyframes,
         } => match robust_options(robust, robust_scale).and_then(|f| Ok((f, init_options(init, window)?))) {
             Ok((factors, init)) => solve_cmd(
                 &dir,
-                SolveChoices { method, backend, anchor, feedback, factors, init, reject_associations },
+                SolveChoices {
+                    method,
+                    backend,
+                    anchor,
+                    feedback,
+                    factors,
+                    init,
+                    reject_associations,
+                    keyframes,
+                },
                 export_graph.as_deref(),
                 &out,
                 report.as_deref(),
@@ -734,6 +749,7 @@ struct SolveChoices {
     factors: slam2d::graph::FactorOptions,
     init: Initialisation,
     reject_associations: bool,
+    keyframes: String,
 }
 
 fn robust_options(robust: Robust, scale: Option<f64>) -> Result<slam2d::graph::FactorOptions, Failure> {
@@ -783,7 +799,23 @@ fn solve_cmd(
     report_path: Option<&Path>,
     svg_path: Option<&Path>,
 ) -> Result<(), Failure> {
-    let SolveChoices { method, backend, anchor, feedback, factors, init, reject_associations } = choices;
+    let SolveChoices { method, backend, anchor, feedback, factors, init, reject_associations, keyframes } =
+        choices;
+    let keyframes = match keyframes.as_str() {
+        "none" => slam2d::distributed::Keyframes::None,
+        "auto" => slam2d::distributed::Keyframes::Auto,
+        n => match n.parse::<usize>() {
+            Ok(n) if n > 0 => slam2d::distributed::Keyframes::Every(n),
+            _ => {
+                return Err(Failure::Input(format!(
+                    "--keyframes expects none, auto or a positive number, got {n:?}"
+                )));
+            }
+        },
+    };
+    if method == Method::Centralized && keyframes != slam2d::distributed::Keyframes::None {
+        return Err(Failure::Input("--keyframes applies to --method distributed only".into()));
+    }
     let scenario = Scenario::load(dir)?;
     if let Some(a) = &anchor {
         scenario.robot(a)?;
@@ -839,6 +871,7 @@ fn solve_cmd(
             if reject_associations {
                 options.merge.reject_associations = Some(slam2d::distributed::association_threshold(1e-6));
             }
+            options.local.partition.keyframes = keyframes;
             options.merge.sqp.backend = if backend == Backend::Clarabel {
                 sqp::QpBackend::Clarabel
             } else {
@@ -866,6 +899,9 @@ fn solve_cmd(
                     "robot": t.robot, "landmark": t.landmark, "d2": t.d2, "chi2_drop": t.drop,
                 })).collect::<Vec<_>>(),
                 "merges": d.merged.merges,
+                "keyframes": format!("{keyframes:?}"),
+                "contributed_map_floats": d.condensations.iter().map(|c| c.map.floats()).sum::<usize>(),
+                "raw_measurement_floats": d.condensations.iter().map(|c| c.raw_floats).sum::<usize>(),
             });
             let mut report = report;
             if let Some(wrong) = slam2d::sim::read_wrong_associations(dir)? {

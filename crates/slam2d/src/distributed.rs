@@ -62,6 +62,40 @@ impl SharedVariable {
 pub struct Partition {
     /// Also share the robot's latest pose (highest id).
     pub latest_pose: bool,
+    /// Keyframes: own poses kept in the contributed map, which makes it sparse.
+    pub keyframes: Keyframes,
+}
+
+/// Which of its own poses a robot keeps in its contributed map.
+///
+/// Eliminating every pose (the paper's method) leaves one dense factor on all the robot's
+/// landmarks: O(m²) numbers. Keeping keyframes cuts the trajectory into segments; eliminating
+/// the poses between them leaves one factor per segment, over its two boundary keyframes and the
+/// landmarks it saw, so the map grows about linearly. Either way it is the exact density of the
+/// robot's measurements on what it keeps; keyframes belong to their robot only, so the merge
+/// needs no constraint for them, and the merged landmarks are the same.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Keyframes {
+    /// No keyframes: one dense factor per connected component (the paper's method).
+    #[default]
+    None,
+    /// Every `n`-th pose in id order (the `FIX` pose, held fixed, excepted).
+    Every(usize),
+    /// The smallest map (in numbers) among `None` and `Every(n)` for n = 10, 20, 40, … 640.
+    Auto,
+}
+
+impl Keyframes {
+    /// The keyframe ids of `robot` for `Every(n)`.
+    fn ids(robot: &RobotFile, n: usize) -> Vec<u64> {
+        robot
+            .poses
+            .keys()
+            .enumerate()
+            .filter(|(i, id)| (i + 1) % n.max(1) == 0 && **id != robot.fix)
+            .map(|(_, id)| *id)
+            .collect()
+    }
 }
 
 /// A dense Gaussian factor `‖R (s ⊖ s*) − d‖²` over some of a map's variables.
@@ -124,8 +158,12 @@ impl ContributedMap {
             .map(|f| {
                 let cols = f.variables.iter().map(|&i| self.variables[i].dim()).sum::<usize>();
                 let rows = f.rows();
-                // Upper-trapezoidal storage: row i holds cols - i entries.
-                (0..rows).map(|i| cols.saturating_sub(i)).sum::<usize>() + rows + f.variables.len()
+                let upper = (0..rows).all(|i| (0..i.min(cols)).all(|j| f.r[i * cols + j] == 0.0));
+                // Upper-trapezoidal storage (row i holds cols - i entries) when the factor is so,
+                // as the dense and segment factors are; else every entry.
+                let stored =
+                    if upper { (0..rows).map(|i| cols.saturating_sub(i)).sum() } else { rows * cols };
+                stored + rows + f.variables.len()
             })
             .sum();
         est + fac + self.variables.len()
@@ -261,7 +299,37 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
     {
         shared.push(SharedVariable::Pose(last));
     }
-    let (map, bayes_net) = condense_at(robot, &graph, &fixed, &report.values, &shared, version)?;
+    let with_keyframes = |n: usize| -> Vec<SharedVariable> {
+        let mut s = shared.clone();
+        for id in Keyframes::ids(robot, n) {
+            if !s.contains(&SharedVariable::Pose(id)) {
+                s.push(SharedVariable::Pose(id));
+            }
+        }
+        s
+    };
+    let (map, bayes_net) = match options.partition.keyframes {
+        Keyframes::None => condense_at(robot, &graph, &fixed, &report.values, &shared, version, false)?,
+        Keyframes::Every(n) => {
+            if n == 0 {
+                return Err(Slam2dError::InvalidParameter("keyframes every 0 poses".into()));
+            }
+            condense_at(robot, &graph, &fixed, &report.values, &with_keyframes(n), version, true)?
+        }
+        Keyframes::Auto => {
+            let mut best = condense_at(robot, &graph, &fixed, &report.values, &shared, version, false)?;
+            let mut n = 10;
+            while n <= 640 && n < robot.poses.len() {
+                let c =
+                    condense_at(robot, &graph, &fixed, &report.values, &with_keyframes(n), version, true)?;
+                if c.0.floats() < best.0.floats() {
+                    best = c;
+                }
+                n *= 2;
+            }
+            best
+        }
+    };
     Ok(Condensation {
         map,
         point: report.values.clone(),
@@ -282,8 +350,9 @@ fn shared_key(v: &SharedVariable) -> Result<Key> {
 }
 
 /// Linearises the robot's graph at `point`, partially eliminates every variable not in `shared`,
-/// and packages the remaining density (one dense factor per connected component); also returns
-/// the Bayes net over the eliminated variables, which gives them from the shared ones.
+/// and packages the remaining density: one dense factor per connected component, or, `sparse`,
+/// the factors elimination left as they are; also returns the Bayes net over the eliminated
+/// variables, which gives them from the shared ones.
 fn condense_at(
     robot: &RobotFile,
     graph: &NonlinearFactorGraph,
@@ -291,6 +360,7 @@ fn condense_at(
     point: &Values,
     shared: &[SharedVariable],
     version: u64,
+    sparse: bool,
 ) -> Result<(ContributedMap, factorgraph::BayesNet)> {
     let linear = graph.linearize(point, fixed)?;
     let shared_keys: Vec<Key> = shared.iter().map(shared_key).collect::<Result<_>>()?;
@@ -298,6 +368,33 @@ fn condense_at(
     let dims = linear.dims()?;
     let private: Vec<Key> = dims.keys().copied().filter(|k| !shared_set.contains(k)).collect();
     let (net, rest) = eliminate_partial(&linear, &private)?;
+    if sparse {
+        // Keyframes: the factors elimination left are already compact (one per segment over its
+        // boundary keyframes and landmarks, plus measurements between kept variables), and
+        // densifying them together would undo the sparsity.
+        let index_of: BTreeMap<Key, usize> = shared_keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+        let mut factors = Vec::with_capacity(rest.len());
+        for f in rest.factors() {
+            let variables: Vec<usize> = f.keys().iter().map(|k| index_of[k]).collect();
+            let a = f.matrix();
+            let mut r = Vec::with_capacity(a.nrows() * a.ncols());
+            for i in 0..a.nrows() {
+                for j in 0..a.ncols() {
+                    r.push(a[(i, j)]);
+                }
+            }
+            factors.push(MapFactor { variables, r, d: f.rhs().to_vec() });
+        }
+        let estimates = shared_estimates(&shared_keys, shared, point)?;
+        let map = ContributedMap {
+            robot: robot.name.clone(),
+            version,
+            variables: shared.to_vec(),
+            estimates,
+            factors,
+        };
+        return Ok((map, net));
+    }
     // One dense factor per connected component of what remains: the density is block diagonal
     // across components (e.g. a stationary robot's independent sightings), and densifying across
     // them would only add zeros.
@@ -344,17 +441,22 @@ fn condense_at(
         }
         factors.push(MapFactor { variables: members.clone(), r, d: dense.d });
     }
-    let estimates = shared_keys
+    let estimates = shared_estimates(&shared_keys, shared, point)?;
+    let map =
+        ContributedMap { robot: robot.name.clone(), version, variables: shared.to_vec(), estimates, factors };
+    Ok((map, net))
+}
+
+/// The linearisation point of the shared variables, as a map stores it.
+fn shared_estimates(keys: &[Key], shared: &[SharedVariable], point: &Values) -> Result<Vec<Vec<f64>>> {
+    Ok(keys
         .iter()
         .zip(shared)
         .map(|(k, v)| match v {
             SharedVariable::Landmark(_) => point.get::<Point2>(*k).map(|p| vec![p.x, p.y]),
             SharedVariable::Pose(_) => point.get::<Pose2>(*k).map(|p| p.coords().to_vec()),
         })
-        .collect::<factorgraph::Result<Vec<_>>>()?;
-    let map =
-        ContributedMap { robot: robot.name.clone(), version, variables: shared.to_vec(), estimates, factors };
-    Ok((map, net))
+        .collect::<factorgraph::Result<Vec<_>>>()?)
 }
 
 /// Relinearisation with global feedback: re-condenses the robot's own measurements at a better
@@ -409,7 +511,15 @@ pub fn recondense(
     }
     let point =
         LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, start_point, &held)?.values;
-    let (map, bayes_net) = condense_at(robot, &graph, &fixed, &point, &previous.map.variables, version)?;
+    let (map, bayes_net) = condense_at(
+        robot,
+        &graph,
+        &fixed,
+        &point,
+        &previous.map.variables,
+        version,
+        options.partition.keyframes != Keyframes::None,
+    )?;
     Ok(Condensation {
         map,
         local_error: graph.error(&point)?,
@@ -935,6 +1045,12 @@ impl DistributedSolution {
 /// # Errors
 /// As [`condense`] and [`merge`].
 pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> Result<DistributedSolution> {
+    if options.feedback_rounds > 0 && options.local.partition.keyframes != Keyframes::None {
+        return Err(Slam2dError::InvalidParameter(
+            "feedback rounds need dense contributed maps (the global map does not carry keyframes back)"
+                .into(),
+        ));
+    }
     let condensations: Vec<Condensation> =
         scenario.robots.iter().map(|r| condense(r, 1, &options.local)).collect::<Result<_>>()?;
     let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();

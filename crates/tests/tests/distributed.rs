@@ -203,7 +203,10 @@ fn frame_constraint_jacobians_match_numerical_differentiation() {
 fn sharing_the_latest_pose_keeps_the_landmark_map() {
     use slam2d::distributed::{Partition, SharedVariable};
     let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 8).unwrap();
-    let with_pose = LocalOptions { partition: Partition { latest_pose: true }, ..LocalOptions::default() };
+    let with_pose = LocalOptions {
+        partition: Partition { latest_pose: true, ..Partition::default() },
+        ..LocalOptions::default()
+    };
     let maps: Vec<ContributedMap> =
         scenario.robots.iter().map(|r| condense(r, 1, &with_pose).unwrap().map).collect();
     assert!(maps.iter().all(|m| matches!(m.variables.last(), Some(SharedVariable::Pose(_)))));

@@ -7,3 +7,4 @@ mod feedback;
 mod mrclam;
 mod reference;
 mod robust;
+mod sparse;

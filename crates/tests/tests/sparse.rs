@@ -1,0 +1,53 @@
+//! Sparse contributed maps (keyframes): the same merged map as the paper's dense maps, in fewer
+//! numbers on long trajectories.
+
+use slam2d::distributed::{DistributedOptions, Keyframes, solve_distributed};
+use slam2d::score::raw_difference;
+use slam2d::{ScenarioKind, SimParams, simulate};
+
+fn with_keyframes(k: Keyframes) -> DistributedOptions {
+    let mut o = DistributedOptions::default();
+    o.local.partition.keyframes = k;
+    o.merge.sqp.step_tol = 1e-13;
+    o.merge.sqp.stationarity_tol = 1e-13;
+    o.merge.sqp.feasibility_tol = 1e-12;
+    o.merge.covariance_limit = 0;
+    o
+}
+
+#[test]
+fn sparse_maps_merge_to_the_same_map_as_dense_ones() {
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::Tracking, ScenarioKind::City] {
+        let params = match kind {
+            ScenarioKind::City => {
+                SimParams { robots: 3, steps: 400, landmarks: 120, ..SimParams::for_kind(kind) }
+            }
+            _ => SimParams::for_kind(kind),
+        };
+        let scenario = simulate(kind, &params, 4).unwrap();
+        let dense = solve_distributed(&scenario, &with_keyframes(Keyframes::None)).unwrap();
+        let raw: usize = dense.condensations.iter().map(|c| c.raw_floats).sum();
+        let floats = |d: &slam2d::distributed::DistributedSolution| -> usize {
+            d.condensations.iter().map(|c| c.map.floats()).sum()
+        };
+        for k in [Keyframes::Every(10), Keyframes::Auto] {
+            let sparse = solve_distributed(&scenario, &with_keyframes(k)).unwrap();
+            let (diff, _, _) = raw_difference(&sparse.merged.map.landmarks, &dense.merged.map.landmarks);
+            let aligned =
+                slam2d::score::aligned_error(&sparse.merged.map.landmarks, &dense.merged.map.landmarks)
+                    .unwrap()
+                    .max;
+            eprintln!(
+                "{kind:?} {k:?}: dense {} floats, sparse {} floats, raw {raw}; merged maps differ by {diff:.1e} m ({aligned:.1e} m aligned)",
+                floats(&dense),
+                floats(&sparse)
+            );
+            // The shape agrees to 1e-9; the placement (the weak rigid mode about the anchor, which
+            // the SQP's step tolerance leaves loosest) to 1e-7.
+            assert!(aligned < 1e-9 && diff < 1e-7, "{kind:?} {k:?}: {aligned} aligned, {diff} raw");
+            if k == Keyframes::Auto {
+                assert!(floats(&sparse) <= floats(&dense));
+            }
+        }
+    }
+}
