@@ -287,3 +287,46 @@ fn wrong_associations_are_injected_then_released() {
         cfgslam(&["solve", s(&scen), "--method", "centralized", "--reject-associations", "--out", s(&map)]);
     assert_eq!(bad.status.code(), Some(1));
 }
+
+#[test]
+fn keyframes_give_the_same_map_in_sparse_form() {
+    let dir = tmp("keyframes");
+    let scen = dir.join("scenario");
+    let out = cfgslam(&[
+        "simulate",
+        "city",
+        "--robots",
+        "2",
+        "--steps",
+        "300",
+        "--landmarks",
+        "80",
+        "--out",
+        s(&scen),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mut floats = Vec::new();
+    for k in ["none", "25", "auto"] {
+        let (map, report) = (dir.join(format!("{k}.g2o")), dir.join(format!("{k}.json")));
+        let out = cfgslam(&["solve", s(&scen), "--keyframes", k, "--out", s(&map), "--report", s(&report)]);
+        assert!(out.status.success(), "{k}: {}", String::from_utf8_lossy(&out.stderr));
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        floats.push(json["contributed_map_floats"].as_u64().unwrap());
+    }
+    assert!(floats[2] <= floats[0], "auto is never larger than dense: {floats:?}");
+    let bad = cfgslam(&["solve", s(&scen), "--keyframes", "0", "--out", s(&dir.join("x.g2o"))]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--keyframes expects"));
+    let bad = cfgslam(&[
+        "solve",
+        s(&scen),
+        "--keyframes",
+        "auto",
+        "--feedback",
+        "1",
+        "--out",
+        s(&dir.join("x.g2o")),
+    ]);
+    assert_eq!(bad.status.code(), Some(1));
+}

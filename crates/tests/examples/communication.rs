@@ -1,6 +1,7 @@
 //! Bytes sent over a whole asynchronous run (gossip of contributed maps, complete network)
 //! against the naive approach (every raw measurement delivered once to every other robot), for
-//! the three paper scenarios and `city` at a few sizes.
+//! the three paper scenarios and `city` at a few sizes, with the paper's dense contributed maps
+//! and with sparse ones (keyframes chosen automatically).
 //! Run: `cargo run --release -p tests --example communication`.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
@@ -9,8 +10,8 @@ use slam2d::{ScenarioKind, SimParams, simulate};
 
 fn main() {
     println!(
-        "{:<22} {:>8} {:>14} {:>14} {:>8} {:>10}",
-        "scenario", "robots", "gossip bytes", "naive bytes", "ratio", "converged"
+        "{:<22} {:>8} {:>14} {:>14} {:>8} {:>16} {:>8} {:>10}",
+        "scenario", "robots", "gossip bytes", "naive bytes", "ratio", "sparse gossip", "ratio", "converged"
     );
     let cases = [
         ("box", ScenarioKind::Box, SimParams::for_kind(ScenarioKind::Box)),
@@ -30,14 +31,19 @@ fn main() {
     for (name, kind, params) in cases {
         let scenario = simulate(kind, &params, 1).expect("simulate");
         let run = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).expect("run");
+        let mut sparse_options = AsyncOptions::default();
+        sparse_options.local.partition.keyframes = slam2d::distributed::Keyframes::Auto;
+        let sparse = run_scenario(&scenario, &sparse_options, |_, _| {}).expect("run");
         println!(
-            "{:<22} {:>8} {:>14} {:>14} {:>8.2} {:>10}",
+            "{:<22} {:>8} {:>14} {:>14} {:>8.2} {:>16} {:>8.2} {:>10}",
             name,
             scenario.robots.len(),
             run.bytes_sent(),
             run.naive_bytes,
             run.bytes_sent() as f64 / run.naive_bytes as f64,
-            run.outcome.converged
+            sparse.bytes_sent(),
+            sparse.bytes_sent() as f64 / run.naive_bytes as f64,
+            run.outcome.converged && sparse.outcome.converged
         );
     }
 }
