@@ -26,7 +26,7 @@ use crate::graph::{
     robot_factors, shared_factors,
 };
 use crate::incremental::Initialisation;
-use crate::score::{BaseFrames, initialise_base_frames};
+use crate::score::{BaseFrames, initialise_base_frames, initialise_base_frames_robust};
 use factorgraph::{
     Factor, GaussianFactorGraph, JacobianFactor, Key, LevenbergMarquardt, LinearSolverKind, LinearizedFactor,
     LmParams, NonlinearFactorGraph, Values, eliminate_partial, marginal_covariance,
@@ -706,7 +706,11 @@ impl<'a> MergePlan<'a> {
                 m.landmark_ids().into_iter().filter_map(|j| m.landmark_estimate(j).map(|p| (j, p))).collect()
             })
             .collect();
-        let frames = initialise_base_frames(&local, solve_anchor);
+        let frames = if options.reject_associations.is_some() {
+            initialise_base_frames_robust(&local, solve_anchor)
+        } else {
+            initialise_base_frames(&local, solve_anchor)
+        };
         let mut landmarks = frames.landmarks.clone();
         if use_shared && let Some(s) = shared {
             initialise_shared_points(s, &mut landmarks);

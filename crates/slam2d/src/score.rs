@@ -74,10 +74,26 @@ impl BaseFrames {
 }
 
 /// Base-frame initialisation: breadth-first from `anchor`, each step places the unplaced robot
-/// sharing the most landmarks (at least two) with those placed, by robust closed-form alignment
-/// of its landmark estimates onto theirs ([`align_robust`], so that a few wrong associations do
-/// not throw a robot's frame off). Robots that never share two landmarks stay unplaced.
+/// sharing the most landmarks (at least two) with those placed, by closed-form least-squares
+/// alignment of its landmark estimates onto theirs. Robots that never share two landmarks stay
+/// unplaced.
 pub fn initialise_base_frames(local_landmarks: &[BTreeMap<u64, Point2>], anchor: usize) -> BaseFrames {
+    place_base_frames(local_landmarks, anchor, align)
+}
+
+/// [`initialise_base_frames`] with [`align_robust`]: a few wrong associations do not throw a
+/// robot's frame off. Least squares stays the default: on long drifting runs the local maps
+/// are bent, not wrong, and the least-median fit follows one half of a map at the other's
+/// expense (a worse start for the centralized solve on city 16x2000).
+pub fn initialise_base_frames_robust(local_landmarks: &[BTreeMap<u64, Point2>], anchor: usize) -> BaseFrames {
+    place_base_frames(local_landmarks, anchor, align_robust)
+}
+
+fn place_base_frames(
+    local_landmarks: &[BTreeMap<u64, Point2>],
+    anchor: usize,
+    align: fn(&[Point2], &[Point2]) -> Option<Pose2>,
+) -> BaseFrames {
     let n = local_landmarks.len();
     let mut bases: Vec<Option<Pose2>> = vec![None; n];
     let mut global: BTreeMap<u64, Point2> = BTreeMap::new();
@@ -105,7 +121,7 @@ pub fn initialise_base_frames(local_landmarks: &[BTreeMap<u64, Point2>], anchor:
             local_landmarks[r].keys().filter(|k| global.contains_key(k)).copied().collect();
         let from: Vec<Point2> = common.iter().map(|k| local_landmarks[r][k]).collect();
         let to: Vec<Point2> = common.iter().map(|k| global[k]).collect();
-        match align_robust(&from, &to) {
+        match align(&from, &to) {
             Some(b) => {
                 for (k, v) in &local_landmarks[r] {
                     global.entry(*k).or_insert_with(|| b.transform_from(v));
