@@ -11,3 +11,14 @@ pub fn reference_dir(name: &str) -> PathBuf {
 pub fn data_dir(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data").join(name)
 }
+
+/// Distributed-solve options whose merge runs SQP to its tightest stop (steps below 1e-13,
+/// stationarity 1e-13, feasibility 1e-12) and skips covariances: for comparing maps to 1e-9.
+pub fn tight_distributed() -> slam2d::DistributedOptions {
+    let mut o = slam2d::DistributedOptions::default();
+    o.merge.sqp.step_tol = 1e-13;
+    o.merge.sqp.stationarity_tol = 1e-13;
+    o.merge.sqp.feasibility_tol = 1e-12;
+    o.merge.covariance_limit = 0;
+    o
+}

@@ -8,12 +8,7 @@ use slam2d::{
 };
 
 fn tight_distributed(rounds: usize) -> DistributedOptions {
-    let mut o = DistributedOptions { feedback_rounds: rounds, ..DistributedOptions::default() };
-    o.merge.sqp.step_tol = 1e-13;
-    o.merge.sqp.stationarity_tol = 1e-13;
-    o.merge.sqp.feasibility_tol = 1e-12;
-    o.merge.covariance_limit = 0;
-    o
+    DistributedOptions { feedback_rounds: rounds, ..tests::tight_distributed() }
 }
 
 /// The rounds contract geometrically towards the centralized optimum, which is their fixed point.

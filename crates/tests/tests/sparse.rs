@@ -6,12 +6,8 @@ use slam2d::score::raw_difference;
 use slam2d::{ScenarioKind, SimParams, simulate};
 
 fn with_keyframes(k: Keyframes) -> DistributedOptions {
-    let mut o = DistributedOptions::default();
+    let mut o = tests::tight_distributed();
     o.local.partition.keyframes = k;
-    o.merge.sqp.step_tol = 1e-13;
-    o.merge.sqp.stationarity_tol = 1e-13;
-    o.merge.sqp.feasibility_tol = 1e-12;
-    o.merge.covariance_limit = 0;
     o
 }
 
