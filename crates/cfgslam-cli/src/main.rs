@@ -196,6 +196,18 @@ enum Command {
         /// Output directory (created): map_<NAME>.g2o per robot and timeline.json.
         #[arg(long)]
         out: PathBuf,
+        /// Robust kernel on landmark observations in every robot's local solve.
+        #[arg(long, value_enum, default_value_t = Robust::None)]
+        robust: Robust,
+        /// Scale of the robust kernel (default 1 for huber and cauchy, 3 for gnc).
+        #[arg(long)]
+        robust_scale: Option<f64>,
+        /// Keyframes in the contributed maps: none, N or auto (as for solve).
+        #[arg(long, default_value = "none")]
+        keyframes: String,
+        /// Every robot's merges detect and release wrong inter-robot associations.
+        #[arg(long)]
+        reject_associations: bool,
     },
     /// Convert a real data set into a scenario directory (docs/FORMAT.md).
     #[command(subcommand)]
@@ -467,7 +479,25 @@ fn main() -> ExitCode {
             condense_every,
             seed,
             out,
-        } => run_cmd(&dir, radio_range, loss, duplicate, max_delay, &failures, condense_every, seed, &out),
+            robust,
+            robust_scale,
+            keyframes,
+            reject_associations,
+        } => robust_options(robust, robust_scale).and_then(|factors| {
+            let model = RunModel { factors, keyframes: parse_keyframes(&keyframes)?, reject_associations };
+            run_cmd(
+                &dir,
+                radio_range,
+                loss,
+                duplicate,
+                max_delay,
+                &failures,
+                condense_every,
+                seed,
+                &model,
+                &out,
+            )
+        }),
         Command::Plot { dir, maps, solve, title, out } => {
             plot_cmd(&dir, &maps, solve, title.as_deref(), &out)
         }
@@ -776,6 +806,27 @@ fn init_options(init: Init, window: usize) -> Result<Initialisation, Failure> {
     }
 }
 
+fn parse_keyframes(text: &str) -> Result<slam2d::distributed::Keyframes, Failure> {
+    use slam2d::distributed::Keyframes;
+    match text {
+        "none" => Ok(Keyframes::None),
+        "auto" => Ok(Keyframes::Auto),
+        n => match n.parse::<usize>() {
+            Ok(n) if n > 0 => Ok(Keyframes::Every(n)),
+            _ => {
+                Err(Failure::Input(format!("--keyframes expects none, auto or a positive number, got {n:?}")))
+            }
+        },
+    }
+}
+
+/// The model choices of an asynchronous run.
+struct RunModel {
+    factors: slam2d::graph::FactorOptions,
+    keyframes: slam2d::distributed::Keyframes,
+    reject_associations: bool,
+}
+
 fn robust_name(f: &slam2d::graph::FactorOptions) -> String {
     match (f.gnc, f.robust) {
         (Some(k), _) => format!("gnc (Geman-McClure, k = {k})"),
@@ -801,18 +852,7 @@ fn solve_cmd(
 ) -> Result<(), Failure> {
     let SolveChoices { method, backend, anchor, feedback, factors, init, reject_associations, keyframes } =
         choices;
-    let keyframes = match keyframes.as_str() {
-        "none" => slam2d::distributed::Keyframes::None,
-        "auto" => slam2d::distributed::Keyframes::Auto,
-        n => match n.parse::<usize>() {
-            Ok(n) if n > 0 => slam2d::distributed::Keyframes::Every(n),
-            _ => {
-                return Err(Failure::Input(format!(
-                    "--keyframes expects none, auto or a positive number, got {n:?}"
-                )));
-            }
-        },
-    };
+    let keyframes = parse_keyframes(&keyframes)?;
     if method == Method::Centralized && keyframes != slam2d::distributed::Keyframes::None {
         return Err(Failure::Input("--keyframes applies to --method distributed only".into()));
     }
@@ -1053,6 +1093,7 @@ fn run_cmd(
     failures: &[String],
     condense_every: u64,
     seed: u64,
+    model: &RunModel,
     out: &Path,
 ) -> Result<(), Failure> {
     let scenario = Scenario::load(dir)?;
@@ -1077,13 +1118,18 @@ fn run_cmd(
         scenario.robot(name)?;
         fail.push((name.to_string(), step));
     }
-    let options = AsyncOptions {
+    let mut options = AsyncOptions {
         radio_range,
         faults: comms::sim::Faults { loss, duplicate, min_delay: 1, max_delay, seed },
         failures: fail,
         condense_every,
         ..AsyncOptions::default()
     };
+    options.local.factors = model.factors;
+    options.local.partition.keyframes = model.keyframes;
+    if model.reject_associations {
+        options.merge.reject_associations = Some(slam2d::distributed::association_threshold(1e-6));
+    }
     let bar = indicatif::ProgressBar::new(0);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:40}] step {pos}/{len} {msg}")

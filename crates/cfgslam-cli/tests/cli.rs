@@ -330,3 +330,26 @@ fn keyframes_give_the_same_map_in_sparse_form() {
     ]);
     assert_eq!(bad.status.code(), Some(1));
 }
+
+#[test]
+fn run_takes_the_model_choices_of_solve() {
+    let dir = tmp("run-model");
+    let scen = dir.join("scenario");
+    assert!(cfgslam(&["simulate", "box", "--seed", "3", "--out", s(&scen)]).status.success());
+    let out = cfgslam(&[
+        "run",
+        s(&scen),
+        "--robust",
+        "cauchy",
+        "--keyframes",
+        "auto",
+        "--reject-associations",
+        "--out",
+        s(&dir.join("run")),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("survivors' maps identical"));
+    let bad = cfgslam(&["run", s(&scen), "--keyframes", "x", "--out", s(&dir.join("run"))]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--keyframes expects"));
+}
