@@ -308,20 +308,21 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
         }
         s
     };
+    // One linearisation serves every candidate partition.
+    let linear = graph.linearize(&report.values, &fixed)?;
     let (map, bayes_net) = match options.partition.keyframes {
-        Keyframes::None => condense_at(robot, &graph, &fixed, &report.values, &shared, version, false)?,
+        Keyframes::None => condense_at(robot, &linear, &report.values, &shared, version, false)?,
         Keyframes::Every(n) => {
             if n == 0 {
                 return Err(Slam2dError::InvalidParameter("keyframes every 0 poses".into()));
             }
-            condense_at(robot, &graph, &fixed, &report.values, &with_keyframes(n), version, true)?
+            condense_at(robot, &linear, &report.values, &with_keyframes(n), version, true)?
         }
         Keyframes::Auto => {
-            let mut best = condense_at(robot, &graph, &fixed, &report.values, &shared, version, false)?;
+            let mut best = condense_at(robot, &linear, &report.values, &shared, version, false)?;
             let mut n = 10;
             while n <= 640 && n < robot.poses.len() {
-                let c =
-                    condense_at(robot, &graph, &fixed, &report.values, &with_keyframes(n), version, true)?;
+                let c = condense_at(robot, &linear, &report.values, &with_keyframes(n), version, true)?;
                 if c.0.floats() < best.0.floats() {
                     best = c;
                 }
@@ -349,25 +350,23 @@ fn shared_key(v: &SharedVariable) -> Result<Key> {
     }
 }
 
-/// Linearises the robot's graph at `point`, partially eliminates every variable not in `shared`,
+/// Takes the robot's graph linearised at `point`, partially eliminates every variable not in `shared`,
 /// and packages the remaining density: one dense factor per connected component, or, `sparse`,
 /// the factors elimination left as they are; also returns the Bayes net over the eliminated
 /// variables, which gives them from the shared ones.
 fn condense_at(
     robot: &RobotFile,
-    graph: &NonlinearFactorGraph,
-    fixed: &BTreeSet<Key>,
+    linear: &GaussianFactorGraph,
     point: &Values,
     shared: &[SharedVariable],
     version: u64,
     sparse: bool,
 ) -> Result<(ContributedMap, factorgraph::BayesNet)> {
-    let linear = graph.linearize(point, fixed)?;
     let shared_keys: Vec<Key> = shared.iter().map(shared_key).collect::<Result<_>>()?;
     let shared_set: BTreeSet<Key> = shared_keys.iter().copied().collect();
     let dims = linear.dims()?;
     let private: Vec<Key> = dims.keys().copied().filter(|k| !shared_set.contains(k)).collect();
-    let (net, rest) = eliminate_partial(&linear, &private)?;
+    let (net, rest) = eliminate_partial(linear, &private)?;
     if sparse {
         // Keyframes: the factors elimination left are already compact (one per segment over its
         // boundary keyframes and landmarks, plus measurements between kept variables), and
@@ -513,8 +512,7 @@ pub fn recondense(
         LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, start_point, &held)?.values;
     let (map, bayes_net) = condense_at(
         robot,
-        &graph,
-        &fixed,
+        &graph.linearize(&point, &fixed)?,
         &point,
         &previous.map.variables,
         version,
@@ -779,13 +777,19 @@ pub fn merge(
 ) -> Result<MergeResult> {
     let start = Instant::now();
     let Some(threshold) = options.reject_associations else {
-        let (mut result, _) = merge_releasing(maps, shared, options, &BTreeSet::new(), false, true)?;
+        let (mut result, _) = merge_releasing(maps, shared, options, &BTreeSet::new(), None, true)?;
         result.seconds = start.elapsed().as_secs_f64();
         return Ok(result);
     };
     let mut released: BTreeSet<(String, u64)> = BTreeSet::new();
     let mut rejected = Vec::new();
-    let (mut current, mut tests) = merge_releasing(maps, shared, options, &released, true, false)?;
+    // The marginals depend on the maps only: once, for every trial merge.
+    let marginals: Marginals = maps
+        .iter()
+        .map(|m| Ok(((m.robot.clone(), m.version), landmark_marginals(m)?)))
+        .collect::<Result<_>>()?;
+    let (mut current, mut tests) =
+        merge_releasing(maps, shared, options, &released, Some(&marginals), false)?;
     let mut merges = 1;
     loop {
         // Each robot keeps at least three associations, so its base frame stays determined.
@@ -806,7 +810,8 @@ pub fn merge(
         for c in candidates {
             let mut trial = released.clone();
             trial.insert((c.robot.clone(), c.landmark));
-            let (result, trial_tests) = merge_releasing(maps, shared, options, &trial, true, false)?;
+            let (result, trial_tests) =
+                merge_releasing(maps, shared, options, &trial, Some(&marginals), false)?;
             merges += 1;
             let drop = current.report.objective - result.report.objective;
             if best.as_ref().is_none_or(|b| drop > b.0) {
@@ -822,7 +827,7 @@ pub fn merge(
             }
             _ => {
                 // Covariances were skipped in the trials; the final merge computes them.
-                (current, _) = merge_releasing(maps, shared, options, &released, false, true)?;
+                (current, _) = merge_releasing(maps, shared, options, &released, None, true)?;
                 current.rejected = rejected;
                 current.merges = merges + 1;
                 current.seconds = start.elapsed().as_secs_f64();
@@ -866,14 +871,17 @@ pub fn landmark_marginals(map: &ContributedMap) -> Result<BTreeMap<u64, Matrix2<
     Ok(out)
 }
 
-/// One merge with the copies in `released` not tied to their global landmark; with `test`, the
-/// statistic of every kept copy; with `with_covariances`, the landmarks' marginal covariances.
+/// Landmark marginals ([`landmark_marginals`]) of each contributed map, by (robot, version).
+type Marginals = BTreeMap<(String, u64), BTreeMap<u64, Matrix2<f64>>>;
+
+/// One merge with the copies in `released` not tied to their global landmark; with `test` (the
+/// maps' marginals), the statistic of every kept copy; with `with_covariances`, the landmarks' marginal covariances.
 fn merge_releasing(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
     options: &MergeOptions,
     released: &BTreeSet<(String, u64)>,
-    test: bool,
+    test: Option<&Marginals>,
     with_covariances: bool,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
     let plan = MergePlan::new(maps, shared, options)?;
@@ -954,12 +962,12 @@ fn merge_releasing(
         }
     }
     let mut tests = Vec::new();
-    if test {
+    if let Some(all) = test {
         for &r in &frames.order {
             let m = robots[r];
             let label = MergePlan::label(r)?;
             let Ok(t) = report.values.get::<Pose2>(base_key(label)) else { continue };
-            let marginals = landmark_marginals(m)?;
+            let Some(marginals) = all.get(&(m.robot.clone(), m.version)) else { continue };
             for j in m.landmark_ids() {
                 if released.contains(&(m.robot.clone(), j)) {
                     continue;
