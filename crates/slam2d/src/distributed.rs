@@ -463,8 +463,9 @@ fn shared_estimates(keys: &[Key], shared: &[SharedVariable], point: &Values) -> 
 /// through its base frame (`T^r ⊕ l_j`); its poses (and other private variables) follow from
 /// back-substituting the Bayes net of the previous condensation with the landmarks' change. The
 /// result is still the density of the robot's own measurements only, a new version that
-/// replaces the old one; iterated, this is Gauss-Newton on the whole team's problem through the
-/// Schur complement, so the merged map converges to the centralized optimum.
+/// replaces the old one. Merged by [`merge_step`] from `global`, the maps give one Gauss-Newton
+/// step of the whole team's problem through the Schur complement; iterated, the merged map
+/// converges to the centralized optimum.
 ///
 /// # Errors
 /// [`Slam2dError::InvalidParameter`] if `global` has no base frame for this robot; factor-graph
@@ -716,6 +717,34 @@ impl<'a> MergePlan<'a> {
         Ok(MergePlan { robots, out_anchor, solve_anchor, use_shared, frames, landmarks })
     }
 
+    /// Overwrites the initial base frames and global landmarks with those of `from` (a global map
+    /// in the output anchor's frame) where it has them, expressed in the solve anchor's frame.
+    fn insert_start(&self, values: &mut Values, from: &GlobalMap) -> Result<()> {
+        let solve_robot = &self.robots[self.solve_anchor].robot;
+        let Some(anchor_base) = from.bases.get(solve_robot) else {
+            return Err(Slam2dError::InvalidParameter(format!(
+                "the starting global map has no base frame for the anchor {solve_robot}"
+            )));
+        };
+        let to_solve = anchor_base.inverse();
+        for &r in &self.frames.order {
+            let key = base_key(Self::label(r)?);
+            if let Some(b) = from.bases.get(&self.robots[r].robot)
+                && values.contains(key)
+            {
+                // Values hold the paper's T^r (global to local): the inverse of a base.
+                values.insert(key, to_solve.compose(b).inverse());
+            }
+        }
+        for (j, p) in &from.landmarks {
+            let key = landmark_key(*j)?;
+            if values.contains(key) {
+                values.insert(key, to_solve.transform_from(p));
+            }
+        }
+        Ok(())
+    }
+
     /// Robot `r`'s label in the global graph's keys.
     fn label(r: usize) -> Result<u8> {
         u8::try_from(r + 1).map_err(|_| Slam2dError::InvalidParameter("too many robots".into()))
@@ -777,7 +806,8 @@ pub fn merge(
 ) -> Result<MergeResult> {
     let start = Instant::now();
     let Some(threshold) = options.reject_associations else {
-        let (mut result, _) = merge_releasing(maps, shared, options, &BTreeSet::new(), None, true)?;
+        let (mut result, _) =
+            merge_releasing(maps, shared, options, &BTreeSet::new(), None, true, Solve::Converge)?;
         result.seconds = start.elapsed().as_secs_f64();
         return Ok(result);
     };
@@ -789,7 +819,7 @@ pub fn merge(
         .map(|m| Ok(((m.robot.clone(), m.version), landmark_marginals(m)?)))
         .collect::<Result<_>>()?;
     let (mut current, mut tests) =
-        merge_releasing(maps, shared, options, &released, Some(&marginals), false)?;
+        merge_releasing(maps, shared, options, &released, Some(&marginals), false, Solve::Converge)?;
     let mut merges = 1;
     loop {
         // Each robot keeps at least three associations, so its base frame stays determined.
@@ -811,7 +841,7 @@ pub fn merge(
             let mut trial = released.clone();
             trial.insert((c.robot.clone(), c.landmark));
             let (result, trial_tests) =
-                merge_releasing(maps, shared, options, &trial, Some(&marginals), false)?;
+                merge_releasing(maps, shared, options, &trial, Some(&marginals), false, Solve::Converge)?;
             merges += 1;
             let drop = current.report.objective - result.report.objective;
             if best.as_ref().is_none_or(|b| drop > b.0) {
@@ -827,7 +857,8 @@ pub fn merge(
             }
             _ => {
                 // Covariances were skipped in the trials; the final merge computes them.
-                (current, _) = merge_releasing(maps, shared, options, &released, None, true)?;
+                (current, _) =
+                    merge_releasing(maps, shared, options, &released, None, true, Solve::Converge)?;
                 current.rejected = rejected;
                 current.merges = merges + 1;
                 current.seconds = start.elapsed().as_secs_f64();
@@ -835,6 +866,46 @@ pub fn merge(
             }
         }
     }
+}
+
+/// One Gauss-Newton step of the global module from the global map `from`: the merge's QP with
+/// the contributed maps and the frame-of-reference constraints linearised at `from` (base frames
+/// and landmarks; each robot's copies at its map's estimates), taken in full. `from` is in the
+/// output anchor's frame and must place the anchor; robots or landmarks it lacks start where
+/// [`merge`] would start them. Copies released as wrong associations stay released
+/// (`released`: robot and landmark).
+///
+/// This is the merge that relinearisation with global feedback needs: when every map was
+/// re-condensed at `from` ([`recondense`]), the step is exactly one Gauss-Newton step of the
+/// whole team's problem (the Schur complement of its linearisation at `from`), and rounds of it
+/// converge as centralized Gauss-Newton does. A merge to convergence ([`merge`]) instead finds the
+/// minimum of the linearised maps under the exact (nonlinear) constraints, which mixes orders and
+/// converges, as rounds, only linearly (measured on hallway: a factor 0.4 a round against 0.003 for
+/// the step).
+///
+/// # Errors
+/// As [`merge`]; [`Slam2dError::InvalidParameter`] if `from` has no base frame for the anchor.
+pub fn merge_step(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    from: &GlobalMap,
+    released: &BTreeSet<(String, u64)>,
+) -> Result<MergeResult> {
+    let start = Instant::now();
+    let (mut result, _) =
+        merge_releasing(maps, shared, options, released, None, true, Solve::StepFrom(from))?;
+    result.seconds = start.elapsed().as_secs_f64();
+    Ok(result)
+}
+
+/// How [`merge_releasing`] solves its problem.
+#[derive(Clone, Copy)]
+enum Solve<'a> {
+    /// SQP to convergence from the initial base frames.
+    Converge,
+    /// One full Gauss-Newton step from this global map.
+    StepFrom(&'a GlobalMap),
 }
 
 /// Landmarks (those with the largest screening statistics) whose copies are tried before each
@@ -876,6 +947,7 @@ type Marginals = BTreeMap<(String, u64), BTreeMap<u64, Matrix2<f64>>>;
 
 /// One merge with the copies in `released` not tied to their global landmark; with `test` (the
 /// maps' marginals), the statistic of every kept copy; with `with_covariances`, the landmarks' marginal covariances.
+#[allow(clippy::too_many_arguments)]
 fn merge_releasing(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
@@ -883,6 +955,7 @@ fn merge_releasing(
     released: &BTreeSet<(String, u64)>,
     test: Option<&Marginals>,
     with_covariances: bool,
+    solve: Solve<'_>,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
     let plan = MergePlan::new(maps, shared, options)?;
     let (robots, frames, solve_anchor) = (&plan.robots, &plan.frames, plan.solve_anchor);
@@ -923,7 +996,13 @@ fn merge_releasing(
         }
     }
     plan.insert_landmarks(&mut values, &problem.keys())?;
-    let report = Sqp::new(options.sqp.clone()).optimize(&problem, values)?;
+    let report = match solve {
+        Solve::Converge => Sqp::new(options.sqp.clone()).optimize(&problem, values)?,
+        Solve::StepFrom(from) => {
+            plan.insert_start(&mut values, from)?;
+            Sqp::new(options.sqp.clone()).gauss_newton_step(&problem, values)?
+        }
+    };
     let (map, to_out) = plan.global_map(&report.values)?;
     let landmark_keys: Vec<(u64, Key)> =
         map.landmarks.keys().map(|j| landmark_key(*j).map(|k| (*j, k))).collect::<Result<_>>()?;
@@ -1088,7 +1167,10 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
             })
             .collect::<Result<_>>()?;
         let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
-        merged = merge(&maps, scenario.shared.as_ref(), &merge_options)?;
+        let rejected = merged.rejected.clone();
+        let released = rejected.iter().map(|c| (c.robot.clone(), c.landmark)).collect();
+        merged = merge_step(&maps, scenario.shared.as_ref(), &merge_options, &merged.map, &released)?;
+        merged.rejected = rejected;
         history.push(merged.map.clone());
     }
     Ok(DistributedSolution { condensations, merged, history })

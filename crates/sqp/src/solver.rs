@@ -104,6 +104,8 @@ pub enum SqpStatus {
     MaxIterations,
     /// No step decreased the merit function even with the largest damping.
     LineSearchFailed,
+    /// One full Gauss-Newton step was taken, as asked ([`Sqp::gauss_newton_step`]).
+    SingleStep,
 }
 
 impl SqpStatus {
@@ -235,14 +237,7 @@ impl Sqp {
     pub fn optimize(&self, problem: &ConstrainedFactorGraph, initial: Values) -> Result<SqpReport> {
         let p = &self.params;
         p.validate()?;
-        if let Some(k) = initial.first_non_finite() {
-            return Err(SqpError::NonFinite { what: format!("value {k}") });
-        }
-        for k in problem.keys() {
-            if !initial.contains(k) {
-                return Err(SqpError::FactorGraph(FactorGraphError::KeyNotFound(k)));
-            }
-        }
+        check_initial(problem, &initial)?;
         let mut solver: Box<dyn QpSolver> = p.backend.solver();
         let mut x = initial;
         let mut mu = 0.0f64;
@@ -357,24 +352,83 @@ impl Sqp {
                 break;
             }
         }
-        let lin = linearize(problem, &x)?;
-        let qp = QpProblem { objective: lin.objective.clone(), constraints: lin.constraints.clone() };
-        let layout = qp.layout()?;
-        let grad = lin.objective.gradient(&VectorValues::new()).scaled(2.0);
-        let multipliers = least_squares_multipliers(&lin.constraints, &layout, &grad)?;
-        let mut kkt = grad;
-        for (c, l) in lin.constraints.iter().zip(&multipliers) {
-            add_transpose_times(c, l, &mut kkt);
-        }
-        Ok(SqpReport {
-            values: x,
-            status,
-            multipliers,
-            iterations,
+        finish(problem, x, status, iterations, trace)
+    }
+}
+
+impl Sqp {
+    /// One Gauss-Newton step of the constrained problem from `initial`, taken in full: the QP
+    /// with the soft factors and the constraints linearised at `initial` (no damping, no line
+    /// search). It is a local method: from a start near the solution it converges as
+    /// Gauss-Newton does on the problem with the constraints substituted, which is what
+    /// relinearisation rounds need (each round is one Gauss-Newton step of a larger problem whose
+    /// other part was already linearised at `initial`). Ends with
+    /// [`SqpStatus::SingleStep`]; the report is measured at the new values.
+    ///
+    /// # Errors
+    /// As [`Sqp::optimize`].
+    pub fn gauss_newton_step(&self, problem: &ConstrainedFactorGraph, initial: Values) -> Result<SqpReport> {
+        self.params.validate()?;
+        check_initial(problem, &initial)?;
+        let lin = linearize(problem, &initial)?;
+        let qp = QpProblem { objective: lin.objective, constraints: lin.constraints };
+        let sol = self.params.backend.solver().solve(&qp)?;
+        let step_norm = sol.step.norm_inf();
+        let x = initial.retract(&sol.step)?;
+        let record = SqpIteration {
             objective: lin.f,
             constraint_violation: lin.c_inf,
-            stationarity: kkt.norm_inf(),
-            qp_trace: trace,
-        })
+            stationarity: f64::NAN,
+            step_length: 1.0,
+            step_norm,
+            merit: f64::NAN,
+            penalty: 0.0,
+            damping: 0.0,
+        };
+        let trace = if self.keep_trace { vec![(qp, sol)] } else { Vec::new() };
+        finish(problem, x, SqpStatus::SingleStep, vec![record], trace)
     }
+}
+
+/// Every key of the problem has a finite initial value.
+fn check_initial(problem: &ConstrainedFactorGraph, initial: &Values) -> Result<()> {
+    if let Some(k) = initial.first_non_finite() {
+        return Err(SqpError::NonFinite { what: format!("value {k}") });
+    }
+    for k in problem.keys() {
+        if !initial.contains(k) {
+            return Err(SqpError::FactorGraph(FactorGraphError::KeyNotFound(k)));
+        }
+    }
+    Ok(())
+}
+
+/// The report at the final values `x`: objective, violation, least-squares multipliers and
+/// stationarity measured there.
+fn finish(
+    problem: &ConstrainedFactorGraph,
+    x: Values,
+    status: SqpStatus,
+    iterations: Vec<SqpIteration>,
+    qp_trace: Vec<(QpProblem, QpSolution)>,
+) -> Result<SqpReport> {
+    let lin = linearize(problem, &x)?;
+    let qp = QpProblem { objective: lin.objective.clone(), constraints: lin.constraints.clone() };
+    let layout = qp.layout()?;
+    let grad = lin.objective.gradient(&VectorValues::new()).scaled(2.0);
+    let multipliers = least_squares_multipliers(&lin.constraints, &layout, &grad)?;
+    let mut kkt = grad;
+    for (c, l) in lin.constraints.iter().zip(&multipliers) {
+        add_transpose_times(c, l, &mut kkt);
+    }
+    Ok(SqpReport {
+        values: x,
+        status,
+        multipliers,
+        iterations,
+        objective: lin.f,
+        constraint_violation: lin.c_inf,
+        stationarity: kkt.norm_inf(),
+        qp_trace,
+    })
 }

@@ -336,3 +336,39 @@ fn constraint_jacobians_match_numerical_differentiation() {
         assert_jacobians_match(&ConstraintAsFactor::new(c.as_ref()).unwrap(), &v, 1e-6, 1e-7);
     }
 }
+
+/// With every base frame held, the merge-shaped problem is linear-quadratic: one Gauss-Newton
+/// step reaches SQP's converged solution, on every back end.
+#[test]
+fn one_gauss_newton_step_solves_a_linear_problem() {
+    let (mut g, v, _) = merge_problem(13, 3, 12, 8);
+    for r in 0..3 {
+        g.fixed.insert(base_key(r));
+    }
+    let converged = Sqp::new(SqpParams::default()).optimize(&g, v.clone()).unwrap();
+    for backend in [QpBackend::DirectElimination, QpBackend::Clarabel, QpBackend::DenseKkt] {
+        let step =
+            Sqp::new(SqpParams::default().with_backend(backend)).gauss_newton_step(&g, v.clone()).unwrap();
+        assert_eq!(step.status, SqpStatus::SingleStep);
+        let d = step.values.local(&converged.values).unwrap().norm_inf();
+        // Clarabel's interior point stops at its own tolerance (about 1e-8 relative).
+        let tol = if backend == QpBackend::Clarabel { 1e-6 } else { 1e-10 };
+        assert!(d < tol, "{backend:?}: {d:e}");
+        assert!(step.constraint_violation < 1e-9, "{backend:?}: {}", step.constraint_violation);
+    }
+}
+
+/// On the nonlinear problem the single step is the first QP of an SQP run from the same start,
+/// taken in full.
+#[test]
+fn gauss_newton_step_is_the_first_full_qp_step() {
+    let (g, v, _) = merge_problem(14, 3, 12, 8);
+    let step = Sqp::new(SqpParams::default()).with_trace().gauss_newton_step(&g, v.clone()).unwrap();
+    let run = Sqp::new(SqpParams::default()).with_trace().optimize(&g, v.clone()).unwrap();
+    let (first, taken) = (&run.qp_trace[0].1.step, &step.qp_trace[0].1.step);
+    assert!(rel_step_diff(first, taken) < 1e-12);
+    let expected = v.retract(taken).unwrap();
+    assert!(step.values.local(&expected).unwrap().norm_inf() == 0.0);
+    assert_eq!(step.iterations.len(), 1);
+    assert_eq!(step.iterations[0].step_length, 1.0);
+}

@@ -11,14 +11,13 @@ fn tight_distributed(rounds: usize) -> DistributedOptions {
     DistributedOptions { feedback_rounds: rounds, ..tests::tight_distributed() }
 }
 
-/// The rounds contract geometrically towards the centralized optimum, which is their fixed point.
-/// Measured: box 1.4e-2, 6.4e-4, 4.0e-5, 2.2e-6, 9.6e-8 m after 0-4 rounds (about 0.05 a round,
-/// 1.0e-10 m after 6); hallway only about 0.4 a round (1.2e-1 to 2.7e-3 m after 4), which is
-/// slower than centralized Gauss-Newton on the same problem and not yet understood (one
-/// centralized GN step from the state after the first round reaches 3.6e-4 m where the round
-/// reaches 4.2e-2 m; the merge itself is exact, see the substitution cross-check). We assert
-/// what holds: below 1e-6 m after 4 rounds on box, and a tenfold contraction over 4 rounds on
-/// every kind.
+/// Each round is one Gauss-Newton step of the whole team's problem (every robot re-condensed at
+/// the global map, then one full step of the merge from it, [`slam2d::distributed::merge_step`]),
+/// so the rounds converge as centralized Gauss-Newton does. Measured (max raw landmark difference
+/// after 0-4 rounds): box 1.4e-2, 2.7e-5, 1.5e-7, 2.6e-10, 2.9e-12 m; hallway 1.2e-1, 3.6e-4,
+/// 4.4e-6, 3.8e-8, 4.1e-10; tracking 1.5e-2, 7.6e-5, 1.4e-6, 3.7e-8, 1.1e-9; city 3x200 5.3e-2,
+/// 1.5e-4, 2.8e-6, 3.0e-8, 3.7e-10. The target is below 1e-6 m after 3 rounds; the worst is
+/// 3.8e-8, so the bound has a margin of 25 for round-off and platform differences.
 #[test]
 fn feedback_rounds_converge_to_the_centralized_optimum() {
     for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::Tracking, ScenarioKind::City] {
@@ -41,13 +40,68 @@ fn feedback_rounds_converge_to_the_centralized_optimum() {
             "{kind:?}: max difference after 0..4 rounds: {:?}",
             diffs.iter().map(|d| format!("{d:.2e}")).collect::<Vec<_>>()
         );
-        if kind == ScenarioKind::Box {
-            assert!(diffs[4] < 1e-6, "{kind:?}: {diffs:?}");
-        }
+        assert!(diffs[3] < 1e-6, "{kind:?}: {diffs:?}");
+        // Superlinear: each round gains at least a factor 20 until round-off (below 1e-8 m).
         assert!(
-            diffs.windows(2).all(|w| w[1] <= w[0] * 1.01 || w[1] < 1e-9),
-            "{kind:?}: not contracting {diffs:?}"
+            diffs.windows(2).all(|w| w[1] <= 0.05 * w[0] || w[1] < 1e-8),
+            "{kind:?}: not contracting fast enough {diffs:?}"
         );
-        assert!(diffs[4] < 0.1 * diffs[0] || diffs[4] < 1e-9, "{kind:?}: {diffs:?}");
+    }
+}
+
+/// A feedback round is one Gauss-Newton step of the centralized problem: from the state the
+/// round linearised at (the previous global map, each robot's poses re-solved with its landmarks
+/// held, placed by its base frame), one Gauss-Newton step of the centralized graph gives the
+/// round's map. Measured: equal to 1.0e-14 (box) and 9.7e-14 m (hallway), where the rounds
+/// themselves move it by 1.4e-2 and 1.2e-1 m; asserted to 1e-10.
+#[test]
+fn a_feedback_round_is_one_centralized_gauss_newton_step() {
+    use factorgraph::{GaussNewton, LmParams, NonlinearFactorGraph, Values};
+    use slam2d::Pose2;
+    use slam2d::graph::{FactorOptions, PriorFrame, landmark_key, pose_key, robot_factors, robot_label};
+    use std::collections::{BTreeMap, BTreeSet};
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway] {
+        let scenario = simulate(kind, &SimParams::for_kind(kind), 6).unwrap();
+        let mut graph = NonlinearFactorGraph::new();
+        for (r, robot) in scenario.robots.iter().enumerate() {
+            let frame = if r == 0 { PriorFrame::Local } else { PriorFrame::RelativeToFix };
+            for f in robot_factors(robot, robot_label(r).unwrap(), frame, &FactorOptions::default()).unwrap()
+            {
+                graph.add_boxed(f);
+            }
+        }
+        let fixed: BTreeSet<_> = [pose_key(robot_label(0).unwrap(), scenario.robots[0].fix).unwrap()].into();
+        let dist = solve_distributed(&scenario, &tight_distributed(1)).unwrap();
+        let (before, after) = (&dist.history[0], &dist.history[1]);
+        let mut state = Values::new();
+        for (r, (robot, c)) in scenario.robots.iter().zip(&dist.condensations).enumerate() {
+            let base = before.bases[&robot.name];
+            for id in robot.poses.keys() {
+                let x: &Pose2 = c.point.get(pose_key(0, *id).unwrap()).unwrap();
+                state.insert(pose_key(robot_label(r).unwrap(), *id).unwrap(), base.compose(x));
+            }
+        }
+        let used = graph.keys();
+        for (j, p) in &before.landmarks {
+            let k = landmark_key(*j).unwrap();
+            if used.contains(&k) {
+                state.insert(k, *p);
+            }
+        }
+        let one = LmParams {
+            max_iterations: 1,
+            relative_error_tol: 0.0,
+            absolute_error_tol: 0.0,
+            step_tol: 0.0,
+            ..LmParams::tight()
+        };
+        let stepped = GaussNewton::new(one).optimize_with_fixed(&graph, state, &fixed).unwrap().values;
+        let gn: BTreeMap<u64, slam2d::Point2> =
+            after.landmarks.keys().map(|j| (*j, *stepped.get(landmark_key(*j).unwrap()).unwrap())).collect();
+        let moved = raw_difference(&after.landmarks, &before.landmarks).0;
+        let d = raw_difference(&after.landmarks, &gn).0;
+        eprintln!("{kind:?}: round moved the map {moved:.2e} m; round vs Gauss-Newton step {d:.2e} m");
+        assert!(moved > 1e-3, "{kind:?}: {moved:e}");
+        assert!(d < 1e-10, "{kind:?}: {d:e}");
     }
 }
