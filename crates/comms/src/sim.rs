@@ -251,6 +251,16 @@ pub trait Agent {
     fn on_slots(&mut self, t: u64, slots: &Slots<Self::Payload>);
     /// The run ended: a last chance to compute from the final slots.
     fn finish(&mut self, slots: &Slots<Self::Payload>);
+    /// A tick after the mission: the agent may still publish a new version (e.g. its own data
+    /// refined with what it learnt from the others). Default: nothing.
+    fn idle(&mut self, _t: u64, _slots: &Slots<Self::Payload>) -> Option<(Version, Self::Payload)> {
+        None
+    }
+    /// Whether the agent has nothing more to publish unless its slots change. The run's settling
+    /// phase ends only when the slots agree and every live agent is settled. Default: true.
+    fn settled(&self) -> bool {
+        true
+    }
 }
 
 /// Run settings.
@@ -296,8 +306,9 @@ pub fn slots_agree<P: Payload>(nodes: &[Node<P>], alive: &[bool]) -> bool {
 }
 
 /// Runs `agents` (agent `i` is node `i`) over `net`: during the mission each living agent steps
-/// and publishes, every node gossips; afterwards gossip goes on until the survivors' slots agree
-/// or `max_settle_ticks` pass. `observe(t, nodes)` is called after every tick.
+/// and publishes, every node gossips; afterwards agents idle (and may still publish) and gossip
+/// goes on until the survivors' slots agree and every survivor is [`Agent::settled`], or
+/// `max_settle_ticks` pass. `observe(t, nodes)` is called after every tick.
 pub fn run<A: Agent>(
     agents: &mut [A],
     net: &mut SimNetwork,
@@ -317,7 +328,8 @@ pub fn run<A: Agent>(
                 continue;
             }
             let mut changed = false;
-            if mission && let Some((v, p)) = agent.step(t) {
+            let own = if mission { agent.step(t) } else { agent.idle(t, node.slots()) };
+            if let Some((v, p)) = own {
                 changed |= node.publish(v, p);
             }
             changed |= step_node(node, &mut net.endpoint(id), t);
@@ -331,7 +343,8 @@ pub fn run<A: Agent>(
         if !mission {
             settle += 1;
             let alive: Vec<bool> = (0..nodes.len()).map(|i| net.alive(i as NodeId, t)).collect();
-            if slots_agree(&nodes, &alive) {
+            let settled = agents.iter().zip(&alive).all(|(a, live)| !live || a.settled());
+            if settled && slots_agree(&nodes, &alive) {
                 converged = true;
                 break;
             }

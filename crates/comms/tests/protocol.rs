@@ -168,3 +168,56 @@ fn a_node_computes_without_waiting() {
     assert!(!out.converged, "node 2 never meets the others, and the run says so");
     assert!(ag[2].updates >= 1 && ag[2].global > 0);
 }
+
+/// Agents that publish after the mission: once a node holds every origin's first map it
+/// publishes a refined version (which depends on what it received), and it is not settled until
+/// it has. The run goes on past the first agreement of the slots until every node holds every
+/// refined version.
+#[test]
+fn versions_published_after_the_mission_reach_everyone() {
+    struct Refiner {
+        inner: Toy,
+        n: usize,
+        refined: bool,
+    }
+    impl Agent for Refiner {
+        type Payload = Map;
+        fn step(&mut self, t: u64) -> Option<(Version, Map)> {
+            self.inner.step(t)
+        }
+        fn on_slots(&mut self, t: u64, slots: &Slots<Map>) {
+            self.inner.on_slots(t, slots);
+        }
+        fn finish(&mut self, slots: &Slots<Map>) {
+            self.inner.finish(slots);
+        }
+        fn idle(&mut self, _t: u64, slots: &Slots<Map>) -> Option<(Version, Map)> {
+            if self.refined || slots.versions().len() < self.n {
+                return None;
+            }
+            self.refined = true;
+            let v = 1000;
+            Some((v, Map { origin: self.inner.id, version: v, data: vec![self.inner.global as u32] }))
+        }
+        fn settled(&self) -> bool {
+            self.refined
+        }
+    }
+    let n = 5;
+    let mut net = SimNetwork::new(n, Box::new(|_, a, b| a.abs_diff(b) == 1), Faults::default());
+    let config = RunConfig { steps: 1, max_settle_ticks: 300, protocol: ProtocolConfig::default() };
+    let mut ag: Vec<Refiner> =
+        agents(n, 100, 1).into_iter().map(|inner| Refiner { inner, n, refined: false }).collect();
+    let out = run(&mut ag, &mut net, &config, |_, _| {});
+    assert!(out.converged, "settle ticks {}", out.settle_ticks);
+    for slots in &out.slots {
+        assert_eq!(slots.len(), n);
+        assert!(slots.iter().all(|(_, v)| *v == 1000), "{slots:?}");
+    }
+    // Every refinement saw every first map (data [1, 1, 1] each: 3 n in all), so the final
+    // global value, the sum of the refinements, is at least 3 n per node.
+    for a in &ag {
+        assert!(a.refined);
+        assert!(a.inner.global >= (3 * n * n) as u64, "{}", a.inner.global);
+    }
+}
