@@ -208,6 +208,12 @@ enum Command {
         /// Every robot's merges detect and release wrong inter-robot associations.
         #[arg(long)]
         reject_associations: bool,
+        /// After the mission, each robot re-condenses its measurements at its newest global map
+        /// and publishes that version, at most this many times and while its map still moves
+        /// by more than 1e-9 m (0: the paper's method). The team converges to the centralized
+        /// optimum.
+        #[arg(long, default_value_t = 0)]
+        feedback: usize,
     },
     /// Convert a real data set into a scenario directory (docs/FORMAT.md).
     #[command(subcommand)]
@@ -483,8 +489,10 @@ fn main() -> ExitCode {
             robust_scale,
             keyframes,
             reject_associations,
+            feedback,
         } => robust_options(robust, robust_scale).and_then(|factors| {
-            let model = RunModel { factors, keyframes: parse_keyframes(&keyframes)?, reject_associations };
+            let model =
+                RunModel { factors, keyframes: parse_keyframes(&keyframes)?, reject_associations, feedback };
             run_cmd(
                 &dir,
                 radio_range,
@@ -825,6 +833,7 @@ struct RunModel {
     factors: slam2d::graph::FactorOptions,
     keyframes: slam2d::distributed::Keyframes,
     reject_associations: bool,
+    feedback: usize,
 }
 
 fn robust_name(f: &slam2d::graph::FactorOptions) -> String {
@@ -1123,6 +1132,7 @@ fn run_cmd(
         faults: comms::sim::Faults { loss, duplicate, min_delay: 1, max_delay, seed },
         failures: fail,
         condense_every,
+        feedback_rounds: model.feedback,
         ..AsyncOptions::default()
     };
     options.local.factors = model.factors;
@@ -1182,7 +1192,7 @@ fn run_cmd(
         if run.disagreement == 0.0 {
             "identical".to_string()
         } else {
-            format!("differ by up to {:.3} m", run.disagreement)
+            format!("differ by up to {:.2e} m", run.disagreement)
         },
         run.bytes_sent(),
         run.naive_bytes,

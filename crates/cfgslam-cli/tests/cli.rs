@@ -318,17 +318,16 @@ fn keyframes_give_the_same_map_in_sparse_form() {
     let bad = cfgslam(&["solve", s(&scen), "--keyframes", "0", "--out", s(&dir.join("x.g2o"))]);
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--keyframes expects"));
-    let bad = cfgslam(&[
-        "solve",
-        s(&scen),
-        "--keyframes",
-        "auto",
-        "--feedback",
-        "1",
-        "--out",
-        s(&dir.join("x.g2o")),
-    ]);
-    assert_eq!(bad.status.code(), Some(1));
+    // Feedback works on sparse maps too, and gives the dense feedback map.
+    let mut maps = Vec::new();
+    for k in ["none", "25"] {
+        let map = dir.join(format!("feedback-{k}.g2o"));
+        let out = cfgslam(&["solve", s(&scen), "--keyframes", k, "--feedback", "2", "--out", s(&map)]);
+        assert!(out.status.success(), "{k}: {}", String::from_utf8_lossy(&out.stderr));
+        maps.push(slam2d::format::read_map(&map).unwrap());
+    }
+    let (max, _, _) = slam2d::score::raw_difference(&maps[0].landmarks, &maps[1].landmarks);
+    assert!(max < 1e-6, "{max:e}");
 }
 
 #[test]
@@ -352,4 +351,24 @@ fn run_takes_the_model_choices_of_solve() {
     let bad = cfgslam(&["run", s(&scen), "--keyframes", "x", "--out", s(&dir.join("run"))]);
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--keyframes expects"));
+}
+
+/// `run --feedback N`: the robots' final maps agree with `solve --method centralized`'s to well
+/// below a millimetre (the paper's method alone differs by centimetres on box).
+#[test]
+fn run_with_feedback_ends_at_the_centralized_map() {
+    let dir = tmp("run-feedback");
+    let scen = dir.join("scenario");
+    assert!(cfgslam(&["simulate", "box", "--out", s(&scen)]).status.success());
+    let central = dir.join("central.g2o");
+    assert!(cfgslam(&["solve", s(&scen), "--method", "centralized", "--out", s(&central)]).status.success());
+    let out = cfgslam(&["run", s(&scen), "--feedback", "6", "--out", s(&dir.join("run"))]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let central = slam2d::format::read_map(&central).unwrap();
+    for r in ["r0", "r1", "r2", "r3"] {
+        let map = slam2d::format::read_map(&dir.join("run").join(format!("map_{r}.g2o"))).unwrap();
+        let (max, _, _) = slam2d::score::raw_difference(&map.landmarks, &central.landmarks);
+        // The centralized solve stops at LM's usual tolerance, about 1e-5 m from the optimum.
+        assert!(max < 1e-4, "{r}: {max:e}");
+    }
 }

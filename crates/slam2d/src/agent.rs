@@ -4,8 +4,11 @@
 //! when its slots change. After the mission, gossip goes on until all survivors hold the same
 //! slots, or a bound on ticks is reached.
 
-use crate::distributed::{ContributedMap, LocalOptions, MergeOptions, MergeResult, condense, merge};
-use crate::format::{RobotFile, RobotMeasurement, Scenario};
+use crate::distributed::{
+    Condensation, ContributedMap, LocalOptions, MergeOptions, MergeResult, condense, merge, merge_step,
+    recondense,
+};
+use crate::format::{GlobalMap, RobotFile, RobotMeasurement, Scenario};
 use crate::score::{aligned_error, raw_difference};
 use comms::sim::{Agent, Faults, RunConfig, RunOutcome, SimNetwork, run};
 use comms::{NodeId, Payload, ProtocolConfig, Slots, Version};
@@ -19,6 +22,8 @@ pub struct SlotMap {
     pub origin: NodeId,
     /// The map.
     pub map: ContributedMap,
+    /// Re-condensed at a global map (feedback), rather than at the robot's own optimum.
+    pub relinearised: bool,
 }
 
 impl Payload for SlotMap {
@@ -53,6 +58,15 @@ pub struct AsyncOptions {
     pub local: LocalOptions,
     /// The global module.
     pub merge: MergeOptions,
+    /// Relinearisation with global feedback after the mission: each robot re-condenses its
+    /// measurements at its newest global map ([`recondense`]) and publishes the result, up to this
+    /// many times (default 0: the paper's method). Merges of re-condensed maps are one
+    /// Gauss-Newton step from the robot's previous global map ([`merge_step`]).
+    pub feedback_rounds: usize,
+    /// A robot re-condenses only while its global map has moved by more than this (m, largest
+    /// change of a landmark or a base frame's origin) since the map its version was linearised at
+    /// (default 1e-9).
+    pub feedback_tol: f64,
 }
 
 impl Default for AsyncOptions {
@@ -68,6 +82,8 @@ impl Default for AsyncOptions {
             protocol: ProtocolConfig::default(),
             local: LocalOptions::default(),
             merge: MergeOptions { covariance_limit: 0, ..MergeOptions::default() },
+            feedback_rounds: 0,
+            feedback_tol: 1e-9,
         }
     }
 }
@@ -105,6 +121,12 @@ struct SlamAgent<'a> {
     timeline: Vec<Sample>,
     condense_failures: usize,
     bytes: (u64, u64),
+    /// The latest own condensation and the data it covers (kept for feedback).
+    own: Option<(RobotFile, Condensation)>,
+    /// The latest published version.
+    version: u64,
+    /// Feedback rounds done, and the global map the latest one was linearised at.
+    feedback: (usize, Option<GlobalMap>),
 }
 
 /// When each measurement of a robot is revealed: the rank of its latest pose for a robot that
@@ -168,7 +190,24 @@ impl SlamAgent<'_> {
         let maps: Vec<ContributedMap> = slots.payloads().map(|(_, _, p)| p.map.clone()).collect();
         let mut options = self.options.merge.clone();
         options.shared_frame = self.names.first().cloned();
-        if let Ok(m) = merge(&maps, self.scenario.shared.as_ref(), &options) {
+        let shared = self.scenario.shared.as_ref();
+        // Once re-condensed maps arrive, a merge is one Gauss-Newton step from the previous
+        // global map (if it places every robot in the slots); otherwise SQP to convergence.
+        let step_from = self.global.as_ref().filter(|g| {
+            slots.payloads().any(|(_, _, p)| p.relinearised)
+                && maps.iter().all(|m| g.map.bases.contains_key(&m.robot))
+        });
+        let merged = match step_from {
+            Some(g) => {
+                let released = g.rejected.iter().map(|c| (c.robot.clone(), c.landmark)).collect();
+                merge_step(&maps, shared, &options, &g.map, &released).map(|mut m| {
+                    m.rejected = g.rejected.clone();
+                    m
+                })
+            }
+            None => merge(&maps, shared, &options),
+        };
+        if let Ok(m) = merged {
             let rmse = self
                 .scenario
                 .truth_landmarks
@@ -206,7 +245,10 @@ impl Agent for SlamAgent<'_> {
         match condense(&known, version, &self.options.local) {
             Ok(c) => {
                 self.published = known.measurements.len();
-                Some((version, SlotMap { origin: self.id, map: c.map }))
+                self.version = version;
+                let map = c.map.clone();
+                self.own = Some((known, c));
+                Some((version, SlotMap { origin: self.id, map, relinearised: false }))
             }
             Err(_) => {
                 self.condense_failures += 1;
@@ -228,6 +270,72 @@ impl Agent for SlamAgent<'_> {
             self.merge_now(tick, slots);
         }
     }
+
+    fn idle(&mut self, t: u64, slots: &Slots<SlotMap>) -> Option<(Version, SlotMap)> {
+        if self.pending && self.last_merge.is_none_or(|l| t >= l + self.options.merge_every) {
+            self.merge_now(t, slots);
+        }
+        if !self.wants_feedback() {
+            return None;
+        }
+        let (known, previous) = self.own.as_ref()?;
+        let global = &self.global.as_ref()?.map;
+        let version = self.version + 1;
+        match recondense(known, previous, global, version, &self.options.local) {
+            Ok(c) => {
+                self.version = version;
+                self.feedback = (self.feedback.0 + 1, Some(global.clone()));
+                let map = c.map.clone();
+                self.own = Some((known.clone(), c));
+                Some((version, SlotMap { origin: self.id, map, relinearised: true }))
+            }
+            Err(_) => {
+                // Nothing to gain from retrying at the same map: stop feeding back.
+                self.feedback.0 = self.options.feedback_rounds;
+                self.condense_failures += 1;
+                None
+            }
+        }
+    }
+
+    fn settled(&self) -> bool {
+        !self.pending && !self.wants_feedback()
+    }
+}
+
+impl SlamAgent<'_> {
+    /// Whether a feedback round is due: rounds are left, the merges are done, and the global map
+    /// (which places this robot) moved beyond the tolerance since the last round's.
+    fn wants_feedback(&self) -> bool {
+        if self.feedback.0 >= self.options.feedback_rounds || self.pending || self.own.is_none() {
+            return false;
+        }
+        let Some(global) = self.global.as_ref().map(|g| &g.map) else { return false };
+        if !global.bases.contains_key(&self.robot.name) {
+            return false;
+        }
+        match &self.feedback.1 {
+            None => true,
+            Some(at) => map_change(global, at) > self.options.feedback_tol,
+        }
+    }
+}
+
+/// The largest change between two global maps: of a landmark, or of a base frame's origin
+/// (anything present in only one of them counts as infinite).
+fn map_change(a: &GlobalMap, b: &GlobalMap) -> f64 {
+    if a.landmarks.len() != b.landmarks.len() || a.bases.len() != b.bases.len() {
+        return f64::INFINITY;
+    }
+    let mut change = 0.0f64;
+    for (j, p) in &a.landmarks {
+        change = change.max(b.landmarks.get(j).map_or(f64::INFINITY, |q| (p - q).norm()));
+    }
+    for (r, x) in &a.bases {
+        change =
+            change.max(b.bases.get(r).map_or(f64::INFINITY, |y| (x.translation() - y.translation()).norm()));
+    }
+    change
 }
 
 /// The outcome of an asynchronous run.
@@ -316,6 +424,9 @@ pub fn run_scenario(
             timeline: vec![],
             condense_failures: 0,
             bytes: (0, 0),
+            own: None,
+            version: 0,
+            feedback: (0, None),
         })
         .collect();
     let config =

@@ -502,12 +502,14 @@ pub fn recondense(
     let start_point = previous.point.retract(&full)?;
     let (graph, _, fix) = local_graph(robot, &options.factors)?;
     let fixed: BTreeSet<Key> = [fix].into();
-    // With the shared variables held at the team's estimate, the robot's own poses are solved
-    // exactly (not just one Gauss-Newton step): the fixed point is the same, the convergence
-    // faster.
+    // With its landmarks held at the team's estimate, the robot's poses (keyframes too: the
+    // global map does not carry them) are solved exactly, not just stepped: the fixed point is
+    // the same, and the state is then one the merge's Gauss-Newton step can start from.
     let mut held = fixed.clone();
     for v in &previous.map.variables {
-        held.insert(shared_key(v)?);
+        if let SharedVariable::Landmark(_) = v {
+            held.insert(shared_key(v)?);
+        }
     }
     let point =
         LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, start_point, &held)?.values;
@@ -1136,12 +1138,6 @@ impl DistributedSolution {
 /// # Errors
 /// As [`condense`] and [`merge`].
 pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> Result<DistributedSolution> {
-    if options.feedback_rounds > 0 && options.local.partition.keyframes != Keyframes::None {
-        return Err(Slam2dError::InvalidParameter(
-            "feedback rounds need dense contributed maps (the global map does not carry keyframes back)"
-                .into(),
-        ));
-    }
     let condensations: Vec<Condensation> =
         scenario.robots.iter().map(|r| condense(r, 1, &options.local)).collect::<Result<_>>()?;
     let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();

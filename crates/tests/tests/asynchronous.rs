@@ -67,3 +67,54 @@ fn loss_and_a_healing_partition_give_the_perfect_network_map() {
     }
     assert!(run.outcome.network.lost > 0 && run.outcome.network.unreachable > 0);
 }
+
+/// Feedback inside asynchronous runs: after the mission every robot re-condenses its
+/// measurements at its newest global map and publishes that version, until its map moves less
+/// than 1e-9 m. On a perfect network and on one with 30% loss, duplication and delays, every
+/// robot ends at the centralized optimum (the paper's method ends 1.4e-2 m from it).
+#[test]
+fn feedback_in_asynchronous_runs_reaches_the_centralized_optimum() {
+    use slam2d::{CentralizedOptions, solve_centralized};
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 6).unwrap();
+    let central =
+        solve_centralized(&scenario, &CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() })
+            .unwrap();
+    let tight = tests::tight_distributed().merge;
+    for faults in
+        [Faults::default(), Faults { loss: 0.3, duplicate: 0.2, min_delay: 1, max_delay: 4, seed: 5 }]
+    {
+        let options = AsyncOptions {
+            feedback_rounds: 8,
+            merge: tight.clone(),
+            faults: faults.clone(),
+            ..AsyncOptions::default()
+        };
+        let run = run_scenario(&scenario, &options, |_, _| {}).unwrap();
+        assert!(run.outcome.converged, "settled in {}", run.outcome.settle_ticks);
+        let paper = run_scenario(
+            &scenario,
+            &AsyncOptions { merge: tight.clone(), faults, ..AsyncOptions::default() },
+            |_, _| {},
+        )
+        .unwrap();
+        let before =
+            raw_difference(&paper.finals[0].as_ref().unwrap().map.landmarks, &central.map.landmarks).0;
+        let mut worst = 0.0f64;
+        for f in &run.finals {
+            let m = f.as_ref().unwrap();
+            worst = worst.max(raw_difference(&m.map.landmarks, &central.map.landmarks).0);
+        }
+        let versions: Vec<u64> = run.outcome.slots[0].iter().map(|(_, v)| *v).collect();
+        eprintln!(
+            "box, loss {}: paper {before:.2e} m, feedback {worst:.2e} m from centralized; final versions {versions:?}; \
+             {} settle ticks; {} bytes (paper {})",
+            options.faults.loss,
+            run.outcome.settle_ticks,
+            run.bytes_sent(),
+            paper.bytes_sent()
+        );
+        assert!(before > 1e-3);
+        assert!(worst < 1e-6, "{worst:e}");
+        assert!(run.disagreement < 1e-6, "{}", run.disagreement);
+    }
+}

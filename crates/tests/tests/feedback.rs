@@ -105,3 +105,28 @@ fn a_feedback_round_is_one_centralized_gauss_newton_step() {
         assert!(d < 1e-10, "{kind:?}: {d:e}");
     }
 }
+
+/// Feedback with sparse contributed maps (keyframes every 10 poses): the keyframes are
+/// re-solved with the robot's landmarks held, and the merge steps from their linearisation
+/// points, so the rounds are Gauss-Newton steps as with dense maps.
+#[test]
+fn feedback_rounds_converge_with_keyframes() {
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway] {
+        let scenario = simulate(kind, &SimParams::for_kind(kind), 6).unwrap();
+        let central = solve_centralized(
+            &scenario,
+            &CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() },
+        )
+        .unwrap();
+        let mut options = tight_distributed(3);
+        options.local.partition.keyframes = slam2d::distributed::Keyframes::Every(10);
+        let dist = solve_distributed(&scenario, &options).unwrap();
+        let diffs: Vec<f64> =
+            dist.history.iter().map(|m| raw_difference(&m.landmarks, &central.map.landmarks).0).collect();
+        eprintln!(
+            "{kind:?} with keyframes: max difference after 0..3 rounds: {:?}",
+            diffs.iter().map(|d| format!("{d:.2e}")).collect::<Vec<_>>()
+        );
+        assert!(diffs[3] < 1e-6, "{kind:?}: {diffs:?}");
+    }
+}
