@@ -19,7 +19,8 @@
 //! and named.
 
 use crate::error::{Result, Slam2dError};
-use crate::format::{GlobalMap, RobotFile, Scenario, SharedFile};
+use crate::factors::{BearingRange as BearingRangeFactor, PointInPose as PointInPoseFactor};
+use crate::format::{GlobalMap, RobotFile, RobotMeasurement, Scenario, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
 use crate::graph::{
     FactorOptions, PriorFrame, initialise_shared_points, landmark_key, optimize_graph, pose_key,
@@ -29,7 +30,7 @@ use crate::incremental::Initialisation;
 use crate::score::{BaseFrames, initialise_base_frames, initialise_base_frames_robust};
 use factorgraph::{
     Factor, GaussianFactorGraph, JacobianFactor, Key, LevenbergMarquardt, LinearSolverKind, LinearizedFactor,
-    LmParams, NonlinearFactorGraph, Values, eliminate_partial, marginal_covariance,
+    LmParams, NoiseModel, NonlinearFactorGraph, Values, eliminate_partial, marginal_covariance,
 };
 use faer::Mat;
 use nalgebra::{DMatrix, DVector, Matrix2};
@@ -116,6 +117,114 @@ impl MapFactor {
     }
 }
 
+/// A landmark measurement taken from the robot's `FIX` pose, carried in a contributed map as it
+/// was measured ([`ContributedMap::sightings`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum Sighting {
+    /// A `BR` line.
+    BearingRange {
+        /// Landmark.
+        landmark: u64,
+        /// Bearing (radians).
+        bearing: f64,
+        /// Range.
+        range: f64,
+        /// Bearing sigma.
+        bearing_sigma: f64,
+        /// Range sigma.
+        range_sigma: f64,
+    },
+    /// An `EDGE_SE2_XY` line.
+    PointInPose {
+        /// Landmark.
+        landmark: u64,
+        /// The point in the pose's frame.
+        z: [f64; 2],
+        /// Information matrix, upper triangle `[xx, xy, yy]`.
+        information: [f64; 3],
+    },
+}
+
+impl Sighting {
+    /// The landmark seen.
+    pub fn landmark(&self) -> u64 {
+        match self {
+            Sighting::BearingRange { landmark, .. } | Sighting::PointInPose { landmark, .. } => *landmark,
+        }
+    }
+
+    /// Numbers that travel (the landmark id included).
+    pub fn floats(&self) -> usize {
+        match self {
+            Sighting::BearingRange { .. } => 5,
+            Sighting::PointInPose { .. } => 6,
+        }
+    }
+
+    /// The landmark as measured, in the frame of the pose it was seen from.
+    pub fn point(&self) -> Point2 {
+        match self {
+            Sighting::BearingRange { bearing, range, .. } => {
+                Point2::new(range * bearing.cos(), range * bearing.sin())
+            }
+            Sighting::PointInPose { z, .. } => Point2::new(z[0], z[1]),
+        }
+    }
+
+    /// The sighting of `m`, if it is a landmark observation from pose `from`.
+    fn of(m: &RobotMeasurement, from: u64) -> Option<Sighting> {
+        match m {
+            RobotMeasurement::BearingRange { i, l, bearing, range, bearing_sigma, range_sigma }
+                if *i == from =>
+            {
+                Some(Sighting::BearingRange {
+                    landmark: *l,
+                    bearing: *bearing,
+                    range: *range,
+                    bearing_sigma: *bearing_sigma,
+                    range_sigma: *range_sigma,
+                })
+            }
+            RobotMeasurement::PointInPose { i, l, z, information } if *i == from => {
+                Some(Sighting::PointInPose {
+                    landmark: *l,
+                    z: [z.x, z.y],
+                    information: [information[(0, 0)], information[(0, 1)], information[(1, 1)]],
+                })
+            }
+            _ => None,
+        }
+    }
+
+    /// The measurement factor from pose `x` to landmark `l`.
+    fn factor(&self, x: Key, l: Key) -> Result<Box<dyn Factor>> {
+        Ok(match self {
+            Sighting::BearingRange { bearing, range, bearing_sigma, range_sigma, .. } => {
+                Box::new(BearingRangeFactor::new(
+                    x,
+                    l,
+                    *bearing,
+                    *range,
+                    NoiseModel::from_sigmas(&[*bearing_sigma, *range_sigma])?,
+                ))
+            }
+            Sighting::PointInPose { z, information, .. } => {
+                let info = DMatrix::from_row_slice(
+                    2,
+                    2,
+                    &[information[0], information[1], information[1], information[2]],
+                );
+                Box::new(PointInPoseFactor::new(
+                    x,
+                    l,
+                    Point2::new(z[0], z[1]),
+                    NoiseModel::from_information(&info)?,
+                ))
+            }
+        })
+    }
+}
+
 /// A robot's contributed map `M_r`: the exact density on its shared variables.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ContributedMap {
@@ -131,21 +240,41 @@ pub struct ContributedMap {
     /// The factors: one dense factor per connected component of the density (the paper's method
     /// gives one for a robot that moves; a stationary robot's independent sightings give one each).
     pub factors: Vec<MapFactor>,
+    /// Landmarks seen only from the robot's `FIX` pose, as measured, where that is smaller than
+    /// their density ([`Keyframes::Auto`]): a single `BR` sighting is 5 numbers, its density 9.
+    /// The merge uses them as the nonlinear factors they are, from [`ContributedMap::origin`].
+    #[serde(default)]
+    pub sightings: Vec<Sighting>,
+    /// The `FIX` pose the sightings were taken from: its id and `[x, y, θ]` in the robot's frame.
+    #[serde(default)]
+    pub origin: Option<(u64, [f64; 3])>,
 }
 
 impl ContributedMap {
     /// Landmark ids in this map.
     pub fn landmark_ids(&self) -> Vec<u64> {
-        self.variables
+        let mut ids: Vec<u64> = self
+            .variables
             .iter()
             .filter_map(|v| if let SharedVariable::Landmark(j) = v { Some(*j) } else { None })
-            .collect()
+            .collect();
+        let seen: BTreeSet<u64> = self.sightings.iter().map(Sighting::landmark).collect();
+        ids.extend(seen);
+        ids
     }
 
-    /// The local estimate of landmark `j`.
+    /// The local estimate of landmark `j` (for a sighted one, where its first sighting puts it).
     pub fn landmark_estimate(&self, j: u64) -> Option<Point2> {
-        let i = self.variables.iter().position(|v| *v == SharedVariable::Landmark(j))?;
-        Some(Point2::new(self.estimates[i][0], self.estimates[i][1]))
+        if let Some(i) = self.variables.iter().position(|v| *v == SharedVariable::Landmark(j)) {
+            return Some(Point2::new(self.estimates[i][0], self.estimates[i][1]));
+        }
+        let s = self.sightings.iter().find(|s| s.landmark() == j)?;
+        Some(self.origin_pose()?.transform_from(&s.point()))
+    }
+
+    /// The pose the sightings were taken from.
+    fn origin_pose(&self) -> Option<Pose2> {
+        self.origin.map(|(_, x)| Pose2::new(x[0], x[1], x[2]))
     }
 
     /// Numbers that travel: the estimates and, per factor, its upper triangle (a dense factor's
@@ -166,7 +295,9 @@ impl ContributedMap {
                 stored + rows + f.variables.len()
             })
             .sum();
-        est + fac + self.variables.len()
+        let sightings: usize = self.sightings.iter().map(Sighting::floats).sum::<usize>()
+            + if self.origin.is_some() { 4 } else { 0 };
+        est + fac + self.variables.len() + sightings
     }
 
     /// Size in bytes as it would travel (8 bytes a number, plus name and version).
@@ -196,6 +327,27 @@ impl ContributedMap {
             let cols: usize = f.variables.iter().map(|&i| self.variables[i].dim()).sum();
             if f.r.len() != f.rows() * cols || f.r.iter().chain(&f.d).any(|x| !x.is_finite()) {
                 return bad("a factor has the wrong size or a non-finite number");
+            }
+        }
+        if !self.sightings.is_empty() && self.origin.is_none_or(|(_, x)| x.iter().any(|v| !v.is_finite())) {
+            return bad("sightings without a finite origin pose");
+        }
+        for sighting in &self.sightings {
+            let ok = match sighting {
+                Sighting::BearingRange { bearing, range, bearing_sigma, range_sigma, .. } => {
+                    bearing.is_finite() && range.is_finite() && *bearing_sigma > 0.0 && *range_sigma > 0.0
+                }
+                Sighting::PointInPose { z, information, .. } => {
+                    z.iter().all(|v| v.is_finite())
+                        && information[0] > 0.0
+                        && information[0] * information[2] - information[1] * information[1] > 0.0
+                }
+            };
+            if !ok {
+                return bad("a sighting has a non-finite number or a noise that is not positive definite");
+            }
+            if self.variables.contains(&SharedVariable::Landmark(sighting.landmark())) {
+                return bad("a sighted landmark is also a variable of the density");
             }
         }
         Ok(())
@@ -287,9 +439,16 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
     let fixed: BTreeSet<Key> = [fix].into();
     let (graph, report, iterations) =
         optimize_graph(|f| Ok(local_graph(robot, f)?.0), &options.factors, values, &fixed, &options.lm)?;
+    // Auto also sends the landmarks seen only from the FIX pose as measured, where smaller.
+    let raw = if options.partition.keyframes == Keyframes::Auto {
+        sighted_landmarks(robot)
+    } else {
+        BTreeSet::new()
+    };
     let mut shared: Vec<SharedVariable> = robot
         .landmark_ids()
         .into_iter()
+        .filter(|j| !raw.contains(j))
         .filter(|j| landmark_key(*j).map(|k| report.values.contains(k)).unwrap_or(false))
         .map(SharedVariable::Landmark)
         .collect();
@@ -311,18 +470,18 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
     // One linearisation serves every candidate partition.
     let linear = graph.linearize(&report.values, &fixed)?;
     let (map, bayes_net) = match options.partition.keyframes {
-        Keyframes::None => condense_at(robot, &linear, &report.values, &shared, version, false)?,
+        Keyframes::None => condense_at(robot, &linear, &report.values, &shared, version, false, &raw)?,
         Keyframes::Every(n) => {
             if n == 0 {
                 return Err(Slam2dError::InvalidParameter("keyframes every 0 poses".into()));
             }
-            condense_at(robot, &linear, &report.values, &with_keyframes(n), version, true)?
+            condense_at(robot, &linear, &report.values, &with_keyframes(n), version, true, &raw)?
         }
         Keyframes::Auto => {
-            let mut best = condense_at(robot, &linear, &report.values, &shared, version, false)?;
+            let mut best = condense_at(robot, &linear, &report.values, &shared, version, false, &raw)?;
             let mut n = 10;
             while n <= 640 && n < robot.poses.len() {
-                let c = condense_at(robot, &linear, &report.values, &with_keyframes(n), version, true)?;
+                let c = condense_at(robot, &linear, &report.values, &with_keyframes(n), version, true, &raw)?;
                 if c.0.floats() < best.0.floats() {
                     best = c;
                 }
@@ -354,6 +513,7 @@ fn shared_key(v: &SharedVariable) -> Result<Key> {
 /// and packages the remaining density: one dense factor per connected component, or, `sparse`,
 /// the factors elimination left as they are; also returns the Bayes net over the eliminated
 /// variables, which gives them from the shared ones.
+#[allow(clippy::too_many_arguments)]
 fn condense_at(
     robot: &RobotFile,
     linear: &GaussianFactorGraph,
@@ -361,9 +521,27 @@ fn condense_at(
     shared: &[SharedVariable],
     version: u64,
     sparse: bool,
+    raw: &BTreeSet<u64>,
 ) -> Result<(ContributedMap, factorgraph::BayesNet)> {
     let shared_keys: Vec<Key> = shared.iter().map(shared_key).collect::<Result<_>>()?;
     let shared_set: BTreeSet<Key> = shared_keys.iter().copied().collect();
+    // Landmarks sent as their sightings leave the density (their factors touch nothing else:
+    // the FIX pose is held).
+    let filtered;
+    let linear = if raw.is_empty() {
+        linear
+    } else {
+        let raw_keys: BTreeSet<Key> = raw.iter().map(|j| landmark_key(*j)).collect::<Result<_>>()?;
+        let mut g = GaussianFactorGraph::new();
+        for f in linear.factors() {
+            if !f.keys().iter().any(|k| raw_keys.contains(k)) {
+                g.add(f.clone());
+            }
+        }
+        filtered = g;
+        &filtered
+    };
+    let (sightings, origin) = sightings_of(robot, point, raw)?;
     let dims = linear.dims()?;
     let private: Vec<Key> = dims.keys().copied().filter(|k| !shared_set.contains(k)).collect();
     let (net, rest) = eliminate_partial(linear, &private)?;
@@ -391,6 +569,8 @@ fn condense_at(
             variables: shared.to_vec(),
             estimates,
             factors,
+            sightings,
+            origin,
         };
         return Ok((map, net));
     }
@@ -441,9 +621,55 @@ fn condense_at(
         factors.push(MapFactor { variables: members.clone(), r, d: dense.d });
     }
     let estimates = shared_estimates(&shared_keys, shared, point)?;
-    let map =
-        ContributedMap { robot: robot.name.clone(), version, variables: shared.to_vec(), estimates, factors };
+    let map = ContributedMap {
+        robot: robot.name.clone(),
+        version,
+        variables: shared.to_vec(),
+        estimates,
+        factors,
+        sightings,
+        origin,
+    };
     Ok((map, net))
+}
+
+/// Landmarks worth sending as measured: seen only from the robot's `FIX` pose, by sightings
+/// smaller in all (5 numbers a `BR`, 6 an `EDGE_SE2_XY`) than the 9 numbers of a lone landmark's
+/// density (id, estimate, 3 of `R`, 2 of `d`, its column).
+fn sighted_landmarks(robot: &RobotFile) -> BTreeSet<u64> {
+    let mut size: BTreeMap<u64, Option<usize>> = BTreeMap::new();
+    for m in &robot.measurements {
+        let Some(j) = m.landmark() else { continue };
+        let entry = size.entry(j).or_insert(Some(0));
+        *entry = match (Sighting::of(m, robot.fix), *entry) {
+            (Some(s), Some(n)) => Some(n + s.floats()),
+            _ => None,
+        };
+    }
+    size.into_iter().filter_map(|(j, n)| n.filter(|n| *n < 9).map(|_| j)).collect()
+}
+
+/// The sightings of the landmarks in `raw`, and the `FIX` pose they were taken from.
+#[allow(clippy::type_complexity)]
+fn sightings_of(
+    robot: &RobotFile,
+    point: &Values,
+    raw: &BTreeSet<u64>,
+) -> Result<(Vec<Sighting>, Option<(u64, [f64; 3])>)> {
+    if raw.is_empty() {
+        return Ok((Vec::new(), None));
+    }
+    let sightings: Vec<Sighting> = robot
+        .measurements
+        .iter()
+        .filter_map(|m| Sighting::of(m, robot.fix))
+        .filter(|s| raw.contains(&s.landmark()))
+        .collect();
+    let fix = match point.get::<Pose2>(pose_key(0, robot.fix)?) {
+        Ok(x) => *x,
+        Err(_) => robot.poses.get(&robot.fix).copied().unwrap_or_else(Pose2::identity),
+    };
+    Ok((sightings, Some((robot.fix, fix.coords()))))
 }
 
 /// The linearisation point of the shared variables, as a map stores it.
@@ -511,6 +737,11 @@ pub fn recondense(
             held.insert(shared_key(v)?);
         }
     }
+    // Sightings travel as measured, whatever the linearisation point.
+    let raw: BTreeSet<u64> = previous.map.sightings.iter().map(Sighting::landmark).collect();
+    for j in &raw {
+        held.insert(landmark_key(*j)?);
+    }
     let point =
         LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, start_point, &held)?.values;
     let (map, bayes_net) = condense_at(
@@ -519,7 +750,9 @@ pub fn recondense(
         &point,
         &previous.map.variables,
         version,
-        options.partition.keyframes != Keyframes::None,
+        options.partition.keyframes != Keyframes::None
+            && previous.map.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_))),
+        &raw,
     )?;
     Ok(Condensation {
         map,
@@ -916,6 +1149,7 @@ const ASSOCIATION_CANDIDATES: usize = 2;
 
 /// Marginal covariance of each landmark estimate of a contributed map, in the robot's frame:
 /// the inverse of the information `RᵀR` of the factor (connected component) that holds it.
+/// Landmarks carried as [`ContributedMap::sightings`] have none (association tests skip them).
 ///
 /// # Errors
 /// An inconsistent map, or a singular information (a landmark the robot does not determine).
@@ -978,20 +1212,21 @@ fn merge_releasing(
         if r == solve_anchor {
             problem.fixed.insert(t_key);
         }
-        for v in &m.variables {
-            if let SharedVariable::Landmark(j) = v
-                && !released.contains(&(m.robot.clone(), *j))
-            {
+        for j in m.landmark_ids() {
+            if !released.contains(&(m.robot.clone(), j)) {
                 problem.add_constraint(FrameConstraint::new(
                     t_key,
-                    landmark_key(*j)?,
-                    Key::try_labeled('l', label, *j)?,
+                    landmark_key(j)?,
+                    Key::try_labeled('l', label, j)?,
                 ));
             }
         }
         let (_, point) = map_variables(m, label)?;
         for f in map_factors(m, label)? {
             problem.soft.add_boxed(f);
+        }
+        if let Some(k) = origin_key(m, label)? {
+            problem.fixed.insert(k);
         }
         for (k, v) in point.iter() {
             values.insert_boxed(k, v.clone_boxed());
@@ -1192,11 +1427,32 @@ fn map_variables(map: &ContributedMap, label: u8) -> Result<(Vec<(Key, usize)>, 
         };
         keys.push((k, v.dim()));
     }
+    if let (Some(k), Some(x)) = (origin_key(map, label)?, map.origin_pose()) {
+        point.insert(k, x);
+        for j in map.sightings.iter().map(Sighting::landmark).collect::<BTreeSet<u64>>() {
+            if let Some(p) = map.landmark_estimate(j) {
+                point.insert(Key::try_labeled('l', label, j)?, p);
+            }
+        }
+    }
     Ok((keys, point))
 }
 
+/// The key (in robot `label`'s namespace) of the pose a map's sightings were taken from: a
+/// graph built from [`map_factors`] must hold it fixed at [`ContributedMap::origin`].
+///
+/// # Errors
+/// An id that does not fit a key.
+pub fn origin_key(map: &ContributedMap, label: u8) -> Result<Option<Key>> {
+    match map.origin {
+        Some((id, _)) if !map.sightings.is_empty() => Ok(Some(Key::try_labeled('x', label, id)?)),
+        _ => Ok(None),
+    }
+}
+
 /// The factors of a contributed map as nonlinear factors over its keys in robot `label`'s
-/// namespace: `‖R (s ⊖ s*) − d‖²` held at the robot's estimates.
+/// namespace: `‖R (s ⊖ s*) − d‖²` held at the robot's estimates, and its sightings as the
+/// measurement factors they are, from the pose at [`origin_key`].
 ///
 /// # Errors
 /// Inconsistent maps.
@@ -1212,6 +1468,11 @@ pub fn map_factors(map: &ContributedMap, label: u8) -> Result<Vec<Box<dyn Factor
             JacobianFactor::from_matrix(&fkeys, a, f.d.clone(), vec![])?,
             &point,
         )?));
+    }
+    if let Some(x) = origin_key(map, label)? {
+        for sighting in &map.sightings {
+            out.push(sighting.factor(x, Key::try_labeled('l', label, sighting.landmark())?)?);
+        }
     }
     Ok(out)
 }
@@ -1292,7 +1553,10 @@ pub fn merge_by_substitution(
     }
     for &r in &frames.order {
         let m = robots[r];
-        if m.factors.len() != 1 || m.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_))) {
+        if m.factors.len() != 1
+            || !m.sightings.is_empty()
+            || m.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_)))
+        {
             return Err(Slam2dError::InvalidParameter(format!(
                 "substitution needs one dense factor on landmarks only ({})",
                 m.robot

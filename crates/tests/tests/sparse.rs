@@ -41,13 +41,61 @@ fn sparse_maps_merge_to_the_same_map_as_dense_ones() {
                 floats(&dense),
                 floats(&sparse)
             );
-            // Measured (sequential): shape 4e-15 to 1.3e-9 (hallway) after alignment, placement
-            // up to 1.4e-8 (the weak rigid mode about the anchor, which the SQP's step tolerance
-            // of 1e-13 leaves loosest). Bounds: 1e-8 on shape, 1e-7 on placement.
-            assert!(aligned < 1e-8 && diff < 1e-7, "{kind:?} {k:?}: {aligned} aligned, {diff} raw");
+            let sighted: usize = sparse.condensations.iter().map(|c| c.map.sightings.len()).sum();
+            if sighted == 0 {
+                // Measured (sequential): shape 4e-15 to 1.3e-9 (hallway) after alignment,
+                // placement up to 1.4e-8 (the weak rigid mode about the anchor, which the SQP's
+                // step tolerance of 1e-13 leaves loosest). Bounds: 1e-8 on shape, 1e-7 on
+                // placement.
+                assert!(aligned < 1e-8 && diff < 1e-7, "{kind:?} {k:?}: {aligned} aligned, {diff} raw");
+            } else {
+                // Tracking's stationary robots see every target once, from their FIX pose:
+                // Auto sends those sightings as measured, so the merge holds the measurements
+                // themselves and is the centralized problem (measured 5.4e-13 m from it; the
+                // dense maps' linearisation leaves 1.6e-2 m).
+                assert_eq!(kind, ScenarioKind::Tracking);
+                let central = slam2d::solve_centralized(
+                    &scenario,
+                    &slam2d::CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() },
+                )
+                .unwrap();
+                let (to_central, _, _) = raw_difference(&sparse.merged.map.landmarks, &central.map.landmarks);
+                eprintln!(
+                    "{kind:?} {k:?}: {sighted} sightings; merged map {to_central:.1e} m from centralized"
+                );
+                assert!(to_central < 1e-6, "{to_central:e}");
+            }
             if k == Keyframes::Auto {
+                // The target: never larger than dense, nor than the raw measurements.
                 assert!(floats(&sparse) <= floats(&dense));
+                assert!(floats(&sparse) <= raw, "{kind:?}: {} floats against {raw} raw", floats(&sparse));
             }
         }
     }
+}
+
+/// A map's sightings are checked: they need an origin pose, sane noise, and a landmark that is
+/// not also a variable of the density.
+#[test]
+fn inconsistent_sightings_are_refused() {
+    use slam2d::distributed::{DistributedOptions, Sighting, condense};
+    let scenario = simulate(ScenarioKind::Tracking, &SimParams::for_kind(ScenarioKind::Tracking), 2).unwrap();
+    let mut options = DistributedOptions::default().local;
+    options.partition.keyframes = Keyframes::Auto;
+    let map = condense(&scenario.robots[0], 1, &options).unwrap().map;
+    assert!(!map.sightings.is_empty() && map.validate().is_ok());
+    let mut m = map.clone();
+    m.origin = None;
+    assert!(m.validate().unwrap_err().to_string().contains("origin"));
+    let mut m = map.clone();
+    if let Sighting::BearingRange { range_sigma, .. } = &mut m.sightings[0] {
+        *range_sigma = 0.0;
+    }
+    assert!(m.validate().unwrap_err().to_string().contains("sighting"));
+    let mut m = map.clone();
+    if let Some(j) = m.landmark_ids().into_iter().find(|j| m.sightings.iter().any(|s| s.landmark() == *j)) {
+        m.variables.push(slam2d::distributed::SharedVariable::Landmark(j));
+        m.estimates.push(vec![0.0, 0.0]);
+    }
+    assert!(m.validate().unwrap_err().to_string().contains("also a variable"));
 }
