@@ -14,6 +14,13 @@
 //! neighbour set and produces bytes to send, so the same code drives the deterministic simulator
 //! ([`sim::SimNetwork`]) and an asynchronous network transport (the [`Transport`] trait).
 //!
+//! **Deltas.** A payload may describe a newer version against an older one
+//! ([`Payload::delta`], e.g. only the parts that changed). A node keeps the last few versions of
+//! every slot ([`ProtocolConfig::delta_history`]); when a peer announced a version the node still
+//! has, the transfer carries the delta against it instead of the whole payload, and the receiver
+//! rebuilds the payload exactly ([`Payload::apply_delta`]). A receiver that lacks the base version
+//! answers with a [`Message::Request`] and gets the whole payload.
+//!
 //! Generic over the payload: anything `Clone + Serialize + DeserializeOwned` implementing
 //! [`Payload`]. Messages are encoded with postcard (compact, varint) inside a versioned envelope,
 //! size-limited, and validated on receipt: a malformed, truncated, oversized or inconsistent
@@ -32,10 +39,13 @@ pub type NodeId = u32;
 pub type Version = u64;
 
 /// The wire format's version; a message with another is rejected.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// What slots hold.
 pub trait Payload: Clone + Serialize + DeserializeOwned {
+    /// What [`Payload::delta`] produces: `()` for a payload that always travels whole.
+    type Delta: Clone + std::fmt::Debug + PartialEq + Serialize + DeserializeOwned;
+
     /// Checks a received payload's internal consistency (sizes, finiteness), and that it belongs
     /// to `origin`; an `Err` rejects it.
     ///
@@ -45,22 +55,56 @@ pub trait Payload: Clone + Serialize + DeserializeOwned {
         let _ = origin;
         Ok(())
     }
+
+    /// `self` described against `base`, an older version of the same origin's payload, when that
+    /// is worth sending instead of `self` whole (default: never).
+    fn delta(&self, base: &Self) -> Option<Self::Delta> {
+        let _ = base;
+        None
+    }
+
+    /// Rebuilds the payload from `base` and a delta made against it; the result must equal the
+    /// sender's payload exactly.
+    ///
+    /// # Errors
+    /// A delta that does not fit `base`.
+    fn apply_delta(base: &Self, delta: &Self::Delta) -> Result<Self, String> {
+        let _ = (base, delta);
+        Err("this payload has no deltas".into())
+    }
+}
+
+/// A slot's content on the wire: whole, or as a delta against an older version.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(bound = "")]
+pub enum Body<P: Payload> {
+    /// The payload itself.
+    Full(P),
+    /// What changed since version `base` ([`Payload::delta`]).
+    Delta {
+        /// The version the delta was made against.
+        base: Version,
+        /// The delta.
+        delta: P::Delta,
+    },
 }
 
 /// One slot's content on the wire.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Entry<P> {
+#[serde(bound = "")]
+pub struct Entry<P: Payload> {
     /// Whose payload.
     pub origin: NodeId,
     /// Its version.
     pub version: Version,
-    /// The payload.
-    pub payload: P,
+    /// The payload, whole or as a delta.
+    pub body: Body<P>,
 }
 
 /// A protocol message.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum Message<P> {
+#[serde(bound = "")]
+pub enum Message<P: Payload> {
     /// "My slots hold these versions."
     Announce {
         /// The sender.
@@ -75,10 +119,19 @@ pub enum Message<P> {
         /// The payloads.
         maps: Vec<Entry<P>>,
     },
+    /// "Send me these origins' payloads whole": a delta arrived against a version the sender no
+    /// longer holds.
+    Request {
+        /// The sender.
+        sender: NodeId,
+        /// The origins wanted.
+        origins: Vec<NodeId>,
+    },
 }
 
 #[derive(Serialize, Deserialize)]
-struct Envelope<P> {
+#[serde(bound = "")]
+struct Envelope<P: Payload> {
     protocol: u16,
     message: Message<P>,
 }
@@ -147,7 +200,27 @@ pub fn decode<P: Payload>(bytes: &[u8], from: NodeId, max_bytes: usize) -> Resul
                 if !seen.insert(e.origin) {
                     return Err(Rejection::Inconsistent(format!("origin {} transferred twice", e.origin)));
                 }
-                e.payload.validate(e.origin).map_err(Rejection::Inconsistent)?;
+                match &e.body {
+                    Body::Full(p) => p.validate(e.origin).map_err(Rejection::Inconsistent)?,
+                    Body::Delta { base, .. } if *base >= e.version => {
+                        return Err(Rejection::Inconsistent(format!(
+                            "delta of origin {} to version {} against version {base}",
+                            e.origin, e.version
+                        )));
+                    }
+                    // Validated once rebuilt.
+                    Body::Delta { .. } => {}
+                }
+            }
+        }
+        Message::Request { sender, origins } => {
+            if *sender != from {
+                return Err(Rejection::Inconsistent(format!("request from {from} claims sender {sender}")));
+            }
+            for o in origins {
+                if !seen.insert(*o) {
+                    return Err(Rejection::Inconsistent(format!("origin {o} requested twice")));
+                }
             }
         }
     }
@@ -241,6 +314,12 @@ pub struct Stats {
     pub rejected_protocol: u64,
     /// Rejected: inconsistent.
     pub rejected_inconsistent: u64,
+    /// Payloads sent as deltas.
+    pub deltas_sent: u64,
+    /// Deltas rebuilt into payloads.
+    pub deltas_applied: u64,
+    /// Deltas whose base this node no longer held (answered with a [`Message::Request`]).
+    pub deltas_without_base: u64,
 }
 
 /// Protocol settings.
@@ -250,11 +329,14 @@ pub struct ProtocolConfig {
     pub announce_period: u64,
     /// Largest message accepted, in bytes.
     pub max_message_bytes: usize,
+    /// Older versions kept per slot, to send and rebuild deltas against (0: payloads always
+    /// travel whole).
+    pub delta_history: usize,
 }
 
 impl Default for ProtocolConfig {
     fn default() -> Self {
-        ProtocolConfig { announce_period: 3, max_message_bytes: 64 << 20 }
+        ProtocolConfig { announce_period: 3, max_message_bytes: 64 << 20, delta_history: 2 }
     }
 }
 
@@ -266,13 +348,22 @@ pub struct Node<P> {
     config: ProtocolConfig,
     /// Per neighbour in contact: the tick of our last announcement to it.
     last_announce: BTreeMap<NodeId, u64>,
+    /// Per origin: the versions a slot held before its current one, newest last.
+    history: BTreeMap<NodeId, Vec<(Version, P)>>,
     stats: Stats,
 }
 
 impl<P: Payload> Node<P> {
     /// A node with empty slots.
     pub fn new(id: NodeId, config: ProtocolConfig) -> Self {
-        Node { id, slots: Slots::new(id), config, last_announce: BTreeMap::new(), stats: Stats::default() }
+        Node {
+            id,
+            slots: Slots::new(id),
+            config,
+            last_announce: BTreeMap::new(),
+            history: BTreeMap::new(),
+            stats: Stats::default(),
+        }
     }
 
     /// This node's id.
@@ -292,7 +383,48 @@ impl<P: Payload> Node<P> {
 
     /// The local module publishes a new version of this node's own payload.
     pub fn publish(&mut self, version: Version, payload: P) -> bool {
-        self.slots.set_own(version, payload)
+        let old = self.current(self.id);
+        let changed = self.slots.set_own(version, payload);
+        self.remember(self.id, changed, old);
+        changed
+    }
+
+    fn current(&self, origin: NodeId) -> Option<(Version, P)> {
+        self.slots.slots.get(&origin).cloned()
+    }
+
+    /// After a slot changed, keeps the version it replaced.
+    fn remember(&mut self, origin: NodeId, changed: bool, old: Option<(Version, P)>) {
+        if !changed || self.config.delta_history == 0 {
+            return;
+        }
+        if let Some(old) = old {
+            let h = self.history.entry(origin).or_default();
+            h.push(old);
+            let excess = h.len().saturating_sub(self.config.delta_history);
+            h.drain(..excess);
+        }
+    }
+
+    /// The payload of `origin` at `version`, if this node still holds it.
+    fn held(&self, origin: NodeId, version: Version) -> Option<&P> {
+        match self.slots.slots.get(&origin) {
+            Some((v, p)) if *v == version => Some(p),
+            _ => self.history.get(&origin)?.iter().find(|(v, _)| *v == version).map(|(_, p)| p),
+        }
+    }
+
+    /// A slot received whole or rebuilt: offered to the slots.
+    fn accept(&mut self, origin: NodeId, version: Version, payload: P) -> bool {
+        let old = self.current(origin);
+        let changed = self.slots.offer_received(origin, version, payload);
+        self.remember(origin, changed, old);
+        if changed {
+            self.stats.slots_updated += 1;
+        } else {
+            self.stats.stale_payloads += 1;
+        }
+        changed
     }
 
     fn out(&mut self, to: NodeId, m: &Message<P>, out: &mut Vec<(NodeId, Vec<u8>)>) {
@@ -346,12 +478,24 @@ impl<P: Payload> Node<P> {
         match message {
             Message::Announce { slots, .. } => {
                 let theirs: BTreeMap<NodeId, Version> = slots.into_iter().collect();
-                let maps: Vec<Entry<P>> = self
-                    .slots
-                    .payloads()
-                    .filter(|(o, v, _)| theirs.get(o).is_none_or(|t| v > t))
-                    .map(|(origin, version, p)| Entry { origin, version, payload: p.clone() })
-                    .collect();
+                let mut maps = Vec::new();
+                for (origin, version, p) in self.slots.payloads() {
+                    let Some(their) = theirs.get(&origin).copied() else {
+                        maps.push(Entry { origin, version, body: Body::Full(p.clone()) });
+                        continue;
+                    };
+                    if version <= their {
+                        continue;
+                    }
+                    let body = match self.held(origin, their).and_then(|base| p.delta(base)) {
+                        Some(delta) => {
+                            self.stats.deltas_sent += 1;
+                            Body::Delta { base: their, delta }
+                        }
+                        None => Body::Full(p.clone()),
+                    };
+                    maps.push(Entry { origin, version, body });
+                }
                 if !maps.is_empty() {
                     let m = Message::Transfer { sender: self.id, maps };
                     self.out(from, &m, &mut out);
@@ -360,19 +504,59 @@ impl<P: Payload> Node<P> {
             }
             Message::Transfer { maps, .. } => {
                 let mut changed = false;
+                let mut missing = Vec::new();
                 for e in maps {
                     if e.origin == self.id {
                         self.stats.rejected_inconsistent += 1;
                         continue;
                     }
-                    if self.slots.offer_received(e.origin, e.version, e.payload) {
-                        self.stats.slots_updated += 1;
-                        changed = true;
-                    } else {
-                        self.stats.stale_payloads += 1;
-                    }
+                    let payload = match e.body {
+                        Body::Full(p) => p,
+                        Body::Delta { base, delta } => {
+                            if self.slots.version(e.origin).is_some_and(|v| v >= e.version) {
+                                self.stats.stale_payloads += 1;
+                                continue;
+                            }
+                            let Some(base_payload) = self.held(e.origin, base) else {
+                                self.stats.deltas_without_base += 1;
+                                missing.push(e.origin);
+                                continue;
+                            };
+                            match P::apply_delta(base_payload, &delta)
+                                .and_then(|p| p.validate(e.origin).map(|()| p))
+                            {
+                                Ok(p) => {
+                                    self.stats.deltas_applied += 1;
+                                    p
+                                }
+                                Err(_) => {
+                                    self.stats.rejected_inconsistent += 1;
+                                    continue;
+                                }
+                            }
+                        }
+                    };
+                    changed |= self.accept(e.origin, e.version, payload);
+                }
+                if !missing.is_empty() {
+                    let m = Message::Request { sender: self.id, origins: missing };
+                    self.out(from, &m, &mut out);
                 }
                 (out, changed)
+            }
+            Message::Request { origins, .. } => {
+                let maps: Vec<Entry<P>> = origins
+                    .iter()
+                    .filter_map(|o| {
+                        let (version, p) = self.slots.slots.get(o)?;
+                        Some(Entry { origin: *o, version: *version, body: Body::Full(p.clone()) })
+                    })
+                    .collect();
+                if !maps.is_empty() {
+                    let m = Message::Transfer { sender: self.id, maps };
+                    self.out(from, &m, &mut out);
+                }
+                (out, false)
             }
         }
     }
@@ -415,6 +599,7 @@ mod tests {
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
     struct Blob(Vec<u8>);
     impl Payload for Blob {
+        type Delta = ();
         fn validate(&self, _origin: NodeId) -> Result<(), String> {
             if self.0.len() > 1000 { Err("too long".into()) } else { Ok(()) }
         }
@@ -439,7 +624,7 @@ mod tests {
         node.publish(1, Blob(vec![0]));
         let good = encode(&Message::Transfer {
             sender: 2,
-            maps: vec![Entry { origin: 2, version: 1, payload: Blob(vec![7]) }],
+            maps: vec![Entry { origin: 2, version: 1, body: Body::Full(Blob(vec![7])) }],
         })
         .unwrap();
         // Truncated.
@@ -457,7 +642,7 @@ mod tests {
         // An attempt to overwrite the receiver's own slot.
         let own = encode(&Message::Transfer {
             sender: 2,
-            maps: vec![Entry { origin: 1, version: 99, payload: Blob(vec![]) }],
+            maps: vec![Entry { origin: 1, version: 99, body: Body::Full(Blob(vec![])) }],
         })
         .unwrap();
         assert!(!node.receive(2, &own).1);

@@ -15,6 +15,7 @@ struct Map {
 }
 
 impl Payload for Map {
+    type Delta = ();
     fn validate(&self, origin: NodeId) -> Result<(), String> {
         if self.origin == origin { Ok(()) } else { Err(format!("map of {} sent as {origin}", self.origin)) }
     }

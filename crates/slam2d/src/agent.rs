@@ -27,6 +27,7 @@ pub struct SlotMap {
 }
 
 impl Payload for SlotMap {
+    type Delta = ();
     fn validate(&self, origin: NodeId) -> Result<(), String> {
         if self.origin != origin {
             return Err(format!("map of node {} carried as node {origin}", self.origin));
