@@ -214,6 +214,15 @@ enum Command {
         /// optimum.
         #[arg(long, default_value_t = 0)]
         feedback: usize,
+        /// Relinearise with thresholds, as METRES,RADIANS (e.g. 0.05,0.005): a robot keeps a
+        /// variable's linearisation point while its estimate moves less than these, so a new
+        /// version repeats most factors of the last and travels as a delta. Best with
+        /// --keyframes N.
+        #[arg(long)]
+        relinearise: Option<String>,
+        /// Send every map whole, never as a delta against an older version (the paper's way).
+        #[arg(long)]
+        whole_maps: bool,
     },
     /// Convert a real data set into a scenario directory (docs/FORMAT.md).
     #[command(subcommand)]
@@ -490,9 +499,17 @@ fn main() -> ExitCode {
             keyframes,
             reject_associations,
             feedback,
+            relinearise,
+            whole_maps,
         } => robust_options(robust, robust_scale).and_then(|factors| {
-            let model =
-                RunModel { factors, keyframes: parse_keyframes(&keyframes)?, reject_associations, feedback };
+            let model = RunModel {
+                factors,
+                keyframes: parse_keyframes(&keyframes)?,
+                reject_associations,
+                feedback,
+                relinearise: relinearise.as_deref().map(parse_relinearise).transpose()?,
+                whole_maps,
+            };
             run_cmd(
                 &dir,
                 radio_range,
@@ -834,6 +851,24 @@ struct RunModel {
     keyframes: slam2d::distributed::Keyframes,
     reject_associations: bool,
     feedback: usize,
+    relinearise: Option<slam2d::distributed::Relinearise>,
+    whole_maps: bool,
+}
+
+/// `--relinearise METRES,RADIANS`.
+fn parse_relinearise(text: &str) -> Result<slam2d::distributed::Relinearise, Failure> {
+    let bad = || {
+        Failure::Input(format!(
+            "--relinearise expects METRES,RADIANS with two positive numbers (e.g. 0.05,0.005), got {text:?}"
+        ))
+    };
+    let (t, r) = text.split_once(',').ok_or_else(bad)?;
+    let (translation, rotation): (f64, f64) =
+        (t.trim().parse().map_err(|_| bad())?, r.trim().parse().map_err(|_| bad())?);
+    if !(translation.is_finite() && translation > 0.0 && rotation.is_finite() && rotation > 0.0) {
+        return Err(bad());
+    }
+    Ok(slam2d::distributed::Relinearise { translation, rotation })
 }
 
 fn robust_name(f: &slam2d::graph::FactorOptions) -> String {
@@ -1137,6 +1172,10 @@ fn run_cmd(
     };
     options.local.factors = model.factors;
     options.local.partition.keyframes = model.keyframes;
+    options.local.relinearise = model.relinearise;
+    if model.whole_maps {
+        options.protocol.delta_history = 0;
+    }
     if model.reject_associations {
         options.merge.reject_associations = Some(slam2d::distributed::association_threshold(1e-6));
     }
@@ -1186,7 +1225,7 @@ fn run_cmd(
         }));
     }
     say!(
-        "{} after {} settle ticks; survivors' maps {}; {} bytes sent in all, naive approach {} bytes; {:.1} s",
+        "{} after {} settle ticks; survivors' maps {}; {} bytes sent in all ({} maps as deltas), naive approach {} bytes; {:.1} s",
         if run.outcome.converged { "converged" } else { "did NOT converge" },
         run.outcome.settle_ticks,
         if run.disagreement == 0.0 {
@@ -1195,6 +1234,7 @@ fn run_cmd(
             format!("differ by up to {:.2e} m", run.disagreement)
         },
         run.bytes_sent(),
+        run.outcome.nodes.iter().map(|(s, _)| s.deltas_sent).sum::<u64>(),
         run.naive_bytes,
         started.elapsed().as_secs_f64()
     );

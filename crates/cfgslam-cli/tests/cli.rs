@@ -372,3 +372,50 @@ fn run_with_feedback_ends_at_the_centralized_map() {
         assert!(max < 1e-4, "{r}: {max:e}");
     }
 }
+
+/// `run --keyframes N --relinearise M,R` sends maps as deltas; `--whole-maps` turns them off;
+/// a malformed threshold is a one-line error.
+#[test]
+fn run_sends_deltas_with_relinearisation() {
+    let dir = tmp("run-deltas");
+    let scen = dir.join("scenario");
+    assert!(
+        cfgslam(&[
+            "simulate",
+            "city",
+            "--robots",
+            "2",
+            "--steps",
+            "120",
+            "--landmarks",
+            "50",
+            "--out",
+            s(&scen)
+        ])
+        .status
+        .success()
+    );
+    let deltas = |extra: &[&str]| -> (u64, String) {
+        let mut args = vec!["run", s(&scen), "--keyframes", "20", "--relinearise", "0.05,0.005"];
+        args.extend_from_slice(extra);
+        let out_dir = dir.join(format!("run{}", extra.len()));
+        args.extend_from_slice(&["--out", s(&out_dir)]);
+        let out = cfgslam(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+        let n = stdout
+            .split(" maps as deltas")
+            .next()
+            .and_then(|h| h.rsplit('(').next())
+            .unwrap()
+            .parse()
+            .unwrap();
+        (n, stdout)
+    };
+    let (with, text) = deltas(&[]);
+    assert!(with > 0, "{text}");
+    let (without, text) = deltas(&["--whole-maps"]);
+    assert_eq!(without, 0, "{text}");
+    let bad = cfgslam(&["run", s(&scen), "--relinearise", "0.05", "--out", s(&dir.join("x"))]);
+    assert_one_line_error(&bad, 1, "--relinearise expects");
+}

@@ -4,8 +4,9 @@
 //! when its slots change. After the mission, gossip goes on until all survivors hold the same
 //! slots, or a bound on ticks is reached.
 
+use crate::delta::MapDelta;
 use crate::distributed::{
-    Condensation, ContributedMap, LocalOptions, MergeOptions, MergeResult, condense, merge, merge_step,
+    Condensation, ContributedMap, LocalOptions, MergeOptions, MergeResult, condense_after, merge, merge_step,
     recondense,
 };
 use crate::format::{GlobalMap, RobotFile, RobotMeasurement, Scenario};
@@ -26,13 +27,31 @@ pub struct SlotMap {
     pub relinearised: bool,
 }
 
+/// A [`SlotMap`] described against an older one of the same node.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SlotDelta {
+    /// The map's delta.
+    pub map: MapDelta,
+    /// Whether the new map was re-condensed at a global map.
+    pub relinearised: bool,
+}
+
 impl Payload for SlotMap {
-    type Delta = ();
+    type Delta = SlotDelta;
     fn validate(&self, origin: NodeId) -> Result<(), String> {
         if self.origin != origin {
             return Err(format!("map of node {} carried as node {origin}", self.origin));
         }
         self.map.validate().map_err(|e| e.to_string())
+    }
+
+    fn delta(&self, base: &Self) -> Option<SlotDelta> {
+        Some(SlotDelta { map: MapDelta::between(&self.map, &base.map)?, relinearised: self.relinearised })
+    }
+
+    fn apply_delta(base: &Self, delta: &SlotDelta) -> Result<Self, String> {
+        let map = delta.map.apply(&base.map).map_err(|e| e.to_string())?;
+        Ok(SlotMap { origin: base.origin, map, relinearised: delta.relinearised })
     }
 }
 
@@ -243,7 +262,8 @@ impl Agent for SlamAgent<'_> {
             return None;
         }
         let version = t + 1;
-        match condense(&known, version, &self.options.local) {
+        let previous = self.own.as_ref().map(|(_, c)| c);
+        match condense_after(&known, version, &self.options.local, previous) {
             Ok(c) => {
                 self.published = known.measurements.len();
                 self.version = version;

@@ -99,8 +99,10 @@ impl Keyframes {
     }
 }
 
-/// A dense Gaussian factor `‖R (s ⊖ s*) − d‖²` over some of a map's variables.
+/// A dense Gaussian factor `‖R (s ⊖ s*) − d‖²` over some of a map's variables. On the wire an
+/// upper-trapezoidal `R` (as the dense and segment factors are) travels without its zeros.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "WireFactor", try_from = "WireFactor")]
 pub struct MapFactor {
     /// Indices into [`ContributedMap::variables`], in column order.
     pub variables: Vec<usize>,
@@ -114,6 +116,78 @@ impl MapFactor {
     /// Number of rows.
     pub fn rows(&self) -> usize {
         self.d.len()
+    }
+
+    /// Number of columns.
+    pub fn cols(&self) -> usize {
+        if self.d.is_empty() { 0 } else { self.r.len() / self.d.len() }
+    }
+
+    /// Whether `R` is upper trapezoidal (zero below the diagonal).
+    pub fn is_upper(&self) -> bool {
+        let cols = self.cols();
+        (0..self.rows()).all(|i| (0..i.min(cols)).all(|j| self.r[i * cols + j] == 0.0))
+    }
+
+    /// Numbers that travel: `R` (from the diagonal on when upper trapezoidal), `d`, and the
+    /// variable indices.
+    pub fn floats(&self) -> usize {
+        let (rows, cols) = (self.rows(), self.cols());
+        let stored =
+            if self.is_upper() { (0..rows).map(|i| cols.saturating_sub(i)).sum() } else { rows * cols };
+        stored + rows + self.variables.len()
+    }
+}
+
+/// A [`MapFactor`] as it travels: `R` row by row, from the diagonal on when `upper`.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct WireFactor {
+    variables: Vec<usize>,
+    cols: usize,
+    upper: bool,
+    r: Vec<f64>,
+    d: Vec<f64>,
+}
+
+impl From<MapFactor> for WireFactor {
+    fn from(f: MapFactor) -> Self {
+        let (rows, cols, upper) = (f.rows(), f.cols(), f.is_upper());
+        let r = if upper {
+            (0..rows).flat_map(|i| f.r[i * cols + i.min(cols)..(i + 1) * cols].iter().copied()).collect()
+        } else {
+            f.r
+        };
+        WireFactor { variables: f.variables, cols, upper, r, d: f.d }
+    }
+}
+
+impl TryFrom<WireFactor> for MapFactor {
+    type Error = String;
+    fn try_from(w: WireFactor) -> std::result::Result<Self, String> {
+        let rows = w.d.len();
+        let stored: usize =
+            if w.upper { (0..rows).map(|i| w.cols.saturating_sub(i)).sum() } else { rows * w.cols };
+        if w.r.len() != stored {
+            return Err(format!(
+                "a factor of {rows} x {} stores {} numbers, expected {stored}",
+                w.cols,
+                w.r.len()
+            ));
+        }
+        let r = if w.upper {
+            let mut r = vec![0.0; rows * w.cols];
+            let mut k = 0;
+            for i in 0..rows {
+                for j in i.min(w.cols)..w.cols {
+                    r[i * w.cols + j] = w.r[k];
+                    k += 1;
+                }
+            }
+            r
+        } else {
+            w.r
+        };
+        Ok(MapFactor { variables: w.variables, r, d: w.d })
     }
 }
 
@@ -281,20 +355,7 @@ impl ContributedMap {
     /// lower part is zero) and right-hand side. Ids are counted too.
     pub fn floats(&self) -> usize {
         let est: usize = self.estimates.iter().map(|e| e.len()).sum();
-        let fac: usize = self
-            .factors
-            .iter()
-            .map(|f| {
-                let cols = f.variables.iter().map(|&i| self.variables[i].dim()).sum::<usize>();
-                let rows = f.rows();
-                let upper = (0..rows).all(|i| (0..i.min(cols)).all(|j| f.r[i * cols + j] == 0.0));
-                // Upper-trapezoidal storage (row i holds cols - i entries) when the factor is so,
-                // as the dense and segment factors are; else every entry.
-                let stored =
-                    if upper { (0..rows).map(|i| cols.saturating_sub(i)).sum() } else { rows * cols };
-                stored + rows + f.variables.len()
-            })
-            .sum();
+        let fac: usize = self.factors.iter().map(MapFactor::floats).sum();
         let sightings: usize = self.sightings.iter().map(Sighting::floats).sum::<usize>()
             + if self.origin.is_some() { 4 } else { 0 };
         est + fac + self.variables.len() + sightings
@@ -365,6 +426,54 @@ pub struct LocalOptions {
     pub factors: FactorOptions,
     /// How the robot's estimate is initialised (default: from the file).
     pub init: Initialisation,
+    /// Relinearise with thresholds ([`condense_after`]): a variable keeps the linearisation
+    /// point of the robot's previous condensation while its estimate moves less than these
+    /// (default `None`: every condensation is linearised at the optimum, the paper's method).
+    pub relinearise: Option<Relinearise>,
+}
+
+/// Thresholds of relinearisation (iSAM2's fluid relinearisation): a variable is relinearised
+/// when its estimate has moved by more than these since its linearisation point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Relinearise {
+    /// Largest translation kept (m).
+    pub translation: f64,
+    /// Largest rotation kept (rad).
+    pub rotation: f64,
+}
+
+impl Default for Relinearise {
+    /// 1 cm and 1 mrad: below the estimation error of the simulated scenarios (2-6 cm), and
+    /// 1 mrad turns a landmark 20 m away by 2 cm.
+    fn default() -> Self {
+        Relinearise { translation: 0.01, rotation: 0.001 }
+    }
+}
+
+impl Relinearise {
+    /// `current` with every variable that moved less than the thresholds since `previous`
+    /// put back at its previous value.
+    fn freeze(&self, current: &Values, previous: &Values) -> Values {
+        let mut point = current.clone();
+        for k in current.keys() {
+            let keep = if let (Ok(a), Ok(b)) = (current.get::<Point2>(k), previous.get::<Point2>(k)) {
+                (a - b).norm() <= self.translation
+            } else if let (Ok(a), Ok(b)) = (current.get::<Pose2>(k), previous.get::<Pose2>(k)) {
+                (a.translation() - b.translation()).norm() <= self.translation
+                    && crate::geometry::wrap_angle(a.theta - b.theta).abs() <= self.rotation
+            } else {
+                false
+            };
+            if keep {
+                if let Ok(b) = previous.get::<Point2>(k) {
+                    point.insert(k, *b);
+                } else if let Ok(b) = previous.get::<Pose2>(k) {
+                    point.insert(k, *b);
+                }
+            }
+        }
+        point
+    }
 }
 
 impl Default for LocalOptions {
@@ -374,6 +483,7 @@ impl Default for LocalOptions {
             partition: Partition::default(),
             factors: FactorOptions::default(),
             init: Initialisation::default(),
+            relinearise: None,
         }
     }
 }
@@ -432,6 +542,26 @@ pub fn local_graph(
 /// Optimiser errors; [`factorgraph::FactorGraphError::RankDeficient`] (wrapped) if a shared
 /// landmark is not determined by the robot's measurements.
 pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Result<Condensation> {
+    condense_after(robot, version, options, None)
+}
+
+/// [`condense`] for a robot that condensed before (`previous`, of an older part of the same
+/// data). With [`LocalOptions::relinearise`], variables that moved less than its thresholds are
+/// linearised at their previous points, and every factor that comes out equal to one of the
+/// previous map's (up to round-off: 1e-9 of its largest entry) is replaced by that factor, bit
+/// for bit. A new version then repeats most of the previous one, and travels as a
+/// [`crate::delta::MapDelta`] of the parts that changed. The map is the exact density of the
+/// robot's measurements linearised at that point, which is within the thresholds of its
+/// optimum.
+///
+/// # Errors
+/// As [`condense`].
+pub fn condense_after(
+    robot: &RobotFile,
+    version: u64,
+    options: &LocalOptions,
+    previous: Option<&Condensation>,
+) -> Result<Condensation> {
     let start = Instant::now();
     let initialised = options.init.apply(robot)?;
     let robot = &initialised;
@@ -467,21 +597,25 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
         }
         s
     };
+    let point = match (options.relinearise, previous) {
+        (Some(r), Some(p)) => r.freeze(&report.values, &p.point),
+        _ => report.values.clone(),
+    };
     // One linearisation serves every candidate partition.
-    let linear = graph.linearize(&report.values, &fixed)?;
+    let linear = graph.linearize(&point, &fixed)?;
     let (map, bayes_net) = match options.partition.keyframes {
-        Keyframes::None => condense_at(robot, &linear, &report.values, &shared, version, false, &raw)?,
+        Keyframes::None => condense_at(robot, &linear, &point, &shared, version, false, &raw)?,
         Keyframes::Every(n) => {
             if n == 0 {
                 return Err(Slam2dError::InvalidParameter("keyframes every 0 poses".into()));
             }
-            condense_at(robot, &linear, &report.values, &with_keyframes(n), version, true, &raw)?
+            condense_at(robot, &linear, &point, &with_keyframes(n), version, true, &raw)?
         }
         Keyframes::Auto => {
-            let mut best = condense_at(robot, &linear, &report.values, &shared, version, false, &raw)?;
+            let mut best = condense_at(robot, &linear, &point, &shared, version, false, &raw)?;
             let mut n = 10;
             while n <= 640 && n < robot.poses.len() {
-                let c = condense_at(robot, &linear, &report.values, &with_keyframes(n), version, true, &raw)?;
+                let c = condense_at(robot, &linear, &point, &with_keyframes(n), version, true, &raw)?;
                 if c.0.floats() < best.0.floats() {
                     best = c;
                 }
@@ -490,9 +624,13 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
             best
         }
     };
+    let mut map = map;
+    if let Some(p) = previous.filter(|_| options.relinearise.is_some()) {
+        reuse_factors(&mut map, &p.map);
+    }
     Ok(Condensation {
         map,
-        point: report.values.clone(),
+        point,
         optimum: report.values,
         bayes_net,
         local_error: report.final_error,
@@ -500,6 +638,27 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
         seconds: start.elapsed().as_secs_f64(),
         raw_floats: robot.raw_floats(),
     })
+}
+
+/// Replaces every factor of `map` that equals one of `old`'s up to round-off (same variables,
+/// entries within 1e-9 of the largest) by `old`'s, bit for bit.
+fn reuse_factors(map: &mut ContributedMap, old: &ContributedMap) {
+    let mut by_variables: BTreeMap<Vec<SharedVariable>, Vec<&MapFactor>> = BTreeMap::new();
+    for f in &old.factors {
+        by_variables.entry(f.variables.iter().map(|&i| old.variables[i]).collect()).or_default().push(f);
+    }
+    for f in &mut map.factors {
+        let vars: Vec<SharedVariable> = f.variables.iter().map(|&i| map.variables[i]).collect();
+        let Some(candidates) = by_variables.get(&vars) else { continue };
+        let scale = f.r.iter().chain(&f.d).fold(1.0f64, |m, v| m.max(v.abs()));
+        let close = |a: &[f64], b: &[f64]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9 * scale)
+        };
+        if let Some(same) = candidates.iter().find(|o| close(&o.r, &f.r) && close(&o.d, &f.d)) {
+            f.r.clone_from(&same.r);
+            f.d.clone_from(&same.d);
+        }
+    }
 }
 
 fn shared_key(v: &SharedVariable) -> Result<Key> {

@@ -4,6 +4,7 @@
 
 pub mod agent;
 pub mod centralized;
+pub mod delta;
 pub mod distributed;
 pub mod error;
 pub mod factors;

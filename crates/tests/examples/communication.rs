@@ -1,17 +1,32 @@
 //! Bytes sent over a whole asynchronous run (gossip of contributed maps, complete network)
 //! against the naive approach (every raw measurement delivered once to every other robot), for
-//! the three paper scenarios and `city` at a few sizes, with the paper's dense contributed maps
-//! and with sparse ones (keyframes chosen automatically).
+//! the three paper scenarios and `city` at a few sizes:
+//! * the paper's dense contributed maps, each version sent whole;
+//! * sparse maps (keyframes chosen automatically), sent as deltas where smaller;
+//! * sparse maps with keyframes every 20 poses and relinearisation at 5 cm / 5 mrad, sent as
+//!   deltas (with the largest landmark difference of robot 0's final map from the paper's).
+//!
 //! Run: `cargo run --release -p tests --example communication`.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
-use slam2d::agent::{AsyncOptions, run_scenario};
+use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
+use slam2d::distributed::{Keyframes, Relinearise};
+use slam2d::score::raw_difference;
 use slam2d::{ScenarioKind, SimParams, simulate};
 
 fn main() {
     println!(
-        "{:<22} {:>8} {:>14} {:>14} {:>8} {:>16} {:>8} {:>10}",
-        "scenario", "robots", "gossip bytes", "naive bytes", "ratio", "sparse gossip", "ratio", "converged"
+        "{:<20} {:>12} {:>12} {:>6} {:>12} {:>6} {:>12} {:>6} {:>10} {:>5}",
+        "scenario",
+        "naive B",
+        "paper B",
+        "ratio",
+        "auto B",
+        "ratio",
+        "relin B",
+        "ratio",
+        "relin diff",
+        "conv"
     );
     let cases = [
         ("box", ScenarioKind::Box, SimParams::for_kind(ScenarioKind::Box)),
@@ -30,20 +45,34 @@ fn main() {
     ];
     for (name, kind, params) in cases {
         let scenario = simulate(kind, &params, 1).expect("simulate");
-        let run = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).expect("run");
-        let mut sparse_options = AsyncOptions::default();
-        sparse_options.local.partition.keyframes = slam2d::distributed::Keyframes::Auto;
-        let sparse = run_scenario(&scenario, &sparse_options, |_, _| {}).expect("run");
+        let mut paper = AsyncOptions::default();
+        paper.protocol.delta_history = 0;
+        let paper = run_scenario(&scenario, &paper, |_, _| {}).expect("run");
+        let mut auto = AsyncOptions::default();
+        auto.local.partition.keyframes = Keyframes::Auto;
+        let auto = run_scenario(&scenario, &auto, |_, _| {}).expect("run");
+        let mut relin = AsyncOptions::default();
+        relin.local.partition.keyframes = Keyframes::Every(20);
+        relin.local.relinearise = Some(Relinearise { translation: 0.05, rotation: 0.005 });
+        let relin = run_scenario(&scenario, &relin, |_, _| {}).expect("run");
+        let ratio = |r: &AsyncRun| r.bytes_sent() as f64 / paper.naive_bytes as f64;
+        let diff = raw_difference(
+            &relin.finals[0].as_ref().expect("map").map.landmarks,
+            &paper.finals[0].as_ref().expect("map").map.landmarks,
+        )
+        .0;
         println!(
-            "{:<22} {:>8} {:>14} {:>14} {:>8.2} {:>16} {:>8.2} {:>10}",
+            "{:<20} {:>12} {:>12} {:>6.2} {:>12} {:>6.2} {:>12} {:>6.2} {:>10.1e} {:>5}",
             name,
-            scenario.robots.len(),
-            run.bytes_sent(),
-            run.naive_bytes,
-            run.bytes_sent() as f64 / run.naive_bytes as f64,
-            sparse.bytes_sent(),
-            sparse.bytes_sent() as f64 / run.naive_bytes as f64,
-            run.outcome.converged && sparse.outcome.converged
+            paper.naive_bytes,
+            paper.bytes_sent(),
+            ratio(&paper),
+            auto.bytes_sent(),
+            ratio(&auto),
+            relin.bytes_sent(),
+            ratio(&relin),
+            diff,
+            paper.outcome.converged && auto.outcome.converged && relin.outcome.converged
         );
     }
 }
