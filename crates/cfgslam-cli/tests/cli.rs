@@ -419,3 +419,33 @@ fn run_sends_deltas_with_relinearisation() {
     let bad = cfgslam(&["run", s(&scen), "--relinearise", "0.05", "--out", s(&dir.join("x"))]);
     assert_one_line_error(&bad, 1, "--relinearise expects");
 }
+
+/// `solve --backend substitution` gives the SQP merge's map (sparse maps too), and refuses the
+/// options it does not take.
+#[test]
+fn the_substitution_backend_gives_the_same_map() {
+    let dir = tmp("substitution");
+    let scen = dir.join("scenario");
+    assert!(cfgslam(&["simulate", "hallway", "--out", s(&scen)]).status.success());
+    let mut maps = Vec::new();
+    for backend in ["direct", "substitution"] {
+        let map = dir.join(format!("{backend}.g2o"));
+        let out = cfgslam(&["solve", s(&scen), "--keyframes", "10", "--backend", backend, "--out", s(&map)]);
+        assert!(out.status.success(), "{backend}: {}", String::from_utf8_lossy(&out.stderr));
+        maps.push(slam2d::format::read_map(&map).unwrap());
+    }
+    let (max, _, _) = slam2d::score::raw_difference(&maps[0].landmarks, &maps[1].landmarks);
+    // Both stop at their default tolerances (SQP 1e-9 stationarity, LM tight): about 1e-6 m.
+    assert!(max < 1e-4, "{max:e}");
+    let bad = cfgslam(&[
+        "solve",
+        s(&scen),
+        "--backend",
+        "substitution",
+        "--feedback",
+        "1",
+        "--out",
+        s(&dir.join("x.g2o")),
+    ]);
+    assert_one_line_error(&bad, 1, "--backend substitution");
+}

@@ -1512,19 +1512,28 @@ impl DistributedSolution {
     /// its base frame (`B_r ∘ x`). The merge does not refine poses, so these are the robots' own
     /// estimates, placed.
     pub fn trajectories(&self) -> BTreeMap<String, BTreeMap<u64, Pose2>> {
-        let mut out = BTreeMap::new();
-        for c in &self.condensations {
-            let Some(base) = self.merged.map.bases.get(&c.map.robot) else { continue };
-            let traj: BTreeMap<u64, Pose2> = c
-                .point
-                .keys()
-                .filter(|k| k.chr() == 'x' && k.label() == 0)
-                .filter_map(|k| c.point.get::<Pose2>(k).ok().map(|x| (k.index(), base.compose(x))))
-                .collect();
-            out.insert(c.map.robot.clone(), traj);
-        }
-        out
+        placed_trajectories(&self.condensations, &self.merged.map)
     }
+}
+
+/// Every robot's trajectory (its condensation's linearisation point) placed in `map`'s frame by
+/// its base frame (`B_r ∘ x`); robots `map` does not place are left out.
+pub fn placed_trajectories(
+    condensations: &[Condensation],
+    map: &GlobalMap,
+) -> BTreeMap<String, BTreeMap<u64, Pose2>> {
+    let mut out = BTreeMap::new();
+    for c in condensations {
+        let Some(base) = map.bases.get(&c.map.robot) else { continue };
+        let traj: BTreeMap<u64, Pose2> = c
+            .point
+            .keys()
+            .filter(|k| k.chr() == 'x' && k.label() == 0)
+            .filter_map(|k| c.point.get::<Pose2>(k).ok().map(|x| (k.index(), base.compose(x))))
+            .collect();
+        out.insert(c.map.robot.clone(), traj);
+    }
+    out
 }
 
 /// Condenses every robot and merges all maps (offline, as if every slot were full).
@@ -1636,15 +1645,32 @@ pub fn map_factors(map: &ContributedMap, label: u8) -> Result<Vec<Box<dyn Factor
     Ok(out)
 }
 
-/// A contributed map with its frame constraints substituted: `‖R (T ⊕ l − s*) − d‖²` over the
-/// robot's base frame `T` and the global landmarks it holds (the formulation of GTSAM's
-/// reference solutions: constraints eliminated by substitution, an unconstrained problem).
+/// A factor of a contributed map with its frame constraints substituted:
+/// `‖R (δ) − d‖²` where a landmark column's `δ` is `T ⊕ l − s*` (the global landmark `l` seen
+/// in the robot's frame through its base frame `T`) and a keyframe column's is `x ⊖ x*`, with the
+/// constant Jacobian `R` as [`LinearizedFactor`] has. This is the formulation of GTSAM's
+/// reference solutions: constraints eliminated by substitution, an unconstrained problem.
 struct SubstitutedMapFactor {
+    /// `[T, …]` when the factor has a landmark column, then one key per column block.
     keys: Vec<Key>,
+    blocks: Vec<SubstitutedBlock>,
     r: DMatrix<f64>,
     d: DVector<f64>,
-    estimates: Vec<Point2>,
     noise: factorgraph::NoiseModel,
+}
+
+enum SubstitutedBlock {
+    Landmark(Point2),
+    Pose(Pose2),
+}
+
+impl SubstitutedBlock {
+    fn dim(&self) -> usize {
+        match self {
+            SubstitutedBlock::Landmark(_) => 2,
+            SubstitutedBlock::Pose(_) => 3,
+        }
+    }
 }
 
 impl Factor for SubstitutedMapFactor {
@@ -1655,43 +1681,61 @@ impl Factor for SubstitutedMapFactor {
         &self.noise
     }
     fn evaluate(&self, values: &Values, jacobians: bool) -> factorgraph::Result<factorgraph::Evaluation> {
-        let t: &Pose2 = values.get(self.keys[0])?;
-        let m = self.estimates.len();
-        let mut delta = DVector::zeros(2 * m);
-        let mut jt = DMatrix::zeros(2 * m, 3);
-        let mut jl = Vec::with_capacity(m);
-        for (i, (k, e)) in self.keys[1..].iter().zip(&self.estimates).enumerate() {
-            let l: &Point2 = values.get(*k)?;
-            let (p, dt, dl) = frame_transform(t, l);
-            delta[2 * i] = p.x - e.x;
-            delta[2 * i + 1] = p.y - e.y;
-            jt.view_mut((2 * i, 0), (2, 3)).copy_from(&dt);
-            jl.push(dl);
+        let has_base = self.blocks.iter().any(|b| matches!(b, SubstitutedBlock::Landmark(_)));
+        let first = usize::from(has_base);
+        let t = if has_base { Some(*values.get::<Pose2>(self.keys[0])?) } else { None };
+        let rows = self.r.nrows();
+        let mut delta = DVector::zeros(self.r.ncols());
+        let mut jt = DMatrix::zeros(rows, 3);
+        let mut out = Vec::with_capacity(self.keys.len());
+        if has_base && jacobians {
+            out.push(DMatrix::zeros(rows, 3));
+        }
+        let mut col = 0;
+        for (block, key) in self.blocks.iter().zip(&self.keys[first..]) {
+            let cols = self.r.columns(col, block.dim());
+            match (block, t) {
+                (SubstitutedBlock::Landmark(e), Some(t)) => {
+                    let l: &Point2 = values.get(*key)?;
+                    let (p, dt, dl) = frame_transform(&t, l);
+                    delta[col] = p.x - e.x;
+                    delta[col + 1] = p.y - e.y;
+                    if jacobians {
+                        jt += cols * dt;
+                        let jl = cols * dl;
+                        out.push(DMatrix::from_column_slice(rows, 2, jl.as_slice()));
+                    }
+                }
+                (SubstitutedBlock::Pose(e), _) => {
+                    let x: &Pose2 = values.get(*key)?;
+                    let local = factorgraph::Manifold::local(e, x);
+                    delta.rows_mut(col, 3).copy_from_slice(&local);
+                    if jacobians {
+                        out.push(cols.into_owned());
+                    }
+                }
+                (SubstitutedBlock::Landmark(_), None) => unreachable!("a landmark block implies a base key"),
+            }
+            col += block.dim();
+        }
+        if has_base && jacobians {
+            out[0] = jt;
         }
         let residual = &self.r * delta - &self.d;
-        let jac = if jacobians {
-            let mut out = vec![&self.r * jt];
-            for (i, dl) in jl.iter().enumerate() {
-                let mut block = DMatrix::zeros(2 * m, 2);
-                block.view_mut((2 * i, 0), (2, 2)).copy_from(dl);
-                out.push(&self.r * block);
-            }
-            out
-        } else {
-            vec![]
-        };
-        Ok(factorgraph::Evaluation { residual, jacobians: jac })
+        Ok(factorgraph::Evaluation { residual, jacobians: if jacobians { out } else { vec![] } })
     }
 }
 
-/// The global module by substitution instead of SQP: each landmark-only contributed map becomes
-/// `‖R (T^r ⊕ l − s*) − d‖²` and the unconstrained problem over base frames and landmarks is
-/// solved by Levenberg-Marquardt, then Gauss-Newton to a step below `polish_step_tol`. A
-/// cross-check of [`merge`] (same optimum), and the formulation of GTSAM's reference solutions.
+/// The global module by substitution instead of SQP: each factor of a contributed map becomes
+/// `‖R δ − d‖²` with its landmark columns `T^r ⊕ l − s*` (see `SubstitutedMapFactor`) and its
+/// keyframe columns as they are, and the unconstrained problem over base frames, landmarks and
+/// keyframes is solved by Levenberg-Marquardt (sparse Cholesky), then Gauss-Newton to a step
+/// below `polish_step_tol`. The same optimum as [`merge`] (a cross-check), without the copies and
+/// constraints: on sparse maps of long runs it is the faster merge. It is also the formulation of
+/// GTSAM's reference solutions.
 ///
 /// # Errors
-/// [`Slam2dError::InvalidParameter`] for maps that share poses or have several factors;
-/// optimiser errors.
+/// [`Slam2dError::InvalidParameter`] for maps with sightings; optimiser errors.
 pub fn merge_by_substitution(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
@@ -1712,36 +1756,48 @@ pub fn merge_by_substitution(
     }
     for &r in &frames.order {
         let m = robots[r];
-        if m.factors.len() != 1
-            || !m.sightings.is_empty()
-            || m.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_)))
-        {
+        if !m.sightings.is_empty() {
             return Err(Slam2dError::InvalidParameter(format!(
-                "substitution needs one dense factor on landmarks only ({})",
+                "substitution does not take sightings ({})",
                 m.robot
             )));
         }
-        let t_key = base_key(MergePlan::label(r)?);
+        let label = MergePlan::label(r)?;
+        let t_key = base_key(label);
         values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
         if r == plan.solve_anchor {
             fixed.insert(t_key);
         }
-        let f = &m.factors[0];
-        let cols = 2 * f.variables.len();
-        let mut keys = vec![t_key];
-        let mut estimates = Vec::new();
-        for &i in &f.variables {
-            let SharedVariable::Landmark(j) = m.variables[i] else { continue };
-            keys.push(landmark_key(j)?);
-            estimates.push(Point2::new(m.estimates[i][0], m.estimates[i][1]));
+        for f in &m.factors {
+            let mut keys = Vec::with_capacity(f.variables.len() + 1);
+            let mut blocks = Vec::with_capacity(f.variables.len());
+            for &i in &f.variables {
+                let e = &m.estimates[i];
+                match m.variables[i] {
+                    SharedVariable::Landmark(j) => {
+                        keys.push(landmark_key(j)?);
+                        blocks.push(SubstitutedBlock::Landmark(Point2::new(e[0], e[1])));
+                    }
+                    SharedVariable::Pose(id) => {
+                        let k = Key::try_labeled('x', label, id)?;
+                        let x = Pose2::new(e[0], e[1], e[2]);
+                        values.insert(k, x);
+                        keys.push(k);
+                        blocks.push(SubstitutedBlock::Pose(x));
+                    }
+                }
+            }
+            if blocks.iter().any(|b| matches!(b, SubstitutedBlock::Landmark(_))) {
+                keys.insert(0, t_key);
+            }
+            graph.add(SubstitutedMapFactor {
+                keys,
+                blocks,
+                r: DMatrix::from_row_slice(f.rows(), f.cols(), &f.r),
+                d: DVector::from_column_slice(&f.d),
+                noise: factorgraph::NoiseModel::unit(f.rows().max(1))?,
+            });
         }
-        graph.add(SubstitutedMapFactor {
-            keys,
-            r: DMatrix::from_row_slice(f.rows(), cols, &f.r),
-            d: DVector::from_column_slice(&f.d),
-            estimates,
-            noise: factorgraph::NoiseModel::unit(f.rows().max(1))?,
-        });
     }
     plan.insert_landmarks(&mut values, &graph.keys())?;
     let lm = LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky);

@@ -3,8 +3,9 @@
 //! the three paper scenarios and `city` at a few sizes:
 //! * the paper's dense contributed maps, each version sent whole;
 //! * sparse maps (keyframes chosen automatically), sent as deltas where smaller;
-//! * sparse maps with keyframes every 20 poses and relinearisation at 5 cm / 5 mrad, sent as
-//!   deltas (with the largest landmark difference of robot 0's final map from the paper's).
+//! * sparse maps with keyframes every 20 poses and relinearisation at 1 cm / 1 mrad, and at
+//!   5 cm / 5 mrad, sent as deltas (each with the largest landmark difference of robot 0's final
+//!   map from the paper's).
 //!
 //! Run: `cargo run --release -p tests --example communication`.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
@@ -51,28 +52,36 @@ fn main() {
         let mut auto = AsyncOptions::default();
         auto.local.partition.keyframes = Keyframes::Auto;
         let auto = run_scenario(&scenario, &auto, |_, _| {}).expect("run");
-        let mut relin = AsyncOptions::default();
-        relin.local.partition.keyframes = Keyframes::Every(20);
-        relin.local.relinearise = Some(Relinearise { translation: 0.05, rotation: 0.005 });
-        let relin = run_scenario(&scenario, &relin, |_, _| {}).expect("run");
+        let relinearised = |translation: f64, rotation: f64| {
+            let mut o = AsyncOptions::default();
+            o.local.partition.keyframes = Keyframes::Every(20);
+            o.local.relinearise = Some(Relinearise { translation, rotation });
+            let run = run_scenario(&scenario, &o, |_, _| {}).expect("run");
+            let diff = raw_difference(
+                &run.finals[0].as_ref().expect("map").map.landmarks,
+                &paper.finals[0].as_ref().expect("map").map.landmarks,
+            )
+            .0;
+            (run, diff)
+        };
+        let (fine, fine_diff) = relinearised(0.01, 0.001);
+        let (coarse, coarse_diff) = relinearised(0.05, 0.005);
         let ratio = |r: &AsyncRun| r.bytes_sent() as f64 / paper.naive_bytes as f64;
-        let diff = raw_difference(
-            &relin.finals[0].as_ref().expect("map").map.landmarks,
-            &paper.finals[0].as_ref().expect("map").map.landmarks,
-        )
-        .0;
         println!(
-            "{:<20} {:>12} {:>12} {:>6.2} {:>12} {:>6.2} {:>12} {:>6.2} {:>10.1e} {:>5}",
+            "{:<20} {:>10} {:>10} {:>6.2} {:>10} {:>6.2} {:>10} {:>6.2} {:>8.1e} {:>10} {:>6.2} {:>8.1e} {:>5}",
             name,
             paper.naive_bytes,
             paper.bytes_sent(),
             ratio(&paper),
             auto.bytes_sent(),
             ratio(&auto),
-            relin.bytes_sent(),
-            ratio(&relin),
-            diff,
-            paper.outcome.converged && auto.outcome.converged && relin.outcome.converged
+            fine.bytes_sent(),
+            ratio(&fine),
+            fine_diff,
+            coarse.bytes_sent(),
+            ratio(&coarse),
+            coarse_diff,
+            [&paper, &auto, &fine, &coarse].iter().all(|r| r.outcome.converged)
         );
     }
 }

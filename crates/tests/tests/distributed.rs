@@ -219,24 +219,35 @@ fn sharing_the_latest_pose_keeps_the_landmark_map() {
 }
 
 /// The SQP merge (constraints eliminated directly inside each QP) against the reference
-/// formulation (constraints substituted, unconstrained LM + Gauss-Newton): the same optimum.
+/// formulation (constraints substituted, unconstrained LM + Gauss-Newton): the same optimum, on
+/// dense maps and on sparse ones (keyframes every 10 poses).
 #[test]
 fn sqp_merge_equals_merge_by_substitution() {
-    use slam2d::distributed::merge_by_substitution;
-    for kind in [ScenarioKind::Box, ScenarioKind::Hallway] {
-        let scenario = simulate(kind, &SimParams::for_kind(kind), 7).unwrap();
-        let maps: Vec<ContributedMap> =
-            scenario.robots.iter().map(|r| condense(r, 1, &LocalOptions::default()).unwrap().map).collect();
-        let mut options = MergeOptions { covariance_limit: 0, ..MergeOptions::default() };
-        options.sqp.step_tol = 1e-13;
-        let sqp = merge(&maps, None, &options).unwrap();
-        let sub = merge_by_substitution(&maps, None, &options, 1e-12).unwrap();
-        let (max, _, _) = raw_difference(&sqp.map.landmarks, &sub.landmarks);
-        eprintln!("{kind:?}: SQP vs substitution {max:.2e} m");
-        // Measured 3.6e-11 (box) and 2.1e-9 m (hallway): SQP converges only linearly along the
-        // constraint curvature and stops on a 1e-13 step, which a long hallway's lever arm makes
-        // nanometres. 1e-7 m leaves a margin of 50.
-        assert!(max < 1e-7, "{kind:?}: {max}");
+    use slam2d::distributed::{Keyframes, merge_by_substitution};
+    for keyframes in [Keyframes::None, Keyframes::Every(10)] {
+        for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::City] {
+            let params = match kind {
+                ScenarioKind::City => {
+                    SimParams { robots: 3, steps: 200, landmarks: 80, ..SimParams::for_kind(kind) }
+                }
+                _ => SimParams::for_kind(kind),
+            };
+            let scenario = simulate(kind, &params, 7).unwrap();
+            let mut local = LocalOptions::default();
+            local.partition.keyframes = keyframes;
+            let maps: Vec<ContributedMap> =
+                scenario.robots.iter().map(|r| condense(r, 1, &local).unwrap().map).collect();
+            let mut options = MergeOptions { covariance_limit: 0, ..MergeOptions::default() };
+            options.sqp.step_tol = 1e-13;
+            let sqp = merge(&maps, None, &options).unwrap();
+            let sub = merge_by_substitution(&maps, None, &options, 1e-12).unwrap();
+            let (max, _, _) = raw_difference(&sqp.map.landmarks, &sub.landmarks);
+            eprintln!("{kind:?} {keyframes:?}: SQP vs substitution {max:.2e} m");
+            // Measured (dense) 3.6e-11 (box) and 2.1e-9 m (hallway): SQP converges only
+            // linearly along the constraint curvature and stops on a 1e-13 step, which a long
+            // hallway's lever arm makes nanometres. 1e-7 m leaves a margin of 50.
+            assert!(max < 1e-7, "{kind:?} {keyframes:?}: {max}");
+        }
     }
 }
 
