@@ -17,16 +17,19 @@ use slam2d::{ScenarioKind, SimParams, simulate};
 
 fn main() {
     println!(
-        "{:<20} {:>12} {:>12} {:>6} {:>12} {:>6} {:>12} {:>6} {:>10} {:>5}",
+        "{:<20} {:>10} {:>10} {:>6} {:>10} {:>6} {:>10} {:>6} {:>8} {:>10} {:>6} {:>8} {:>5}",
         "scenario",
         "naive B",
         "paper B",
         "ratio",
         "auto B",
         "ratio",
-        "relin B",
+        "1cm B",
         "ratio",
-        "relin diff",
+        "diff",
+        "5cm B",
+        "ratio",
+        "diff",
         "conv"
     );
     let cases = [
