@@ -99,3 +99,39 @@ fn inconsistent_sightings_are_refused() {
     }
     assert!(m.validate().unwrap_err().to_string().contains("also a variable"));
 }
+
+/// With the merge solved by substitution and finished by Gauss-Newton to a step below 1e-12,
+/// dense and sparse maps (keyframes every 10 poses) give the same merged map to 1e-9 m, raw, on
+/// all four kinds. Measured 4e-15 (tracking) to 1.4e-13 m (hallway); the SQP merge's step
+/// tolerance leaves the weak rigid mode looser (1.4e-8 m, see above).
+#[test]
+fn dense_and_sparse_maps_merge_to_the_same_map_to_a_nanometre() {
+    use slam2d::distributed::{LocalOptions, MergeOptions, condense, merge_by_substitution};
+    factorgraph::set_threads(1).unwrap();
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::Tracking, ScenarioKind::City] {
+        let params = match kind {
+            ScenarioKind::City => {
+                SimParams { robots: 3, steps: 400, landmarks: 120, ..SimParams::for_kind(kind) }
+            }
+            _ => SimParams::for_kind(kind),
+        };
+        let scenario = simulate(kind, &params, 4).unwrap();
+        let merged = |keyframes: Keyframes| {
+            let local = LocalOptions {
+                partition: slam2d::distributed::Partition { keyframes, ..Default::default() },
+                ..LocalOptions::default()
+            };
+            let maps: Vec<_> = scenario.robots.iter().map(|r| condense(r, 1, &local).unwrap().map).collect();
+            let options = MergeOptions {
+                shared_frame: scenario.robots.first().map(|r| r.name.clone()),
+                covariance_limit: 0,
+                ..MergeOptions::default()
+            };
+            merge_by_substitution(&maps, scenario.shared.as_ref(), &options, 1e-12).unwrap()
+        };
+        let (dense, sparse) = (merged(Keyframes::None), merged(Keyframes::Every(10)));
+        let (diff, _, _) = raw_difference(&dense.landmarks, &sparse.landmarks);
+        eprintln!("{kind:?}: dense vs sparse (substitution) {diff:.1e} m");
+        assert!(diff < 1e-9, "{kind:?}: {diff:e}");
+    }
+}
