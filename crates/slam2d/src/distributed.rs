@@ -704,39 +704,47 @@ fn condense_at(
     let dims = linear.dims()?;
     let private: Vec<Key> = dims.keys().copied().filter(|k| !shared_set.contains(k)).collect();
     let (net, rest) = eliminate_partial(linear, &private)?;
-    if sparse {
+    let index_of: BTreeMap<Key, usize> = shared_keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+    let factors = if sparse {
         // Keyframes: the factors elimination left are already compact (one per segment over its
         // boundary keyframes and landmarks, plus measurements between kept variables), and
         // densifying them together would undo the sparsity.
-        let index_of: BTreeMap<Key, usize> = shared_keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
-        let mut factors = Vec::with_capacity(rest.len());
-        for f in rest.factors() {
-            let variables: Vec<usize> = f.keys().iter().map(|k| index_of[k]).collect();
-            let a = f.matrix();
-            let mut r = Vec::with_capacity(a.nrows() * a.ncols());
-            for i in 0..a.nrows() {
-                for j in 0..a.ncols() {
-                    r.push(a[(i, j)]);
-                }
-            }
-            factors.push(MapFactor { variables, r, d: f.rhs().to_vec() });
-        }
-        let estimates = shared_estimates(&shared_keys, shared, point)?;
-        let map = ContributedMap {
-            robot: robot.name.clone(),
-            version,
-            variables: shared.to_vec(),
-            estimates,
-            factors,
-            sightings,
-            origin,
-        };
-        return Ok((map, net));
-    }
-    // One dense factor per connected component of what remains: the density is block diagonal
-    // across components (e.g. a stationary robot's independent sightings), and densifying across
-    // them would only add zeros.
-    let index_of: BTreeMap<Key, usize> = shared_keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+        rest.factors()
+            .iter()
+            .map(|f| MapFactor {
+                variables: f.keys().iter().map(|k| index_of[k]).collect(),
+                r: row_major(f.matrix()),
+                d: f.rhs().to_vec(),
+            })
+            .collect()
+    } else {
+        dense_components(rest, &shared_keys, &index_of)?
+    };
+    let map = ContributedMap {
+        robot: robot.name.clone(),
+        version,
+        variables: shared.to_vec(),
+        estimates: shared_estimates(&shared_keys, shared, point)?,
+        factors,
+        sightings,
+        origin,
+    };
+    Ok((map, net))
+}
+
+/// A matrix's entries, row by row.
+fn row_major(a: faer::MatRef<'_, f64>) -> Vec<f64> {
+    (0..a.nrows()).flat_map(|i| (0..a.ncols()).map(move |j| a[(i, j)])).collect()
+}
+
+/// One dense factor per connected component of what elimination left: the density is block
+/// diagonal across components (e.g. a stationary robot's independent sightings), and densifying
+/// across them would only add zeros.
+fn dense_components(
+    rest: GaussianFactorGraph,
+    shared_keys: &[Key],
+    index_of: &BTreeMap<Key, usize>,
+) -> Result<Vec<MapFactor>> {
     let mut parent: Vec<usize> = (0..shared_keys.len()).collect();
     fn find(p: &mut [usize], mut i: usize) -> usize {
         while p[i] != i {
@@ -770,26 +778,9 @@ fn condense_at(
             return Err(factorgraph::FactorGraphError::RankDeficient { near: keys[0] }.into());
         };
         let dense = graph.to_dense_factor(&keys)?;
-        let (rows, cols) = (dense.r.nrows(), dense.r.ncols());
-        let mut r = Vec::with_capacity(rows * cols);
-        for i in 0..rows {
-            for j in 0..cols {
-                r.push(dense.r[(i, j)]);
-            }
-        }
-        factors.push(MapFactor { variables: members.clone(), r, d: dense.d });
+        factors.push(MapFactor { variables: members.clone(), r: row_major(dense.r.as_ref()), d: dense.d });
     }
-    let estimates = shared_estimates(&shared_keys, shared, point)?;
-    let map = ContributedMap {
-        robot: robot.name.clone(),
-        version,
-        variables: shared.to_vec(),
-        estimates,
-        factors,
-        sightings,
-        origin,
-    };
-    Ok((map, net))
+    Ok(factors)
 }
 
 /// Landmarks worth sending as measured: seen only from the robot's `FIX` pose, by sightings

@@ -11,19 +11,28 @@ fn with_keyframes(k: Keyframes) -> DistributedOptions {
     o
 }
 
+/// The four scenario kinds (city at 3 x 400 steps, 120 landmarks), seed 4.
+fn four_kinds() -> Vec<(ScenarioKind, slam2d::Scenario)> {
+    [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::Tracking, ScenarioKind::City]
+        .into_iter()
+        .map(|kind| {
+            let params = match kind {
+                ScenarioKind::City => {
+                    SimParams { robots: 3, steps: 400, landmarks: 120, ..SimParams::for_kind(kind) }
+                }
+                _ => SimParams::for_kind(kind),
+            };
+            (kind, simulate(kind, &params, 4).unwrap())
+        })
+        .collect()
+}
+
 #[test]
 fn sparse_maps_merge_to_the_same_map_as_dense_ones() {
     // Sequential faer (the workspace builds factorgraph with rayon for the CLI): with two threads
     // the round-off differs from run to run, and the hallway's shape difference reached 1.3e-9.
     factorgraph::set_threads(1).unwrap();
-    for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::Tracking, ScenarioKind::City] {
-        let params = match kind {
-            ScenarioKind::City => {
-                SimParams { robots: 3, steps: 400, landmarks: 120, ..SimParams::for_kind(kind) }
-            }
-            _ => SimParams::for_kind(kind),
-        };
-        let scenario = simulate(kind, &params, 4).unwrap();
+    for (kind, scenario) in four_kinds() {
         let dense = solve_distributed(&scenario, &with_keyframes(Keyframes::None)).unwrap();
         let raw: usize = dense.condensations.iter().map(|c| c.raw_floats).sum();
         let floats = |d: &slam2d::distributed::DistributedSolution| -> usize {
@@ -108,14 +117,7 @@ fn inconsistent_sightings_are_refused() {
 fn dense_and_sparse_maps_merge_to_the_same_map_to_a_nanometre() {
     use slam2d::distributed::{LocalOptions, MergeOptions, condense, merge_by_substitution};
     factorgraph::set_threads(1).unwrap();
-    for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::Tracking, ScenarioKind::City] {
-        let params = match kind {
-            ScenarioKind::City => {
-                SimParams { robots: 3, steps: 400, landmarks: 120, ..SimParams::for_kind(kind) }
-            }
-            _ => SimParams::for_kind(kind),
-        };
-        let scenario = simulate(kind, &params, 4).unwrap();
+    for (kind, scenario) in four_kinds() {
         let merged = |keyframes: Keyframes| {
             let local = LocalOptions {
                 partition: slam2d::distributed::Partition { keyframes, ..Default::default() },
