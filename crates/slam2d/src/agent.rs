@@ -2,7 +2,11 @@
 //! measurements step by step, refreshes its contributed map periodically (a new version),
 //! gossips its slots with whoever is in radio range ([`comms`]), and recomputes its global map
 //! when its slots change. After the mission, gossip goes on until all survivors hold the same
-//! slots, or a bound on ticks is reached.
+//! slots and have nothing left to publish, or a bound on ticks is reached. With
+//! [`AsyncOptions::feedback_rounds`], robots keep re-condensing at their global maps after the
+//! mission (relinearisation with global feedback); with
+//! [`crate::distributed::LocalOptions::relinearise`] and sparse maps, versions repeat and travel
+//! as deltas ([`crate::delta::MapDelta`]).
 
 use crate::delta::MapDelta;
 use crate::distributed::{

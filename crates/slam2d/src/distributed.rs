@@ -165,6 +165,11 @@ impl TryFrom<WireFactor> for MapFactor {
     type Error = String;
     fn try_from(w: WireFactor) -> std::result::Result<Self, String> {
         let rows = w.d.len();
+        // Every row of R stores at least its last column (upper) or all of them: so a column
+        // count beyond the numbers sent is malformed, and the sizes below cannot overflow.
+        if rows > 0 && w.cols > w.r.len() {
+            return Err(format!("a factor claims {} columns but sends {} numbers", w.cols, w.r.len()));
+        }
         let stored: usize =
             if w.upper { (0..rows).map(|i| w.cols.saturating_sub(i)).sum() } else { rows * w.cols };
         if w.r.len() != stored {

@@ -139,3 +139,43 @@ fn deltas_over_gossip_give_the_same_maps_in_fewer_bytes() {
     assert!(applied > 0);
     assert!(with.bytes_sent() < without.bytes_sent());
 }
+
+/// Any single corrupted byte of a transfer (whole map or delta) is rejected or decodes to a
+/// payload that validates; nothing panics, whatever the sizes the bytes now claim.
+#[test]
+fn corrupted_transfers_never_panic() {
+    let vs = versions(Some(Relinearise { translation: 0.05, rotation: 0.005 }));
+    let (old, new) = (&vs[0].map, &vs[1].map);
+    let delta = MapDelta::between(new, old).map(|map| slam2d::agent::SlotDelta { map, relinearised: false });
+    let base = SlotMap { origin: 0, map: old.clone(), relinearised: false };
+    let mut bodies = vec![Body::Full(SlotMap { origin: 0, map: new.clone(), relinearised: false })];
+    bodies.push(Body::Delta {
+        base: old.version,
+        delta: delta.expect("the second version is a delta of the first"),
+    });
+    for body in bodies {
+        let bytes =
+            encode(&Message::Transfer { sender: 0, maps: vec![Entry { origin: 0, version: 9, body }] })
+                .unwrap();
+        let mut rejected = 0;
+        for i in 0..bytes.len() {
+            for flip in [0x01u8, 0x80, 0xff] {
+                let mut b = bytes.clone();
+                b[i] ^= flip;
+                match decode::<SlotMap>(&b, 0, 1 << 24) {
+                    Err(_) => rejected += 1,
+                    Ok(Message::Transfer { maps, .. }) => {
+                        // A delta is checked once rebuilt: that must fail cleanly too.
+                        for e in maps {
+                            if let Body::Delta { delta, .. } = e.body {
+                                let _ = <SlotMap as comms::Payload>::apply_delta(&base, &delta);
+                            }
+                        }
+                    }
+                    Ok(_) => {}
+                }
+            }
+        }
+        assert!(rejected > 0);
+    }
+}
