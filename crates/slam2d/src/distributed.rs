@@ -82,7 +82,9 @@ pub enum Keyframes {
     None,
     /// Every `n`-th pose in id order (the `FIX` pose, held fixed, excepted).
     Every(usize),
-    /// The smallest map (in numbers) among `None` and `Every(n)` for n = 10, 20, 40, … 640.
+    /// The keyframes that minimise a model of the map's size (dynamic programming over cut
+    /// points, segments of up to 1000 poses), or none when the dense map is smaller; in a close
+    /// call both are computed and the smaller kept.
     Auto,
 }
 
@@ -96,6 +98,98 @@ impl Keyframes {
             .filter(|(i, id)| (i + 1) % n.max(1) == 0 && **id != robot.fix)
             .map(|(_, id)| *id)
             .collect()
+    }
+
+    /// Keyframes that minimise the size of the sparse map, by dynamic programming over cut
+    /// points along the trajectory (poses in id order, segments of at most `longest` poses).
+    /// A segment between keyframes `a` and `b` leaves one factor over them and the landmarks seen
+    /// strictly between them, of `c (c + 1) / 2 + c` numbers with `c = 3·2 + 2·|L|` columns;
+    /// each keyframe costs its variable and the sightings made from it (kept as 2 x 5 factors).
+    /// The `FIX` pose (held) ends the first segment for free. Landmarks cost the same in any
+    /// partition and are left out. Returns the keyframes (empty when none pays off) with the
+    /// model's sizes of their map and of the dense map.
+    fn smallest(robot: &RobotFile, longest: usize) -> (Vec<u64>, f64, f64) {
+        let ids: Vec<u64> = robot.poses.keys().copied().collect();
+        let n = ids.len();
+        if n < 3 {
+            return (Vec::new(), 0.0, 0.0);
+        }
+        let rank: BTreeMap<u64, usize> = ids.iter().enumerate().map(|(i, id)| (*id, i)).collect();
+        let mut landmark_index: BTreeMap<u64, usize> = BTreeMap::new();
+        let mut seen: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for m in &robot.measurements {
+            if let (
+                Some(j),
+                RobotMeasurement::BearingRange { i, .. } | RobotMeasurement::PointInPose { i, .. },
+            ) = (m.landmark(), m)
+                && let Some(&p) = rank.get(i)
+            {
+                let next = landmark_index.len();
+                seen[p].push(*landmark_index.entry(j).or_insert(next));
+            }
+        }
+        let factor = |keyframes: usize, landmarks: usize| -> f64 {
+            let c = (3 * keyframes + 2 * landmarks) as f64;
+            c * (c + 1.0) / 2.0 + c + (keyframes + landmarks) as f64
+        };
+        let keyframe_cost = |p: usize| 4.0 + 14.0 * seen[p].len() as f64;
+        // The FIX pose is the first in id order for every simulated and imported robot; a robot
+        // whose FIX is elsewhere is cut into plain id order all the same (the map stays exact).
+        let start = rank.get(&robot.fix).copied().unwrap_or(0);
+        // best[b]: the cheapest cut of poses start..=b with a keyframe at b (the FIX pose: 0).
+        let mut best = vec![f64::INFINITY; n];
+        let mut from = vec![usize::MAX; n];
+        best[start] = 0.0;
+        let mut stamp = vec![usize::MAX; landmark_index.len()];
+        for b in start + 1..n {
+            let mut distinct = 0;
+            for a in (start.max(b.saturating_sub(longest))..b).rev() {
+                if a + 1 < b {
+                    for &l in &seen[a + 1] {
+                        if stamp[l] != b {
+                            stamp[l] = b;
+                            distinct += 1;
+                        }
+                    }
+                }
+                let boundaries = usize::from(a != start) + 1;
+                let cost = best[a] + factor(boundaries, distinct) + keyframe_cost(b);
+                if cost < best[b] {
+                    best[b] = cost;
+                    from[b] = a;
+                }
+            }
+        }
+        // The tail after the last keyframe k (k = start: no keyframe, the dense map).
+        let mut in_tail = vec![false; landmark_index.len()];
+        let mut distinct = 0;
+        let mut total = (f64::INFINITY, start);
+        let mut dense = f64::INFINITY;
+        for k in (start..n).rev() {
+            if k + 1 < n {
+                for &l in &seen[k + 1] {
+                    if !in_tail[l] {
+                        in_tail[l] = true;
+                        distinct += 1;
+                    }
+                }
+            }
+            let tail = if k + 1 == n { 0.0 } else { factor(usize::from(k != start), distinct) };
+            if k == start {
+                dense = tail;
+            }
+            if best[k] + tail < total.0 {
+                total = (best[k] + tail, k);
+            }
+        }
+        let mut keyframes = Vec::new();
+        let mut k = total.1;
+        while k != start && k != usize::MAX {
+            keyframes.push(ids[k]);
+            k = from[k];
+        }
+        keyframes.reverse();
+        (keyframes, total.0, dense)
     }
 }
 
@@ -593,9 +687,9 @@ pub fn condense_after(
     {
         shared.push(SharedVariable::Pose(last));
     }
-    let with_keyframes = |n: usize| -> Vec<SharedVariable> {
+    let with_keyframes = |ids: Vec<u64>| -> Vec<SharedVariable> {
         let mut s = shared.clone();
-        for id in Keyframes::ids(robot, n) {
+        for id in ids {
             if !s.contains(&SharedVariable::Pose(id)) {
                 s.push(SharedVariable::Pose(id));
             }
@@ -614,19 +708,32 @@ pub fn condense_after(
             if n == 0 {
                 return Err(Slam2dError::InvalidParameter("keyframes every 0 poses".into()));
             }
-            condense_at(robot, &linear, &point, &with_keyframes(n), version, true, &raw)?
+            condense_at(
+                robot,
+                &linear,
+                &point,
+                &with_keyframes(Keyframes::ids(robot, n)),
+                version,
+                true,
+                &raw,
+            )?
         }
         Keyframes::Auto => {
-            let mut best = condense_at(robot, &linear, &point, &shared, version, false, &raw)?;
-            let mut n = 10;
-            while n <= 640 && n < robot.poses.len() {
-                let c = condense_at(robot, &linear, &point, &with_keyframes(n), version, true, &raw)?;
-                if c.0.floats() < best.0.floats() {
-                    best = c;
+            // The model of the size picks the keyframes (it agreed with the measured sizes of
+            // every candidate tried: dense, the chosen cut, every 10 … 640 poses). The dense map
+            // is computed too only in a close call (within 20%), as it costs O(m³).
+            let (ids, cut, dense) = Keyframes::smallest(robot, 1000);
+            if ids.is_empty() {
+                condense_at(robot, &linear, &point, &shared, version, false, &raw)?
+            } else {
+                let sparse = condense_at(robot, &linear, &point, &with_keyframes(ids), version, true, &raw)?;
+                if cut < 0.8 * dense {
+                    sparse
+                } else {
+                    let full = condense_at(robot, &linear, &point, &shared, version, false, &raw)?;
+                    if full.0.floats() <= sparse.0.floats() { full } else { sparse }
                 }
-                n *= 2;
             }
-            best
         }
     };
     let mut map = map;

@@ -137,3 +137,34 @@ fn dense_and_sparse_maps_merge_to_the_same_map_to_a_nanometre() {
         assert!(diff < 1e-9, "{kind:?}: {diff:e}");
     }
 }
+
+/// The cut that `Auto` picks from its model of the map's size is measured no larger than any
+/// uniform spacing, nor than the dense map (city 2 x 500: 19,096 numbers against 23,773 dense and
+/// 34,918 with every 50 poses).
+#[test]
+fn auto_keyframes_beat_every_uniform_spacing() {
+    use slam2d::distributed::{LocalOptions, condense};
+    let params =
+        SimParams { robots: 2, steps: 500, landmarks: 125, ..SimParams::for_kind(ScenarioKind::City) };
+    let scenario = simulate(ScenarioKind::City, &params, 1).unwrap();
+    for robot in &scenario.robots {
+        let floats = |keyframes: Keyframes| {
+            let local = LocalOptions {
+                partition: slam2d::distributed::Partition { keyframes, ..Default::default() },
+                ..LocalOptions::default()
+            };
+            condense(robot, 1, &local).unwrap().map.floats()
+        };
+        let auto = floats(Keyframes::Auto);
+        for k in [
+            Keyframes::None,
+            Keyframes::Every(10),
+            Keyframes::Every(20),
+            Keyframes::Every(50),
+            Keyframes::Every(100),
+        ] {
+            let other = floats(k);
+            assert!(auto <= other, "{}: auto {auto} against {k:?} {other}", robot.name);
+        }
+    }
+}
