@@ -84,7 +84,9 @@ pub enum Keyframes {
     Every(usize),
     /// The keyframes that minimise a model of the map's size (dynamic programming over cut
     /// points, segments of up to 1000 poses), or none when the dense map is smaller; in a close
-    /// call both are computed and the smaller kept.
+    /// call both are computed and the smaller kept. With [`LocalOptions::relinearise`], a new
+    /// version keeps the previous one's keyframes and cuts only the new part of the trajectory,
+    /// so that old segments can repeat.
     Auto,
 }
 
@@ -106,9 +108,10 @@ impl Keyframes {
     /// strictly between them, of `c (c + 1) / 2 + c` numbers with `c = 3·2 + 2·|L|` columns;
     /// each keyframe costs its variable and the sightings made from it (kept as 2 x 5 factors).
     /// The `FIX` pose (held) ends the first segment for free. Landmarks cost the same in any
-    /// partition and are left out. Returns the keyframes (empty when none pays off) with the
-    /// model's sizes of their map and of the dense map.
-    fn smallest(robot: &RobotFile, longest: usize) -> (Vec<u64>, f64, f64) {
+    /// partition and are left out. With `after`, a keyframe already chosen, only the poses after
+    /// it are cut. Returns the keyframes (empty when none pays off) with the model's sizes of
+    /// their map and of the dense map.
+    fn smallest(robot: &RobotFile, longest: usize, after: Option<u64>) -> (Vec<u64>, f64, f64) {
         let ids: Vec<u64> = robot.poses.keys().copied().collect();
         let n = ids.len();
         if n < 3 {
@@ -135,7 +138,10 @@ impl Keyframes {
         let keyframe_cost = |p: usize| 4.0 + 14.0 * seen[p].len() as f64;
         // The FIX pose is the first in id order for every simulated and imported robot; a robot
         // whose FIX is elsewhere is cut into plain id order all the same (the map stays exact).
-        let start = rank.get(&robot.fix).copied().unwrap_or(0);
+        let start_id = after.unwrap_or(robot.fix);
+        let start = rank.get(&start_id).copied().unwrap_or(0);
+        // The FIX pose is held and costs nothing as a boundary; a kept keyframe is a variable.
+        let boundary = |a: usize| usize::from(a != start || after.is_some());
         // best[b]: the cheapest cut of poses start..=b with a keyframe at b (the FIX pose: 0).
         let mut best = vec![f64::INFINITY; n];
         let mut from = vec![usize::MAX; n];
@@ -152,7 +158,7 @@ impl Keyframes {
                         }
                     }
                 }
-                let boundaries = usize::from(a != start) + 1;
+                let boundaries = boundary(a) + 1;
                 let cost = best[a] + factor(boundaries, distinct) + keyframe_cost(b);
                 if cost < best[b] {
                     best[b] = cost;
@@ -174,7 +180,7 @@ impl Keyframes {
                     }
                 }
             }
-            let tail = if k + 1 == n { 0.0 } else { factor(usize::from(k != start), distinct) };
+            let tail = if k + 1 == n { 0.0 } else { factor(boundary(k), distinct) };
             if k == start {
                 dense = tail;
             }
@@ -719,19 +725,38 @@ pub fn condense_after(
             )?
         }
         Keyframes::Auto => {
-            // The model of the size picks the keyframes (it agreed with the measured sizes of
-            // every candidate tried: dense, the chosen cut, every 10 … 640 poses). The dense map
-            // is computed too only in a close call (within 20%), as it costs O(m³).
-            let (ids, cut, dense) = Keyframes::smallest(robot, 1000);
-            if ids.is_empty() {
-                condense_at(robot, &linear, &point, &shared, version, false, &raw)?
+            // With relinearisation the previous version's keyframes stay (so its segments can
+            // repeat) and only the new part of the trajectory is cut.
+            let kept: Vec<u64> = match (options.relinearise, previous) {
+                (Some(_), Some(p)) if !options.partition.latest_pose => p
+                    .map
+                    .variables
+                    .iter()
+                    .filter_map(|v| if let SharedVariable::Pose(id) = v { Some(*id) } else { None })
+                    .filter(|id| robot.poses.contains_key(id))
+                    .collect(),
+                _ => Vec::new(),
+            };
+            if let Some(&last) = kept.last() {
+                let mut ids = kept.clone();
+                ids.extend(Keyframes::smallest(robot, 1000, Some(last)).0);
+                condense_at(robot, &linear, &point, &with_keyframes(ids), version, true, &raw)?
             } else {
-                let sparse = condense_at(robot, &linear, &point, &with_keyframes(ids), version, true, &raw)?;
-                if cut < 0.8 * dense {
-                    sparse
+                // The model of the size picks the keyframes (it agreed with the measured sizes
+                // of every candidate tried: dense, the chosen cut, every 10 … 640 poses). The
+                // dense map is computed too only in a close call (within 20%), as it costs O(m³).
+                let (ids, cut, dense) = Keyframes::smallest(robot, 1000, None);
+                if ids.is_empty() {
+                    condense_at(robot, &linear, &point, &shared, version, false, &raw)?
                 } else {
-                    let full = condense_at(robot, &linear, &point, &shared, version, false, &raw)?;
-                    if full.0.floats() <= sparse.0.floats() { full } else { sparse }
+                    let sparse =
+                        condense_at(robot, &linear, &point, &with_keyframes(ids), version, true, &raw)?;
+                    if cut < 0.8 * dense {
+                        sparse
+                    } else {
+                        let full = condense_at(robot, &linear, &point, &shared, version, false, &raw)?;
+                        if full.0.floats() <= sparse.0.floats() { full } else { sparse }
+                    }
                 }
             }
         }

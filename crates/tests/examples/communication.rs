@@ -3,9 +3,9 @@
 //! the three paper scenarios and `city` at a few sizes:
 //! * the paper's dense contributed maps, each version sent whole;
 //! * sparse maps (keyframes chosen automatically), sent as deltas where smaller;
-//! * sparse maps with keyframes every 20 poses and relinearisation at 1 cm / 1 mrad, and at
-//!   5 cm / 5 mrad, sent as deltas (each with the largest landmark difference of robot 0's final
-//!   map from the paper's).
+//! * sparse maps with relinearisation, sent as deltas: `Auto` keyframes (kept from version to
+//!   version) at 1 cm / 1 mrad, and keyframes every 20 poses at 5 cm / 5 mrad, each with the
+//!   largest landmark difference of robot 0's final map from the paper's.
 //!
 //! Run: `cargo run --release -p tests --example communication`.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
@@ -24,10 +24,10 @@ fn main() {
         "ratio",
         "auto B",
         "ratio",
-        "1cm B",
+        "auto 1cm B",
         "ratio",
         "diff",
-        "5cm B",
+        "20/5cm B",
         "ratio",
         "diff",
         "conv"
@@ -55,9 +55,9 @@ fn main() {
         let mut auto = AsyncOptions::default();
         auto.local.partition.keyframes = Keyframes::Auto;
         let auto = run_scenario(&scenario, &auto, |_, _| {}).expect("run");
-        let relinearised = |translation: f64, rotation: f64| {
+        let relinearised = |keyframes: Keyframes, translation: f64, rotation: f64| {
             let mut o = AsyncOptions::default();
-            o.local.partition.keyframes = Keyframes::Every(20);
+            o.local.partition.keyframes = keyframes;
             o.local.relinearise = Some(Relinearise { translation, rotation });
             let run = run_scenario(&scenario, &o, |_, _| {}).expect("run");
             let diff = raw_difference(
@@ -67,8 +67,8 @@ fn main() {
             .0;
             (run, diff)
         };
-        let (fine, fine_diff) = relinearised(0.01, 0.001);
-        let (coarse, coarse_diff) = relinearised(0.05, 0.005);
+        let (fine, fine_diff) = relinearised(Keyframes::Auto, 0.01, 0.001);
+        let (coarse, coarse_diff) = relinearised(Keyframes::Every(20), 0.05, 0.005);
         let ratio = |r: &AsyncRun| r.bytes_sent() as f64 / paper.naive_bytes as f64;
         println!(
             "{:<20} {:>10} {:>10} {:>6.2} {:>10} {:>6.2} {:>10} {:>6.2} {:>8.1e} {:>10} {:>6.2} {:>8.1e} {:>5}",
