@@ -1854,6 +1854,43 @@ impl Factor for SubstitutedMapFactor {
     }
 }
 
+/// A sighting with its frame constraint substituted: the measurement factor from the robot's
+/// origin pose (held) to `T ⊕ l`, the global landmark seen in the robot's frame, over `[T, l]`.
+struct SubstitutedSighting {
+    keys: [Key; 2],
+    inner: Box<dyn Factor>,
+    origin: (Key, Pose2),
+    copy: Key,
+}
+
+impl Factor for SubstitutedSighting {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn noise_model(&self) -> &factorgraph::NoiseModel {
+        self.inner.noise_model()
+    }
+    fn evaluate(&self, values: &Values, jacobians: bool) -> factorgraph::Result<factorgraph::Evaluation> {
+        let t: &Pose2 = values.get(self.keys[0])?;
+        let l: &Point2 = values.get(self.keys[1])?;
+        let (local, dt, dl) = frame_transform(t, l);
+        let mut inner_values = Values::new();
+        inner_values.insert(self.origin.0, self.origin.1);
+        inner_values.insert(self.copy, local);
+        let e = self.inner.evaluate(&inner_values, jacobians)?;
+        let jacobians = if jacobians {
+            // The inner factor's keys are [origin, copy]; the copy is T ⊕ l.
+            let j = &e.jacobians[1];
+            let dt = DMatrix::from_column_slice(2, 3, dt.as_slice());
+            let dl = DMatrix::from_column_slice(2, 2, dl.as_slice());
+            vec![j * dt, j * dl]
+        } else {
+            vec![]
+        };
+        Ok(factorgraph::Evaluation { residual: e.residual, jacobians })
+    }
+}
+
 /// The global module by substitution instead of SQP: each factor of a contributed map becomes
 /// `‖R δ − d‖²` with its landmark columns `T^r ⊕ l − s*` (see `SubstitutedMapFactor`) and its
 /// keyframe columns as they are, and the unconstrained problem over base frames, landmarks and
@@ -1863,7 +1900,7 @@ impl Factor for SubstitutedMapFactor {
 /// GTSAM's reference solutions.
 ///
 /// # Errors
-/// [`Slam2dError::InvalidParameter`] for maps with sightings; optimiser errors.
+/// Optimiser errors.
 pub fn merge_by_substitution(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
@@ -1884,17 +1921,22 @@ pub fn merge_by_substitution(
     }
     for &r in &frames.order {
         let m = robots[r];
-        if !m.sightings.is_empty() {
-            return Err(Slam2dError::InvalidParameter(format!(
-                "substitution does not take sightings ({})",
-                m.robot
-            )));
-        }
         let label = MergePlan::label(r)?;
         let t_key = base_key(label);
         values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
         if r == plan.solve_anchor {
             fixed.insert(t_key);
+        }
+        if let (Some(x), Some(origin)) = (origin_key(m, label)?, m.origin_pose()) {
+            for sighting in &m.sightings {
+                let copy = Key::try_labeled('l', label, sighting.landmark())?;
+                graph.add(SubstitutedSighting {
+                    keys: [t_key, landmark_key(sighting.landmark())?],
+                    inner: sighting.factor(x, copy)?,
+                    origin: (x, origin),
+                    copy,
+                });
+            }
         }
         for f in &m.factors {
             let mut keys = Vec::with_capacity(f.variables.len() + 1);
@@ -1942,4 +1984,58 @@ pub fn merge_by_substitution(
     }
     let (map, _) = plan.global_map(&report.values)?;
     Ok(map)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use factorgraph::testing::assert_jacobians_match;
+
+    /// The substituted factors' Jacobians against numerical differentiation: base frame and
+    /// landmarks away from the linearisation point (so every chain-rule term is exercised); a
+    /// keyframe at its linearisation point, where the constant Jacobian `R` of a linearised
+    /// factor is the derivative (elsewhere it is the convention of `LinearizedFactor`).
+    #[test]
+    fn substituted_factors_have_the_numerical_jacobians() {
+        let (t_key, l1, l2, x) =
+            (base_key(1), landmark_key(1).unwrap(), landmark_key(2).unwrap(), Key::labeled('x', 1, 5));
+        let mut values = Values::new();
+        values.insert(t_key, Pose2::new(0.7, -1.2, 0.9));
+        values.insert(l1, Point2::new(3.0, 4.0));
+        values.insert(l2, Point2::new(-2.0, 1.5));
+        values.insert(x, Pose2::new(0.8, 2.1, -0.3));
+        let r = DMatrix::from_fn(7, 7, |i, j| if j >= i { 1.0 + 0.1 * (i + 2 * j) as f64 } else { 0.0 });
+        let f = SubstitutedMapFactor {
+            keys: vec![t_key, l1, l2, x],
+            blocks: vec![
+                SubstitutedBlock::Landmark(Point2::new(1.0, 1.0)),
+                SubstitutedBlock::Landmark(Point2::new(-1.0, 0.5)),
+                SubstitutedBlock::Pose(Pose2::new(0.8, 2.1, -0.3)),
+            ],
+            r,
+            d: DVector::from_fn(7, |i, _| 0.1 * i as f64),
+            noise: NoiseModel::unit(7).unwrap(),
+        };
+        assert_jacobians_match(&f, &values, 1e-6, 1e-6);
+        let copy = Key::labeled('l', 1, 1);
+        let origin = (Key::labeled('x', 1, 0), Pose2::new(0.2, 0.1, 0.3));
+        for sighting in [
+            Sighting::BearingRange {
+                landmark: 1,
+                bearing: 0.4,
+                range: 5.0,
+                bearing_sigma: 0.02,
+                range_sigma: 0.1,
+            },
+            Sighting::PointInPose { landmark: 1, z: [3.0, 1.0], information: [100.0, 10.0, 50.0] },
+        ] {
+            let f = SubstitutedSighting {
+                keys: [t_key, l1],
+                inner: sighting.factor(origin.0, copy).unwrap(),
+                origin,
+                copy,
+            };
+            assert_jacobians_match(&f, &values, 1e-6, 1e-6);
+        }
+    }
 }

@@ -73,6 +73,22 @@ fn sparse_maps_merge_to_the_same_map_as_dense_ones() {
                     "{kind:?} {k:?}: {sighted} sightings; merged map {to_central:.1e} m from centralized"
                 );
                 assert!(to_central < 1e-6, "{to_central:e}");
+                // The merge by substitution takes sightings too, and shared.g2o's motion model.
+                let maps: Vec<_> = sparse.condensations.iter().map(|c| c.map.clone()).collect();
+                let options = slam2d::distributed::MergeOptions {
+                    shared_frame: scenario.robots.first().map(|r| r.name.clone()),
+                    ..Default::default()
+                };
+                let sub = slam2d::distributed::merge_by_substitution(
+                    &maps,
+                    scenario.shared.as_ref(),
+                    &options,
+                    1e-12,
+                )
+                .unwrap();
+                let (to_sub, _, _) = raw_difference(&sub.landmarks, &central.map.landmarks);
+                eprintln!("{kind:?} {k:?}: merged by substitution {to_sub:.1e} m from centralized");
+                assert!(to_sub < 1e-6, "{to_sub:e}");
             }
             if k == Keyframes::Auto {
                 // The target: never larger than dense, nor than the raw measurements.
