@@ -360,6 +360,10 @@ enum Backend {
     Direct,
     /// Clarabel's interior-point QP solver (a cross-check).
     Clarabel,
+    /// SQP as `direct`, with each QP's constraints substituted up front (every frame constraint
+    /// gives its robot's copy explicitly) and the rest solved by sparse Cholesky: the same
+    /// steps, faster on large merges.
+    Explicit,
     /// No QP: the constraints substituted (`T ⊕ l` in place of each robot's copy) and the
     /// unconstrained problem solved by Levenberg-Marquardt. The same map; much faster on sparse
     /// maps of long runs (city 16x2000, keyframes 50: 3.7 s against 96 s).
@@ -1006,16 +1010,20 @@ fn solve_cmd(
                 options.merge.reject_associations = Some(slam2d::distributed::association_threshold(1e-6));
             }
             options.local.partition.keyframes = keyframes;
-            options.merge.sqp.backend = if backend == Backend::Clarabel {
-                sqp::QpBackend::Clarabel
-            } else {
-                sqp::QpBackend::DirectElimination
+            options.merge.sqp.backend = match backend {
+                Backend::Clarabel => sqp::QpBackend::Clarabel,
+                Backend::Explicit => sqp::QpBackend::ExplicitSubstitution,
+                _ => sqp::QpBackend::DirectElimination,
             };
             let d = solve_distributed(&scenario, &options)?;
             let r = &d.merged.report;
             let report = json!({
                 "method": "distributed",
-                "backend": if backend == Backend::Clarabel { "clarabel" } else { "direct-elimination" },
+                "backend": match backend {
+                    Backend::Clarabel => "clarabel",
+                    Backend::Explicit => "explicit-substitution",
+                    _ => "direct-elimination",
+                },
                 "status": format!("{:?}", r.status),
                 "iterations": r.iterations.len(),
                 "final_error": r.objective / 2.0,

@@ -420,23 +420,25 @@ fn run_sends_deltas_with_relinearisation() {
     assert_one_line_error(&bad, 1, "--relinearise expects");
 }
 
-/// `solve --backend substitution` gives the SQP merge's map (sparse maps too), and refuses the
-/// options it does not take.
+/// `solve --backend explicit` and `--backend substitution` give the SQP merge's map (sparse maps
+/// too); substitution refuses the options it does not take.
 #[test]
 fn the_substitution_backend_gives_the_same_map() {
     let dir = tmp("substitution");
     let scen = dir.join("scenario");
     assert!(cfgslam(&["simulate", "hallway", "--out", s(&scen)]).status.success());
     let mut maps = Vec::new();
-    for backend in ["direct", "substitution"] {
+    for backend in ["direct", "explicit", "substitution"] {
         let map = dir.join(format!("{backend}.g2o"));
         let out = cfgslam(&["solve", s(&scen), "--keyframes", "10", "--backend", backend, "--out", s(&map)]);
         assert!(out.status.success(), "{backend}: {}", String::from_utf8_lossy(&out.stderr));
         maps.push(slam2d::format::read_map(&map).unwrap());
     }
-    let (max, _, _) = slam2d::score::raw_difference(&maps[0].landmarks, &maps[1].landmarks);
-    // Both stop at their default tolerances (SQP 1e-9 stationarity, LM tight): about 1e-6 m.
-    assert!(max < 1e-4, "{max:e}");
+    for other in &maps[1..] {
+        let (max, _, _) = slam2d::score::raw_difference(&maps[0].landmarks, &other.landmarks);
+        // All stop at their default tolerances (SQP 1e-9 stationarity, LM tight): about 1e-6 m.
+        assert!(max < 1e-4, "{max:e}");
+    }
     let bad = cfgslam(&[
         "solve",
         s(&scen),

@@ -22,7 +22,10 @@
 //! dropped as the paper's eq. 13 does). The default back end ([`QpBackend::DirectElimination`])
 //! puts `C d = −c` into `factorgraph`'s elimination as hard rows, which are eliminated exactly by
 //! substitution (the paper's "direct elimination"), then recovers `λ` by least squares from the
-//! KKT condition. [`QpBackend::Clarabel`] and [`QpBackend::DenseKkt`] solve the same QP as
+//! KKT condition. [`QpBackend::ExplicitSubstitution`] eliminates the constraints directly too,
+//! but up front: each constraint that gives one variable explicitly (the frame constraints give
+//! the robots' copies) is substituted into the objective, and the reduced least squares is solved
+//! by sparse Cholesky. [`QpBackend::Clarabel`] and [`QpBackend::DenseKkt`] solve the same QP as
 //! cross-checks.
 //!
 //! **Globalisation.** The step is taken along `d` with a backtracking (Armijo) line search on the

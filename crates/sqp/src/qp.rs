@@ -237,6 +237,10 @@ pub enum QpBackend {
     Clarabel,
     /// A dense KKT solve (small problems; a test oracle).
     DenseKkt,
+    /// Constraints with an explicit variable substituted into the objective, then sparse
+    /// Cholesky on the reduced least squares ([`ExplicitSubstitution`]); direct elimination
+    /// for a QP where some constraint has none.
+    ExplicitSubstitution,
 }
 
 impl QpBackend {
@@ -246,6 +250,7 @@ impl QpBackend {
             QpBackend::DirectElimination => Box::new(DirectElimination::default()),
             QpBackend::Clarabel => Box::new(ClarabelQp::default()),
             QpBackend::DenseKkt => Box::new(DenseKkt),
+            QpBackend::ExplicitSubstitution => Box::new(ExplicitSubstitution::default()),
         }
     }
 }
@@ -283,6 +288,131 @@ impl QpSolver for DirectElimination {
         let step = net.back_substitute()?;
         let g = qp.objective.gradient(&step).scaled(2.0);
         let multipliers = least_squares_multipliers(&qp.constraints, &layout, &g)?;
+        Ok(QpSolution { step, multipliers })
+    }
+}
+
+/// Direct elimination done up front: a constraint `C_i d = e_i` whose block on some variable
+/// `k` is square and invertible, `k` in no other constraint, gives `d_k = B⁻¹(e_i − Σ_j C_j
+/// d_j)`. Substituted into every objective factor on `k`, it leaves an unconstrained least
+/// squares on the other variables, solved by sparse Cholesky of its normal equations (symbolic
+/// factorisation kept while the structure stays). The frame constraints of the map merge are of
+/// this kind (`k` the robot's copy `l^r`, `B = −I`), and the reduced problem is the merge by
+/// substitution's. The multipliers come from the explicit variables' KKT rows, `λ_i = −B⁻ᵀ g_k`
+/// (exact: `k` is in no other constraint). A QP with a
+/// constraint that has no such variable goes to [`DirectElimination`] whole.
+#[derive(Default)]
+pub struct ExplicitSubstitution {
+    normal: factorgraph::sparse::SparseNormalEquations,
+    fallback: DirectElimination,
+}
+
+impl std::fmt::Debug for ExplicitSubstitution {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "ExplicitSubstitution")
+    }
+}
+
+/// `d_k = B⁻¹ e − Σ_j (B⁻¹ C_j) d_j` for one explicit constraint (the `index`-th), with `B⁻¹`.
+struct Explicit {
+    index: usize,
+    inverse: nalgebra::DMatrix<f64>,
+    offset: nalgebra::DVector<f64>,
+    terms: Vec<(Key, nalgebra::DMatrix<f64>)>,
+}
+
+impl ExplicitSubstitution {
+    /// The explicit variable of each constraint, if every constraint has one.
+    fn explicit(qp: &QpProblem) -> Option<BTreeMap<Key, Explicit>> {
+        let mut count: BTreeMap<Key, usize> = BTreeMap::new();
+        for c in &qp.constraints {
+            for k in c.keys() {
+                *count.entry(*k).or_default() += 1;
+            }
+        }
+        let mut out = BTreeMap::new();
+        for (index, c) in qp.constraints.iter().enumerate() {
+            let found = (0..c.keys().len()).rev().find_map(|i| {
+                let k = c.keys()[i];
+                if c.block_dim(i) != c.rows() || count[&k] != 1 || out.contains_key(&k) {
+                    return None;
+                }
+                let inverse = factorgraph::linalg::to_nalgebra(c.block(i)).try_inverse()?;
+                inverse.iter().all(|v| v.is_finite()).then_some((i, k, inverse))
+            });
+            let (i, k, inverse) = found?;
+            let offset = &inverse * nalgebra::DVector::from_column_slice(c.rhs());
+            let terms = (0..c.keys().len())
+                .filter(|&j| j != i)
+                .map(|j| (c.keys()[j], -(&inverse * factorgraph::linalg::to_nalgebra(c.block(j)))))
+                .collect();
+            out.insert(k, Explicit { index, inverse, offset, terms });
+        }
+        Some(out)
+    }
+}
+
+impl QpSolver for ExplicitSubstitution {
+    fn solve(&mut self, qp: &QpProblem) -> Result<QpSolution> {
+        let Some(explicit) = Self::explicit(qp) else { return self.fallback.solve(qp) };
+        let mut reduced = GaussianFactorGraph::new();
+        for f in qp.objective.factors() {
+            if !f.keys().iter().any(|k| explicit.contains_key(k)) {
+                reduced.add(f.clone());
+                continue;
+            }
+            let rows = f.rows();
+            let mut blocks: BTreeMap<Key, nalgebra::DMatrix<f64>> = BTreeMap::new();
+            let mut rhs = nalgebra::DVector::from_column_slice(f.rhs());
+            for (i, k) in f.keys().iter().enumerate() {
+                let a = factorgraph::linalg::to_nalgebra(f.block(i));
+                match explicit.get(k) {
+                    None => {
+                        let b = blocks.entry(*k).or_insert_with(|| nalgebra::DMatrix::zeros(rows, a.ncols()));
+                        *b += a;
+                    }
+                    Some(e) => {
+                        rhs -= &a * &e.offset;
+                        for (j, m) in &e.terms {
+                            let contribution = &a * m;
+                            let b = blocks
+                                .entry(*j)
+                                .or_insert_with(|| nalgebra::DMatrix::zeros(rows, contribution.ncols()));
+                            *b += contribution;
+                        }
+                    }
+                }
+            }
+            let blocks: Vec<(Key, Mat<f64>)> =
+                blocks.into_iter().map(|(k, m)| (k, factorgraph::linalg::to_faer(&m))).collect();
+            if !blocks.is_empty() {
+                reduced.add(JacobianFactor::new(blocks, rhs.iter().copied().collect(), vec![])?);
+            }
+        }
+        self.normal.load(&reduced)?;
+        let mut step = self.normal.solve(0.0)?;
+        for (k, e) in &explicit {
+            let mut d = e.offset.clone();
+            for (j, m) in &e.terms {
+                let dj = step.get(*j).map_or_else(
+                    || nalgebra::DVector::zeros(m.ncols()),
+                    nalgebra::DVector::from_column_slice,
+                );
+                d += m * dj;
+            }
+            step.insert(*k, d.iter().copied().collect());
+        }
+        // The explicit variable k is in its constraint only, so the KKT row of k,
+        // g_k + Bᵀλ = 0, gives that constraint's multipliers: λ = −B⁻ᵀ g_k.
+        let g = qp.objective.gradient(&step).scaled(2.0);
+        let mut multipliers = vec![Vec::new(); qp.constraints.len()];
+        for (k, e) in &explicit {
+            let gk = g.get(*k).map_or_else(
+                || nalgebra::DVector::zeros(e.inverse.nrows()),
+                nalgebra::DVector::from_column_slice,
+            );
+            multipliers[e.index] = (-(e.inverse.transpose() * gk)).iter().copied().collect();
+        }
         Ok(QpSolution { step, multipliers })
     }
 }

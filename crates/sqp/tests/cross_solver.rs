@@ -31,7 +31,7 @@ fn rel_multiplier_diff(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
 }
 
 fn solve_all(qp: &QpProblem) -> Vec<QpSolution> {
-    [QpBackend::DirectElimination, QpBackend::Clarabel, QpBackend::DenseKkt]
+    [QpBackend::DirectElimination, QpBackend::Clarabel, QpBackend::DenseKkt, QpBackend::ExplicitSubstitution]
         .iter()
         .map(|b| b.solver().solve(qp).unwrap())
         .collect()
@@ -195,7 +195,12 @@ fn relative_pose_problem() -> (ConstrainedFactorGraph, Values, Vector3<f64>, Vec
 /// and the final solutions and multipliers against each other.
 fn cross_check(problem: &ConstrainedFactorGraph, initial: &Values) -> Vec<sqp::SqpReport> {
     let mut reports = Vec::new();
-    for backend in [QpBackend::DirectElimination, QpBackend::Clarabel, QpBackend::DenseKkt] {
+    for backend in [
+        QpBackend::DirectElimination,
+        QpBackend::Clarabel,
+        QpBackend::DenseKkt,
+        QpBackend::ExplicitSubstitution,
+    ] {
         let sqp = Sqp::new(SqpParams::default().with_backend(backend)).with_trace();
         let r = sqp.optimize(problem, initial.clone()).unwrap();
         assert!(r.status.converged(), "{backend:?}: {:?}", r.status);
@@ -206,6 +211,7 @@ fn cross_check(problem: &ConstrainedFactorGraph, initial: &Values) -> Vec<sqp::S
         let mut all = vec![sol.clone()];
         all.push(QpBackend::Clarabel.solver().solve(qp).unwrap());
         all.push(QpBackend::DenseKkt.solver().solve(qp).unwrap());
+        all.push(QpBackend::ExplicitSubstitution.solver().solve(qp).unwrap());
         assert_agree(qp, &all);
     }
     let keys: Vec<Key> = reports[0].values.keys().collect();
@@ -346,7 +352,12 @@ fn one_gauss_newton_step_solves_a_linear_problem() {
         g.fixed.insert(base_key(r));
     }
     let converged = Sqp::new(SqpParams::default()).optimize(&g, v.clone()).unwrap();
-    for backend in [QpBackend::DirectElimination, QpBackend::Clarabel, QpBackend::DenseKkt] {
+    for backend in [
+        QpBackend::DirectElimination,
+        QpBackend::Clarabel,
+        QpBackend::DenseKkt,
+        QpBackend::ExplicitSubstitution,
+    ] {
         let step =
             Sqp::new(SqpParams::default().with_backend(backend)).gauss_newton_step(&g, v.clone()).unwrap();
         assert_eq!(step.status, SqpStatus::SingleStep);

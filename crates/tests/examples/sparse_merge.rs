@@ -46,6 +46,18 @@ fn main() {
             raw_difference(&sqp.map.landmarks, &sub.landmarks).0
         );
     }
+    {
+        let mut explicit = options.clone();
+        explicit.sqp.backend = sqp::QpBackend::ExplicitSubstitution;
+        let t = Instant::now();
+        let m = merge(&maps, scenario.shared.as_ref(), &explicit).expect("merge");
+        println!(
+            "merge by SQP with explicit substitution: {:.1} s, {} iterations; differs from substitution by {:.1e} m",
+            t.elapsed().as_secs_f64(),
+            m.report.iterations.len(),
+            raw_difference(&m.map.landmarks, &sub.landmarks).0
+        );
+    }
     let t = Instant::now();
     let central = solve_centralized(&scenario, &CentralizedOptions::default()).expect("centralized");
     let central_s = t.elapsed().as_secs_f64();
