@@ -303,15 +303,15 @@ impl Agent for SlamAgent<'_> {
         if !self.wants_feedback() {
             return None;
         }
-        let (known, previous) = self.own.as_ref()?;
         let global = &self.global.as_ref()?.map;
+        let (known, previous) = self.own.as_mut()?;
         let version = self.version + 1;
         match recondense(known, previous, global, version, &self.options.local) {
             Ok(c) => {
                 self.version = version;
                 self.feedback = (self.feedback.0 + 1, Some(global.clone()));
                 let map = c.map.clone();
-                self.own = Some((known.clone(), c));
+                *previous = c;
                 Some((version, SlotMap { origin: self.id, map, relinearised: true }))
             }
             Err(_) => {

@@ -561,20 +561,15 @@ impl Relinearise {
     fn freeze(&self, current: &Values, previous: &Values) -> Values {
         let mut point = current.clone();
         for k in current.keys() {
-            let keep = if let (Ok(a), Ok(b)) = (current.get::<Point2>(k), previous.get::<Point2>(k)) {
-                (a - b).norm() <= self.translation
-            } else if let (Ok(a), Ok(b)) = (current.get::<Pose2>(k), previous.get::<Pose2>(k)) {
-                (a.translation() - b.translation()).norm() <= self.translation
-                    && crate::geometry::wrap_angle(a.theta - b.theta).abs() <= self.rotation
-            } else {
-                false
-            };
-            if keep {
-                if let Ok(b) = previous.get::<Point2>(k) {
-                    point.insert(k, *b);
-                } else if let Ok(b) = previous.get::<Pose2>(k) {
+            if let (Ok(a), Ok(b)) = (current.get::<Point2>(k), previous.get::<Point2>(k)) {
+                if (a - b).norm() <= self.translation {
                     point.insert(k, *b);
                 }
+            } else if let (Ok(a), Ok(b)) = (current.get::<Pose2>(k), previous.get::<Pose2>(k))
+                && (a.translation() - b.translation()).norm() <= self.translation
+                && crate::geometry::wrap_angle(a.theta - b.theta).abs() <= self.rotation
+            {
+                point.insert(k, *b);
             }
         }
         point

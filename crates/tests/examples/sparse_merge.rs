@@ -36,28 +36,22 @@ fn main() {
     let sub = merge_by_substitution(&maps, scenario.shared.as_ref(), &options, 0.0).expect("substitution");
     let sub_s = t.elapsed().as_secs_f64();
     println!("merge by substitution: {sub_s:.1} s (with the slowest condensation {:.1} s)", sub_s + slowest);
-    if with_sqp {
+    let timed_sqp = |label: &str, options: &MergeOptions| {
         let t = Instant::now();
-        let sqp = merge(&maps, scenario.shared.as_ref(), &options).expect("merge");
+        let m = merge(&maps, scenario.shared.as_ref(), options).expect("merge");
         println!(
-            "merge by SQP: {:.1} s, {} iterations; differs from substitution by {:.1e} m",
-            t.elapsed().as_secs_f64(),
-            sqp.report.iterations.len(),
-            raw_difference(&sqp.map.landmarks, &sub.landmarks).0
-        );
-    }
-    {
-        let mut explicit = options.clone();
-        explicit.sqp.backend = sqp::QpBackend::ExplicitSubstitution;
-        let t = Instant::now();
-        let m = merge(&maps, scenario.shared.as_ref(), &explicit).expect("merge");
-        println!(
-            "merge by SQP with explicit substitution: {:.1} s, {} iterations; differs from substitution by {:.1e} m",
+            "merge by {label}: {:.1} s, {} iterations; differs from substitution by {:.1e} m",
             t.elapsed().as_secs_f64(),
             m.report.iterations.len(),
             raw_difference(&m.map.landmarks, &sub.landmarks).0
         );
+    };
+    if with_sqp {
+        timed_sqp("SQP", &options);
     }
+    let mut explicit = options.clone();
+    explicit.sqp.backend = sqp::QpBackend::ExplicitSubstitution;
+    timed_sqp("SQP with explicit substitution", &explicit);
     let t = Instant::now();
     let central = solve_centralized(&scenario, &CentralizedOptions::default()).expect("centralized");
     let central_s = t.elapsed().as_secs_f64();

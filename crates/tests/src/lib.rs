@@ -22,3 +22,10 @@ pub fn tight_distributed() -> slam2d::DistributedOptions {
     o.merge.covariance_limit = 0;
     o
 }
+
+/// Centralized-solve options that finish LM with Gauss-Newton steps until the step is below
+/// 1e-10 (LM's usual stop leaves weak directions loose by about 1e-5 m): the optimum to compare
+/// distributed maps against.
+pub fn tight_centralized() -> slam2d::CentralizedOptions {
+    slam2d::CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() }
+}

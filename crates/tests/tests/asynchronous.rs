@@ -74,11 +74,9 @@ fn loss_and_a_healing_partition_give_the_perfect_network_map() {
 /// robot ends at the centralized optimum (the paper's method ends 1.4e-2 m from it).
 #[test]
 fn feedback_in_asynchronous_runs_reaches_the_centralized_optimum() {
-    use slam2d::{CentralizedOptions, solve_centralized};
+    use slam2d::solve_centralized;
     let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 6).unwrap();
-    let central =
-        solve_centralized(&scenario, &CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() })
-            .unwrap();
+    let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
     let tight = tests::tight_distributed().merge;
     for faults in
         [Faults::default(), Faults { loss: 0.3, duplicate: 0.2, min_delay: 1, max_delay: 4, seed: 5 }]

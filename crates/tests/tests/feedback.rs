@@ -3,12 +3,26 @@
 
 use slam2d::score::raw_difference;
 use slam2d::{
-    CentralizedOptions, DistributedOptions, ScenarioKind, SimParams, simulate, solve_centralized,
-    solve_distributed,
+    DistributedOptions, Scenario, ScenarioKind, SimParams, simulate, solve_centralized, solve_distributed,
 };
 
 fn tight_distributed(rounds: usize) -> DistributedOptions {
     DistributedOptions { feedback_rounds: rounds, ..tests::tight_distributed() }
+}
+
+/// The max raw landmark difference from the tight centralized optimum after each round (0: the
+/// paper's merge), printed with `label`.
+fn differences_per_round(scenario: &Scenario, options: &DistributedOptions, label: &str) -> Vec<f64> {
+    let central = solve_centralized(scenario, &tests::tight_centralized()).unwrap();
+    let dist = solve_distributed(scenario, options).unwrap();
+    let diffs: Vec<f64> =
+        dist.history.iter().map(|m| raw_difference(&m.landmarks, &central.map.landmarks).0).collect();
+    eprintln!(
+        "{label}: max difference after 0..{} rounds: {:?}",
+        diffs.len() - 1,
+        diffs.iter().map(|d| format!("{d:.2e}")).collect::<Vec<_>>()
+    );
+    diffs
 }
 
 /// Each round is one Gauss-Newton step of the whole team's problem (every robot re-condensed at
@@ -28,18 +42,7 @@ fn feedback_rounds_converge_to_the_centralized_optimum() {
             _ => SimParams::for_kind(kind),
         };
         let scenario = simulate(kind, &params, 6).unwrap();
-        let central = solve_centralized(
-            &scenario,
-            &CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() },
-        )
-        .unwrap();
-        let dist = solve_distributed(&scenario, &tight_distributed(4)).unwrap();
-        let diffs: Vec<f64> =
-            dist.history.iter().map(|m| raw_difference(&m.landmarks, &central.map.landmarks).0).collect();
-        eprintln!(
-            "{kind:?}: max difference after 0..4 rounds: {:?}",
-            diffs.iter().map(|d| format!("{d:.2e}")).collect::<Vec<_>>()
-        );
+        let diffs = differences_per_round(&scenario, &tight_distributed(4), &format!("{kind:?}"));
         assert!(diffs[3] < 1e-6, "{kind:?}: {diffs:?}");
         // Superlinear: each round gains at least a factor 20 until round-off (below 1e-8 m).
         assert!(
@@ -113,20 +116,9 @@ fn a_feedback_round_is_one_centralized_gauss_newton_step() {
 fn feedback_rounds_converge_with_keyframes() {
     for kind in [ScenarioKind::Box, ScenarioKind::Hallway] {
         let scenario = simulate(kind, &SimParams::for_kind(kind), 6).unwrap();
-        let central = solve_centralized(
-            &scenario,
-            &CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() },
-        )
-        .unwrap();
         let mut options = tight_distributed(3);
         options.local.partition.keyframes = slam2d::distributed::Keyframes::Every(10);
-        let dist = solve_distributed(&scenario, &options).unwrap();
-        let diffs: Vec<f64> =
-            dist.history.iter().map(|m| raw_difference(&m.landmarks, &central.map.landmarks).0).collect();
-        eprintln!(
-            "{kind:?} with keyframes: max difference after 0..3 rounds: {:?}",
-            diffs.iter().map(|d| format!("{d:.2e}")).collect::<Vec<_>>()
-        );
+        let diffs = differences_per_round(&scenario, &options, &format!("{kind:?} with keyframes"));
         assert!(diffs[3] < 1e-6, "{kind:?}: {diffs:?}");
     }
 }

@@ -63,11 +63,7 @@ fn sparse_maps_merge_to_the_same_map_as_dense_ones() {
                 // themselves and is the centralized problem (measured 5.4e-13 m from it; the
                 // dense maps' linearisation leaves 1.6e-2 m).
                 assert_eq!(kind, ScenarioKind::Tracking);
-                let central = slam2d::solve_centralized(
-                    &scenario,
-                    &slam2d::CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() },
-                )
-                .unwrap();
+                let central = slam2d::solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
                 let (to_central, _, _) = raw_difference(&sparse.merged.map.landmarks, &central.map.landmarks);
                 eprintln!(
                     "{kind:?} {k:?}: {sighted} sightings; merged map {to_central:.1e} m from centralized"
