@@ -214,12 +214,17 @@ enum Command {
         /// optimum.
         #[arg(long, default_value_t = 0)]
         feedback: usize,
-        /// Relinearise with thresholds, as METRES,RADIANS (e.g. 0.05,0.005): a robot keeps a
-        /// variable's linearisation point while its estimate moves less than these, so a new
-        /// version repeats most factors of the last and travels as a delta. Best with
-        /// --keyframes N.
+        /// Relinearise with thresholds, as METRES,RADIANS (e.g. 0.05,0.001): with --keyframes, a
+        /// robot keeps a segment's factor while the segment keeps its shape within these (its
+        /// rigid motion taken out), so a new version repeats most factors of the last and
+        /// travels as a delta.
         #[arg(long)]
         relinearise: Option<String>,
+        /// With --keyframes, hold back the newest N segments of each robot's map: 1 sends a
+        /// segment once it is complete, 2 once the robot has moved on past it (fewer versions,
+        /// fewer bytes, later news). The last version covers everything.
+        #[arg(long, default_value_t = 0)]
+        held_segments: usize,
         /// Send every map whole, never as a delta against an older version (the paper's way).
         #[arg(long)]
         whole_maps: bool,
@@ -508,6 +513,7 @@ fn main() -> ExitCode {
             reject_associations,
             feedback,
             relinearise,
+            held_segments,
             whole_maps,
         } => robust_options(robust, robust_scale).and_then(|factors| {
             let model = RunModel {
@@ -516,6 +522,7 @@ fn main() -> ExitCode {
                 reject_associations,
                 feedback,
                 relinearise: relinearise.as_deref().map(parse_relinearise).transpose()?,
+                held_segments,
                 whole_maps,
             };
             run_cmd(
@@ -860,6 +867,7 @@ struct RunModel {
     reject_associations: bool,
     feedback: usize,
     relinearise: Option<slam2d::distributed::Relinearise>,
+    held_segments: usize,
     whole_maps: bool,
 }
 
@@ -1231,6 +1239,10 @@ fn run_cmd(
     options.local.factors = model.factors;
     options.local.partition.keyframes = model.keyframes;
     options.local.relinearise = model.relinearise;
+    options.local.held_segments = model.held_segments;
+    if model.held_segments > 0 && model.keyframes == slam2d::distributed::Keyframes::None {
+        return Err(Failure::Input("--held-segments needs --keyframes N or auto".into()));
+    }
     if model.whole_maps {
         options.protocol.delta_history = 0;
     }

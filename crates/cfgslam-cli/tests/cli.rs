@@ -374,7 +374,8 @@ fn run_with_feedback_ends_at_the_centralized_map() {
 }
 
 /// `run --keyframes N --relinearise M,R` sends maps as deltas; `--whole-maps` turns them off;
-/// a malformed threshold is a one-line error.
+/// `--held-segments 2` sends fewer bytes; a malformed threshold, or held segments without
+/// keyframes, is a one-line error.
 #[test]
 fn run_sends_deltas_with_relinearisation() {
     let dir = tmp("run-deltas");
@@ -395,7 +396,7 @@ fn run_sends_deltas_with_relinearisation() {
         .status
         .success()
     );
-    let deltas = |extra: &[&str]| -> (u64, String) {
+    let deltas = |extra: &[&str]| -> (u64, u64, String) {
         let mut args = vec!["run", s(&scen), "--keyframes", "20", "--relinearise", "0.05,0.005"];
         args.extend_from_slice(extra);
         let out_dir = dir.join(format!("run{}", extra.len()));
@@ -410,14 +411,25 @@ fn run_sends_deltas_with_relinearisation() {
             .unwrap()
             .parse()
             .unwrap();
-        (n, stdout)
+        let bytes = stdout
+            .split(" bytes sent in all")
+            .next()
+            .and_then(|h| h.rsplit(' ').next())
+            .unwrap()
+            .parse()
+            .unwrap();
+        (n, bytes, stdout)
     };
-    let (with, text) = deltas(&[]);
+    let (with, bytes, text) = deltas(&[]);
     assert!(with > 0, "{text}");
-    let (without, text) = deltas(&["--whole-maps"]);
+    let (without, _, text) = deltas(&["--whole-maps"]);
     assert_eq!(without, 0, "{text}");
+    let (_, held, text) = deltas(&["--held-segments", "2"]);
+    assert!(held < bytes, "{held} bytes with held segments, {bytes} without: {text}");
     let bad = cfgslam(&["run", s(&scen), "--relinearise", "0.05", "--out", s(&dir.join("x"))]);
     assert_one_line_error(&bad, 1, "--relinearise expects");
+    let bad = cfgslam(&["run", s(&scen), "--held-segments", "1", "--out", s(&dir.join("y"))]);
+    assert_one_line_error(&bad, 1, "--held-segments needs");
 }
 
 /// `solve --backend explicit` and `--backend substitution` give the SQP merge's map (sparse maps

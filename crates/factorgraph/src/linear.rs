@@ -457,6 +457,12 @@ impl BayesNet {
         self.conditionals.is_empty()
     }
 
+    /// Appends the conditionals of `other`, a net over other frontals (e.g. of an independent
+    /// part of the same graph): back-substitution solves them first.
+    pub fn append(&mut self, other: BayesNet) {
+        self.conditionals.extend(other.conditionals);
+    }
+
     /// Back-substitution: solves every frontal, last eliminated first.
     ///
     /// # Errors

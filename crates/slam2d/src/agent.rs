@@ -6,7 +6,9 @@
 //! [`AsyncOptions::feedback_rounds`], robots keep re-condensing at their global maps after the
 //! mission (relinearisation with global feedback); with
 //! [`crate::distributed::LocalOptions::relinearise`] and sparse maps, versions repeat and travel
-//! as deltas ([`crate::delta::MapDelta`]).
+//! as deltas ([`crate::delta::MapDelta`]); with
+//! [`crate::distributed::LocalOptions::held_segments`], a robot publishes a version only when a
+//! segment is complete (and its last version, at the end of its mission, covers everything).
 
 use crate::delta::MapDelta;
 use crate::distributed::{
@@ -267,9 +269,17 @@ impl Agent for SlamAgent<'_> {
         }
         let version = t + 1;
         let previous = self.own.as_ref().map(|(_, c)| c);
-        match condense_after(&known, version, &self.options.local, previous) {
+        // The last version covers everything, the open segment included.
+        let last = t + 1 == self.steps;
+        let local = if last && self.options.local.held_segments > 0 {
+            &LocalOptions { held_segments: 0, ..self.options.local.clone() }
+        } else {
+            &self.options.local
+        };
+        match condense_after(&known, version, local, previous) {
+            Ok(c) if c.covered == self.published => None,
             Ok(c) => {
-                self.published = known.measurements.len();
+                self.published = c.covered;
                 self.version = version;
                 let map = c.map.clone();
                 self.own = Some((known, c));

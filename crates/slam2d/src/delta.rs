@@ -34,10 +34,21 @@ pub struct MapDelta {
     pub origin: Option<(u64, [f64; 3])>,
 }
 
+/// Where a factor of `base` was linearised, as the factor says, or else at `base`'s estimates:
+/// a factor reused by a later version keeps that point.
+fn kept_point(base: &ContributedMap, f: &MapFactor) -> Option<Vec<f64>> {
+    Some(
+        f.point
+            .clone()
+            .unwrap_or_else(|| f.variables.iter().flat_map(|&i| base.estimates[i].iter().copied()).collect()),
+    )
+}
+
 /// One factor of a [`MapDelta`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum FactorItem {
-    /// The base's factor of this index, unchanged (its variables renumbered).
+    /// The base's factor of this index, unchanged (its variables renumbered), linearised where
+    /// it was in the base: the base's estimates, unless it says otherwise ([`MapFactor::point`]).
     Base(u32),
     /// A new factor.
     New(MapFactor),
@@ -98,7 +109,10 @@ impl MapDelta {
             .iter()
             .map(|f| {
                 let same = by_content.get(&f.variables).and_then(|ks| {
-                    ks.iter().copied().find(|&k| base.factors[k].r == f.r && base.factors[k].d == f.d)
+                    ks.iter().copied().find(|&k| {
+                        let b = &base.factors[k];
+                        b.r == f.r && b.d == f.d && b.free == f.free && f.point == kept_point(base, b)
+                    })
                 });
                 match same {
                     Some(k) => FactorItem::Base(k as u32),
@@ -194,7 +208,7 @@ impl MapDelta {
                         .iter()
                         .map(|&i| renumber[i].ok_or_else(|| bad("reuses a factor on a removed variable")))
                         .collect::<Result<_>>()?;
-                    Ok(MapFactor { variables, r: f.r.clone(), d: f.d.clone() })
+                    Ok(MapFactor { variables, point: kept_point(base, f), ..f.clone() })
                 }
             })
             .collect::<Result<_>>()?;

@@ -210,6 +210,13 @@ pub struct MapFactor {
     pub r: Vec<f64>,
     /// Right-hand side (length `rows`).
     pub d: Vec<f64>,
+    /// The density is unchanged when all its variables move rigidly together (it has no
+    /// measurement from the held `FIX` pose and no prior), so it can be carried along with them.
+    pub free: bool,
+    /// Where the factor was linearised, when not at the map's estimates: the values of its
+    /// variables in column order (2 numbers a landmark, 3 a pose). A factor kept from an older
+    /// version has one; [`ContributedMap::at_estimates`] carries it to the map's estimates.
+    pub point: Option<Vec<f64>>,
 }
 
 impl MapFactor {
@@ -235,8 +242,59 @@ impl MapFactor {
         let (rows, cols) = (self.rows(), self.cols());
         let stored =
             if self.is_upper() { (0..rows).map(|i| cols.saturating_sub(i)).sum() } else { rows * cols };
-        stored + rows + self.variables.len()
+        stored + rows + self.variables.len() + self.point.as_ref().map_or(0, |p| 1 + p.len())
     }
+}
+
+/// `f`, linearised at `point`, carried to the estimates of its variables (see
+/// [`ContributedMap::at_estimates`]).
+fn carried(f: &MapFactor, point: &[f64], variables: &[SharedVariable], estimates: &[Vec<f64>]) -> MapFactor {
+    let (rows, cols) = (f.rows(), f.cols());
+    let mut from = Vec::with_capacity(f.variables.len());
+    let mut to = Vec::with_capacity(f.variables.len());
+    let mut offset = 0;
+    for &i in &f.variables {
+        from.push(Point2::new(point[offset], point[offset + 1]));
+        to.push(Point2::new(estimates[i][0], estimates[i][1]));
+        offset += variables[i].dim();
+    }
+    let g = match (f.free, &f.variables[..]) {
+        (false, _) | (_, []) => Pose2::identity(),
+        (true, &[i]) if variables[i].dim() == 3 => {
+            let e = &estimates[i];
+            Pose2::new(e[0], e[1], e[2]).compose(&Pose2::new(point[0], point[1], point[2]).inverse())
+        }
+        (true, _) => crate::geometry::align(&from, &to).unwrap_or_else(|| {
+            let t = to[0] - from[0];
+            Pose2::new(t.x, t.y, 0.0)
+        }),
+    };
+    let (c, s) = (g.theta.cos(), g.theta.sin());
+    let mut r = f.r.clone();
+    let mut d = f.d.clone();
+    let mut offset = 0;
+    for &i in &f.variables {
+        let e = &estimates[i];
+        let shift: Vec<f64> = if variables[i].dim() == 2 {
+            // δl = Rot(θ)ᵀ δl' for l = g l': the block's columns turn by θ.
+            for row in 0..rows {
+                let (a, b) = (r[row * cols + offset], r[row * cols + offset + 1]);
+                r[row * cols + offset] = a * c - b * s;
+                r[row * cols + offset + 1] = a * s + b * c;
+            }
+            let moved = g.transform_from(&Point2::new(point[offset], point[offset + 1]));
+            vec![e[0] - moved.x, e[1] - moved.y]
+        } else {
+            // The chart is left-invariant: a pose block is unchanged by g.
+            let moved = g.compose(&Pose2::new(point[offset], point[offset + 1], point[offset + 2]));
+            moved.between(&Pose2::new(e[0], e[1], e[2])).coords().to_vec()
+        };
+        for row in 0..rows {
+            d[row] -= shift.iter().enumerate().map(|(k, v)| r[row * cols + offset + k] * v).sum::<f64>();
+        }
+        offset += shift.len();
+    }
+    MapFactor { variables: f.variables.clone(), r, d, free: f.free, point: None }
 }
 
 /// A [`MapFactor`] as it travels: `R` row by row, from the diagonal on when `upper`.
@@ -247,6 +305,10 @@ struct WireFactor {
     upper: bool,
     r: Vec<f64>,
     d: Vec<f64>,
+    #[serde(default)]
+    free: bool,
+    #[serde(default)]
+    point: Option<Vec<f64>>,
 }
 
 impl From<MapFactor> for WireFactor {
@@ -257,7 +319,7 @@ impl From<MapFactor> for WireFactor {
         } else {
             f.r
         };
-        WireFactor { variables: f.variables, cols, upper, r, d: f.d }
+        WireFactor { variables: f.variables, cols, upper, r, d: f.d, free: f.free, point: f.point }
     }
 }
 
@@ -292,7 +354,7 @@ impl TryFrom<WireFactor> for MapFactor {
         } else {
             w.r
         };
-        Ok(MapFactor { variables: w.variables, r, d: w.d })
+        Ok(MapFactor { variables: w.variables, r, d: w.d, free: w.free, point: w.point })
     }
 }
 
@@ -471,6 +533,29 @@ impl ContributedMap {
         8 * self.floats() + self.robot.len() + 16
     }
 
+    /// The map with every factor expressed at the map's estimates. A factor kept from an older
+    /// version ([`MapFactor::point`]) is carried there: first, when it is free, rigidly with its
+    /// variables (by the rigid transform that best fits its point to the estimates, under which
+    /// its density is unchanged), then by moving its linearisation point the rest of the way
+    /// (exact for landmarks, to first order for poses). A map without such factors is returned
+    /// as it is.
+    ///
+    /// # Errors
+    /// An inconsistent map ([`Self::validate`]).
+    pub fn at_estimates(&self) -> Result<std::borrow::Cow<'_, ContributedMap>> {
+        if self.factors.iter().all(|f| f.point.is_none()) {
+            return Ok(std::borrow::Cow::Borrowed(self));
+        }
+        self.validate()?;
+        let mut map = self.clone();
+        for f in &mut map.factors {
+            if let Some(point) = f.point.take() {
+                *f = carried(f, &point, &self.variables, &self.estimates);
+            }
+        }
+        Ok(std::borrow::Cow::Owned(map))
+    }
+
     /// Checks internal consistency (sizes, finiteness).
     ///
     /// # Errors
@@ -493,6 +578,9 @@ impl ContributedMap {
             let cols: usize = f.variables.iter().map(|&i| self.variables[i].dim()).sum();
             if f.r.len() != f.rows() * cols || f.r.iter().chain(&f.d).any(|x| !x.is_finite()) {
                 return bad("a factor has the wrong size or a non-finite number");
+            }
+            if f.point.as_ref().is_some_and(|p| p.len() != cols || p.iter().any(|x| !x.is_finite())) {
+                return bad("a factor's linearisation point has the wrong size or a non-finite number");
             }
         }
         if !self.sightings.is_empty() && self.origin.is_none_or(|(_, x)| x.iter().any(|v| !v.is_finite())) {
@@ -531,14 +619,23 @@ pub struct LocalOptions {
     pub factors: FactorOptions,
     /// How the robot's estimate is initialised (default: from the file).
     pub init: Initialisation,
-    /// Relinearise with thresholds ([`condense_after`]): a variable keeps the linearisation
-    /// point of the robot's previous condensation while its estimate moves less than these
+    /// Relinearise with thresholds ([`condense_after`], sparse maps): a segment's factor stays as
+    /// it was in the robot's previous condensation while the segment keeps its shape within these
     /// (default `None`: every condensation is linearised at the optimum, the paper's method).
     pub relinearise: Option<Relinearise>,
+    /// Segments held back, newest first (needs keyframes; default 0): with 1, a map covers the
+    /// measurements up to the robot's last keyframe only, so that a segment travels once it is
+    /// complete rather than again at every version while it grows; with 2, up to the keyframe
+    /// before, so that a segment travels once the robot has moved on past it (most of its
+    /// landmarks are then as well known as they will be), and so on. The map is linearised at
+    /// the optimum of all the robot's data, and the keyframes of the previous condensation stay.
+    pub held_segments: usize,
 }
 
-/// Thresholds of relinearisation (iSAM2's fluid relinearisation): a variable is relinearised
-/// when its estimate has moved by more than these since its linearisation point.
+/// Thresholds of relinearisation (after iSAM2's fluid relinearisation): a segment of a sparse
+/// map is relinearised when one of its variables (private poses included) has moved by more
+/// than these since the segment's linearisation point, once the rigid motion of the whole
+/// segment is taken out ([`Relinearise::holds`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Relinearise {
     /// Largest translation kept (m).
@@ -548,31 +645,46 @@ pub struct Relinearise {
 }
 
 impl Default for Relinearise {
-    /// 1 cm and 1 mrad: below the estimation error of the simulated scenarios (2-6 cm), and
-    /// 1 mrad turns a landmark 20 m away by 2 cm.
+    /// 5 cm and 1 mrad of change of shape. The rotation is the tight one: 1 mrad turns a
+    /// landmark 20 m away by 2 cm. On `city` (4 robots x 500 steps) the team's map stays as
+    /// close to the centralized one as the paper's (see the README's Numbers).
     fn default() -> Self {
-        Relinearise { translation: 0.01, rotation: 0.001 }
+        Relinearise { translation: 0.05, rotation: 0.001 }
     }
 }
 
 impl Relinearise {
-    /// `current` with every variable that moved less than the thresholds since `previous`
-    /// put back at its previous value.
-    fn freeze(&self, current: &Values, previous: &Values) -> Values {
-        let mut point = current.clone();
-        for k in current.keys() {
-            if let (Ok(a), Ok(b)) = (current.get::<Point2>(k), previous.get::<Point2>(k)) {
-                if (a - b).norm() <= self.translation {
-                    point.insert(k, *b);
-                }
-            } else if let (Ok(a), Ok(b)) = (current.get::<Pose2>(k), previous.get::<Pose2>(k))
-                && (a.translation() - b.translation()).norm() <= self.translation
-                && crate::geometry::wrap_angle(a.theta - b.theta).abs() <= self.rotation
-            {
-                point.insert(k, *b);
-            }
+    /// Whether a segment linearised at `old` may stay as it is at `new` (the same variables):
+    /// every variable moved by less than the thresholds, after the rigid motion that best fits
+    /// the positions of `old` to `new` when the segment is `free` (its density does not change
+    /// under that motion, and a receiver carries the factor along, see
+    /// [`ContributedMap::at_estimates`]).
+    pub fn holds(&self, old: &Values, new: &Values, free: bool) -> bool {
+        if !old.keys().eq(new.keys()) {
+            return false;
         }
-        point
+        let position = |v: &Values, k: Key| -> Option<Point2> {
+            v.get::<Point2>(k).ok().copied().or_else(|| v.get::<Pose2>(k).ok().map(Pose2::translation))
+        };
+        let (Some(from), Some(to)) = (
+            old.keys().map(|k| position(old, k)).collect::<Option<Vec<_>>>(),
+            new.keys().map(|k| position(new, k)).collect::<Option<Vec<_>>>(),
+        ) else {
+            return false;
+        };
+        let g = match (free, from.first(), to.first()) {
+            (true, Some(a), Some(b)) => {
+                crate::geometry::align(&from, &to).unwrap_or_else(|| Pose2::new(b.x - a.x, b.y - a.y, 0.0))
+            }
+            _ => Pose2::identity(),
+        };
+        old.keys().zip(from.iter().zip(&to)).all(|(k, (a, b))| {
+            let turned = match (old.get::<Pose2>(k), new.get::<Pose2>(k)) {
+                (Ok(x), Ok(y)) => crate::geometry::wrap_angle(g.theta + x.theta - y.theta).abs(),
+                _ => 0.0,
+            };
+            (g.transform_from(a) - b).norm() <= self.translation && turned <= self.rotation
+        })
     }
 }
 
@@ -584,6 +696,7 @@ impl Default for LocalOptions {
             factors: FactorOptions::default(),
             init: Initialisation::default(),
             relinearise: None,
+            held_segments: 0,
         }
     }
 }
@@ -607,6 +720,25 @@ pub struct Condensation {
     pub seconds: f64,
     /// Raw measurement numbers of the robot (what the naive approach sends).
     pub raw_floats: usize,
+    /// How many of the robot's measurements the map covers: all of them, unless
+    /// [`LocalOptions::held_segments`] held back the newest segments'.
+    pub covered: usize,
+    /// Whether measurements were held back (then the next condensation keeps its keyframes,
+    /// held back or not).
+    pub held_back: bool,
+    /// For a sparse map, what each factor summarises, in factor order (empty for a dense map).
+    pub supports: Vec<Support>,
+}
+
+/// What one factor of a sparse map summarises: the robot keeps it to decide whether the factor
+/// of a later version can stay as it is.
+#[derive(Debug, Clone)]
+pub struct Support {
+    /// Where every variable the factor depends on was linearised: its own and the private
+    /// poses eliminated into it.
+    pub point: Values,
+    /// How many of the robot's measurements it summarises.
+    pub measurements: usize,
 }
 
 /// The local graph of one robot, in its own frame, with its initial values and the fixed key.
@@ -646,13 +778,15 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
 }
 
 /// [`condense`] for a robot that condensed before (`previous`, of an older part of the same
-/// data). With [`LocalOptions::relinearise`], variables that moved less than its thresholds are
-/// linearised at their previous points, and every factor that comes out equal to one of the
-/// previous map's (up to round-off: 1e-9 of its largest entry) is replaced by that factor, bit
-/// for bit. A new version then repeats most of the previous one, and travels as a
-/// [`crate::delta::MapDelta`] of the parts that changed. The map is the exact density of the
-/// robot's measurements linearised at that point, which is within the thresholds of its
-/// optimum.
+/// data). The map is linearised at the robot's optimum, except that, with
+/// [`LocalOptions::relinearise`] and a sparse map, a segment whose linearisation point holds
+/// ([`Relinearise::holds`]: same variables, same measurements, shape within the thresholds)
+/// keeps the previous version's factor bit for bit, with the point it was linearised at
+/// ([`MapFactor::point`]); a receiver carries it to the map's estimates
+/// ([`ContributedMap::at_estimates`]). A new version then repeats most of the previous one,
+/// and travels as a [`crate::delta::MapDelta`] of the parts that changed. With
+/// [`LocalOptions::held_segments`], the map covers only the measurements up to a keyframe
+/// ([`Condensation::covered`]).
 ///
 /// # Errors
 /// As [`condense`].
@@ -697,13 +831,21 @@ pub fn condense_after(
         }
         s
     };
-    let point = match (options.relinearise, previous) {
-        (Some(r), Some(p)) => r.freeze(&report.values, &p.point),
-        _ => report.values.clone(),
-    };
+    let point = report.values.clone();
+    if options.held_segments > 0 {
+        let linear = graph.linearize(&point, &fixed)?;
+        return condense_closed(robot, &linear, point, report.values, version, options, previous).map(|c| {
+            Condensation {
+                local_error: report.final_error,
+                iterations,
+                seconds: start.elapsed().as_secs_f64(),
+                ..c
+            }
+        });
+    }
     // One linearisation serves every candidate partition.
     let linear = graph.linearize(&point, &fixed)?;
-    let (map, bayes_net) = match options.partition.keyframes {
+    let (mut map, bayes_net, mut supports) = match options.partition.keyframes {
         Keyframes::None => condense_at(robot, &linear, &point, &shared, version, false, &raw)?,
         Keyframes::Every(n) => {
             if n == 0 {
@@ -722,14 +864,13 @@ pub fn condense_after(
         Keyframes::Auto => {
             // With relinearisation the previous version's keyframes stay (so its segments can
             // repeat) and only the new part of the trajectory is cut.
-            let kept: Vec<u64> = match (options.relinearise, previous) {
-                (Some(_), Some(p)) if !options.partition.latest_pose => p
-                    .map
-                    .variables
-                    .iter()
-                    .filter_map(|v| if let SharedVariable::Pose(id) = v { Some(*id) } else { None })
-                    .filter(|id| robot.poses.contains_key(id))
-                    .collect(),
+            // So do those of a condensation that held back its open segment.
+            let kept: Vec<u64> = match previous {
+                Some(p)
+                    if (options.relinearise.is_some() || p.held_back) && !options.partition.latest_pose =>
+                {
+                    kept_keyframes(robot, Some(p))
+                }
                 _ => Vec::new(),
             };
             if let Some(&last) = kept.last() {
@@ -756,9 +897,8 @@ pub fn condense_after(
             }
         }
     };
-    let mut map = map;
-    if let Some(p) = previous.filter(|_| options.relinearise.is_some()) {
-        reuse_factors(&mut map, &p.map);
+    if let (Some(r), Some(p)) = (options.relinearise, previous) {
+        keep_factors(&mut map, &mut supports, p, r);
     }
     Ok(Condensation {
         map,
@@ -769,26 +909,171 @@ pub fn condense_after(
         iterations,
         seconds: start.elapsed().as_secs_f64(),
         raw_floats: robot.raw_floats(),
+        covered: robot.measurements.len(),
+        held_back: false,
+        supports,
     })
 }
 
-/// Replaces every factor of `map` that equals one of `old`'s up to round-off (same variables,
-/// entries within 1e-9 of the largest) by `old`'s, bit for bit.
-fn reuse_factors(map: &mut ContributedMap, old: &ContributedMap) {
-    let mut by_variables: BTreeMap<Vec<SharedVariable>, Vec<&MapFactor>> = BTreeMap::new();
-    for f in &old.factors {
-        by_variables.entry(f.variables.iter().map(|&i| old.variables[i]).collect()).or_default().push(f);
+/// The keyframes a new condensation keeps from `previous`: its pose variables still in `robot`.
+fn kept_keyframes(robot: &RobotFile, previous: Option<&Condensation>) -> Vec<u64> {
+    previous.map_or_else(Vec::new, |p| {
+        p.map
+            .variables
+            .iter()
+            .filter_map(|v| if let SharedVariable::Pose(id) = v { Some(*id) } else { None })
+            .filter(|id| robot.poses.contains_key(id))
+            .collect()
+    })
+}
+
+/// [`condense_after`] holding back the newest segments: the keyframes (the previous ones, plus a
+/// cut of the poses after them), then the density of the measurements up to the keyframe that
+/// ends the last segment not held back ([`LocalOptions::held_segments`]),
+/// from `linear` (all the robot's measurements linearised at `point`). Its timing fields are left
+/// to the caller; with no keyframe yet, the map is empty and covers nothing.
+fn condense_closed(
+    robot: &RobotFile,
+    linear: &GaussianFactorGraph,
+    point: Values,
+    optimum: Values,
+    version: u64,
+    options: &LocalOptions,
+    previous: Option<&Condensation>,
+) -> Result<Condensation> {
+    let mut keyframes = kept_keyframes(robot, previous);
+    match options.partition.keyframes {
+        Keyframes::None => {
+            return Err(Slam2dError::InvalidParameter(
+                "holding back segments needs keyframes (every n poses, or auto)".into(),
+            ));
+        }
+        Keyframes::Every(0) => return Err(Slam2dError::InvalidParameter("keyframes every 0 poses".into())),
+        Keyframes::Every(n) => keyframes = Keyframes::ids(robot, n),
+        Keyframes::Auto => {
+            keyframes.extend(Keyframes::smallest(robot, 1000, keyframes.iter().max().copied()).0)
+        }
     }
-    for f in &mut map.factors {
+    if options.partition.latest_pose {
+        return Err(Slam2dError::InvalidParameter(
+            "held segments and sharing the latest pose exclude each other: the latest pose is held back"
+                .into(),
+        ));
+    }
+    let mut sorted = keyframes.clone();
+    sorted.sort_unstable();
+    let last = sorted.len().checked_sub(options.held_segments).map(|i| sorted[i]);
+    let closed = RobotFile {
+        name: robot.name.clone(),
+        poses: robot.poses.iter().filter(|(id, _)| Some(**id) <= last).map(|(k, v)| (*k, *v)).collect(),
+        landmarks: BTreeMap::new(),
+        fix: robot.fix,
+        measurements: robot
+            .measurements
+            .iter()
+            .filter(|m| m.poses().all(|i| Some(i) <= last))
+            .cloned()
+            .collect(),
+    };
+    let seen = closed.landmark_ids();
+    let closed = RobotFile {
+        landmarks: robot.landmarks.iter().filter(|(j, _)| seen.contains(j)).map(|(k, v)| (*k, *v)).collect(),
+        ..closed
+    };
+    let keys: BTreeSet<Key> = closed
+        .poses
+        .keys()
+        .map(|i| pose_key(0, *i))
+        .chain(seen.iter().map(|j| landmark_key(*j)))
+        .collect::<Result<_>>()?;
+    let restrict = |values: &Values| {
+        let mut out = Values::new();
+        for (k, v) in values.iter().filter(|(k, _)| keys.contains(k)) {
+            out.insert_boxed(k, v.clone_boxed());
+        }
+        out
+    };
+    let (point, optimum) = (restrict(&point), restrict(&optimum));
+    let covered = closed.measurements.len();
+    let mut condensation = Condensation {
+        map: ContributedMap {
+            robot: robot.name.clone(),
+            version,
+            variables: vec![],
+            estimates: vec![],
+            factors: vec![],
+            sightings: vec![],
+            origin: None,
+        },
+        point,
+        optimum,
+        bayes_net: factorgraph::BayesNet::default(),
+        local_error: 0.0,
+        iterations: 0,
+        seconds: 0.0,
+        raw_floats: robot.raw_floats(),
+        covered,
+        held_back: covered < robot.measurements.len(),
+        supports: Vec::new(),
+    };
+    if last.is_none() || covered == 0 {
+        return Ok(condensation);
+    }
+    let mut part = GaussianFactorGraph::new();
+    for f in linear.factors() {
+        if f.keys().iter().all(|k| keys.contains(k)) {
+            part.add(f.clone());
+        }
+    }
+    let raw = sighted_landmarks(&closed);
+    let mut shared: Vec<SharedVariable> =
+        seen.iter().filter(|j| !raw.contains(j)).map(|j| SharedVariable::Landmark(*j)).collect();
+    shared.extend(
+        keyframes
+            .iter()
+            .filter(|id| **id != robot.fix && Some(**id) <= last)
+            .map(|id| SharedVariable::Pose(*id)),
+    );
+    let (mut map, bayes_net, mut supports) =
+        condense_at(&closed, &part, &condensation.point, &shared, version, true, &raw)?;
+    if let (Some(r), Some(p)) = (options.relinearise, previous) {
+        keep_factors(&mut map, &mut supports, p, r);
+    }
+    condensation.map = map;
+    condensation.bayes_net = bayes_net;
+    condensation.supports = supports;
+    Ok(condensation)
+}
+
+/// Keeps, in place of a new factor, the previous version's factor of the same segment (same
+/// variables, same measurements) while the segment's linearisation point holds
+/// ([`Relinearise::holds`]): the old factor stays bit for bit, with the point it was linearised
+/// at ([`MapFactor::point`]), and so does its support.
+fn keep_factors(map: &mut ContributedMap, supports: &mut [Support], previous: &Condensation, r: Relinearise) {
+    let old = &previous.map;
+    if previous.supports.len() != old.factors.len() || supports.len() != map.factors.len() {
+        return;
+    }
+    let mut by_variables: BTreeMap<Vec<SharedVariable>, Vec<usize>> = BTreeMap::new();
+    for (k, f) in old.factors.iter().enumerate() {
+        by_variables.entry(f.variables.iter().map(|&i| old.variables[i]).collect()).or_default().push(k);
+    }
+    for (f, support) in map.factors.iter_mut().zip(supports.iter_mut()) {
         let vars: Vec<SharedVariable> = f.variables.iter().map(|&i| map.variables[i]).collect();
         let Some(candidates) = by_variables.get(&vars) else { continue };
-        let scale = f.r.iter().chain(&f.d).fold(1.0f64, |m, v| m.max(v.abs()));
-        let close = |a: &[f64], b: &[f64]| {
-            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9 * scale)
-        };
-        if let Some(same) = candidates.iter().find(|o| close(&o.r, &f.r) && close(&o.d, &f.d)) {
-            f.r.clone_from(&same.r);
-            f.d.clone_from(&same.d);
+        let same = candidates.iter().copied().find(|&k| {
+            let (of, os) = (&old.factors[k], &previous.supports[k]);
+            of.free == f.free
+                && os.measurements == support.measurements
+                && r.holds(&os.point, &support.point, f.free)
+        });
+        if let Some(k) = same {
+            let of = &old.factors[k];
+            let point = of.point.clone().unwrap_or_else(|| {
+                of.variables.iter().flat_map(|&i| old.estimates[i].iter().copied()).collect()
+            });
+            *f = MapFactor { variables: f.variables.clone(), point: Some(point), ..of.clone() };
+            *support = previous.supports[k].clone();
         }
     }
 }
@@ -800,10 +1085,12 @@ fn shared_key(v: &SharedVariable) -> Result<Key> {
     }
 }
 
-/// Takes the robot's graph linearised at `point`, partially eliminates every variable not in `shared`,
-/// and packages the remaining density: one dense factor per connected component, or, `sparse`,
-/// the factors elimination left as they are; also returns the Bayes net over the eliminated
-/// variables, which gives them from the shared ones.
+/// Takes the robot's graph linearised at `point`, partially eliminates every variable not in
+/// `shared`, and packages the remaining density: one dense factor per connected component, or,
+/// `sparse`, one dense factor per connected part of the private variables (a segment between
+/// keyframes, over its boundary keyframes and the landmarks it saw) plus the measurements
+/// between kept variables as they are, each with its [`Support`]. Also returns the Bayes net
+/// over the eliminated variables, which gives them from the shared ones.
 #[allow(clippy::too_many_arguments)]
 fn condense_at(
     robot: &RobotFile,
@@ -813,7 +1100,7 @@ fn condense_at(
     version: u64,
     sparse: bool,
     raw: &BTreeSet<u64>,
-) -> Result<(ContributedMap, factorgraph::BayesNet)> {
+) -> Result<(ContributedMap, factorgraph::BayesNet, Vec<Support>)> {
     let shared_keys: Vec<Key> = shared.iter().map(shared_key).collect::<Result<_>>()?;
     let shared_set: BTreeSet<Key> = shared_keys.iter().copied().collect();
     // Landmarks sent as their sightings leave the density (their factors touch nothing else:
@@ -835,22 +1122,12 @@ fn condense_at(
     let (sightings, origin) = sightings_of(robot, point, raw)?;
     let dims = linear.dims()?;
     let private: Vec<Key> = dims.keys().copied().filter(|k| !shared_set.contains(k)).collect();
-    let (net, rest) = eliminate_partial(linear, &private)?;
     let index_of: BTreeMap<Key, usize> = shared_keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
-    let factors = if sparse {
-        // Keyframes: the factors elimination left are already compact (one per segment over its
-        // boundary keyframes and landmarks, plus measurements between kept variables), and
-        // densifying them together would undo the sparsity.
-        rest.factors()
-            .iter()
-            .map(|f| MapFactor {
-                variables: f.keys().iter().map(|k| index_of[k]).collect(),
-                r: row_major(f.matrix()),
-                d: f.rhs().to_vec(),
-            })
-            .collect()
+    let (factors, net, supports) = if sparse {
+        sparse_factors(linear, &private, &index_of, point)?
     } else {
-        dense_components(rest, &shared_keys, &index_of)?
+        let (net, rest) = eliminate_partial(linear, &private)?;
+        (dense_components(rest, &shared_keys, &index_of)?, net, Vec::new())
     };
     let map = ContributedMap {
         robot: robot.name.clone(),
@@ -861,7 +1138,132 @@ fn condense_at(
         sightings,
         origin,
     };
-    Ok((map, net))
+    Ok((map, net, supports))
+}
+
+/// The sparse density: each connected part of the `private` variables (linked by factors)
+/// eliminated on its own into one dense factor over the shared variables it touches, and every
+/// factor between shared variables only kept as it is; with their supports. A part is free
+/// unless it holds a unary factor: in a robot's own graph only a measurement from the held
+/// `FIX` pose or a prior gives one.
+#[allow(clippy::type_complexity)]
+fn sparse_factors(
+    linear: &GaussianFactorGraph,
+    private: &[Key],
+    index_of: &BTreeMap<Key, usize>,
+    point: &Values,
+) -> Result<(Vec<MapFactor>, factorgraph::BayesNet, Vec<Support>)> {
+    let slot: BTreeMap<Key, usize> = private.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+    let mut parent: Vec<usize> = (0..private.len()).collect();
+    fn find(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            p[i] = p[p[i]];
+            i = p[i];
+        }
+        i
+    }
+    for f in linear.factors() {
+        let ids: Vec<usize> = f.keys().iter().filter_map(|k| slot.get(k).copied()).collect();
+        for w in ids.windows(2) {
+            let (a, b) = (find(&mut parent, w[0]), find(&mut parent, w[1]));
+            parent[a.max(b)] = a.min(b);
+        }
+    }
+    let support_point = |keys: &BTreeSet<Key>| -> Result<Values> {
+        let mut out = Values::new();
+        for k in keys {
+            out.insert_boxed(*k, point.get_dyn(*k)?.clone_boxed());
+        }
+        Ok(out)
+    };
+    let mut parts: BTreeMap<usize, (GaussianFactorGraph, bool)> = BTreeMap::new();
+    let mut factors = Vec::new();
+    let mut supports = Vec::new();
+    for f in linear.factors() {
+        match f.keys().iter().find_map(|k| slot.get(k).copied()) {
+            Some(i) => {
+                let part =
+                    parts.entry(find(&mut parent, i)).or_insert_with(|| (GaussianFactorGraph::new(), true));
+                part.0.add(f.clone());
+                part.1 &= f.keys().len() > 1;
+            }
+            None => {
+                factors.push(MapFactor {
+                    variables: f.keys().iter().map(|k| index_of[k]).collect(),
+                    r: row_major(f.matrix()),
+                    d: f.rhs().to_vec(),
+                    free: f.keys().len() > 1,
+                    point: None,
+                });
+                supports.push(Support {
+                    point: support_point(&f.keys().iter().copied().collect())?,
+                    measurements: 1,
+                });
+            }
+        }
+    }
+    let mut net = factorgraph::BayesNet::default();
+    for (graph, free) in parts.into_values() {
+        let keys: BTreeSet<Key> = graph.factors().iter().flat_map(|f| f.keys().iter().copied()).collect();
+        let eliminated: Vec<Key> = keys.iter().copied().filter(|k| slot.contains_key(k)).collect();
+        let (part_net, rest) = eliminate_partial(&graph, &eliminated)?;
+        net.append(part_net);
+        let mut columns: Vec<Key> = rest.dims()?.into_keys().collect();
+        if columns.is_empty() {
+            continue;
+        }
+        columns.sort_by_key(|k| index_of[k]);
+        let (r, d) = combined(&rest, &columns)?;
+        factors.push(MapFactor {
+            variables: columns.iter().map(|k| index_of[k]).collect(),
+            r,
+            d,
+            free,
+            point: None,
+        });
+        supports.push(Support { point: support_point(&keys)?, measurements: graph.factors().len() });
+    }
+    Ok((factors, net, supports))
+}
+
+/// The factors of `graph` as one upper-trapezoidal factor over `columns` (all its keys), by a
+/// QR factorisation of their stacked rows, as row-major `R` and `d`. Unlike
+/// [`GaussianFactorGraph::to_dense_factor`] it accepts a rank-deficient density (a free
+/// segment's is, along the rigid motions of its variables).
+fn combined(graph: &GaussianFactorGraph, columns: &[Key]) -> Result<(Vec<f64>, Vec<f64>)> {
+    let dims = graph.dims()?;
+    let mut offset = BTreeMap::new();
+    let mut cols = 0;
+    for k in columns {
+        offset.insert(*k, cols);
+        cols += dims[k];
+    }
+    let rows: usize = graph.factors().iter().map(|f| f.rows()).sum();
+    let mut a = DMatrix::<f64>::zeros(rows, cols);
+    let mut b = nalgebra::DVector::<f64>::zeros(rows);
+    let mut row = 0;
+    for f in graph.factors() {
+        for (i, k) in f.keys().iter().enumerate() {
+            let block = f.block(i);
+            for r in 0..block.nrows() {
+                for c in 0..block.ncols() {
+                    a[(row + r, offset[k] + c)] = block[(r, c)];
+                }
+            }
+        }
+        for (r, v) in f.rhs().iter().enumerate() {
+            b[row + r] = *v;
+        }
+        row += f.rows();
+    }
+    let qr = a.qr();
+    qr.q_tr_mul(&mut b);
+    let r = qr.r();
+    let kept = r.nrows();
+    Ok((
+        (0..kept).flat_map(|i| (0..cols).map(move |j| (i, j))).map(|(i, j)| r[(i, j)]).collect(),
+        b.rows(0, kept).iter().copied().collect(),
+    ))
 }
 
 /// A matrix's entries, row by row.
@@ -910,7 +1312,13 @@ fn dense_components(
             return Err(factorgraph::FactorGraphError::RankDeficient { near: keys[0] }.into());
         };
         let dense = graph.to_dense_factor(&keys)?;
-        factors.push(MapFactor { variables: members.clone(), r: row_major(dense.r.as_ref()), d: dense.d });
+        factors.push(MapFactor {
+            variables: members.clone(),
+            r: row_major(dense.r.as_ref()),
+            d: dense.d,
+            free: false,
+            point: None,
+        });
     }
     Ok(factors)
 }
@@ -1026,7 +1434,7 @@ pub fn recondense(
     }
     let point =
         LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, start_point, &held)?.values;
-    let (map, bayes_net) = condense_at(
+    let (map, bayes_net, supports) = condense_at(
         robot,
         &graph.linearize(&point, &fixed)?,
         &point,
@@ -1045,6 +1453,9 @@ pub fn recondense(
         iterations: 0,
         seconds: start.elapsed().as_secs_f64(),
         raw_floats: robot.raw_floats(),
+        covered: robot.measurements.len(),
+        held_back: false,
+        supports,
     })
 }
 
@@ -1437,6 +1848,7 @@ const ASSOCIATION_CANDIDATES: usize = 2;
 /// An inconsistent map, or a singular information (a landmark the robot does not determine).
 pub fn landmark_marginals(map: &ContributedMap) -> Result<BTreeMap<u64, Matrix2<f64>>> {
     map.validate()?;
+    let map = map.at_estimates()?;
     let dims: Vec<usize> = map.variables.iter().map(|v| v.dim()).collect();
     let mut out = BTreeMap::new();
     for f in &map.factors {
@@ -1487,7 +1899,8 @@ fn merge_releasing(
         }
     }
     for &r in &frames.order {
-        let m = robots[r];
+        let m = robots[r].at_estimates()?;
+        let m = m.as_ref();
         let label = MergePlan::label(r)?;
         let t_key = base_key(label);
         values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
@@ -1749,6 +2162,8 @@ pub fn origin_key(map: &ContributedMap, label: u8) -> Result<Option<Key>> {
 /// Inconsistent maps.
 pub fn map_factors(map: &ContributedMap, label: u8) -> Result<Vec<Box<dyn Factor>>> {
     map.validate()?;
+    let map = map.at_estimates()?;
+    let map = map.as_ref();
     let (keys, point) = map_variables(map, label)?;
     let mut out: Vec<Box<dyn Factor>> = Vec::new();
     for f in &map.factors {
@@ -1915,7 +2330,8 @@ pub fn merge_by_substitution(
         }
     }
     for &r in &frames.order {
-        let m = robots[r];
+        let m = robots[r].at_estimates()?;
+        let m = m.as_ref();
         let label = MergePlan::label(r)?;
         let t_key = base_key(label);
         values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
@@ -2032,5 +2448,100 @@ mod tests {
             };
             assert_jacobians_match(&f, &values, 1e-6, 1e-6);
         }
+    }
+
+    /// A segment's factor and support from the box scenario (keyframes every 10 poses): the
+    /// first free factor over at least two landmarks and two keyframes.
+    fn free_segment() -> (RobotFile, Condensation, usize) {
+        let scenario = crate::simulate(
+            crate::ScenarioKind::Box,
+            &crate::SimParams::for_kind(crate::ScenarioKind::Box),
+            3,
+        )
+        .unwrap();
+        let robot = scenario.robots[0].clone();
+        let mut options = LocalOptions::default();
+        options.partition.keyframes = Keyframes::Every(10);
+        let c = condense(&robot, 1, &options).unwrap();
+        let i = c
+            .map
+            .factors
+            .iter()
+            .position(|f| {
+                let poses = f.variables.iter().filter(|&&j| c.map.variables[j].dim() == 3).count();
+                f.free && poses >= 2 && f.variables.len() >= poses + 2
+            })
+            .unwrap();
+        (robot, c, i)
+    }
+
+    /// `RᵀR` and `Rᵀd` of a factor: what it says, whatever the rotation of its rows.
+    fn normal_equations(f: &MapFactor) -> (DMatrix<f64>, DVector<f64>) {
+        let r = DMatrix::from_row_slice(f.rows(), f.cols(), &f.r);
+        let d = DVector::from_column_slice(&f.d);
+        (r.transpose() * &r, r.transpose() * d)
+    }
+
+    /// Carrying a free segment's factor along a rigid motion of its variables gives the factor
+    /// the robot would compute there: relinearise the whole segment (private poses too) at the
+    /// moved point, and the two agree to round-off.
+    #[test]
+    fn a_free_factor_carried_rigidly_equals_the_one_relinearised_there() {
+        let (robot, c, i) = free_segment();
+        let g = Pose2::new(2.0, -1.0, 0.3);
+        let mut moved = c.point.clone();
+        for k in c.supports[i].point.keys() {
+            if let Ok(p) = c.point.get::<Point2>(k) {
+                moved.insert(k, g.transform_from(p));
+            } else {
+                moved.insert(k, g.compose(c.point.get::<Pose2>(k).unwrap()));
+            }
+        }
+        let (graph, _, fix) = local_graph(&robot, &FactorOptions::default()).unwrap();
+        let linear = graph.linearize(&moved, &[fix].into()).unwrap();
+        let (fresh, _, _) =
+            condense_at(&robot, &linear, &moved, &c.map.variables, 1, true, &BTreeSet::new()).unwrap();
+        let there = fresh.factors.iter().find(|f| f.variables == c.map.factors[i].variables).unwrap();
+        // The old factor with its point, in a map whose estimates are the moved point.
+        let mut map = c.map.clone();
+        map.factors[i].point = Some(
+            c.map.factors[i].variables.iter().flat_map(|&j| c.map.estimates[j].iter().copied()).collect(),
+        );
+        map.estimates = fresh.estimates.clone();
+        let carried = map.at_estimates().unwrap().factors[i].clone();
+        let ((a, b), (a2, b2)) = (normal_equations(&carried), normal_equations(there));
+        let scale = a.amax();
+        assert!((&a - &a2).amax() < 1e-9 * scale, "information differs by {:e}", (&a - &a2).amax());
+        assert!((&b - &b2).amax() < 1e-9 * scale.max(b.amax()), "Rᵀd differs by {:e}", (&b - &b2).amax());
+        // Anchored factors are only shifted; the rest of the map is untouched.
+        for (k, f) in map.factors.iter().enumerate().filter(|(k, _)| *k != i) {
+            assert_eq!(f, &c.map.factors[k]);
+        }
+    }
+
+    /// A segment's point holds under a rigid motion of all of it when it is free, and not when it
+    /// is anchored; a change of its shape beyond the thresholds breaks it either way.
+    #[test]
+    fn a_segment_holds_under_rigid_motion_only_when_free() {
+        let (_, c, i) = free_segment();
+        let old = &c.supports[i].point;
+        let g = Pose2::new(0.5, 0.2, 0.05);
+        let mut rigid = Values::new();
+        let mut bent = Values::new();
+        for (n, k) in old.keys().enumerate() {
+            let nudge = if n == 0 { 0.03 } else { 0.0 };
+            if let Ok(p) = old.get::<Point2>(k) {
+                rigid.insert(k, g.transform_from(p));
+                bent.insert(k, g.transform_from(&(p + Point2::new(nudge, 0.0))));
+            } else {
+                let x = old.get::<Pose2>(k).unwrap();
+                rigid.insert(k, g.compose(x));
+                bent.insert(k, g.compose(&Pose2::new(x.x + nudge, x.y, x.theta)));
+            }
+        }
+        let r = Relinearise { translation: 0.01, rotation: 0.001 };
+        assert!(r.holds(old, old, false) && r.holds(old, &rigid, true));
+        assert!(!r.holds(old, &rigid, false), "an anchored segment moved by 0.5 m");
+        assert!(!r.holds(old, &bent, true), "a landmark moved 3 cm against the others");
     }
 }

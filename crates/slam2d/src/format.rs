@@ -72,6 +72,17 @@ impl RobotMeasurement {
         }
     }
 
+    /// The poses this measurement involves.
+    pub fn poses(&self) -> impl Iterator<Item = u64> {
+        let (i, j) = match self {
+            RobotMeasurement::Between { i, j, .. } => (*i, Some(*j)),
+            RobotMeasurement::PointInPose { i, .. }
+            | RobotMeasurement::BearingRange { i, .. }
+            | RobotMeasurement::PosePrior { i, .. } => (*i, None),
+        };
+        std::iter::once(i).chain(j)
+    }
+
     /// Numbers on the line, the measurement's size as raw data (ids included).
     pub fn floats(&self) -> usize {
         match self {

@@ -1,90 +1,80 @@
 //! Bytes sent over a whole asynchronous run (gossip of contributed maps, complete network)
 //! against the naive approach (every raw measurement delivered once to every other robot), for
-//! the three paper scenarios and `city` at a few sizes:
+//! the three paper scenarios and `city` at a few sizes, with the largest landmark difference of
+//! robot 0's final map from the centralized solution (raw, in the anchor's frame):
 //! * the paper's dense contributed maps, each version sent whole;
 //! * sparse maps (keyframes chosen automatically), sent as deltas where smaller;
-//! * sparse maps with relinearisation, sent as deltas: `Auto` keyframes (kept from version to
-//!   version) at 1 cm / 1 mrad, and keyframes every 20 poses at 5 cm / 5 mrad, each with the
-//!   largest landmark difference of robot 0's final map from the paper's.
+//! * sparse maps with relinearisation at the default thresholds (5 cm / 1 mrad of change of a
+//!   segment's shape), sent as deltas;
+//! * the same, holding back the open segment (`held 1`), and the last complete one too
+//!   (`held 2`).
 //!
-//! Run: `cargo run --release -p tests --example communication`.
+//! Then, per variant, how many versions of each robot's map the others received on average
+//! (the paper's: one every 10 steps).
+//!
+//! Run: `cargo run --release -p tests --example communication` (about 10 minutes).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
 use slam2d::distributed::{Keyframes, Relinearise};
 use slam2d::score::raw_difference;
-use slam2d::{ScenarioKind, SimParams, simulate};
+use slam2d::{ScenarioKind, SimParams, simulate, solve_centralized};
 
 fn main() {
-    println!(
-        "{:<20} {:>10} {:>10} {:>6} {:>10} {:>6} {:>10} {:>6} {:>8} {:>10} {:>6} {:>8} {:>5}",
-        "scenario",
-        "naive B",
-        "paper B",
-        "ratio",
-        "auto B",
-        "ratio",
-        "auto 1cm B",
-        "ratio",
-        "diff",
-        "20/5cm B",
-        "ratio",
-        "diff",
-        "conv"
-    );
+    let head = ["paper", "auto", "deltas", "held 1", "held 2"];
+    print!("{:<20} {:>10}", "scenario", "naive B");
+    for h in head {
+        print!(" {:>7} {:>7}", h, "diff");
+    }
+    println!(" {:>5}", "conv");
+    let city = |robots, steps, landmarks| SimParams {
+        robots,
+        steps,
+        landmarks,
+        ..SimParams::for_kind(ScenarioKind::City)
+    };
     let cases = [
         ("box", ScenarioKind::Box, SimParams::for_kind(ScenarioKind::Box)),
         ("hallway", ScenarioKind::Hallway, SimParams::for_kind(ScenarioKind::Hallway)),
         ("tracking", ScenarioKind::Tracking, SimParams::for_kind(ScenarioKind::Tracking)),
-        (
-            "city 4x250, 100 lm",
-            ScenarioKind::City,
-            SimParams { robots: 4, steps: 250, landmarks: 100, ..SimParams::for_kind(ScenarioKind::City) },
-        ),
-        (
-            "city 4x500, 200 lm",
-            ScenarioKind::City,
-            SimParams { robots: 4, steps: 500, landmarks: 200, ..SimParams::for_kind(ScenarioKind::City) },
-        ),
+        ("city 4x250, 100 lm", ScenarioKind::City, city(4, 250, 100)),
+        ("city 4x500, 200 lm", ScenarioKind::City, city(4, 500, 200)),
     ];
     for (name, kind, params) in cases {
         let scenario = simulate(kind, &params, 1).expect("simulate");
-        let mut paper = AsyncOptions::default();
-        paper.protocol.delta_history = 0;
-        let paper = run_scenario(&scenario, &paper, |_, _| {}).expect("run");
-        let mut auto = AsyncOptions::default();
-        auto.local.partition.keyframes = Keyframes::Auto;
-        let auto = run_scenario(&scenario, &auto, |_, _| {}).expect("run");
-        let relinearised = |keyframes: Keyframes, translation: f64, rotation: f64| {
+        let central = solve_centralized(&scenario, &tests::tight_centralized()).expect("centralized");
+        let variant = |keyframes: Keyframes, relinearise: bool, held: usize, deltas: bool| {
             let mut o = AsyncOptions::default();
             o.local.partition.keyframes = keyframes;
-            o.local.relinearise = Some(Relinearise { translation, rotation });
-            let run = run_scenario(&scenario, &o, |_, _| {}).expect("run");
-            let diff = raw_difference(
-                &run.finals[0].as_ref().expect("map").map.landmarks,
-                &paper.finals[0].as_ref().expect("map").map.landmarks,
-            )
-            .0;
-            (run, diff)
+            o.local.relinearise = relinearise.then(Relinearise::default);
+            o.local.held_segments = held;
+            if !deltas {
+                o.protocol.delta_history = 0;
+            }
+            run_scenario(&scenario, &o, |_, _| {}).expect("run")
         };
-        let (fine, fine_diff) = relinearised(Keyframes::Auto, 0.01, 0.001);
-        let (coarse, coarse_diff) = relinearised(Keyframes::Every(20), 0.05, 0.005);
-        let ratio = |r: &AsyncRun| r.bytes_sent() as f64 / paper.naive_bytes as f64;
+        let runs = [
+            variant(Keyframes::None, false, 0, false),
+            variant(Keyframes::Auto, false, 0, true),
+            variant(Keyframes::Auto, true, 0, true),
+            variant(Keyframes::Auto, true, 1, true),
+            variant(Keyframes::Auto, true, 2, true),
+        ];
+        print!("{:<20} {:>10}", name, runs[0].naive_bytes);
+        let diff = |r: &AsyncRun| {
+            raw_difference(&r.finals[0].as_ref().expect("map").map.landmarks, &central.map.landmarks).0
+        };
+        for r in &runs {
+            print!(" {:>7.3} {:>7.1e}", r.bytes_sent() as f64 / r.naive_bytes as f64, diff(r));
+        }
+        print!(" {:>5}", runs.iter().all(|r| r.outcome.converged && r.disagreement == 0.0));
+        let n = runs[0].robots.len() as f64;
+        let versions = |r: &AsyncRun| {
+            r.outcome.nodes.iter().map(|(s, _)| s.slots_updated).sum::<u64>() as f64 / (n * (n - 1.0))
+        };
         println!(
-            "{:<20} {:>10} {:>10} {:>6.2} {:>10} {:>6.2} {:>10} {:>6.2} {:>8.1e} {:>10} {:>6.2} {:>8.1e} {:>5}",
-            name,
-            paper.naive_bytes,
-            paper.bytes_sent(),
-            ratio(&paper),
-            auto.bytes_sent(),
-            ratio(&auto),
-            fine.bytes_sent(),
-            ratio(&fine),
-            fine_diff,
-            coarse.bytes_sent(),
-            ratio(&coarse),
-            coarse_diff,
-            [&paper, &auto, &fine, &coarse].iter().all(|r| r.outcome.converged)
+            "  versions {}",
+            runs.iter().map(|r| format!("{:.1}", versions(r))).collect::<Vec<_>>().join(" / ")
         );
     }
 }

@@ -179,3 +179,142 @@ fn corrupted_transfers_never_panic() {
         assert!(rejected > 0);
     }
 }
+
+/// One city robot's versions every 20 poses with automatic keyframes, `held` segments held back
+/// and relinearisation, the last covering everything, as an asynchronous run makes them: the data
+/// known at each version and the condensations (a version that covers nothing new is skipped).
+fn held_versions(relinearise: Option<Relinearise>, held: usize) -> Vec<(RobotFile, Condensation)> {
+    let params =
+        SimParams { robots: 1, steps: 300, landmarks: 100, ..SimParams::for_kind(ScenarioKind::City) };
+    let scenario = simulate(ScenarioKind::City, &params, 2).unwrap();
+    let robot = &scenario.robots[0];
+    let mut out: Vec<(RobotFile, Condensation)> = Vec::new();
+    for n in (20..=300).step_by(20) {
+        let options = LocalOptions {
+            relinearise,
+            held_segments: if n == 300 { 0 } else { held },
+            partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
+            ..LocalOptions::default()
+        };
+        let known = first_poses(robot, n);
+        let c = condense_after(&known, n as u64, &options, out.last().map(|(_, c)| c)).unwrap();
+        if c.covered > out.last().map_or(0, |(_, p)| p.covered) {
+            out.push((known, c));
+        }
+    }
+    out
+}
+
+fn keyframes(c: &Condensation) -> Vec<u64> {
+    c.map
+        .variables
+        .iter()
+        .filter_map(|v| if let slam2d::distributed::SharedVariable::Pose(id) = v { Some(*id) } else { None })
+        .collect()
+}
+
+/// With held segments a version covers exactly the measurements up to a keyframe (the last
+/// but `held - 1`), its keyframes stay in every later version, and the last covers everything.
+#[test]
+fn held_segments_send_complete_segments_only() {
+    for held in [1, 2] {
+        let vs = held_versions(Some(Relinearise::default()), held);
+        assert!(vs.len() >= 3, "{} versions", vs.len());
+        for (i, (known, c)) in vs.iter().enumerate() {
+            let last = i + 1 == vs.len();
+            let ks = keyframes(c);
+            let end = *ks.iter().max().expect("a version has keyframes");
+            let covered = known.measurements.iter().filter(|m| m.poses().all(|p| p <= end)).count();
+            if last {
+                assert_eq!(c.covered, known.measurements.len());
+                assert!(!c.held_back);
+            } else {
+                assert_eq!(c.covered, covered, "version {i}: covers up to keyframe {end}");
+                assert!(c.held_back && c.covered < known.measurements.len());
+                assert!(ks.iter().all(|k| keyframes(&vs[i + 1].1).contains(k)), "keyframes stay");
+            }
+        }
+    }
+}
+
+/// Kept factors ([`slam2d::distributed::MapFactor::point`]), carried to the map's estimates,
+/// give the map of a fresh condensation of the same data to within the thresholds' effect;
+/// with thresholds of zero nothing is kept and the maps agree to round-off.
+#[test]
+fn kept_factors_are_carried_close_to_a_fresh_condensation() {
+    let merge_alone = |c: &Condensation| {
+        slam2d::distributed::merge(std::slice::from_ref(&c.map), None, &Default::default())
+            .unwrap()
+            .map
+            .landmarks
+    };
+    let fresh = {
+        let (known, _) = held_versions(None, 1).pop().unwrap();
+        let options = LocalOptions {
+            partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
+            ..LocalOptions::default()
+        };
+        merge_alone(&condense_after(&known, 1, &options, None).unwrap())
+    };
+    for (relinearise, raw, aligned) in [
+        (Relinearise { translation: 1e-12, rotation: 1e-12 }, 1e-9, 1e-9),
+        (Relinearise::default(), 5e-3, 1e-3),
+    ] {
+        let (_, c) = held_versions(Some(relinearise), 1).pop().unwrap();
+        let kept = c.map.factors.iter().filter(|f| f.point.is_some()).count();
+        let map = merge_alone(&c);
+        let d = slam2d::score::raw_difference(&map, &fresh);
+        let a = slam2d::score::aligned_error(&map, &fresh).unwrap();
+        eprintln!(
+            "{relinearise:?}: {kept} of {} factors kept; raw {:.2e} / {:.2e} m, aligned {:.2e} / {:.2e} m",
+            c.map.factors.len(),
+            d.0,
+            d.1,
+            a.max,
+            a.rmse
+        );
+        assert!(d.0 < raw && a.max < aligned);
+        if relinearise.translation > 1e-6 {
+            assert!(kept * 3 > c.map.factors.len(), "{kept} kept");
+        } else {
+            assert_eq!(kept, 0);
+        }
+    }
+}
+
+/// The issue's target on `city` (4 robots x 250 steps): with sparse maps, relinearisation at
+/// the default thresholds and two segments held back, a whole asynchronous run sends less than
+/// half the naive approach's bytes, every robot ends with the same map, and that map is about as
+/// close to the centralized solution as the one of the same maps relinearised at every version
+/// and sent as they grow.
+#[test]
+fn held_segments_send_less_than_half_the_naive_bytes_on_city() {
+    let params =
+        SimParams { robots: 4, steps: 250, landmarks: 100, ..SimParams::for_kind(ScenarioKind::City) };
+    let scenario = simulate(ScenarioKind::City, &params, 1).unwrap();
+    let central = slam2d::solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+    let diff = |run: &slam2d::agent::AsyncRun| {
+        slam2d::score::raw_difference(&run.finals[0].as_ref().unwrap().map.landmarks, &central.map.landmarks)
+    };
+    let mut options = AsyncOptions::default();
+    options.local.partition.keyframes = Keyframes::Auto;
+    let exact = run_scenario(&scenario, &options, |_, _| {}).unwrap();
+    options.local.relinearise = Some(Relinearise::default());
+    options.local.held_segments = 2;
+    let run = run_scenario(&scenario, &options, |_, _| {}).unwrap();
+    let ratio = |r: &slam2d::agent::AsyncRun| r.bytes_sent() as f64 / r.naive_bytes as f64;
+    let (d, e) = (diff(&run), diff(&exact));
+    eprintln!(
+        "city 4x250: {:.3} of the naive bytes ({:.3} relinearised at every version); from centralized: \
+         max {:.2e} / rms {:.2e} m ({:.2e} / {:.2e})",
+        ratio(&run),
+        ratio(&exact),
+        d.0,
+        d.1,
+        e.0,
+        e.1
+    );
+    assert!(run.outcome.converged && run.disagreement == 0.0);
+    assert!(ratio(&run) < 0.5);
+    assert!(d.0 < 1.25 * e.0 && d.1 < 1.25 * e.1);
+}

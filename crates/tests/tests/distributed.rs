@@ -168,6 +168,8 @@ fn isolated_robots_are_excluded() {
         variables: vec![0],
         r: vec![f.r[0], f.r[1], 0.0, f.r[cols + 1]],
         d: vec![f.d[0], f.d[1]],
+        free: false,
+        point: None,
     }];
     let mut all = maps.clone();
     all.push(lonely);
