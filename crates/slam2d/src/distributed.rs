@@ -1154,21 +1154,7 @@ fn sparse_factors(
     point: &Values,
 ) -> Result<(Vec<MapFactor>, factorgraph::BayesNet, Vec<Support>)> {
     let slot: BTreeMap<Key, usize> = private.iter().enumerate().map(|(i, k)| (*k, i)).collect();
-    let mut parent: Vec<usize> = (0..private.len()).collect();
-    fn find(p: &mut [usize], mut i: usize) -> usize {
-        while p[i] != i {
-            p[i] = p[p[i]];
-            i = p[i];
-        }
-        i
-    }
-    for f in linear.factors() {
-        let ids: Vec<usize> = f.keys().iter().filter_map(|k| slot.get(k).copied()).collect();
-        for w in ids.windows(2) {
-            let (a, b) = (find(&mut parent, w[0]), find(&mut parent, w[1]));
-            parent[a.max(b)] = a.min(b);
-        }
-    }
+    let root = linked_roots(linear.factors(), &slot);
     let support_point = |keys: &BTreeSet<Key>| -> Result<Values> {
         let mut out = Values::new();
         for k in keys {
@@ -1182,8 +1168,7 @@ fn sparse_factors(
     for f in linear.factors() {
         match f.keys().iter().find_map(|k| slot.get(k).copied()) {
             Some(i) => {
-                let part =
-                    parts.entry(find(&mut parent, i)).or_insert_with(|| (GaussianFactorGraph::new(), true));
+                let part = parts.entry(root[i]).or_insert_with(|| (GaussianFactorGraph::new(), true));
                 part.0.add(f.clone());
                 part.1 &= f.keys().len() > 1;
             }
@@ -1266,6 +1251,27 @@ fn combined(graph: &GaussianFactorGraph, columns: &[Key]) -> Result<(Vec<f64>, V
     ))
 }
 
+/// Union-find over the items of `index` (numbered `0..index.len()`) linked by sharing a
+/// factor: each item's root, the same for every item of a connected part.
+fn linked_roots(factors: &[factorgraph::JacobianFactor], index: &BTreeMap<Key, usize>) -> Vec<usize> {
+    let mut parent: Vec<usize> = (0..index.len()).collect();
+    fn find(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            p[i] = p[p[i]];
+            i = p[i];
+        }
+        i
+    }
+    for f in factors {
+        let ids: Vec<usize> = f.keys().iter().filter_map(|k| index.get(k).copied()).collect();
+        for w in ids.windows(2) {
+            let (a, b) = (find(&mut parent, w[0]), find(&mut parent, w[1]));
+            parent[a.max(b)] = a.min(b);
+        }
+    }
+    (0..parent.len()).map(|i| find(&mut parent, i)).collect()
+}
+
 /// A matrix's entries, row by row.
 fn row_major(a: faer::MatRef<'_, f64>) -> Vec<f64> {
     (0..a.nrows()).flat_map(|i| (0..a.ncols()).map(move |j| a[(i, j)])).collect()
@@ -1279,31 +1285,15 @@ fn dense_components(
     shared_keys: &[Key],
     index_of: &BTreeMap<Key, usize>,
 ) -> Result<Vec<MapFactor>> {
-    let mut parent: Vec<usize> = (0..shared_keys.len()).collect();
-    fn find(p: &mut [usize], mut i: usize) -> usize {
-        while p[i] != i {
-            p[i] = p[p[i]];
-            i = p[i];
-        }
-        i
-    }
-    for f in rest.factors() {
-        let ids: Vec<usize> = f.keys().iter().filter_map(|k| index_of.get(k).copied()).collect();
-        for w in ids.windows(2) {
-            let (a, b) = (find(&mut parent, w[0]), find(&mut parent, w[1]));
-            parent[a.max(b)] = a.min(b);
-        }
-    }
+    let root = linked_roots(rest.factors(), index_of);
     let mut components: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-    for i in 0..shared_keys.len() {
-        let root = find(&mut parent, i);
-        components.entry(root).or_default().push(i);
+    for (i, r) in root.iter().enumerate() {
+        components.entry(*r).or_default().push(i);
     }
     let mut by_component: BTreeMap<usize, GaussianFactorGraph> = BTreeMap::new();
     for f in rest.into_factors() {
         let Some(first) = f.keys().iter().find_map(|k| index_of.get(k).copied()) else { continue };
-        let root = find(&mut parent, first);
-        by_component.entry(root).or_default().add(f);
+        by_component.entry(root[first]).or_default().add(f);
     }
     let mut factors = Vec::with_capacity(components.len());
     for (root, members) in &components {
