@@ -1223,31 +1223,27 @@ fn combined(graph: &GaussianFactorGraph, columns: &[Key]) -> Result<(Vec<f64>, V
         offset.insert(*k, cols);
         cols += dims[k];
     }
+    // [A | b]: the last column of R holds Qᵀb.
     let rows: usize = graph.factors().iter().map(|f| f.rows()).sum();
-    let mut a = DMatrix::<f64>::zeros(rows, cols);
-    let mut b = nalgebra::DVector::<f64>::zeros(rows);
+    let mut aug = Mat::<f64>::zeros(rows, cols + 1);
     let mut row = 0;
     for f in graph.factors() {
         for (i, k) in f.keys().iter().enumerate() {
-            let block = f.block(i);
-            for r in 0..block.nrows() {
-                for c in 0..block.ncols() {
-                    a[(row + r, offset[k] + c)] = block[(r, c)];
-                }
-            }
+            aug.as_mut().get_mut(row..row + f.rows(), offset[k]..offset[k] + dims[k]).copy_from(f.block(i));
         }
         for (r, v) in f.rhs().iter().enumerate() {
-            b[row + r] = *v;
+            aug[(row + r, cols)] = *v;
         }
         row += f.rows();
     }
-    let qr = a.qr();
-    qr.q_tr_mul(&mut b);
-    let r = qr.r();
-    let kept = r.nrows();
+    let r = aug.qr().thin_R().to_owned();
+    let kept = rows.min(cols);
     Ok((
-        (0..kept).flat_map(|i| (0..cols).map(move |j| (i, j))).map(|(i, j)| r[(i, j)]).collect(),
-        b.rows(0, kept).iter().copied().collect(),
+        (0..kept)
+            .flat_map(|i| (0..cols).map(move |j| (i, j)))
+            .map(|(i, j)| if j < i { 0.0 } else { r[(i, j)] })
+            .collect(),
+        (0..kept).map(|i| r[(i, cols)]).collect(),
     ))
 }
 
