@@ -34,16 +34,6 @@ pub struct MapDelta {
     pub origin: Option<(u64, [f64; 3])>,
 }
 
-/// Where a factor of `base` was linearised, as the factor says, or else at `base`'s estimates:
-/// a factor reused by a later version keeps that point.
-fn kept_point(base: &ContributedMap, f: &MapFactor) -> Option<Vec<f64>> {
-    Some(
-        f.point
-            .clone()
-            .unwrap_or_else(|| f.variables.iter().flat_map(|&i| base.estimates[i].iter().copied()).collect()),
-    )
-}
-
 /// One factor of a [`MapDelta`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum FactorItem {
@@ -111,7 +101,10 @@ impl MapDelta {
                 let same = by_content.get(&f.variables).and_then(|ks| {
                     ks.iter().copied().find(|&k| {
                         let b = &base.factors[k];
-                        b.r == f.r && b.d == f.d && b.free == f.free && f.point == kept_point(base, b)
+                        b.r == f.r
+                            && b.d == f.d
+                            && b.free == f.free
+                            && f.point.as_ref() == Some(&b.linearised_at(base))
                     })
                 });
                 match same {
@@ -208,7 +201,7 @@ impl MapDelta {
                         .iter()
                         .map(|&i| renumber[i].ok_or_else(|| bad("reuses a factor on a removed variable")))
                         .collect::<Result<_>>()?;
-                    Ok(MapFactor { variables, point: kept_point(base, f), ..f.clone() })
+                    Ok(MapFactor { variables, point: Some(f.linearised_at(base)), ..f.clone() })
                 }
             })
             .collect::<Result<_>>()?;

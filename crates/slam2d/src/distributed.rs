@@ -244,6 +244,14 @@ impl MapFactor {
             if self.is_upper() { (0..rows).map(|i| cols.saturating_sub(i)).sum() } else { rows * cols };
         stored + rows + self.variables.len() + self.point.as_ref().map_or(0, |p| 1 + p.len())
     }
+
+    /// Where the factor, one of `map`'s, was linearised: its own [`MapFactor::point`], or else
+    /// the map's estimates of its variables.
+    pub fn linearised_at(&self, map: &ContributedMap) -> Vec<f64> {
+        self.point.clone().unwrap_or_else(|| {
+            self.variables.iter().flat_map(|&i| map.estimates[i].iter().copied()).collect()
+        })
+    }
 }
 
 /// `f`, linearised at `point`, carried to the estimates of its variables (see
@@ -941,6 +949,12 @@ fn condense_closed(
     options: &LocalOptions,
     previous: Option<&Condensation>,
 ) -> Result<Condensation> {
+    if options.partition.latest_pose {
+        return Err(Slam2dError::InvalidParameter(
+            "held segments and sharing the latest pose exclude each other: the latest pose is held back"
+                .into(),
+        ));
+    }
     let mut keyframes = kept_keyframes(robot, previous);
     match options.partition.keyframes {
         Keyframes::None => {
@@ -953,12 +967,6 @@ fn condense_closed(
         Keyframes::Auto => {
             keyframes.extend(Keyframes::smallest(robot, 1000, keyframes.iter().max().copied()).0)
         }
-    }
-    if options.partition.latest_pose {
-        return Err(Slam2dError::InvalidParameter(
-            "held segments and sharing the latest pose exclude each other: the latest pose is held back"
-                .into(),
-        ));
     }
     let mut sorted = keyframes.clone();
     sorted.sort_unstable();
@@ -1069,10 +1077,11 @@ fn keep_factors(map: &mut ContributedMap, supports: &mut [Support], previous: &C
         });
         if let Some(k) = same {
             let of = &old.factors[k];
-            let point = of.point.clone().unwrap_or_else(|| {
-                of.variables.iter().flat_map(|&i| old.estimates[i].iter().copied()).collect()
-            });
-            *f = MapFactor { variables: f.variables.clone(), point: Some(point), ..of.clone() };
+            *f = MapFactor {
+                variables: f.variables.clone(),
+                point: Some(of.linearised_at(old)),
+                ..of.clone()
+            };
             *support = previous.supports[k].clone();
         }
     }
