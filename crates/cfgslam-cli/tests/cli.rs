@@ -92,6 +92,11 @@ fn assert_one_line_error(out: &Output, code: i32, needle: &str) {
     assert!(err.contains(needle), "{err} should mention {needle}");
 }
 
+/// `cfgslam run SCENARIO FLAG VALUE --out OUT` fails with a one-line error mentioning `needle`.
+fn assert_run_refuses(scenario: &Path, flag: &str, value: &str, out: &Path, needle: &str) {
+    assert_one_line_error(&cfgslam(&["run", s(scenario), flag, value, "--out", s(out)]), 1, needle);
+}
+
 #[test]
 fn error_paths_exit_1_with_one_line() {
     let dir = tmp("errors");
@@ -159,12 +164,9 @@ fn run_writes_maps_and_a_timeline() {
     for r in ["r0", "r2", "r3"] {
         assert!(out_dir.join(format!("map_{r}.g2o")).exists());
     }
-    let bad = cfgslam(&["run", s(&scen), "--fail", "nobody@3", "--out", s(&out_dir)]);
-    assert_one_line_error(&bad, 1, "nobody");
-    let bad = cfgslam(&["run", s(&scen), "--fail", "r1", "--out", s(&out_dir)]);
-    assert_one_line_error(&bad, 1, "NAME@STEP");
-    let bad = cfgslam(&["run", s(&scen), "--loss", "1.5", "--out", s(&out_dir)]);
-    assert_one_line_error(&bad, 1, "--loss");
+    assert_run_refuses(&scen, "--fail", "nobody@3", &out_dir, "nobody");
+    assert_run_refuses(&scen, "--fail", "r1", &out_dir, "NAME@STEP");
+    assert_run_refuses(&scen, "--loss", "1.5", &out_dir, "--loss");
 }
 
 #[test]
@@ -348,9 +350,7 @@ fn run_takes_the_model_choices_of_solve() {
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("survivors' maps identical"));
-    let bad = cfgslam(&["run", s(&scen), "--keyframes", "x", "--out", s(&dir.join("run"))]);
-    assert_eq!(bad.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("--keyframes expects"));
+    assert_run_refuses(&scen, "--keyframes", "x", &dir.join("run"), "--keyframes expects");
 }
 
 /// `run --feedback N`: the robots' final maps agree with `solve --method centralized`'s to well
@@ -426,10 +426,8 @@ fn run_sends_deltas_with_relinearisation() {
     assert_eq!(without, 0, "{text}");
     let (_, held, text) = deltas(&["--held-segments", "2"]);
     assert!(held < bytes, "{held} bytes with held segments, {bytes} without: {text}");
-    let bad = cfgslam(&["run", s(&scen), "--relinearise", "0.05", "--out", s(&dir.join("x"))]);
-    assert_one_line_error(&bad, 1, "--relinearise expects");
-    let bad = cfgslam(&["run", s(&scen), "--held-segments", "1", "--out", s(&dir.join("y"))]);
-    assert_one_line_error(&bad, 1, "--held-segments needs");
+    assert_run_refuses(&scen, "--relinearise", "0.05", &dir.join("x"), "--relinearise expects");
+    assert_run_refuses(&scen, "--held-segments", "1", &dir.join("y"), "--held-segments needs");
 }
 
 /// `solve --backend explicit` and `--backend substitution` give the SQP merge's map (sparse maps
