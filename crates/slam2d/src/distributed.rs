@@ -841,15 +841,13 @@ pub fn condense_after(
     };
     let point = report.values.clone();
     if options.held_segments > 0 {
-        let linear = graph.linearize(&point, &fixed)?;
-        return condense_closed(robot, &linear, point, report.values, version, options, previous).map(|c| {
-            Condensation {
+        return condense_closed(robot, (&graph, &fixed), point, report.values, version, options, previous)
+            .map(|c| Condensation {
                 local_error: report.final_error,
                 iterations,
                 seconds: start.elapsed().as_secs_f64(),
                 ..c
-            }
-        });
+            });
     }
     // One linearisation serves every candidate partition.
     let linear = graph.linearize(&point, &fixed)?;
@@ -937,12 +935,13 @@ fn kept_keyframes(robot: &RobotFile, previous: Option<&Condensation>) -> Vec<u64
 
 /// [`condense_after`] holding back the newest segments: the keyframes (the previous ones, plus a
 /// cut of the poses after them), then the density of the measurements up to the keyframe that
-/// ends the last segment not held back ([`LocalOptions::held_segments`]),
-/// from `linear` (all the robot's measurements linearised at `point`). Its timing fields are left
-/// to the caller; with no keyframe yet, the map is empty and covers nothing.
+/// ends the last segment not held back ([`LocalOptions::held_segments`]), from the robot's
+/// `graph` (with its fixed keys) linearised at `point`: only the measurements covered are
+/// linearised. Its timing fields are left to the caller; with no keyframe yet, the map is empty
+/// and covers nothing.
 fn condense_closed(
     robot: &RobotFile,
-    linear: &GaussianFactorGraph,
+    (graph, fixed): (&NonlinearFactorGraph, &BTreeSet<Key>),
     point: Values,
     optimum: Values,
     version: u64,
@@ -1028,9 +1027,9 @@ fn condense_closed(
         return Ok(condensation);
     }
     let mut part = GaussianFactorGraph::new();
-    for f in linear.factors() {
-        if f.keys().iter().all(|k| keys.contains(k)) {
-            part.add(f.clone());
+    for f in graph.factors().iter().filter(|f| f.keys().iter().all(|k| keys.contains(k))) {
+        if let Some(l) = f.linearize(&condensation.point, fixed)? {
+            part.add(l);
         }
     }
     let raw = sighted_landmarks(&closed);
