@@ -734,6 +734,10 @@ pub struct Condensation {
     /// Whether measurements were held back (then the next condensation keeps its keyframes,
     /// held back or not).
     pub held_back: bool,
+    /// The keyframes the trajectory was cut at, in id order: the map's pose variables (but a
+    /// shared latest pose), and those of the segments held back. A later condensation that keeps keyframes keeps all of
+    /// these, so it never covers less than this one.
+    pub keyframes: Vec<u64>,
     /// For a sparse map, what each factor summarises, in factor order (empty for a dense map).
     pub supports: Vec<Support>,
 }
@@ -906,6 +910,9 @@ pub fn condense_after(
     if let (Some(r), Some(p)) = (options.relinearise, previous) {
         keep_factors(&mut map, &mut supports, p, r);
     }
+    // The latest pose, when shared, is not a keyframe.
+    let keyframes =
+        pose_variables(&map).into_iter().filter(|id| !shared.contains(&SharedVariable::Pose(*id))).collect();
     Ok(Condensation {
         map,
         point,
@@ -917,20 +924,27 @@ pub fn condense_after(
         raw_floats: robot.raw_floats(),
         covered: robot.measurements.len(),
         held_back: false,
+        keyframes,
         supports,
     })
 }
 
-/// The keyframes a new condensation keeps from `previous`: its pose variables still in `robot`.
+/// The keyframes a new condensation keeps from `previous`: its keyframes still in `robot`.
 fn kept_keyframes(robot: &RobotFile, previous: Option<&Condensation>) -> Vec<u64> {
     previous.map_or_else(Vec::new, |p| {
-        p.map
-            .variables
-            .iter()
-            .filter_map(|v| if let SharedVariable::Pose(id) = v { Some(*id) } else { None })
-            .filter(|id| robot.poses.contains_key(id))
-            .collect()
+        p.keyframes.iter().copied().filter(|id| robot.poses.contains_key(id)).collect()
     })
+}
+
+/// The pose variables of `map`, in id order.
+fn pose_variables(map: &ContributedMap) -> Vec<u64> {
+    let mut ids: Vec<u64> = map
+        .variables
+        .iter()
+        .filter_map(|v| if let SharedVariable::Pose(id) = v { Some(*id) } else { None })
+        .collect();
+    ids.sort_unstable();
+    ids
 }
 
 /// [`condense_after`] holding back the newest segments: the keyframes (the previous ones, plus a
@@ -967,9 +981,10 @@ fn condense_closed(
             keyframes.extend(Keyframes::smallest(robot, 1000, keyframes.iter().max().copied()).0)
         }
     }
-    let mut sorted = keyframes.clone();
-    sorted.sort_unstable();
-    let last = sorted.len().checked_sub(options.held_segments).map(|i| sorted[i]);
+    keyframes.sort_unstable();
+    keyframes.dedup();
+    keyframes.retain(|id| *id != robot.fix);
+    let last = keyframes.len().checked_sub(options.held_segments).map(|i| keyframes[i]);
     let closed = RobotFile {
         name: robot.name.clone(),
         poses: robot.poses.iter().filter(|(id, _)| Some(**id) <= last).map(|(k, v)| (*k, *v)).collect(),
@@ -1021,6 +1036,7 @@ fn condense_closed(
         raw_floats: robot.raw_floats(),
         covered,
         held_back: covered < robot.measurements.len(),
+        keyframes: keyframes.clone(),
         supports: Vec::new(),
     };
     if last.is_none() || covered == 0 {
@@ -1035,12 +1051,7 @@ fn condense_closed(
     let raw = sighted_landmarks(&closed);
     let mut shared: Vec<SharedVariable> =
         seen.iter().filter(|j| !raw.contains(j)).map(|j| SharedVariable::Landmark(*j)).collect();
-    shared.extend(
-        keyframes
-            .iter()
-            .filter(|id| **id != robot.fix && Some(**id) <= last)
-            .map(|id| SharedVariable::Pose(*id)),
-    );
+    shared.extend(keyframes.iter().filter(|id| Some(**id) <= last).map(|id| SharedVariable::Pose(*id)));
     let (mut map, bayes_net, mut supports) =
         condense_at(&closed, &part, &condensation.point, &shared, version, true, &raw)?;
     if let (Some(r), Some(p)) = (options.relinearise, previous) {
@@ -1449,6 +1460,7 @@ pub fn recondense(
         raw_floats: robot.raw_floats(),
         covered: robot.measurements.len(),
         held_back: false,
+        keyframes: previous.keyframes.clone(),
         supports,
     })
 }

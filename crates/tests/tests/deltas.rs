@@ -237,6 +237,38 @@ fn held_segments_send_complete_segments_only() {
     }
 }
 
+/// A condensation never covers less than the version before it: the keyframes of the segments
+/// held back stay as well. (Before, only the published keyframes stayed, and a new cut of the
+/// rest could end earlier: on this robot the version at 200 poses covered 612 measurements
+/// after 1118 at 170.)
+#[test]
+fn held_segments_never_cover_less_than_the_version_before() {
+    let params =
+        SimParams { robots: 4, steps: 500, landmarks: 200, ..SimParams::for_kind(ScenarioKind::City) };
+    let scenario = simulate(ScenarioKind::City, &params, 3).unwrap();
+    let robot = &scenario.robots[0];
+    let options = LocalOptions {
+        relinearise: Some(Relinearise::default()),
+        held_segments: 2,
+        partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
+        ..LocalOptions::default()
+    };
+    let mut published: Option<Condensation> = None;
+    let mut versions = 0;
+    for n in (10..=220).step_by(10) {
+        let c = condense_after(&first_poses(robot, n), n as u64, &options, published.as_ref()).unwrap();
+        let before = published.as_ref().map_or(0, |p| p.covered);
+        assert!(c.covered >= before, "{n} poses: covers {} after {before}", c.covered);
+        let kept = published.as_ref().map_or(&[][..], |p| &p.keyframes[..]);
+        assert!(kept.iter().all(|k| c.keyframes.contains(k)), "{n} poses: keyframes stay");
+        if c.covered > before {
+            versions += 1;
+            published = Some(c);
+        }
+    }
+    assert!(versions >= 2, "{versions} versions");
+}
+
 /// Kept factors ([`slam2d::distributed::MapFactor::point`]), carried to the map's estimates,
 /// give the map of a fresh condensation of the same data to within the thresholds' effect;
 /// with thresholds of zero nothing is kept and the maps agree to round-off.
