@@ -294,7 +294,7 @@ impl Agent for SlamAgent<'_> {
 
     fn on_slots(&mut self, t: u64, slots: &Slots<SlotMap>) {
         self.pending = true;
-        if self.last_merge.is_none_or(|l| t >= l + self.options.merge_every) {
+        if self.last_merge.is_none_or(|l| t >= l.saturating_add(self.options.merge_every)) {
             self.merge_now(t, slots);
         }
     }
@@ -307,7 +307,7 @@ impl Agent for SlamAgent<'_> {
     }
 
     fn idle(&mut self, t: u64, slots: &Slots<SlotMap>) -> Option<(Version, SlotMap)> {
-        if self.pending && self.last_merge.is_none_or(|l| t >= l + self.options.merge_every) {
+        if self.pending && self.last_merge.is_none_or(|l| t >= l.saturating_add(self.options.merge_every)) {
             self.merge_now(t, slots);
         }
         if !self.wants_feedback() {
@@ -334,7 +334,10 @@ impl Agent for SlamAgent<'_> {
     }
 
     fn settled(&self) -> bool {
-        !self.pending && !self.wants_feedback()
+        // A pending merge changes what this robot sends only while feedback rounds are left;
+        // otherwise it can wait for the end of the run ([`Agent::finish`]).
+        let merge_due = self.pending && self.feedback.0 < self.options.feedback_rounds;
+        !merge_due && !self.wants_feedback()
     }
 }
 

@@ -13,6 +13,10 @@
 //! (the paper's: one every 10 steps).
 //!
 //! Run: `cargo run --release -p tests --example communication` (about 10 minutes).
+//!
+//! `-- --long` runs longer `city` runs instead: 4 robots x 1000 steps and 2 robots x 2000 steps
+//! (about 30 minutes). There the robots merge only once, at the end (the bytes do not depend on
+//! the merges: without feedback rounds nothing flows back into a robot's contributed map).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
@@ -33,18 +37,29 @@ fn main() {
         landmarks,
         ..SimParams::for_kind(ScenarioKind::City)
     };
-    let cases = [
-        ("box", ScenarioKind::Box, SimParams::for_kind(ScenarioKind::Box)),
-        ("hallway", ScenarioKind::Hallway, SimParams::for_kind(ScenarioKind::Hallway)),
-        ("tracking", ScenarioKind::Tracking, SimParams::for_kind(ScenarioKind::Tracking)),
-        ("city 4x250, 100 lm", ScenarioKind::City, city(4, 250, 100)),
-        ("city 4x500, 200 lm", ScenarioKind::City, city(4, 500, 200)),
-    ];
+    let long = std::env::args().any(|a| a == "--long");
+    let cases = if long {
+        vec![
+            ("city 4x1000, 400 lm", ScenarioKind::City, city(4, 1000, 400)),
+            ("city 2x2000, 500 lm", ScenarioKind::City, city(2, 2000, 500)),
+        ]
+    } else {
+        vec![
+            ("box", ScenarioKind::Box, SimParams::for_kind(ScenarioKind::Box)),
+            ("hallway", ScenarioKind::Hallway, SimParams::for_kind(ScenarioKind::Hallway)),
+            ("tracking", ScenarioKind::Tracking, SimParams::for_kind(ScenarioKind::Tracking)),
+            ("city 4x250, 100 lm", ScenarioKind::City, city(4, 250, 100)),
+            ("city 4x500, 200 lm", ScenarioKind::City, city(4, 500, 200)),
+        ]
+    };
     for (name, kind, params) in cases {
         let scenario = simulate(kind, &params, 1).expect("simulate");
         let central = solve_centralized(&scenario, &tests::tight_centralized()).expect("centralized");
         let variant = |keyframes: Keyframes, relinearise: bool, held: usize, deltas: bool| {
             let mut o = AsyncOptions::default();
+            if long {
+                o.merge_every = u64::MAX;
+            }
             o.local.partition.keyframes = keyframes;
             o.local.relinearise = relinearise.then(Relinearise::default);
             o.local.held_segments = held;
