@@ -228,6 +228,11 @@ enum Command {
         /// Send every map whole, never as a delta against an older version (the paper's way).
         #[arg(long)]
         whole_maps: bool,
+        /// Start each robot's optimiser from its previous version's optimum instead of from
+        /// dead reckoning: long runs condense several times faster; the maps agree with the
+        /// default's to the optimiser's stop (about 1e-7).
+        #[arg(long)]
+        warm_start: bool,
     },
     /// Convert a real data set into a scenario directory (docs/FORMAT.md).
     #[command(subcommand)]
@@ -515,6 +520,7 @@ fn main() -> ExitCode {
             relinearise,
             held_segments,
             whole_maps,
+            warm_start,
         } => robust_options(robust, robust_scale).and_then(|factors| {
             let model = RunModel {
                 factors,
@@ -524,6 +530,7 @@ fn main() -> ExitCode {
                 relinearise: relinearise.as_deref().map(parse_relinearise).transpose()?,
                 held_segments,
                 whole_maps,
+                warm_start,
             };
             run_cmd(
                 &dir,
@@ -869,6 +876,7 @@ struct RunModel {
     relinearise: Option<slam2d::distributed::Relinearise>,
     held_segments: usize,
     whole_maps: bool,
+    warm_start: bool,
 }
 
 /// `--relinearise METRES,RADIANS`.
@@ -1240,6 +1248,7 @@ fn run_cmd(
     options.local.partition.keyframes = model.keyframes;
     options.local.relinearise = model.relinearise;
     options.local.held_segments = model.held_segments;
+    options.local.warm_start = model.warm_start;
     if model.held_segments > 0 && model.keyframes == slam2d::distributed::Keyframes::None {
         return Err(Failure::Input("--held-segments needs --keyframes N or auto".into()));
     }

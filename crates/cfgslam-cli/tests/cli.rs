@@ -375,7 +375,8 @@ fn run_with_feedback_ends_at_the_centralized_map() {
 
 /// `run --keyframes N --relinearise M,R` sends maps as deltas; `--whole-maps` turns them off;
 /// `--held-segments 2` sends fewer bytes; a malformed threshold, or held segments without
-/// keyframes, is a one-line error.
+/// keyframes, is a one-line error. `--warm-start` ends with the same maps to the optimiser's
+/// stop.
 #[test]
 fn run_sends_deltas_with_relinearisation() {
     let dir = tmp("run-deltas");
@@ -428,6 +429,17 @@ fn run_sends_deltas_with_relinearisation() {
     assert!(held < bytes, "{held} bytes with held segments, {bytes} without: {text}");
     assert_run_refuses(&scen, "--relinearise", "0.05", &dir.join("x"), "--relinearise expects");
     assert_run_refuses(&scen, "--held-segments", "1", &dir.join("y"), "--held-segments needs");
+    let map_of = |extra: &[&str], name: &str| {
+        let out_dir = dir.join(name);
+        let mut args = vec!["run", s(&scen), "--keyframes", "auto", "--out", s(&out_dir)];
+        args.extend_from_slice(extra);
+        let out = cfgslam(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        slam2d::format::read_map(&out_dir.join("map_r0.g2o")).unwrap()
+    };
+    let (cold, warm) = (map_of(&[], "cold"), map_of(&["--warm-start"], "warm"));
+    let (max, _, _) = slam2d::score::raw_difference(&warm.landmarks, &cold.landmarks);
+    assert!(max < 1e-6, "warm start moved the map by {max:e} m");
 }
 
 /// `solve --backend explicit` and `--backend substitution` give the SQP merge's map (sparse maps

@@ -350,3 +350,37 @@ fn held_segments_send_less_than_half_the_naive_bytes_on_city() {
     assert!(ratio(&run) < 0.5);
     assert!(d.0 < 1.25 * e.0 && d.1 < 1.25 * e.1);
 }
+
+/// `LocalOptions::warm_start`: a condensation started from the previous version's optimum
+/// reaches the same optimum in fewer iterations, and gives the same map. "The same" is to the
+/// optimiser's stop: LM's relative tolerance of 1e-10 leaves weak directions loose by about
+/// 1e-7 here, whichever the start.
+#[test]
+fn a_warm_start_reaches_the_same_optimum_in_fewer_iterations() {
+    let params =
+        SimParams { robots: 1, steps: 400, landmarks: 100, ..SimParams::for_kind(ScenarioKind::City) };
+    let scenario = simulate(ScenarioKind::City, &params, 2).unwrap();
+    let robot = &scenario.robots[0];
+    let options = LocalOptions {
+        partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
+        ..LocalOptions::default()
+    };
+    let before = condense_after(&first_poses(robot, 380), 1, &options, None).unwrap();
+    let cold = condense_after(robot, 2, &options, Some(&before)).unwrap();
+    let warm_options = LocalOptions { warm_start: true, ..options.clone() };
+    let warm = condense_after(robot, 2, &warm_options, Some(&before)).unwrap();
+    let moved = cold.optimum.local(&warm.optimum).unwrap().norm_inf();
+    let merged = |c: &Condensation| {
+        slam2d::distributed::merge(std::slice::from_ref(&c.map), None, &Default::default())
+            .unwrap()
+            .map
+            .landmarks
+    };
+    let (max, _, _) = slam2d::score::raw_difference(&merged(&warm), &merged(&cold));
+    eprintln!(
+        "LM iterations: {} cold, {} warm; optimum moved {moved:.1e}, merged map {max:.1e} m",
+        cold.iterations, warm.iterations
+    );
+    assert!(warm.iterations < cold.iterations);
+    assert!(moved < 1e-6 && max < 1e-6);
+}
