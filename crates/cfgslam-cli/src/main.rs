@@ -214,10 +214,10 @@ enum Command {
         /// optimum.
         #[arg(long, default_value_t = 0)]
         feedback: usize,
-        /// Relinearise with thresholds, as METRES,RADIANS (e.g. 0.05,0.001): with --keyframes, a
-        /// robot keeps a segment's factor while the segment keeps its shape within these (its
-        /// rigid motion taken out), so a new version repeats most factors of the last and
-        /// travels as a delta.
+        /// Relinearise with thresholds, as METRES,RADIANS (e.g. 0.05,0.0015, the library's
+        /// default): with --keyframes, a robot keeps a segment's factor while the segment keeps
+        /// its shape within these (its rigid motion taken out), so a new version repeats most
+        /// factors of the last and travels as a delta.
         #[arg(long)]
         relinearise: Option<String>,
         /// With --keyframes, hold back the newest N segments of each robot's map: 1 sends a

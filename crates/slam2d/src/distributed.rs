@@ -660,11 +660,14 @@ pub struct Relinearise {
 }
 
 impl Default for Relinearise {
-    /// 5 cm and 1 mrad of change of shape. The rotation is the tight one: 1 mrad turns a
-    /// landmark 20 m away by 2 cm. On `city` (4 robots x 500 steps) the team's map stays as
-    /// close to the centralized one as the paper's (see the README's Numbers).
+    /// 5 cm and 1.5 mrad of change of shape. The rotation is the tight one: 1.5 mrad turns a
+    /// landmark 20 m away by 3 cm. Chosen on five seeds of `city` (4 robots x 500 steps, two
+    /// segments held back): the team's map ends as close to the centralized one as the paper's
+    /// (within 5%, closer on two seeds) on all five, at 1 mrad too, but not at 2 mrad; the bytes
+    /// are below half the naive approach's on all five, and at 1 mrad on four (the README's
+    /// Numbers, `cargo run --release -p tests --example thresholds`).
     fn default() -> Self {
-        Relinearise { translation: 0.05, rotation: 0.001 }
+        Relinearise { translation: 0.05, rotation: 0.0015 }
     }
 }
 
@@ -743,8 +746,9 @@ pub struct Condensation {
     /// held back or not).
     pub held_back: bool,
     /// The keyframes the trajectory was cut at, in id order: the map's pose variables (but a
-    /// shared latest pose), and those of the segments held back. A later condensation that keeps keyframes keeps all of
-    /// these, so it never covers less than this one.
+    /// shared latest pose), and those of the segments held back. A later condensation that keeps
+    /// keyframes keeps the map's; the segments held back are cut anew, but never so that the
+    /// later version covers less than this one.
     pub keyframes: Vec<u64>,
     /// For a sparse map, what each factor summarises, in factor order (empty for a dense map).
     pub supports: Vec<Support>,
@@ -974,10 +978,11 @@ fn warm_start(robot: &mut RobotFile, optimum: &Values) -> Result<()> {
     Ok(())
 }
 
-/// The keyframes a new condensation keeps from `previous`: its keyframes still in `robot`.
+/// The keyframes a new condensation keeps from `previous`: those of its map (the segments it
+/// held back are cut anew) still in `robot`.
 fn kept_keyframes(robot: &RobotFile, previous: Option<&Condensation>) -> Vec<u64> {
     previous.map_or_else(Vec::new, |p| {
-        p.keyframes.iter().copied().filter(|id| robot.poses.contains_key(id)).collect()
+        pose_variables(&p.map).into_iter().filter(|id| robot.poses.contains_key(id)).collect()
     })
 }
 
@@ -1026,10 +1031,13 @@ fn condense_closed(
             keyframes.extend(Keyframes::smallest(robot, 1000, keyframes.iter().max().copied()).0)
         }
     }
+    // The keyframes published before stay; those of the segments held back are cut anew with
+    // what the robot knows now, but a version never ends before the one it follows.
+    let published = kept_keyframes(robot, previous).last().copied();
     keyframes.sort_unstable();
     keyframes.dedup();
     keyframes.retain(|id| *id != robot.fix);
-    let last = keyframes.len().checked_sub(options.held_segments).map(|i| keyframes[i]);
+    let last = keyframes.len().checked_sub(options.held_segments).map(|i| keyframes[i]).max(published);
     let closed = RobotFile {
         name: robot.name.clone(),
         poses: robot.poses.iter().filter(|(id, _)| Some(**id) <= last).map(|(k, v)| (*k, *v)).collect(),

@@ -4,7 +4,7 @@
 //! robot 0's final map from the centralized solution (raw, in the anchor's frame):
 //! * the paper's dense contributed maps, each version sent whole;
 //! * sparse maps (keyframes chosen automatically), sent as deltas where smaller;
-//! * sparse maps with relinearisation at the default thresholds (5 cm / 1 mrad of change of a
+//! * sparse maps with relinearisation at the default thresholds (5 cm / 1.5 mrad of change of a
 //!   segment's shape), sent as deltas;
 //! * the same, holding back the open segment (`held 1`), and the last complete one too
 //!   (`held 2`).
@@ -14,9 +14,10 @@
 //!
 //! Run: `cargo run --release -p tests --example communication` (about 10 minutes).
 //!
-//! `-- --long` runs longer `city` runs instead: 4 robots x 1000 steps and 2 robots x 2000 steps
-//! (about 30 minutes). There the robots merge only once, at the end (the bytes do not depend on
-//! the merges: without feedback rounds nothing flows back into a robot's contributed map).
+//! `-- --long` runs longer `city` runs instead, 4 robots x 1000 steps and 2 robots x 2000 steps
+//! (about 30 minutes), with the columns paper, deltas, held 1, held 2 and held 3. There the
+//! robots merge only once, at the end (without feedback rounds the merges do not change what is
+//! sent), and condense from their previous optimum (`LocalOptions::warm_start`).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
@@ -25,7 +26,12 @@ use slam2d::score::raw_difference;
 use slam2d::{ScenarioKind, SimParams, simulate, solve_centralized};
 
 fn main() {
-    let head = ["paper", "auto", "deltas", "held 1", "held 2"];
+    let long = std::env::args().any(|a| a == "--long");
+    let head = if long {
+        ["paper", "deltas", "held 1", "held 2", "held 3"]
+    } else {
+        ["paper", "auto", "deltas", "held 1", "held 2"]
+    };
     print!("{:<20} {:>10}", "scenario", "naive B");
     for h in head {
         print!(" {:>7} {:>7}", h, "diff");
@@ -37,7 +43,6 @@ fn main() {
         landmarks,
         ..SimParams::for_kind(ScenarioKind::City)
     };
-    let long = std::env::args().any(|a| a == "--long");
     let cases = if long {
         vec![
             ("city 4x1000, 400 lm", ScenarioKind::City, city(4, 1000, 400)),
@@ -59,6 +64,7 @@ fn main() {
             let mut o = AsyncOptions::default();
             if long {
                 o.merge_every = u64::MAX;
+                o.local.warm_start = true;
             }
             o.local.partition.keyframes = keyframes;
             o.local.relinearise = relinearise.then(Relinearise::default);
@@ -68,13 +74,26 @@ fn main() {
             }
             run_scenario(&scenario, &o, |_, _| {}).expect("run")
         };
-        let runs = [
-            variant(Keyframes::None, false, 0, false),
-            variant(Keyframes::Auto, false, 0, true),
-            variant(Keyframes::Auto, true, 0, true),
-            variant(Keyframes::Auto, true, 1, true),
-            variant(Keyframes::Auto, true, 2, true),
-        ];
+        // (keyframes, relinearise, held segments, deltas) of each column.
+        let paper = (Keyframes::None, false, 0, false);
+        let columns = if long {
+            [
+                paper,
+                (Keyframes::Auto, true, 0, true),
+                (Keyframes::Auto, true, 1, true),
+                (Keyframes::Auto, true, 2, true),
+                (Keyframes::Auto, true, 3, true),
+            ]
+        } else {
+            [
+                paper,
+                (Keyframes::Auto, false, 0, true),
+                (Keyframes::Auto, true, 0, true),
+                (Keyframes::Auto, true, 1, true),
+                (Keyframes::Auto, true, 2, true),
+            ]
+        };
+        let runs = columns.map(|(k, r, h, d)| variant(k, r, h, d));
         print!("{:<20} {:>10}", name, runs[0].naive_bytes);
         let diff = |r: &AsyncRun| {
             raw_difference(&r.finals[0].as_ref().expect("map").map.landmarks, &central.map.landmarks).0
