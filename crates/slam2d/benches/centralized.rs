@@ -1,16 +1,32 @@
 //! Centralized solves on simulated `city` at two sizes, and the distributed method's costs:
-//! condensation against trajectory length (fixed landmarks) and one merge against robots.
+//! condensation against trajectory length (fixed landmarks), a new version's condensation
+//! started cold or from the previous version's optimum, and one merge against robots.
 //! Run: `cargo bench -p slam2d --bench centralized`.
 #![allow(clippy::expect_used, missing_docs)]
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use slam2d::distributed::{LocalOptions, MergeOptions, condense, merge};
-use slam2d::{CentralizedOptions, ScenarioKind, SimParams, simulate, solve_centralized};
+use slam2d::distributed::{Keyframes, LocalOptions, MergeOptions, condense, condense_after, merge};
+use slam2d::{CentralizedOptions, RobotFile, ScenarioKind, SimParams, simulate, solve_centralized};
 use std::time::Duration;
 
 fn city(robots: usize, steps: usize, landmarks: usize) -> slam2d::Scenario {
     let p = SimParams { robots, steps, landmarks, ..SimParams::for_kind(ScenarioKind::City) };
     simulate(ScenarioKind::City, &p, 1).expect("simulate")
+}
+
+/// `robot`'s data up to its `n`-th pose.
+fn first_poses(robot: &RobotFile, n: usize) -> RobotFile {
+    let keep: std::collections::BTreeSet<u64> = robot.poses.keys().take(n).copied().collect();
+    let measurements: Vec<_> =
+        robot.measurements.iter().filter(|m| m.poses().all(|i| keep.contains(&i))).cloned().collect();
+    let seen: std::collections::BTreeSet<u64> = measurements.iter().filter_map(|m| m.landmark()).collect();
+    RobotFile {
+        name: robot.name.clone(),
+        poses: robot.poses.iter().filter(|(k, _)| keep.contains(k)).map(|(k, v)| (*k, *v)).collect(),
+        landmarks: robot.landmarks.iter().filter(|(k, _)| seen.contains(k)).map(|(k, v)| (*k, *v)).collect(),
+        fix: robot.fix,
+        measurements,
+    }
 }
 
 fn bench(c: &mut Criterion) {
@@ -29,6 +45,24 @@ fn bench(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::from_parameter(steps), &(), |b, _| {
             b.iter(|| condense(&scenario.robots[0], 1, &LocalOptions::default()).expect("condense"))
         });
+    }
+    g.finish();
+    // A new version 10 poses after the last, as an asynchronous run makes them.
+    let mut g = c.benchmark_group("new_version_cold_vs_warm");
+    for steps in [500usize, 2000] {
+        let scenario = city(1, steps, 200);
+        let robot = &scenario.robots[0];
+        let cold = LocalOptions {
+            partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
+            ..LocalOptions::default()
+        };
+        let previous = condense(&first_poses(robot, steps - 10), 1, &cold).expect("condense");
+        let warm = LocalOptions { warm_start: true, ..cold.clone() };
+        for (name, options) in [("cold", &cold), ("warm", &warm)] {
+            g.bench_with_input(BenchmarkId::new(name, steps), &(), |b, _| {
+                b.iter(|| condense_after(robot, 2, options, Some(&previous)).expect("condense"))
+            });
+        }
     }
     g.finish();
     let mut g = c.benchmark_group("merge_vs_robots");
