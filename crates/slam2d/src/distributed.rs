@@ -636,14 +636,16 @@ pub struct LocalOptions {
     /// complete rather than again at every version while it grows; with 2, up to the keyframe
     /// before, so that a segment travels once the robot has moved on past it (most of its
     /// landmarks are then as well known as they will be), and so on. The map is linearised at
-    /// the optimum of all the robot's data, and the keyframes of the previous condensation stay.
+    /// the optimum of all the robot's data. The keyframes the previous version published stay;
+    /// those of the segments held back are cut anew, but a version never covers less than the
+    /// one before.
     pub held_segments: usize,
     /// Start the optimiser from the previous condensation's optimum ([`condense_after`]), the
     /// new part of the trajectory hung off it by dead reckoning, instead of from the robot's
-    /// initial estimate. Long runs condense several times faster (a robot of city at 2000 poses:
-    /// 3 LM iterations instead of 16). Off by default: a condensation then depends on its data
-    /// alone, so an asynchronous run ends with the offline solve's maps to round-off; on, they
-    /// agree to the optimiser's stop (about 1e-7 here).
+    /// initial estimate. Long runs condense about twice as fast (a robot of city at 2000 poses:
+    /// 3 LM iterations instead of 16, 0.54 of the time). Off by default: a condensation then
+    /// depends on its data alone, so an asynchronous run ends with the offline solve's maps to
+    /// round-off; on, they agree to the optimiser's stop (about 1e-7 here).
     pub warm_start: bool,
 }
 
@@ -742,8 +744,8 @@ pub struct Condensation {
     /// How many of the robot's measurements the map covers: all of them, unless
     /// [`LocalOptions::held_segments`] held back the newest segments'.
     pub covered: usize,
-    /// Whether measurements were held back (then the next condensation keeps its keyframes,
-    /// held back or not).
+    /// Whether measurements were held back (then the next condensation keeps the keyframes this
+    /// one published, whether it holds segments back or not).
     pub held_back: bool,
     /// The keyframes the trajectory was cut at, in id order: the map's pose variables (but a
     /// shared latest pose), and those of the segments held back. A later condensation that keeps
