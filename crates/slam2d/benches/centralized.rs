@@ -6,27 +6,12 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use slam2d::distributed::{Keyframes, LocalOptions, MergeOptions, condense, condense_after, merge};
-use slam2d::{CentralizedOptions, RobotFile, ScenarioKind, SimParams, simulate, solve_centralized};
+use slam2d::{CentralizedOptions, ScenarioKind, SimParams, simulate, solve_centralized};
 use std::time::Duration;
 
 fn city(robots: usize, steps: usize, landmarks: usize) -> slam2d::Scenario {
     let p = SimParams { robots, steps, landmarks, ..SimParams::for_kind(ScenarioKind::City) };
     simulate(ScenarioKind::City, &p, 1).expect("simulate")
-}
-
-/// `robot`'s data up to its `n`-th pose.
-fn first_poses(robot: &RobotFile, n: usize) -> RobotFile {
-    let keep: std::collections::BTreeSet<u64> = robot.poses.keys().take(n).copied().collect();
-    let measurements: Vec<_> =
-        robot.measurements.iter().filter(|m| m.poses().all(|i| keep.contains(&i))).cloned().collect();
-    let seen: std::collections::BTreeSet<u64> = measurements.iter().filter_map(|m| m.landmark()).collect();
-    RobotFile {
-        name: robot.name.clone(),
-        poses: robot.poses.iter().filter(|(k, _)| keep.contains(k)).map(|(k, v)| (*k, *v)).collect(),
-        landmarks: robot.landmarks.iter().filter(|(k, _)| seen.contains(k)).map(|(k, v)| (*k, *v)).collect(),
-        fix: robot.fix,
-        measurements,
-    }
 }
 
 fn bench(c: &mut Criterion) {
@@ -56,7 +41,7 @@ fn bench(c: &mut Criterion) {
             partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
             ..LocalOptions::default()
         };
-        let previous = condense(&first_poses(robot, steps - 10), 1, &cold).expect("condense");
+        let previous = condense(&robot.first_poses(steps - 10), 1, &cold).expect("condense");
         let warm = LocalOptions { warm_start: true, ..cold.clone() };
         for (name, options) in [("cold", &cold), ("warm", &warm)] {
             g.bench_with_input(BenchmarkId::new(name, steps), &(), |b, _| {

@@ -138,6 +138,28 @@ impl RobotFile {
     pub fn raw_floats(&self) -> usize {
         self.measurements.iter().map(|m| m.floats()).sum()
     }
+
+    /// The part of this robot's data up to its `n`-th pose in id order: those poses, the
+    /// measurements among them, and the `VERTEX_XY` values of the landmarks they see (the data
+    /// of an earlier version, for [`crate::distributed::condense_after`]).
+    pub fn first_poses(&self, n: usize) -> RobotFile {
+        let keep: BTreeSet<u64> = self.poses.keys().take(n).copied().collect();
+        let measurements: Vec<RobotMeasurement> =
+            self.measurements.iter().filter(|m| m.poses().all(|i| keep.contains(&i))).cloned().collect();
+        let seen: BTreeSet<u64> = measurements.iter().filter_map(|m| m.landmark()).collect();
+        RobotFile {
+            name: self.name.clone(),
+            poses: self.poses.iter().filter(|(k, _)| keep.contains(k)).map(|(k, v)| (*k, *v)).collect(),
+            landmarks: self
+                .landmarks
+                .iter()
+                .filter(|(k, _)| seen.contains(k))
+                .map(|(k, v)| (*k, *v))
+                .collect(),
+            fix: self.fix,
+            measurements,
+        }
+    }
 }
 
 /// A factor line of `shared.g2o` (global frame).

@@ -5,31 +5,7 @@ use comms::{Body, Entry, Message, decode, encode};
 use slam2d::agent::{AsyncOptions, SlotMap, run_scenario};
 use slam2d::delta::{FactorItem, MapDelta};
 use slam2d::distributed::{Condensation, Keyframes, LocalOptions, Relinearise, condense_after};
-use slam2d::{RobotFile, RobotMeasurement, ScenarioKind, SimParams, simulate};
-
-/// The part of `robot`'s data up to its `n`-th pose.
-fn first_poses(robot: &RobotFile, n: usize) -> RobotFile {
-    let keep: std::collections::BTreeSet<u64> = robot.poses.keys().take(n).copied().collect();
-    let measurements: Vec<RobotMeasurement> = robot
-        .measurements
-        .iter()
-        .filter(|m| match m {
-            RobotMeasurement::Between { i, j, .. } => keep.contains(i) && keep.contains(j),
-            RobotMeasurement::PointInPose { i, .. }
-            | RobotMeasurement::BearingRange { i, .. }
-            | RobotMeasurement::PosePrior { i, .. } => keep.contains(i),
-        })
-        .cloned()
-        .collect();
-    let seen: std::collections::BTreeSet<u64> = measurements.iter().filter_map(|m| m.landmark()).collect();
-    RobotFile {
-        name: robot.name.clone(),
-        poses: robot.poses.iter().filter(|(k, _)| keep.contains(k)).map(|(k, v)| (*k, *v)).collect(),
-        landmarks: robot.landmarks.iter().filter(|(k, _)| seen.contains(k)).map(|(k, v)| (*k, *v)).collect(),
-        fix: robot.fix,
-        measurements,
-    }
-}
+use slam2d::{RobotFile, ScenarioKind, SimParams, simulate};
 
 /// One city robot condensed every 20 poses with keyframes every 20 and relinearisation at
 /// 5 cm / 5 mrad: the versions.
@@ -44,7 +20,7 @@ fn versions(relinearise: Option<Relinearise>) -> Vec<Condensation> {
     };
     let mut out: Vec<Condensation> = Vec::new();
     for (k, n) in (40..=200).step_by(20).enumerate() {
-        let known = first_poses(&scenario.robots[0], n);
+        let known = scenario.robots[0].first_poses(n);
         out.push(condense_after(&known, k as u64 + 1, &options, out.last()).unwrap());
     }
     out
@@ -196,7 +172,7 @@ fn held_versions(relinearise: Option<Relinearise>, held: usize) -> Vec<(RobotFil
             partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
             ..LocalOptions::default()
         };
-        let known = first_poses(robot, n);
+        let known = robot.first_poses(n);
         let c = condense_after(&known, n as u64, &options, out.last().map(|(_, c)| c)).unwrap();
         if c.covered > out.last().map_or(0, |(_, p)| p.covered) {
             out.push((known, c));
@@ -255,7 +231,7 @@ fn held_segments_never_cover_less_than_the_version_before() {
     let mut published: Option<Condensation> = None;
     let mut versions = 0;
     for n in (10..=220).step_by(10) {
-        let c = condense_after(&first_poses(robot, n), n as u64, &options, published.as_ref()).unwrap();
+        let c = condense_after(&robot.first_poses(n), n as u64, &options, published.as_ref()).unwrap();
         let before = published.as_ref().map_or(0, |p| p.covered);
         assert!(c.covered >= before, "{n} poses: covers {} after {before}", c.covered);
         let kept = published.as_ref().map(keyframes).unwrap_or_default();
@@ -368,7 +344,7 @@ fn a_warm_start_reaches_the_same_optimum_in_fewer_iterations() {
         partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
         ..LocalOptions::default()
     };
-    let before = condense_after(&first_poses(robot, 380), 1, &options, None).unwrap();
+    let before = condense_after(&robot.first_poses(380), 1, &options, None).unwrap();
     let cold = condense_after(robot, 2, &options, Some(&before)).unwrap();
     let warm_options = LocalOptions { warm_start: true, ..options.clone() };
     let warm = condense_after(robot, 2, &warm_options, Some(&before)).unwrap();
