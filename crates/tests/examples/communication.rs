@@ -15,7 +15,7 @@
 //! Run: `cargo run --release -p tests --example communication` (about 10 minutes).
 //!
 //! `-- --long` runs longer `city` runs instead, 4 robots x 1000 steps and 2 robots x 2000 steps
-//! (about 30 minutes), with the columns paper, deltas, held 1, held 2 and held 3. There the
+//! (about 40 minutes), with the columns paper, deltas, held 1, held 2 and held 3. There the
 //! robots merge only once, at the end (without feedback rounds the merges do not change what is
 //! sent), and condense from their previous optimum (`LocalOptions::warm_start`).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
