@@ -182,33 +182,9 @@ fn reveal_times(robot: &RobotFile, steps: u64) -> Vec<u64> {
 fn prefix(robot: &RobotFile, times: &[u64], t: u64) -> RobotFile {
     let measurements: Vec<RobotMeasurement> =
         robot.measurements.iter().zip(times).filter(|(_, tm)| **tm <= t).map(|(m, _)| m.clone()).collect();
-    let mut used: BTreeSet<u64> = [robot.fix].into();
-    for m in &measurements {
-        match m {
-            RobotMeasurement::Between { i, j, .. } => {
-                used.insert(*i);
-                used.insert(*j);
-            }
-            RobotMeasurement::PointInPose { i, .. }
-            | RobotMeasurement::BearingRange { i, .. }
-            | RobotMeasurement::PosePrior { i, .. } => {
-                used.insert(*i);
-            }
-        }
-    }
-    let seen: BTreeSet<u64> = measurements.iter().filter_map(|m| m.landmark()).collect();
-    RobotFile {
-        name: robot.name.clone(),
-        poses: robot.poses.iter().filter(|(id, _)| used.contains(id)).map(|(k, v)| (*k, *v)).collect(),
-        landmarks: robot
-            .landmarks
-            .iter()
-            .filter(|(id, _)| seen.contains(id))
-            .map(|(k, v)| (*k, *v))
-            .collect(),
-        fix: robot.fix,
-        measurements,
-    }
+    let used: BTreeSet<u64> =
+        std::iter::once(robot.fix).chain(measurements.iter().flat_map(|m| m.poses())).collect();
+    robot.with_measurements(&used, measurements)
 }
 
 impl SlamAgent<'_> {

@@ -1040,23 +1040,11 @@ fn condense_closed(
     keyframes.dedup();
     keyframes.retain(|id| *id != robot.fix);
     let last = keyframes.len().checked_sub(options.held_segments).map(|i| keyframes[i]).max(published);
-    let closed = RobotFile {
-        name: robot.name.clone(),
-        poses: robot.poses.iter().filter(|(id, _)| Some(**id) <= last).map(|(k, v)| (*k, *v)).collect(),
-        landmarks: BTreeMap::new(),
-        fix: robot.fix,
-        measurements: robot
-            .measurements
-            .iter()
-            .filter(|m| m.poses().all(|i| Some(i) <= last))
-            .cloned()
-            .collect(),
-    };
+    let closed = robot.with_measurements(
+        &robot.poses.keys().copied().filter(|id| Some(*id) <= last).collect(),
+        robot.measurements.iter().filter(|m| m.poses().all(|i| Some(i) <= last)).cloned().collect(),
+    );
     let seen = closed.landmark_ids();
-    let closed = RobotFile {
-        landmarks: robot.landmarks.iter().filter(|(j, _)| seen.contains(j)).map(|(k, v)| (*k, *v)).collect(),
-        ..closed
-    };
     let keys: BTreeSet<Key> = closed
         .poses
         .keys()

@@ -144,12 +144,18 @@ impl RobotFile {
     /// of an earlier version, for [`crate::distributed::condense_after`]).
     pub fn first_poses(&self, n: usize) -> RobotFile {
         let keep: BTreeSet<u64> = self.poses.keys().take(n).copied().collect();
-        let measurements: Vec<RobotMeasurement> =
+        let measurements =
             self.measurements.iter().filter(|m| m.poses().all(|i| keep.contains(&i))).cloned().collect();
+        self.with_measurements(&keep, measurements)
+    }
+
+    /// This robot's data cut down to `measurements` (some of its own) and the poses in `poses`,
+    /// with the `VERTEX_XY` values of the landmarks those measurements see.
+    pub fn with_measurements(&self, poses: &BTreeSet<u64>, measurements: Vec<RobotMeasurement>) -> RobotFile {
         let seen: BTreeSet<u64> = measurements.iter().filter_map(|m| m.landmark()).collect();
         RobotFile {
             name: self.name.clone(),
-            poses: self.poses.iter().filter(|(k, _)| keep.contains(k)).map(|(k, v)| (*k, *v)).collect(),
+            poses: self.poses.iter().filter(|(k, _)| poses.contains(k)).map(|(k, v)| (*k, *v)).collect(),
             landmarks: self
                 .landmarks
                 .iter()
