@@ -229,7 +229,7 @@ enum Command {
         #[arg(long)]
         whole_maps: bool,
         /// Start each robot's optimiser from its previous version's optimum instead of from
-        /// dead reckoning: long runs condense several times faster; the maps agree with the
+        /// dead reckoning: long runs condense about twice as fast; the maps agree with the
         /// default's to the optimiser's stop (about 1e-7).
         #[arg(long)]
         warm_start: bool,

@@ -747,11 +747,6 @@ pub struct Condensation {
     /// Whether measurements were held back (then the next condensation keeps the keyframes this
     /// one published, whether it holds segments back or not).
     pub held_back: bool,
-    /// The keyframes the trajectory was cut at, in id order: the map's pose variables (but a
-    /// shared latest pose), and those of the segments held back. A later condensation that keeps
-    /// keyframes keeps the map's; the segments held back are cut anew, but never so that the
-    /// later version covers less than this one.
-    pub keyframes: Vec<u64>,
     /// For a sparse map, what each factor summarises, in factor order (empty for a dense map).
     pub supports: Vec<Support>,
 }
@@ -927,9 +922,6 @@ pub fn condense_after(
     if let (Some(r), Some(p)) = (options.relinearise, previous) {
         keep_factors(&mut map, &mut supports, p, r);
     }
-    // The latest pose, when shared, is not a keyframe.
-    let keyframes =
-        pose_variables(&map).into_iter().filter(|id| !shared.contains(&SharedVariable::Pose(*id))).collect();
     Ok(Condensation {
         map,
         point,
@@ -941,7 +933,6 @@ pub fn condense_after(
         raw_floats: robot.raw_floats(),
         covered: robot.measurements.len(),
         held_back: false,
-        keyframes,
         supports,
     })
 }
@@ -1020,7 +1011,10 @@ fn condense_closed(
                 .into(),
         ));
     }
+    // The keyframes published before stay; those of the segments held back are cut anew with
+    // what the robot knows now, but a version never ends before the one it follows.
     let mut keyframes = kept_keyframes(robot, previous);
+    let published = keyframes.last().copied();
     match options.partition.keyframes {
         Keyframes::None => {
             return Err(Slam2dError::InvalidParameter(
@@ -1033,9 +1027,6 @@ fn condense_closed(
             keyframes.extend(Keyframes::smallest(robot, 1000, keyframes.iter().max().copied()).0)
         }
     }
-    // The keyframes published before stay; those of the segments held back are cut anew with
-    // what the robot knows now, but a version never ends before the one it follows.
-    let published = kept_keyframes(robot, previous).last().copied();
     keyframes.sort_unstable();
     keyframes.dedup();
     keyframes.retain(|id| *id != robot.fix);
@@ -1079,7 +1070,6 @@ fn condense_closed(
         raw_floats: robot.raw_floats(),
         covered,
         held_back: covered < robot.measurements.len(),
-        keyframes: keyframes.clone(),
         supports: Vec::new(),
     };
     if last.is_none() || covered == 0 {
@@ -1503,7 +1493,6 @@ pub fn recondense(
         raw_floats: robot.raw_floats(),
         covered: robot.measurements.len(),
         held_back: false,
-        keyframes: previous.keyframes.clone(),
         supports,
     })
 }

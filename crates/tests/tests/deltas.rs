@@ -235,7 +235,7 @@ fn held_segments_never_cover_less_than_the_version_before() {
         let before = published.as_ref().map_or(0, |p| p.covered);
         assert!(c.covered >= before, "{n} poses: covers {} after {before}", c.covered);
         let kept = published.as_ref().map(keyframes).unwrap_or_default();
-        assert!(kept.iter().all(|k| c.keyframes.contains(k)), "{n} poses: keyframes stay");
+        assert!(kept.iter().all(|k| keyframes(&c).contains(k)), "{n} poses: keyframes stay");
         if c.covered > before {
             versions += 1;
             published = Some(c);
