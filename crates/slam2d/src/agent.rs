@@ -12,8 +12,8 @@
 
 use crate::delta::MapDelta;
 use crate::distributed::{
-    Condensation, ContributedMap, LocalOptions, MergeOptions, MergeResult, condense_after, merge, merge_step,
-    recondense,
+    Condensation, ContributedMap, LocalOptions, MergeOptions, MergeResult, condense_after, coverage, merge,
+    merge_step, recondense,
 };
 use crate::format::{GlobalMap, RobotFile, RobotMeasurement, Scenario};
 use crate::score::{aligned_error, raw_difference};
@@ -252,6 +252,11 @@ impl Agent for SlamAgent<'_> {
         } else {
             &self.options.local
         };
+        // Holding back segments, a version repeats the last one until a segment closes; that is
+        // known from the data's structure alone, before any optimisation.
+        if coverage(&known, local, previous).is_ok_and(|n| n == self.published) {
+            return None;
+        }
         match condense_after(&known, version, local, previous) {
             Ok(c) if c.covered == self.published => None,
             Ok(c) => {

@@ -990,21 +990,14 @@ fn pose_variables(map: &ContributedMap) -> Vec<u64> {
     ids
 }
 
-/// [`condense_after`] holding back the newest segments: the keyframes (the previous ones, plus a
-/// cut of the poses after them), then the density of the measurements up to the keyframe that
-/// ends the last segment not held back ([`LocalOptions::held_segments`]), from the robot's
-/// `graph` (with its fixed keys) linearised at `point`: only the measurements covered are
-/// linearised. Its timing fields are left to the caller; with no keyframe yet, the map is empty
-/// and covers nothing.
-fn condense_closed(
+/// The keyframes of a condensation of `robot` holding back segments
+/// ([`LocalOptions::held_segments`] > 0) after `previous`, and the last keyframe its map covers
+/// (`None`: none yet). They depend on the structure of the data only, not on its values.
+fn closed_keyframes(
     robot: &RobotFile,
-    (graph, fixed): (&NonlinearFactorGraph, &BTreeSet<Key>),
-    point: Values,
-    optimum: Values,
-    version: u64,
     options: &LocalOptions,
     previous: Option<&Condensation>,
-) -> Result<Condensation> {
+) -> Result<(Vec<u64>, Option<u64>)> {
     if options.partition.latest_pose {
         return Err(Slam2dError::InvalidParameter(
             "held segments and sharing the latest pose exclude each other: the latest pose is held back"
@@ -1031,6 +1024,42 @@ fn condense_closed(
     keyframes.dedup();
     keyframes.retain(|id| *id != robot.fix);
     let last = keyframes.len().checked_sub(options.held_segments).map(|i| keyframes[i]).max(published);
+    Ok((keyframes, last))
+}
+
+/// How many of `robot`'s measurements [`condense_after`] would cover ([`Condensation::covered`]),
+/// without optimising: all of them, unless [`LocalOptions::held_segments`] holds the newest
+/// segments back. The keyframes depend on the structure of the data only, so a robot can tell
+/// cheaply whether a new condensation would publish anything new (one that covers what the last
+/// version covered repeats it).
+///
+/// # Errors
+/// The option errors of [`condense_after`] (holding back segments without keyframes, or with
+/// the latest pose shared).
+pub fn coverage(robot: &RobotFile, options: &LocalOptions, previous: Option<&Condensation>) -> Result<usize> {
+    if options.held_segments == 0 {
+        return Ok(robot.measurements.len());
+    }
+    let (_, last) = closed_keyframes(robot, options, previous)?;
+    Ok(robot.measurements.iter().filter(|m| m.poses().all(|i| Some(i) <= last)).count())
+}
+
+/// [`condense_after`] holding back the newest segments: the keyframes (the previous ones, plus a
+/// cut of the poses after them), then the density of the measurements up to the keyframe that
+/// ends the last segment not held back ([`LocalOptions::held_segments`]), from the robot's
+/// `graph` (with its fixed keys) linearised at `point`: only the measurements covered are
+/// linearised. Its timing fields are left to the caller; with no keyframe yet, the map is empty
+/// and covers nothing.
+fn condense_closed(
+    robot: &RobotFile,
+    (graph, fixed): (&NonlinearFactorGraph, &BTreeSet<Key>),
+    point: Values,
+    optimum: Values,
+    version: u64,
+    options: &LocalOptions,
+    previous: Option<&Condensation>,
+) -> Result<Condensation> {
+    let (keyframes, last) = closed_keyframes(robot, options, previous)?;
     let closed = robot.with_measurements(
         &robot.poses.keys().copied().filter(|id| Some(*id) <= last).collect(),
         robot.measurements.iter().filter(|m| m.poses().all(|i| Some(i) <= last)).cloned().collect(),

@@ -4,7 +4,7 @@
 use comms::{Body, Entry, Message, decode, encode};
 use slam2d::agent::{AsyncOptions, SlotMap, run_scenario};
 use slam2d::delta::{FactorItem, MapDelta};
-use slam2d::distributed::{Condensation, Keyframes, LocalOptions, Relinearise, condense_after};
+use slam2d::distributed::{Condensation, Keyframes, LocalOptions, Relinearise, condense_after, coverage};
 use slam2d::{RobotFile, ScenarioKind, SimParams, simulate};
 
 /// One city robot condensed every 20 poses with keyframes every 20 and relinearisation at
@@ -174,6 +174,7 @@ fn held_versions(relinearise: Option<Relinearise>, held: usize) -> Vec<(RobotFil
         };
         let known = robot.first_poses(n);
         let c = condense_after(&known, n as u64, &options, out.last().map(|(_, c)| c)).unwrap();
+        assert_eq!(coverage(&known, &options, out.last().map(|(_, c)| c)).unwrap(), c.covered);
         if c.covered > out.last().map_or(0, |(_, p)| p.covered) {
             out.push((known, c));
         }
@@ -215,7 +216,9 @@ fn held_segments_send_complete_segments_only() {
 
 /// A condensation never covers less than the version before it, and keeps its keyframes.
 /// (Before, a new cut of the segments held back could end earlier: on this robot the version at
-/// 200 poses covered 612 measurements after 1118 at 170.)
+/// 200 poses covered 612 measurements after 1118 at 170.) What it covers is known beforehand,
+/// without optimising ([`coverage`], which the asynchronous runs use to skip condensations that
+/// would repeat the last version).
 #[test]
 fn held_segments_never_cover_less_than_the_version_before() {
     let params =
@@ -231,7 +234,9 @@ fn held_segments_never_cover_less_than_the_version_before() {
     let mut published: Option<Condensation> = None;
     let mut versions = 0;
     for n in (10..=220).step_by(10) {
-        let c = condense_after(&robot.first_poses(n), n as u64, &options, published.as_ref()).unwrap();
+        let known = robot.first_poses(n);
+        let c = condense_after(&known, n as u64, &options, published.as_ref()).unwrap();
+        assert_eq!(coverage(&known, &options, published.as_ref()).unwrap(), c.covered, "{n} poses");
         let before = published.as_ref().map_or(0, |p| p.covered);
         assert!(c.covered >= before, "{n} poses: covers {} after {before}", c.covered);
         let kept = published.as_ref().map(keyframes).unwrap_or_default();
