@@ -15,9 +15,11 @@
 //! Run: `cargo run --release -p tests --example communication` (about 10 minutes).
 //!
 //! `-- --long` runs longer `city` runs instead, 4 robots x 1000 steps and 2 robots x 2000 steps
-//! (about 40 minutes), with the columns paper, deltas, held 1, held 2 and held 3. There the
-//! robots merge only once, at the end (without feedback rounds the merges do not change what is
-//! sent), and condense from their previous optimum (`LocalOptions::warm_start`).
+//! (about 40 minutes), with the columns paper, deltas, held 1, held 2, held 3 and held 8. There
+//! the robots merge only once, at the end (without feedback rounds the merges do not change what
+//! is sent), and condense from their previous optimum (`LocalOptions::warm_start`). `-- --8000`
+//! runs city 2 robots x 8000 steps (2000 landmarks) the same way, held 2, 3 and 8 only (about
+//! 15 minutes): the paper's dense maps and the maps not held back would take hours there.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
@@ -27,10 +29,13 @@ use slam2d::{ScenarioKind, SimParams, simulate, solve_centralized};
 
 fn main() {
     let long = std::env::args().any(|a| a == "--long");
-    let head = if long {
-        ["paper", "deltas", "held 1", "held 2", "held 3"]
+    let eight = std::env::args().any(|a| a == "--8000");
+    let head: &[&str] = if eight {
+        &["held 2", "held 3", "held 8"]
+    } else if long {
+        &["paper", "deltas", "held 1", "held 2", "held 3", "held 8"]
     } else {
-        ["paper", "auto", "deltas", "held 1", "held 2"]
+        &["paper", "auto", "deltas", "held 1", "held 2"]
     };
     print!("{:<20} {:>10}", "scenario", "naive B");
     for h in head {
@@ -43,7 +48,9 @@ fn main() {
         landmarks,
         ..SimParams::for_kind(ScenarioKind::City)
     };
-    let cases = if long {
+    let cases = if eight {
+        vec![("city 2x8000, 2000 lm", ScenarioKind::City, city(2, 8000, 2000))]
+    } else if long {
         vec![
             ("city 4x1000, 400 lm", ScenarioKind::City, city(4, 1000, 400)),
             ("city 2x2000, 500 lm", ScenarioKind::City, city(2, 2000, 500)),
@@ -62,7 +69,7 @@ fn main() {
         let central = solve_centralized(&scenario, &tests::tight_centralized()).expect("centralized");
         let variant = |keyframes: Keyframes, relinearise: bool, held: usize, deltas: bool| {
             let mut o = AsyncOptions::default();
-            if long {
+            if long || eight {
                 o.merge_every = u64::MAX;
                 o.local.warm_start = true;
             }
@@ -76,24 +83,15 @@ fn main() {
         };
         // (keyframes, relinearise, held segments, deltas) of each column.
         let paper = (Keyframes::None, false, 0, false);
-        let columns = if long {
-            [
-                paper,
-                (Keyframes::Auto, true, 0, true),
-                (Keyframes::Auto, true, 1, true),
-                (Keyframes::Auto, true, 2, true),
-                (Keyframes::Auto, true, 3, true),
-            ]
+        let held = |h| (Keyframes::Auto, true, h, true);
+        let columns = if eight {
+            vec![held(2), held(3), held(8)]
+        } else if long {
+            vec![paper, (Keyframes::Auto, true, 0, true), held(1), held(2), held(3), held(8)]
         } else {
-            [
-                paper,
-                (Keyframes::Auto, false, 0, true),
-                (Keyframes::Auto, true, 0, true),
-                (Keyframes::Auto, true, 1, true),
-                (Keyframes::Auto, true, 2, true),
-            ]
+            vec![paper, (Keyframes::Auto, false, 0, true), (Keyframes::Auto, true, 0, true), held(1), held(2)]
         };
-        let runs = columns.map(|(k, r, h, d)| variant(k, r, h, d));
+        let runs: Vec<AsyncRun> = columns.into_iter().map(|(k, r, h, d)| variant(k, r, h, d)).collect();
         print!("{:<20} {:>10}", name, runs[0].naive_bytes);
         let diff = |r: &AsyncRun| {
             raw_difference(&r.finals[0].as_ref().expect("map").map.landmarks, &central.map.landmarks).0

@@ -47,6 +47,9 @@ fn main() {
     // Variable sets that have had a factor in some version.
     let mut sent: BTreeSet<Vec<SharedVariable>> = BTreeSet::new();
     let (mut first, mut again, mut estimates, mut total, mut versions) = (0, 0, 0, 0, 0);
+    // Poses between the newest one and the last one a version covers, summed over the versions
+    // before the last (which covers everything).
+    let mut lag = 0;
     let n = robot.poses.len();
     for k in (10..=n).step_by(10).chain((!n.is_multiple_of(10)).then_some(n)) {
         let known = robot.first_poses(k);
@@ -76,6 +79,17 @@ fn main() {
                 f2 += f.floats();
             }
         }
+        let ids: Vec<u64> = known.poses.keys().copied().collect();
+        let end = c
+            .map
+            .variables
+            .iter()
+            .filter_map(|v| if let SharedVariable::Pose(id) = v { ids.binary_search(id).ok() } else { None })
+            .max()
+            .map_or(0, |i| if c.covered == known.measurements.len() { ids.len() - 1 } else { i });
+        if k < n {
+            lag += ids.len() - 1 - end;
+        }
         if verbose {
             println!(
                 "{k:5} poses: covers {:6}, sends {size:7} (first {f1:6}, again {f2:6}, estimates {est:5}), map {:7}",
@@ -90,9 +104,11 @@ fn main() {
     let raw = robot.raw_floats() as f64;
     let last = previous.expect("a version");
     println!(
-        "city {robots}x{steps}, {landmarks} landmarks, seed {seed}, held {held}, robot 0: {versions} versions, \
+        "city {robots}x{steps}, {landmarks} landmarks, seed {seed}, held {held}, robot 0: {versions} versions \
+         (those before the last on average {:.0} poses behind the robot), \
          raw {raw} numbers; of raw: sent {:.3} = factors sent first {:.3} + sent again {:.3} + estimates {:.3} \
          + other {:.3}; final map {:.3} ({} factors)",
+        lag as f64 / (versions - 1).max(1) as f64,
         total as f64 / raw,
         first as f64 / raw,
         again as f64 / raw,
