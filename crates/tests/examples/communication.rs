@@ -15,15 +15,17 @@
 //! Run: `cargo run --release -p tests --example communication` (about 10 minutes).
 //!
 //! `-- --long` runs longer `city` runs instead, 4 robots x 1000 steps and 2 robots x 2000 steps
-//! (about 40 minutes), with the columns paper, deltas, held 1, held 2, held 3 and held 8. There
+//! (about 30 minutes), with the columns paper, deltas, held 1, held 2, held 3 and held 8. There
 //! the robots merge only once, at the end (without feedback rounds the merges do not change what
 //! is sent), and condense from their previous optimum (`LocalOptions::warm_start`). `-- --8000`
 //! runs city 2 robots x 8000 steps (2000 landmarks) the same way, held 2, 3 and 8 only (about
-//! 15 minutes): the paper's dense maps and the maps not held back would take hours there.
+//! 25 minutes): the paper's dense maps and the maps not held back would take hours there; the
+//! distance the paper's method reaches is that of the offline distributed solve, the map its
+//! run would end with.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
-use slam2d::distributed::{Keyframes, Relinearise};
+use slam2d::distributed::{DistributedOptions, Keyframes, Relinearise, solve_distributed};
 use slam2d::score::raw_difference;
 use slam2d::{ScenarioKind, SimParams, simulate, solve_centralized};
 
@@ -67,6 +69,16 @@ fn main() {
     for (name, kind, params) in cases {
         let scenario = simulate(kind, &params, 1).expect("simulate");
         let central = solve_centralized(&scenario, &tests::tight_centralized()).expect("centralized");
+        if eight {
+            // The map the paper's run would end with: its maps condensed at the robots' optima.
+            let mut paper = DistributedOptions::default();
+            paper.local.partition.keyframes = Keyframes::Auto;
+            let paper = solve_distributed(&scenario, &paper).expect("distributed");
+            let diff = raw_difference(&paper.merged.map.landmarks, &central.map.landmarks).0;
+            println!(
+                "{name}: the paper's map (the offline distributed solve) ends {diff:.1e} m from centralized"
+            );
+        }
         let variant = |keyframes: Keyframes, relinearise: bool, held: usize, deltas: bool| {
             let mut o = AsyncOptions::default();
             if long || eight {

@@ -368,3 +368,34 @@ fn a_warm_start_reaches_the_same_optimum_in_fewer_iterations() {
     assert!(warm.iterations < cold.iterations);
     assert!(moved < 1e-6 && max < 1e-6);
 }
+
+/// [`coverage`] agrees with the condensation for uniform keyframes too, and refuses what the
+/// condensation refuses (held segments without keyframes, or with the latest pose shared).
+#[test]
+fn coverage_agrees_with_the_condensation_and_refuses_what_it_refuses() {
+    let params =
+        SimParams { robots: 1, steps: 120, landmarks: 60, ..SimParams::for_kind(ScenarioKind::City) };
+    let robot = &simulate(ScenarioKind::City, &params, 4).unwrap().robots[0];
+    let every = |latest_pose, keyframes| LocalOptions {
+        held_segments: 2,
+        partition: slam2d::distributed::Partition { latest_pose, keyframes },
+        ..LocalOptions::default()
+    };
+    let options = every(false, Keyframes::Every(25));
+    let mut previous: Option<Condensation> = None;
+    for n in (30..=120).step_by(30) {
+        let known = robot.first_poses(n);
+        let c = condense_after(&known, n as u64, &options, previous.as_ref()).unwrap();
+        assert_eq!(coverage(&known, &options, previous.as_ref()).unwrap(), c.covered, "{n} poses");
+        assert!(c.covered < known.measurements.len(), "{n} poses: two segments held back");
+        previous = Some(c);
+    }
+    for bad in
+        [every(false, Keyframes::None), every(true, Keyframes::Auto), every(false, Keyframes::Every(0))]
+    {
+        let e = coverage(robot, &bad, None).unwrap_err().to_string();
+        assert_eq!(condense_after(robot, 1, &bad, None).unwrap_err().to_string(), e);
+    }
+    let whole = LocalOptions::default();
+    assert_eq!(coverage(robot, &whole, None).unwrap(), robot.measurements.len());
+}
