@@ -9,7 +9,8 @@
 //! leaves the difference for news and for segments sent again.
 //!
 //! Run: `cargo run --release -p tests --example resends -- ROBOTS STEPS LANDMARKS SEED HELD`
-//! (robot 0; default `4 500 200 3 2`, a few seconds; `2 2000 500 1 2` takes about a minute).
+//! (robot 0; default `4 500 200 3 2`, a few seconds; `2 2000 500 1 2` under a minute, `2 8000 2000 1 8`
+//! about 7 minutes).
 //! `--versions` prints every version too.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
@@ -60,10 +61,11 @@ fn main() {
         }
         let c = condense_after(&known, k as u64, &local, previous.as_ref()).expect("condense");
         let delta = previous.as_ref().and_then(|p| MapDelta::between(&c.map, &p.map));
-        let (mut f1, mut f2, est, size): (usize, usize, usize, usize) = match &delta {
-            Some(d) => (0, 0, d.estimates.iter().map(|(_, e)| 1 + e.len()).sum(), d.floats()),
-            None => (0, 0, c.map.estimates.iter().map(Vec::len).sum(), c.map.floats()),
+        let (est, size): (usize, usize) = match &delta {
+            Some(d) => (d.estimates.iter().map(|(_, e)| 1 + e.len()).sum(), d.floats()),
+            None => (c.map.estimates.iter().map(Vec::len).sum(), c.map.floats()),
         };
+        let (mut f1, mut f2) = (0, 0);
         let new_factors: Vec<&MapFactor> = match &delta {
             Some(d) => d
                 .factors
