@@ -21,7 +21,10 @@
 //! runs city 2 robots x 8000 steps (2000 landmarks) the same way, held 2, 3 and 8 only (about
 //! 25 minutes): the paper's dense maps and the maps not held back would take hours there; the
 //! distance the paper's method reaches is that of the offline distributed solve, the map its
-//! run would end with.
+//! run would end with. `-- --team` runs the large team the same way, city 16 robots x
+//! 2000 steps (2000 landmarks), held 3 and 8 (about 40 minutes; the robots' final merges use
+//! `QpBackend::ExplicitSubstitution`, which gives the same map to the SQP's tolerance in a
+//! quarter of the time).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
@@ -32,7 +35,10 @@ use slam2d::{ScenarioKind, SimParams, simulate, solve_centralized};
 fn main() {
     let long = std::env::args().any(|a| a == "--long");
     let eight = std::env::args().any(|a| a == "--8000");
-    let head: &[&str] = if eight {
+    let team = std::env::args().any(|a| a == "--team");
+    let head: &[&str] = if team {
+        &["held 3", "held 8"]
+    } else if eight {
         &["held 2", "held 3", "held 8"]
     } else if long {
         &["paper", "deltas", "held 1", "held 2", "held 3", "held 8"]
@@ -50,7 +56,9 @@ fn main() {
         landmarks,
         ..SimParams::for_kind(ScenarioKind::City)
     };
-    let cases = if eight {
+    let cases = if team {
+        vec![("city 16x2000, 2000 lm", ScenarioKind::City, city(16, 2000, 2000))]
+    } else if eight {
         vec![("city 2x8000, 2000 lm", ScenarioKind::City, city(2, 8000, 2000))]
     } else if long {
         vec![
@@ -69,7 +77,7 @@ fn main() {
     for (name, kind, params) in cases {
         let scenario = simulate(kind, &params, 1).expect("simulate");
         let central = solve_centralized(&scenario, &tests::tight_centralized()).expect("centralized");
-        if eight {
+        if eight || team {
             // The map the paper's run would end with: its maps condensed at the robots' optima.
             let mut paper = DistributedOptions::default();
             paper.local.partition.keyframes = Keyframes::Auto;
@@ -81,9 +89,12 @@ fn main() {
         }
         let variant = |keyframes: Keyframes, relinearise: bool, held: usize, deltas: bool| {
             let mut o = AsyncOptions::default();
-            if long || eight {
+            if long || eight || team {
                 o.merge_every = u64::MAX;
                 o.local.warm_start = true;
+            }
+            if team {
+                o.merge.sqp.backend = sqp::QpBackend::ExplicitSubstitution;
             }
             o.local.partition.keyframes = keyframes;
             o.local.relinearise = relinearise.then(Relinearise::default);
@@ -96,7 +107,9 @@ fn main() {
         // (keyframes, relinearise, held segments, deltas) of each column.
         let paper = (Keyframes::None, false, 0, false);
         let held = |h| (Keyframes::Auto, true, h, true);
-        let columns = if eight {
+        let columns = if team {
+            vec![held(3), held(8)]
+        } else if eight {
             vec![held(2), held(3), held(8)]
         } else if long {
             vec![paper, (Keyframes::Auto, true, 0, true), held(1), held(2), held(3), held(8)]
