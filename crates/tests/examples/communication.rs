@@ -19,7 +19,7 @@
 //! the robots merge only once, at the end (without feedback rounds the merges do not change what
 //! is sent), and condense from their previous optimum (`LocalOptions::warm_start`). `-- --8000`
 //! runs city 2 robots x 8000 steps (2000 landmarks) the same way, held 2, 3 and 8 only (about
-//! 25 minutes): the paper's dense maps and the maps not held back would take hours there; the
+//! 30 minutes): the paper's dense maps and the maps not held back would take hours there; the
 //! distance the paper's method reaches is that of the offline distributed solve, the map its
 //! run would end with. `-- --team` runs the large team the same way, city 16 robots x
 //! 2000 steps (2000 landmarks), held 3 and 8 (about 40 minutes; the robots' final merges use
