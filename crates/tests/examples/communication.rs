@@ -22,7 +22,7 @@
 //! 30 minutes): the paper's dense maps and the maps not held back would take hours there; the
 //! distance the paper's method reaches is that of the offline distributed solve, the map its
 //! run would end with. `-- --team` runs the large team the same way, city 16 robots x
-//! 2000 steps (2000 landmarks), held 3 and 8 (about 40 minutes; the robots' final merges use
+//! 2000 steps (2000 landmarks), held 3 and 8 (about an hour; the robots' final merges use
 //! `QpBackend::ExplicitSubstitution`, which gives the same map to the SQP's tolerance in a
 //! quarter of the time).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
