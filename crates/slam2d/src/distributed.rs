@@ -1027,6 +1027,12 @@ fn closed_keyframes(
     Ok((keyframes, last))
 }
 
+/// Whether a map that covers the poses up to keyframe `last` covers `m` (all its poses are at
+/// or before `last`; nothing when `last` is `None`).
+fn ends_by(m: &RobotMeasurement, last: Option<u64>) -> bool {
+    m.poses().all(|i| Some(i) <= last)
+}
+
 /// How many of `robot`'s measurements [`condense_after`] would cover ([`Condensation::covered`]),
 /// without optimising: all of them, unless [`LocalOptions::held_segments`] holds the newest
 /// segments back. The keyframes depend on the structure of the data only, so a robot can tell
@@ -1041,7 +1047,7 @@ pub fn coverage(robot: &RobotFile, options: &LocalOptions, previous: Option<&Con
         return Ok(robot.measurements.len());
     }
     let (_, last) = closed_keyframes(robot, options, previous)?;
-    Ok(robot.measurements.iter().filter(|m| m.poses().all(|i| Some(i) <= last)).count())
+    Ok(robot.measurements.iter().filter(|m| ends_by(m, last)).count())
 }
 
 /// [`condense_after`] holding back the newest segments: the keyframes (the previous ones, plus a
@@ -1062,7 +1068,7 @@ fn condense_closed(
     let (keyframes, last) = closed_keyframes(robot, options, previous)?;
     let closed = robot.with_measurements(
         &robot.poses.keys().copied().filter(|id| Some(*id) <= last).collect(),
-        robot.measurements.iter().filter(|m| m.poses().all(|i| Some(i) <= last)).cloned().collect(),
+        robot.measurements.iter().filter(|m| ends_by(m, last)).cloned().collect(),
     );
     let seen = closed.landmark_ids();
     let keys: BTreeSet<Key> = closed

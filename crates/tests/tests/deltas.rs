@@ -376,12 +376,12 @@ fn coverage_agrees_with_the_condensation_and_refuses_what_it_refuses() {
     let params =
         SimParams { robots: 1, steps: 120, landmarks: 60, ..SimParams::for_kind(ScenarioKind::City) };
     let robot = &simulate(ScenarioKind::City, &params, 4).unwrap().robots[0];
-    let every = |latest_pose, keyframes| LocalOptions {
+    let held_with = |latest_pose, keyframes| LocalOptions {
         held_segments: 2,
         partition: slam2d::distributed::Partition { latest_pose, keyframes },
         ..LocalOptions::default()
     };
-    let options = every(false, Keyframes::Every(25));
+    let options = held_with(false, Keyframes::Every(25));
     let mut previous: Option<Condensation> = None;
     for n in (30..=120).step_by(30) {
         let known = robot.first_poses(n);
@@ -390,9 +390,11 @@ fn coverage_agrees_with_the_condensation_and_refuses_what_it_refuses() {
         assert!(c.covered < known.measurements.len(), "{n} poses: two segments held back");
         previous = Some(c);
     }
-    for bad in
-        [every(false, Keyframes::None), every(true, Keyframes::Auto), every(false, Keyframes::Every(0))]
-    {
+    for bad in [
+        held_with(false, Keyframes::None),
+        held_with(true, Keyframes::Auto),
+        held_with(false, Keyframes::Every(0)),
+    ] {
         let e = coverage(robot, &bad, None).unwrap_err().to_string();
         assert_eq!(condense_after(robot, 1, &bad, None).unwrap_err().to_string(), e);
     }
