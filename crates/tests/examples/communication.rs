@@ -76,7 +76,12 @@ fn main() {
     };
     for (name, kind, params) in cases {
         let scenario = simulate(kind, &params, 1).expect("simulate");
-        let central = solve_centralized(&scenario, &tests::tight_centralized()).expect("centralized");
+        // Long runs: dead reckoning can start the centralized solve in the wrong basin.
+        let central = if long || eight || team {
+            tests::reference_centralized(&scenario).expect("centralized")
+        } else {
+            solve_centralized(&scenario, &tests::tight_centralized()).expect("centralized")
+        };
         if eight || team {
             // The map the paper's run would end with: its maps condensed at the robots' optima.
             let mut paper = DistributedOptions::default();

@@ -8,15 +8,21 @@
 //!
 //! Run: `cargo run --release -p tests --example thresholds` (about 10 minutes).
 //!
-//! `-- --long`: looser thresholds on `city` 2 robots x 2000 steps (500 landmarks, seed 1), two
-//! segments held back, warm starts, against the paper's distance (the offline distributed solve,
-//! whose map the paper's asynchronous run ends with); about 3 minutes.
+//! `-- --long`: looser thresholds on `city` 2 robots x 2000 steps (500 landmarks, seed 1), two and
+//! three segments held back, warm starts, up to never relinearising a segment once sent, with the
+//! paper's map (the offline distributed solve, which the paper's asynchronous run ends with) for
+//! reference; about 10 minutes. Each final map is compared with the centralized one raw, and
+//! after the best rigid motion between them is taken out (its largest difference, "shape", and
+//! that motion's rotation, "turn"), and with the truth (RMSE after alignment). The raw difference
+//! is almost all turn: a rotation of the whole map about the anchor's first pose, the direction
+//! the data determine least (the centralized map itself is turned by 3 mrad from the truth).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
 use slam2d::distributed::{DistributedOptions, Keyframes, Relinearise, solve_distributed};
-use slam2d::score::raw_difference;
-use slam2d::{ScenarioKind, SimParams, simulate, solve_centralized};
+use slam2d::score::{aligned_error, raw_difference};
+use slam2d::{Point2, ScenarioKind, SimParams, simulate, solve_centralized};
+use std::collections::BTreeMap;
 
 fn main() {
     if std::env::args().any(|a| a == "--long") {
@@ -58,33 +64,94 @@ fn main() {
     }
 }
 
+/// How a final map compares with the centralized one, and with the truth.
+struct Comparison {
+    /// Largest landmark difference from centralized, raw (in the anchor's frame).
+    raw: f64,
+    /// Largest difference once the best rigid motion between the two maps is taken out.
+    shape: f64,
+    /// The rotation of that motion (rad): how differently the map sits about the anchor.
+    turn: f64,
+    /// RMSE to the truth after alignment.
+    accuracy: f64,
+}
+
+fn compare(
+    map: &BTreeMap<u64, Point2>,
+    central: &BTreeMap<u64, Point2>,
+    truth: &BTreeMap<u64, Point2>,
+) -> Comparison {
+    let aligned = aligned_error(map, central).expect("common landmarks");
+    Comparison {
+        raw: raw_difference(map, central).0,
+        shape: aligned.max,
+        turn: aligned.alignment.theta,
+        accuracy: aligned_error(map, truth).expect("common landmarks").rmse,
+    }
+}
+
 fn long() {
     let params =
         SimParams { robots: 2, steps: 2000, landmarks: 500, ..SimParams::for_kind(ScenarioKind::City) };
     let scenario = simulate(ScenarioKind::City, &params, 1).expect("simulate");
-    let central = solve_centralized(&scenario, &tests::tight_centralized()).expect("centralized");
+    let central = tests::reference_centralized(&scenario).expect("centralized");
+    let truth = scenario.truth_landmarks.clone().expect("simulated");
+    // The truth in the anchor's frame: how well the centralized map itself sits about the anchor.
+    let anchor = &scenario.robots[0];
+    let fix = scenario.truth_poses[&anchor.name][&anchor.fix].inverse();
+    let local_truth: BTreeMap<u64, Point2> = truth.iter().map(|(j, p)| (*j, fix.transform_from(p))).collect();
+    let sits = aligned_error(&central.map.landmarks, &local_truth).expect("common landmarks");
+    println!(
+        "city 2x2000: the centralized map is {:.4} m RMSE from the truth after alignment; in the anchor's \
+         frame it is {:.2} m from it at most, turned by {:.2} mrad",
+        sits.rmse,
+        raw_difference(&central.map.landmarks, &local_truth).0,
+        sits.alignment.theta * 1e3
+    );
     let mut paper = DistributedOptions::default();
     paper.local.partition.keyframes = Keyframes::Auto;
     let paper = solve_distributed(&scenario, &paper).expect("distributed");
-    let paper = raw_difference(&paper.merged.map.landmarks, &central.map.landmarks).0;
-    println!("city 2x2000, held 2: the paper's map ends {paper:.1e} m from the centralized one");
-    for (translation, rotation) in [(0.05, 0.0015), (0.05, 0.003), (0.05, 0.006), (0.1, 0.006), (0.2, 0.012)]
-    {
-        let mut o = AsyncOptions { merge_every: u64::MAX, ..AsyncOptions::default() };
-        o.local.partition.keyframes = Keyframes::Auto;
-        o.local.relinearise = Some(Relinearise { translation, rotation });
-        o.local.held_segments = 2;
-        o.local.warm_start = true;
-        let r = run_scenario(&scenario, &o, |_, _| {}).expect("run");
-        assert!(r.outcome.converged && r.disagreement == 0.0);
-        let diff =
-            raw_difference(&r.finals[0].as_ref().expect("map").map.landmarks, &central.map.landmarks).0;
-        println!(
-            "{:>4} cm, {:>4} mrad: {:.3} of the naive bytes, {diff:.1e} m ({:.1} times the paper's)",
-            translation * 100.0,
-            rotation * 1e3,
-            r.bytes_sent() as f64 / r.naive_bytes as f64,
-            diff / paper
-        );
+    let c = compare(&paper.merged.map.landmarks, &central.map.landmarks, &truth);
+    println!(
+        "{:<22} {:>11} {:>9} {:>9} {:>10} {:>9}",
+        "", "naive bytes", "raw (m)", "shape (m)", "turn (mrad)", "RMSE (m)"
+    );
+    println!(
+        "{:<22} {:>11} {:>9.1e} {:>9.1e} {:>10.2} {:>9.4}",
+        "paper (offline)",
+        "",
+        c.raw,
+        c.shape,
+        c.turn * 1e3,
+        c.accuracy
+    );
+    // Infinite thresholds: a segment, once sent, is never linearised again while its variables and
+    // measurements stay the same.
+    let thresholds = [(0.05, 0.0015), (0.1, 0.006), (0.2, 0.012), (f64::INFINITY, f64::INFINITY)];
+    for held in [2, 3] {
+        for (translation, rotation) in thresholds {
+            let mut o = AsyncOptions { merge_every: u64::MAX, ..AsyncOptions::default() };
+            o.local.partition.keyframes = Keyframes::Auto;
+            o.local.relinearise = Some(Relinearise { translation, rotation });
+            o.local.held_segments = held;
+            o.local.warm_start = true;
+            let r = run_scenario(&scenario, &o, |_, _| {}).expect("run");
+            assert!(r.outcome.converged && r.disagreement == 0.0);
+            let map = &r.finals[0].as_ref().expect("map").map.landmarks;
+            let c = compare(map, &central.map.landmarks, &truth);
+            let name = if translation.is_finite() {
+                format!("held {held}, {} cm {} mrad", translation * 100.0, rotation * 1e3)
+            } else {
+                format!("held {held}, never again")
+            };
+            println!(
+                "{name:<22} {:>11.3} {:>9.1e} {:>9.1e} {:>10.2} {:>9.4}",
+                r.bytes_sent() as f64 / r.naive_bytes as f64,
+                c.raw,
+                c.shape,
+                c.turn * 1e3,
+                c.accuracy
+            );
+        }
     }
 }

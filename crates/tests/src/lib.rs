@@ -29,3 +29,26 @@ pub fn tight_distributed() -> slam2d::DistributedOptions {
 pub fn tight_centralized() -> slam2d::CentralizedOptions {
     slam2d::CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() }
 }
+
+/// The centralized optimum to compare long runs against: [`tight_centralized`] started from the
+/// files' dead reckoning and from the incremental estimate
+/// ([`slam2d::incremental::Initialisation::Incremental`]), whichever ends with the lower error.
+/// On long trajectories dead reckoning can start LM in the wrong basin: on city 2x8000 it stops at
+/// an error of 1.51e6 (0.55 m RMSE from the truth), against 1.48e5 (0.055 m) from the incremental
+/// estimate, the same optimum as from the truth.
+///
+/// # Errors
+/// Either solve's.
+pub fn reference_centralized(scenario: &slam2d::Scenario) -> slam2d::Result<slam2d::CentralizedSolution> {
+    let from_files = slam2d::solve_centralized(scenario, &tight_centralized())?;
+    let incremental = slam2d::CentralizedOptions {
+        init: slam2d::incremental::Initialisation::Incremental(Default::default()),
+        ..tight_centralized()
+    };
+    let from_incremental = slam2d::solve_centralized(scenario, &incremental)?;
+    Ok(if from_incremental.report.final_error < from_files.report.final_error {
+        from_incremental
+    } else {
+        from_files
+    })
+}
