@@ -217,7 +217,9 @@ enum Command {
         /// Relinearise with thresholds, as METRES,RADIANS (e.g. 0.05,0.0015, the library's
         /// default): with --keyframes, a robot keeps a segment's factor while the segment keeps
         /// its shape within these (its rigid motion taken out), so a new version repeats most
-        /// factors of the last and travels as a delta.
+        /// factors of the last and travels as a delta. `never`: a segment keeps its factor while
+        /// its variables and measurements stay the same (fewest bytes; the whole map may turn
+        /// about the anchor by a fraction of its uncertainty).
         #[arg(long)]
         relinearise: Option<String>,
         /// With --keyframes, hold back the newest N segments of each robot's map: 1 sends a
@@ -879,11 +881,15 @@ struct RunModel {
     warm_start: bool,
 }
 
-/// `--relinearise METRES,RADIANS`.
+/// `--relinearise METRES,RADIANS|never`.
 fn parse_relinearise(text: &str) -> Result<slam2d::distributed::Relinearise, Failure> {
+    if text.trim() == "never" {
+        return Ok(slam2d::distributed::Relinearise::never());
+    }
     let bad = || {
         Failure::Input(format!(
-            "--relinearise expects METRES,RADIANS with two positive numbers (e.g. 0.05,0.005), got {text:?}"
+            "--relinearise expects METRES,RADIANS with two positive numbers (e.g. 0.05,0.005) or \
+             never, got {text:?}"
         ))
     };
     let (t, r) = text.split_once(',').ok_or_else(bad)?;

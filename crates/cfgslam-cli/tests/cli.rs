@@ -397,10 +397,10 @@ fn run_sends_deltas_with_relinearisation() {
         .status
         .success()
     );
-    let deltas = |extra: &[&str]| -> (u64, u64, String) {
-        let mut args = vec!["run", s(&scen), "--keyframes", "20", "--relinearise", "0.05,0.005"];
+    let deltas_with = |relinearise: &str, extra: &[&str]| -> (u64, u64, String) {
+        let mut args = vec!["run", s(&scen), "--keyframes", "20", "--relinearise", relinearise];
         args.extend_from_slice(extra);
-        let out_dir = dir.join(format!("run{}", extra.len()));
+        let out_dir = dir.join(format!("run-{relinearise}-{}", extra.len()));
         args.extend_from_slice(&["--out", s(&out_dir)]);
         let out = cfgslam(&args);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -421,6 +421,7 @@ fn run_sends_deltas_with_relinearisation() {
             .unwrap();
         (n, bytes, stdout)
     };
+    let deltas = |extra: &[&str]| deltas_with("0.05,0.005", extra);
     let (with, bytes, text) = deltas(&[]);
     assert!(with > 0, "{text}");
     let (without, _, text) = deltas(&["--whole-maps"]);
@@ -428,6 +429,9 @@ fn run_sends_deltas_with_relinearisation() {
     let (_, held, text) = deltas(&["--held-segments", "2"]);
     assert!(held < bytes, "{held} bytes with held segments, {bytes} without: {text}");
     assert_run_refuses(&scen, "--relinearise", "0.05", &dir.join("x"), "--relinearise expects");
+    // No thresholds: every factor whose segment keeps its variables and measurements stays.
+    let (never, never_bytes, text) = deltas_with("never", &[]);
+    assert!(never >= with && never_bytes <= bytes, "{never} deltas, {never_bytes} bytes: {text}");
     assert_run_refuses(&scen, "--held-segments", "1", &dir.join("y"), "--held-segments needs");
     let map_of = |extra: &[&str], name: &str| {
         let out_dir = dir.join(name);

@@ -674,6 +674,15 @@ impl Default for Relinearise {
 }
 
 impl Relinearise {
+    /// No thresholds: a segment, once linearised, keeps its factor for as long as its variables and
+    /// measurements stay the same, however far it moves. On `city` 2 robots x 2000 steps the map's
+    /// shape stays within 2 mm of the centralized one (as the paper's), but the whole map turns
+    /// about the anchor's first pose by up to 1.6 mrad (the README's Numbers, `cargo run --release
+    /// -p tests --example thresholds -- --long`).
+    pub fn never() -> Self {
+        Relinearise { translation: f64::INFINITY, rotation: f64::INFINITY }
+    }
+
     /// Whether a segment linearised at `old` may stay as it is at `new` (the same variables):
     /// every variable moved by less than the thresholds, after the rigid motion that best fits
     /// the positions of `old` to `new` when the segment is `free` (its density does not change
@@ -2616,5 +2625,10 @@ mod tests {
         assert!(r.holds(old, old, false) && r.holds(old, &rigid, true));
         assert!(!r.holds(old, &rigid, false), "an anchored segment moved by 0.5 m");
         assert!(!r.holds(old, &bent, true), "a landmark moved 3 cm against the others");
+        let never = Relinearise::never();
+        assert!(never.holds(old, &bent, true) && never.holds(old, &bent, false));
+        let mut fewer = old.clone();
+        fewer.remove(old.keys().next().unwrap());
+        assert!(!never.holds(old, &fewer, true), "the variables differ");
     }
 }

@@ -16,6 +16,11 @@
 //! that motion's rotation, "turn"), and with the truth (RMSE after alignment). The raw difference
 //! is almost all turn: a rotation of the whole map about the anchor's first pose, the direction
 //! the data determine least (the centralized map itself is turned by 3 mrad from the truth).
+//!
+//! `-- --run ROBOTS STEPS LANDMARKS HELD [never]`: one such run of `city` (seed 1) at the default
+//! thresholds, or never relinearising; e.g. `-- --run 2 8000 2000 8 never` (about 10 minutes).
+//! The centralized optimum is the better of the solves from dead reckoning and from the
+//! incremental estimate (`tests::reference_centralized`).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
@@ -25,8 +30,12 @@ use slam2d::{Point2, ScenarioKind, SimParams, simulate, solve_centralized};
 use std::collections::BTreeMap;
 
 fn main() {
-    if std::env::args().any(|a| a == "--long") {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.iter().any(|a| a == "--long") {
         return long();
+    }
+    if args.iter().any(|a| a == "--run") {
+        return single(&args);
     }
     let rotations = [0.001, 0.0015, 0.002];
     print!("{:<6} {:>15}", "seed", "paper diff");
@@ -91,8 +100,36 @@ fn compare(
 }
 
 fn long() {
-    let params =
-        SimParams { robots: 2, steps: 2000, landmarks: 500, ..SimParams::for_kind(ScenarioKind::City) };
+    let never = Relinearise::never();
+    let thresholds = [(0.05, 0.0015), (0.1, 0.006), (0.2, 0.012), (never.translation, never.rotation)];
+    sweep((2, 2000, 500), &[2, 3], &thresholds, true);
+}
+
+/// `-- --run ROBOTS STEPS LANDMARKS HELD [never]`.
+fn single(args: &[String]) {
+    let numbers: Vec<usize> = args
+        .iter()
+        .filter(|a| !a.starts_with("--") && *a != "never")
+        .map(|a| a.parse().expect("a number"))
+        .collect();
+    let [robots, steps, landmarks, held] = numbers[..] else {
+        eprintln!("--run expects ROBOTS STEPS LANDMARKS HELD [never], e.g. --run 2 8000 2000 8 never");
+        std::process::exit(2);
+    };
+    let r = if args.iter().any(|a| a == "never") { Relinearise::never() } else { Relinearise::default() };
+    sweep((robots, steps, landmarks), &[held], &[(r.translation, r.rotation)], false);
+}
+
+/// Asynchronous runs of `city` (seed 1, warm starts, merges at the end) for every number of held
+/// segments and thresholds, each final map compared with the centralized optimum and the truth;
+/// with `paper`, the paper's offline map too.
+fn sweep(
+    (robots, steps, landmarks): (usize, usize, usize),
+    helds: &[usize],
+    thresholds: &[(f64, f64)],
+    paper: bool,
+) {
+    let params = SimParams { robots, steps, landmarks, ..SimParams::for_kind(ScenarioKind::City) };
     let scenario = simulate(ScenarioKind::City, &params, 1).expect("simulate");
     let central = tests::reference_centralized(&scenario).expect("centralized");
     let truth = scenario.truth_landmarks.clone().expect("simulated");
@@ -102,34 +139,37 @@ fn long() {
     let local_truth: BTreeMap<u64, Point2> = truth.iter().map(|(j, p)| (*j, fix.transform_from(p))).collect();
     let sits = aligned_error(&central.map.landmarks, &local_truth).expect("common landmarks");
     println!(
-        "city 2x2000: the centralized map is {:.4} m RMSE from the truth after alignment; in the anchor's \
-         frame it is {:.2} m from it at most, turned by {:.2} mrad",
+        "city {robots}x{steps}: the centralized map is {:.4} m RMSE from the truth after alignment; in the \
+         anchor's frame it is {:.2} m from it at most, turned by {:.2} mrad",
         sits.rmse,
         raw_difference(&central.map.landmarks, &local_truth).0,
         sits.alignment.theta * 1e3
     );
-    let mut paper = DistributedOptions::default();
-    paper.local.partition.keyframes = Keyframes::Auto;
-    let paper = solve_distributed(&scenario, &paper).expect("distributed");
-    let c = compare(&paper.merged.map.landmarks, &central.map.landmarks, &truth);
     println!(
         "{:<22} {:>11} {:>9} {:>9} {:>10} {:>9}",
         "", "naive bytes", "raw (m)", "shape (m)", "turn (mrad)", "RMSE (m)"
     );
-    println!(
-        "{:<22} {:>11} {:>9.1e} {:>9.1e} {:>10.2} {:>9.4}",
-        "paper (offline)",
-        "",
-        c.raw,
-        c.shape,
-        c.turn * 1e3,
-        c.accuracy
-    );
-    // Infinite thresholds: a segment, once sent, is never linearised again while its variables and
-    // measurements stay the same.
-    let thresholds = [(0.05, 0.0015), (0.1, 0.006), (0.2, 0.012), (f64::INFINITY, f64::INFINITY)];
-    for held in [2, 3] {
-        for (translation, rotation) in thresholds {
+    let row = |name: &str, bytes: String, c: Comparison| {
+        println!(
+            "{name:<22} {bytes:>11} {:>9.1e} {:>9.1e} {:>10.2} {:>9.4}",
+            c.raw,
+            c.shape,
+            c.turn * 1e3,
+            c.accuracy
+        );
+    };
+    if paper {
+        let mut o = DistributedOptions::default();
+        o.local.partition.keyframes = Keyframes::Auto;
+        let paper = solve_distributed(&scenario, &o).expect("distributed");
+        row(
+            "paper (offline)",
+            String::new(),
+            compare(&paper.merged.map.landmarks, &central.map.landmarks, &truth),
+        );
+    }
+    for &held in helds {
+        for &(translation, rotation) in thresholds {
             let mut o = AsyncOptions { merge_every: u64::MAX, ..AsyncOptions::default() };
             o.local.partition.keyframes = Keyframes::Auto;
             o.local.relinearise = Some(Relinearise { translation, rotation });
@@ -138,20 +178,13 @@ fn long() {
             let r = run_scenario(&scenario, &o, |_, _| {}).expect("run");
             assert!(r.outcome.converged && r.disagreement == 0.0);
             let map = &r.finals[0].as_ref().expect("map").map.landmarks;
-            let c = compare(map, &central.map.landmarks, &truth);
             let name = if translation.is_finite() {
                 format!("held {held}, {} cm {} mrad", translation * 100.0, rotation * 1e3)
             } else {
                 format!("held {held}, never again")
             };
-            println!(
-                "{name:<22} {:>11.3} {:>9.1e} {:>9.1e} {:>10.2} {:>9.4}",
-                r.bytes_sent() as f64 / r.naive_bytes as f64,
-                c.raw,
-                c.shape,
-                c.turn * 1e3,
-                c.accuracy
-            );
+            let bytes = format!("{:.3}", r.bytes_sent() as f64 / r.naive_bytes as f64);
+            row(&name, bytes, compare(map, &central.map.landmarks, &truth));
         }
     }
 }
