@@ -100,8 +100,12 @@ fn compare(
 }
 
 fn long() {
-    let never = Relinearise::never();
-    let thresholds = [(0.05, 0.0015), (0.1, 0.006), (0.2, 0.012), (never.translation, never.rotation)];
+    let thresholds = [
+        Relinearise::default(),
+        Relinearise { translation: 0.1, rotation: 0.006 },
+        Relinearise { translation: 0.2, rotation: 0.012 },
+        Relinearise::never(),
+    ];
     sweep((2, 2000, 500), &[2, 3], &thresholds, true);
 }
 
@@ -117,7 +121,7 @@ fn single(args: &[String]) {
         std::process::exit(2);
     };
     let r = if args.iter().any(|a| a == "never") { Relinearise::never() } else { Relinearise::default() };
-    sweep((robots, steps, landmarks), &[held], &[(r.translation, r.rotation)], false);
+    sweep((robots, steps, landmarks), &[held], &[r], false);
 }
 
 /// Asynchronous runs of `city` (seed 1, warm starts, merges at the end) for every number of held
@@ -126,7 +130,7 @@ fn single(args: &[String]) {
 fn sweep(
     (robots, steps, landmarks): (usize, usize, usize),
     helds: &[usize],
-    thresholds: &[(f64, f64)],
+    thresholds: &[Relinearise],
     paper: bool,
 ) {
     let params = SimParams { robots, steps, landmarks, ..SimParams::for_kind(ScenarioKind::City) };
@@ -169,15 +173,16 @@ fn sweep(
         );
     }
     for &held in helds {
-        for &(translation, rotation) in thresholds {
+        for &relinearise in thresholds {
             let mut o = AsyncOptions { merge_every: u64::MAX, ..AsyncOptions::default() };
             o.local.partition.keyframes = Keyframes::Auto;
-            o.local.relinearise = Some(Relinearise { translation, rotation });
+            o.local.relinearise = Some(relinearise);
             o.local.held_segments = held;
             o.local.warm_start = true;
             let r = run_scenario(&scenario, &o, |_, _| {}).expect("run");
             assert!(r.outcome.converged && r.disagreement == 0.0);
             let map = &r.finals[0].as_ref().expect("map").map.landmarks;
+            let Relinearise { translation, rotation } = relinearise;
             let name = if translation.is_finite() {
                 format!("held {held}, {} cm {} mrad", translation * 100.0, rotation * 1e3)
             } else {
