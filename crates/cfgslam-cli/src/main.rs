@@ -845,6 +845,45 @@ fn robust_options(robust: Robust, scale: Option<f64>) -> Result<slam2d::graph::F
     Ok(slam2d::graph::FactorOptions { robust, gnc })
 }
 
+/// Above this many times its degrees of freedom in (twice the) error, a solve without robust
+/// kernels is most likely in a wrong basin: a χ² draw with ν degrees of freedom is ν ± √(2ν), and
+/// city 2 x 8000 from dead reckoning ends at 10.1 against 1.00 from the incremental estimate.
+const WRONG_BASIN_PER_DOF: f64 = 3.0;
+
+/// Warns on stderr when `fit` says that `what` (a solve) most likely stopped in a wrong basin.
+fn warn_wrong_basin(
+    what: &str,
+    fit: &slam2d::graph::Fit,
+    factors: &slam2d::graph::FactorOptions,
+    init: &Initialisation,
+) {
+    let per_dof = fit.normalised();
+    if factors.kernel().is_none() && per_dof > WRONG_BASIN_PER_DOF {
+        let advice = match init {
+            Initialisation::FromFile => "try --init incremental; with outliers in the data, --robust",
+            Initialisation::Incremental(_) => {
+                "the noise models may be too tight, or the data hold outliers (--robust)"
+            }
+        };
+        eprintln!(
+            "warning: {what} ended with twice its error {per_dof:.2} times its degrees of freedom ({}), \
+             where about 1 is expected: it may have stopped in a wrong basin; {advice}",
+            fit.dof
+        );
+    }
+}
+
+/// [`warn_wrong_basin`] for every robot's local solve.
+fn warn_local_basins(
+    condensations: &[slam2d::distributed::Condensation],
+    factors: &slam2d::graph::FactorOptions,
+    init: &Initialisation,
+) {
+    for c in condensations {
+        warn_wrong_basin(&format!("robot {}'s local solve", c.map.robot), &c.fit, factors, init);
+    }
+}
+
 fn init_options(init: Init, window: usize) -> Result<Initialisation, Failure> {
     match init {
         Init::File => Ok(Initialisation::FromFile),
@@ -978,7 +1017,9 @@ fn solve_cmd(
                 "unplaced_robots": s.unplaced,
                 "robust": robust_name(&factors),
                 "init": init_name(&init),
+                "error_per_dof": s.fit.normalised(),
             });
+            warn_wrong_basin("the centralized solve", &s.fit, &factors, &init);
             (s.map, BTreeMap::new(), s.trajectories, report)
         }
         Method::Distributed if backend == Backend::Substitution => {
@@ -993,6 +1034,7 @@ fn solve_cmd(
                 .iter()
                 .map(|r| slam2d::distributed::condense(r, 1, &local))
                 .collect::<Result<_, _>>()?;
+            warn_local_basins(&condensations, &factors, &init);
             let maps: Vec<slam2d::ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
             let merge_options = slam2d::MergeOptions {
                 anchor: anchor.clone(),
@@ -1038,6 +1080,7 @@ fn solve_cmd(
                 _ => sqp::QpBackend::DirectElimination,
             };
             let d = solve_distributed(&scenario, &options)?;
+            warn_local_basins(&d.condensations, &factors, &init);
             let r = &d.merged.report;
             let report = json!({
                 "method": "distributed",
@@ -1323,6 +1366,13 @@ fn run_cmd(
         run.naive_bytes,
         started.elapsed().as_secs_f64()
     );
+    if run.retries > 0 {
+        say!(
+            "{} condensations reached an optimum their previous fit did not admit (a wrong basin) and were \
+             solved from the other start too",
+            run.retries
+        );
+    }
     let timeline = json!({
         "scenario": dir.display().to_string(),
         "converged": run.outcome.converged,
@@ -1330,6 +1380,8 @@ fn run_cmd(
         "disagreement_m": run.disagreement,
         "bytes_sent": run.bytes_sent(),
         "naive_bytes": run.naive_bytes,
+        "retried_condensations": run.retries,
+        "condense_failures": run.condense_failures,
         "network": {
             "sent": run.outcome.network.sent,
             "delivered": run.outcome.network.delivered,

@@ -477,3 +477,62 @@ fn the_substitution_backend_gives_the_same_map() {
     ]);
     assert_one_line_error(&bad, 1, "--backend substitution");
 }
+
+/// A solve whose error is far above its degrees of freedom (here, observations whose sigmas
+/// were divided by 5 after simulating) warns on stderr that it may be in a wrong basin, and its
+/// report gives the ratio; the simulation as it is passes without a warning.
+#[test]
+fn an_error_far_above_its_degrees_of_freedom_is_warned_about() {
+    let dir = tmp("per_dof");
+    let scen = dir.join("box");
+    assert!(cfgslam(&["simulate", "box", "--out", s(&scen)]).status.success());
+    let solve = |method: &str| {
+        let report = dir.join("r.json");
+        let out = cfgslam(&[
+            "solve",
+            s(&scen),
+            "--method",
+            method,
+            "--out",
+            s(&dir.join("m.g2o")),
+            "--report",
+            s(&report),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        (String::from_utf8_lossy(&out.stderr).into_owned(), std::fs::read_to_string(&report).unwrap())
+    };
+    let per_dof = |json: &str| -> f64 {
+        let line = json.lines().find(|l| l.contains("\"error_per_dof\"")).expect("error_per_dof");
+        line.split(':').nth(1).unwrap().trim().trim_end_matches(',').parse().unwrap()
+    };
+    let (stderr, json) = solve("centralized");
+    assert!(!stderr.contains("warning"), "{stderr}");
+    assert!((0.8..1.2).contains(&per_dof(&json)), "{json}");
+    assert!(!solve("distributed").0.contains("warning"));
+    for entry in std::fs::read_dir(&scen).unwrap() {
+        let path = entry.unwrap().path();
+        if !path.file_name().unwrap().to_string_lossy().starts_with("robot_") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        let tight: Vec<String> = text
+            .lines()
+            .map(|l| {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                if f.first() == Some(&"BR") {
+                    let sigma = |v: &str| (v.parse::<f64>().unwrap() / 5.0).to_string();
+                    format!("{} {} {}", f[..5].join(" "), sigma(f[5]), sigma(f[6]))
+                } else {
+                    l.to_string()
+                }
+            })
+            .collect();
+        std::fs::write(&path, tight.join("\n") + "\n").unwrap();
+    }
+    let (stderr, json) = solve("centralized");
+    assert!(stderr.contains("warning: the centralized solve ended with twice its error"), "{stderr}");
+    assert!(stderr.contains("wrong basin") && stderr.contains("--init incremental"), "{stderr}");
+    assert!(per_dof(&json) > 3.0, "{json}");
+    let (stderr, _) = solve("distributed");
+    assert!(stderr.contains("warning: robot r0's local solve ended with twice its error"), "{stderr}");
+}

@@ -146,6 +146,7 @@ struct SlamAgent<'a> {
     global: Option<MergeResult>,
     timeline: Vec<Sample>,
     condense_failures: usize,
+    retries: usize,
     bytes: (u64, u64),
     /// The latest own condensation and the data it covers (kept for feedback).
     own: Option<(RobotFile, Condensation)>,
@@ -258,8 +259,12 @@ impl Agent for SlamAgent<'_> {
             return None;
         }
         match condense_after(&known, version, local, previous) {
-            Ok(c) if c.covered == self.published => None,
+            Ok(c) if c.covered == self.published => {
+                self.retries += usize::from(c.retried);
+                None
+            }
             Ok(c) => {
+                self.retries += usize::from(c.retried);
                 self.published = c.covered;
                 self.version = version;
                 let map = c.map.clone();
@@ -376,6 +381,9 @@ pub struct AsyncRun {
     pub naive_bytes: u64,
     /// Contributed maps that failed to condense (too few measurements yet).
     pub condense_failures: usize,
+    /// Condensations whose first start reached an optimum the previous fit did not admit, so
+    /// the other start was solved too ([`crate::distributed::Condensation::retried`]).
+    pub retries: usize,
 }
 
 impl AsyncRun {
@@ -442,6 +450,7 @@ pub fn run_scenario(
             global: None,
             timeline: vec![],
             condense_failures: 0,
+            retries: 0,
             bytes: (0, 0),
             own: None,
             version: 0,
@@ -470,6 +479,7 @@ pub fn run_scenario(
     let finals: Vec<Option<MergeResult>> = agents.iter().map(|a| a.global.clone()).collect();
     let timelines: Vec<Vec<Sample>> = agents.iter().map(|a| a.timeline.clone()).collect();
     let condense_failures = agents.iter().map(|a| a.condense_failures).sum();
+    let retries = agents.iter().map(|a| a.retries).sum();
     drop(agents);
     let survivors: Vec<usize> = (0..names.len()).filter(|&i| outcome.nodes[i].1).collect();
     let mut disagreement = 0.0f64;
@@ -487,5 +497,14 @@ pub fn run_scenario(
     }
     let raw: Vec<u64> = scenario.robots.iter().map(|r| 8 * r.raw_floats() as u64).collect();
     let naive_bytes = raw.iter().map(|b| b * (names.len() as u64 - 1)).sum();
-    Ok(AsyncRun { robots: names, outcome, timelines, finals, disagreement, naive_bytes, condense_failures })
+    Ok(AsyncRun {
+        robots: names,
+        outcome,
+        timelines,
+        finals,
+        disagreement,
+        naive_bytes,
+        condense_failures,
+        retries,
+    })
 }

@@ -12,7 +12,7 @@ use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, RobotFile, Scenario};
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{
-    FactorOptions, PriorFrame, initialise_shared_points, insert_poses, landmark_key, optimize_graph,
+    FactorOptions, Fit, PriorFrame, initialise_shared_points, insert_poses, landmark_key, optimize_graph,
     pose_key, robot_factors, robot_label, shared_factors,
 };
 use crate::incremental::Initialisation;
@@ -68,6 +68,11 @@ pub struct CentralizedSolution {
     pub factor_count: usize,
     /// Seconds spent in the optimiser alone (LM and the optional Gauss-Newton polish).
     pub optimize_seconds: f64,
+    /// The error at the solution against the graph's degrees of freedom: far above 1 per
+    /// degree of freedom ([`Fit::normalised`]), the solve most likely stopped in a wrong basin
+    /// (city, 2 robots x 8000 steps, from dead reckoning: 10.1, against 1.00 from the
+    /// incremental estimate).
+    pub fit: Fit,
 }
 
 /// Builds and solves the centralized graph.
@@ -139,6 +144,7 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
     let optimize_seconds = started.elapsed().as_secs_f64();
     let linear = graph.linearize(&report.values, &fixed)?;
     let gradient_norm = linear.gradient(&VectorValues::new()).norm_inf();
+    let fit = Fit::of(&graph, &report.values, &fixed, report.final_error)?;
 
     // Express the result in the chosen anchor's frame.
     let base_of = |r: usize| -> Result<Option<Pose2>> {
@@ -188,6 +194,7 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
         gradient_norm,
         factor_count: graph.len(),
         optimize_seconds,
+        fit,
     })
 }
 

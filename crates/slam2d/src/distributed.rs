@@ -23,7 +23,7 @@ use crate::factors::{BearingRange as BearingRangeFactor, PointInPose as PointInP
 use crate::format::{GlobalMap, RobotFile, RobotMeasurement, Scenario, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
 use crate::graph::{
-    FactorOptions, PriorFrame, initialise_shared_points, landmark_key, optimize_graph, pose_key,
+    FactorOptions, Fit, PriorFrame, initialise_shared_points, landmark_key, optimize_graph, pose_key,
     robot_factors, shared_factors,
 };
 use crate::incremental::Initialisation;
@@ -645,7 +645,12 @@ pub struct LocalOptions {
     /// initial estimate. Long runs condense about twice as fast (a robot of city at 2000 poses:
     /// 3 LM iterations instead of 16, 0.54 of the time). Off by default: a condensation then
     /// depends on its data alone, so an asynchronous run ends with the offline solve's maps to
-    /// round-off; on, they agree to the optimiser's stop (about 1e-7 here).
+    /// round-off; on, they agree to the optimiser's stop (about 1e-7 here). Either way, when the
+    /// previous condensation's [`Fit`] does not admit the optimum reached, the other start is
+    /// solved too and the lower error kept ([`Condensation::retried`]): on city at 2 robots x
+    /// 8000 steps, robot 0's warm start at 3030 poses ended in a wrong basin ([`Fit::normalised`]
+    /// 28.0, against 1.00 from dead reckoning), and the run's map 0.58 m in shape from the
+    /// centralized optimum until the cold start was tried too (6.2 mm after).
     pub warm_start: bool,
 }
 
@@ -758,6 +763,13 @@ pub struct Condensation {
     pub held_back: bool,
     /// For a sparse map, what each factor summarises, in factor order (empty for a dense map).
     pub supports: Vec<Support>,
+    /// How well the local optimum `X*` explains the robot's data: a later condensation's
+    /// optimum must continue it plausibly ([`Fit::admits`]).
+    pub fit: Fit,
+    /// Whether the optimiser's first start (warm or cold, [`LocalOptions::warm_start`]) gave an
+    /// optimum the previous condensation's fit did not admit, so the other start was solved too
+    /// and the lower error kept ([`condense_after`]).
+    pub retried: bool,
 }
 
 /// What one factor of a sparse map summarises: the robot keeps it to decide whether the factor
@@ -818,6 +830,11 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
 /// [`LocalOptions::held_segments`], the map covers only the measurements up to a keyframe
 /// ([`Condensation::covered`]).
 ///
+/// The optimiser starts from the robot's initialisation, or, with [`LocalOptions::warm_start`],
+/// from `previous`'s optimum. If `previous`'s [`Fit`] does not admit the optimum reached (its
+/// error rose far more than the added data explain: the optimiser stopped in a wrong basin),
+/// the other start is solved too and the optimum of lower error kept.
+///
 /// # Errors
 /// As [`condense`].
 pub fn condense_after(
@@ -827,15 +844,41 @@ pub fn condense_after(
     previous: Option<&Condensation>,
 ) -> Result<Condensation> {
     let start = Instant::now();
-    let mut initialised = options.init.apply(robot)?;
-    if let Some(p) = previous.filter(|_| options.warm_start) {
-        warm_start(&mut initialised, &p.optimum)?;
+    // Two starts: the initialisation (cold), and, after a previous condensation, its optimum
+    // with the new part hung off it (warm). The option picks the first; the other is solved
+    // too only if the previous fit does not admit the first one's optimum (a wrong basin).
+    let cold = options.init.apply(robot)?;
+    let warm = match previous {
+        Some(p) => {
+            let mut w = cold.clone();
+            warm_start(&mut w, &p.optimum)?;
+            Some(w)
+        }
+        None => None,
+    };
+    let (first, other) = match (options.warm_start, warm) {
+        (true, Some(w)) => (w, Some(cold)),
+        (_, w) => (cold, w),
+    };
+    let mut solved = solve_local(&first, options)?;
+    let mut initialised = first;
+    let mut retried = false;
+    if let (Some(p), Some(other)) = (previous, other)
+        && !p.fit.admits(&solved.fit)
+    {
+        retried = true;
+        // The first start's optimum stands if the other start fails to solve.
+        if let Ok(second) = solve_local(&other, options) {
+            let iterations = solved.iterations + second.iterations;
+            if second.fit.error < solved.fit.error {
+                solved = second;
+                initialised = other;
+            }
+            solved.iterations = iterations;
+        }
     }
     let robot = &initialised;
-    let (_, values, fix) = local_graph(robot, &FactorOptions::default())?;
-    let fixed: BTreeSet<Key> = [fix].into();
-    let (graph, report, iterations) =
-        optimize_graph(|f| Ok(local_graph(robot, f)?.0), &options.factors, values, &fixed, &options.lm)?;
+    let LocalSolve { graph, report, iterations, fit, fixed } = solved;
     // Auto also sends the landmarks seen only from the FIX pose as measured, where smaller.
     let raw = if options.partition.keyframes == Keyframes::Auto {
         sighted_landmarks(robot)
@@ -871,6 +914,8 @@ pub fn condense_after(
                 local_error: report.final_error,
                 iterations,
                 seconds: start.elapsed().as_secs_f64(),
+                fit,
+                retried,
                 ..c
             });
     }
@@ -943,7 +988,27 @@ pub fn condense_after(
         covered: robot.measurements.len(),
         held_back: false,
         supports,
+        fit,
+        retried,
     })
+}
+
+/// The robot's graph solved from `robot`'s initial values.
+struct LocalSolve {
+    graph: NonlinearFactorGraph,
+    report: factorgraph::OptimizationReport,
+    iterations: usize,
+    fit: Fit,
+    fixed: BTreeSet<Key>,
+}
+
+fn solve_local(robot: &RobotFile, options: &LocalOptions) -> Result<LocalSolve> {
+    let (_, values, fix) = local_graph(robot, &FactorOptions::default())?;
+    let fixed: BTreeSet<Key> = [fix].into();
+    let (graph, report, iterations) =
+        optimize_graph(|f| Ok(local_graph(robot, f)?.0), &options.factors, values, &fixed, &options.lm)?;
+    let fit = Fit::of(&graph, &report.values, &fixed, report.final_error)?;
+    Ok(LocalSolve { graph, report, iterations, fit, fixed })
 }
 
 /// Starts `robot`'s poses and landmarks from `optimum`, a previous condensation's optimum of an
@@ -1115,6 +1180,8 @@ fn condense_closed(
         covered,
         held_back: covered < robot.measurements.len(),
         supports: Vec::new(),
+        fit: Fit { error: 0.0, dof: 0 },
+        retried: false,
     };
     if last.is_none() || covered == 0 {
         return Ok(condensation);
@@ -1538,6 +1605,8 @@ pub fn recondense(
         covered: robot.measurements.len(),
         held_back: false,
         supports,
+        fit: previous.fit,
+        retried: false,
     })
 }
 

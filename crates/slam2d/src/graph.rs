@@ -239,3 +239,54 @@ pub fn initialise_shared_points(shared: &SharedFile, known: &mut BTreeMap<u64, P
         }
     }
 }
+
+/// The error of a graph at its optimum and the graph's degrees of freedom (residual
+/// rows less free variable dimensions). With a noise model that is right, twice the error is
+/// about the degrees of freedom: a χ² draw.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fit {
+    /// Error at the optimum (`½ Σ ‖W r‖²` without robust kernels).
+    pub error: f64,
+    /// Residual rows less free variable dimensions.
+    pub dof: usize,
+}
+
+impl Fit {
+    /// The fit of `values` to `graph` (its `fixed` keys held).
+    ///
+    /// # Errors
+    /// A key of `values` the graph's variables do not have.
+    pub fn of(
+        graph: &NonlinearFactorGraph,
+        values: &Values,
+        fixed: &BTreeSet<Key>,
+        error: f64,
+    ) -> Result<Self> {
+        let rows: usize = graph.factors().iter().map(|f| f.dim()).sum();
+        let mut free = 0;
+        for k in values.keys().filter(|k| !fixed.contains(k)) {
+            free += values.dim(k)?;
+        }
+        Ok(Fit { error, dof: rows.saturating_sub(free) })
+    }
+
+    /// `2 · error / dof`: about 1 at the optimum of data whose noise model is right.
+    pub fn normalised(&self) -> f64 {
+        2.0 * self.error / self.dof.max(1) as f64
+    }
+
+    /// Whether `next`, the optimum of this data plus more, continues this optimum plausibly.
+    /// At the optima of nested data, twice the rise of the error is a χ² draw with as many
+    /// degrees of freedom as were added: `next` is admitted if the rise is within eight of that
+    /// draw's standard deviations, plus 16 for small additions, scaled by this fit's
+    /// [`Fit::normalised`] (if above 1) so that a noise model too tight by a constant factor
+    /// passes too. An optimiser that stopped in a wrong basin leaves a far larger rise: on city
+    /// at 2 robots x 8000 steps, robot 0's condensation at 3030 poses (20,896 degrees of freedom
+    /// after the previous one) rose by 1.2e6 warm-started and by 2.09e4 from dead reckoning,
+    /// where up to 2.27e4 was admitted (the README's Numbers).
+    pub fn admits(&self, next: &Fit) -> bool {
+        let added = next.dof.saturating_sub(self.dof) as f64;
+        let scale = self.normalised().max(1.0);
+        2.0 * (next.error - self.error) <= scale * (added + 8.0 * (2.0 * added).sqrt() + 16.0)
+    }
+}

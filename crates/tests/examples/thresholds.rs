@@ -17,6 +17,9 @@
 //! is almost all turn: a rotation of the whole map about the anchor's first pose, the direction
 //! the data determine least (the centralized map itself is turned by 3 mrad from the truth).
 //!
+//! "Retries" counts the condensations whose first start reached an optimum the previous fit did
+//! not admit (`Condensation::retried`), so that the other start was solved too.
+//!
 //! `-- --run ROBOTS STEPS LANDMARKS HELD [never]`: one such run of `city` (seed 1) at the default
 //! thresholds, or never relinearising; e.g. `-- --run 2 8000 2000 8 never` (about 10 minutes).
 //! The centralized optimum is the better of the solves from dead reckoning and from the
@@ -150,12 +153,12 @@ fn sweep(
         sits.alignment.theta * 1e3
     );
     println!(
-        "{:<22} {:>11} {:>9} {:>9} {:>10} {:>9}",
-        "", "naive bytes", "raw (m)", "shape (m)", "turn (mrad)", "RMSE (m)"
+        "{:<22} {:>11} {:>7} {:>9} {:>9} {:>10} {:>9}",
+        "", "naive bytes", "retries", "raw (m)", "shape (m)", "turn (mrad)", "RMSE (m)"
     );
-    let row = |name: &str, bytes: String, c: Comparison| {
+    let row = |name: &str, bytes: String, retries: String, c: Comparison| {
         println!(
-            "{name:<22} {bytes:>11} {:>9.1e} {:>9.1e} {:>10.2} {:>9.4}",
+            "{name:<22} {bytes:>11} {retries:>7} {:>9.1e} {:>9.1e} {:>10.2} {:>9.4}",
             c.raw,
             c.shape,
             c.turn * 1e3,
@@ -168,6 +171,7 @@ fn sweep(
         let paper = solve_distributed(&scenario, &o).expect("distributed");
         row(
             "paper (offline)",
+            String::new(),
             String::new(),
             compare(&paper.merged.map.landmarks, &central.map.landmarks, &truth),
         );
@@ -189,7 +193,7 @@ fn sweep(
                 format!("held {held}, never again")
             };
             let bytes = format!("{:.3}", r.bytes_sent() as f64 / r.naive_bytes as f64);
-            row(&name, bytes, compare(map, &central.map.landmarks, &truth));
+            row(&name, bytes, r.retries.to_string(), compare(map, &central.map.landmarks, &truth));
         }
     }
 }

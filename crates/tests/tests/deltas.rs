@@ -5,7 +5,8 @@ use comms::{Body, Entry, Message, decode, encode};
 use slam2d::agent::{AsyncOptions, SlotMap, run_scenario};
 use slam2d::delta::{FactorItem, MapDelta};
 use slam2d::distributed::{Condensation, Keyframes, LocalOptions, Relinearise, condense_after, coverage};
-use slam2d::{RobotFile, ScenarioKind, SimParams, simulate};
+use slam2d::graph::pose_key;
+use slam2d::{Pose2, RobotFile, ScenarioKind, SimParams, simulate};
 
 /// One city robot condensed every 20 poses with keyframes every 20 and relinearisation at
 /// 5 cm / 5 mrad: the versions.
@@ -367,6 +368,97 @@ fn a_warm_start_reaches_the_same_optimum_in_fewer_iterations() {
     );
     assert!(warm.iterations < cold.iterations);
     assert!(moved < 1e-6 && max < 1e-6);
+    assert!(!cold.retried && !warm.retried, "no start ends in a wrong basin here");
+}
+
+/// [`Condensation::retried`]: a warm start from an optimum in a wrong basin (the second half of
+/// the trajectory turned half a circle about its first pose) ends with an error the previous
+/// fit does not admit, so the condensation solves the cold start too and ends with its optimum;
+/// and a cold start from a file turned the same way falls back on the warm start.
+#[test]
+fn a_start_in_a_wrong_basin_is_caught_and_the_other_start_kept() {
+    let params =
+        SimParams { robots: 1, steps: 400, landmarks: 100, ..SimParams::for_kind(ScenarioKind::City) };
+    let scenario = simulate(ScenarioKind::City, &params, 2).unwrap();
+    let robot = &scenario.robots[0];
+    let options = LocalOptions {
+        partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
+        ..LocalOptions::default()
+    };
+    let known = robot.first_poses(380);
+    let mut before = condense_after(&known, 1, &options, None).unwrap();
+    let ids: Vec<u64> = known.poses.keys().copied().collect();
+    let pivot = *before.optimum.get::<Pose2>(pose_key(0, ids[200]).unwrap()).unwrap();
+    let turn = pivot.compose(&Pose2::new(0.0, 0.0, std::f64::consts::PI)).compose(&pivot.inverse());
+    for &id in &ids[201..] {
+        let k = pose_key(0, id).unwrap();
+        let x = *before.optimum.get::<Pose2>(k).unwrap();
+        before.optimum.insert(k, turn.compose(&x));
+    }
+    let cold = condense_after(robot, 2, &options, Some(&before)).unwrap();
+    let warm_options = LocalOptions { warm_start: true, ..options.clone() };
+    let warm = condense_after(robot, 2, &warm_options, Some(&before)).unwrap();
+    // The same start without the previous fit's test: where the warm start alone ends.
+    let mut unchecked = before.clone();
+    unchecked.fit.error = f64::INFINITY;
+    let alone = condense_after(robot, 2, &warm_options, Some(&unchecked)).unwrap();
+    eprintln!(
+        "2E/dof: before {:.3}; warm start alone {:.3}, checked {:.3} (retried {}); cold {:.3}",
+        before.fit.normalised(),
+        alone.fit.normalised(),
+        warm.fit.normalised(),
+        warm.retried,
+        cold.fit.normalised()
+    );
+    assert!(alone.fit.error > 2.0 * cold.fit.error, "the turned start ends in a wrong basin");
+    assert!(!before.fit.admits(&alone.fit));
+    assert!(warm.retried && !cold.retried);
+    assert_eq!(warm.fit, cold.fit);
+    assert!(cold.optimum.local(&warm.optimum).unwrap().norm_inf() == 0.0);
+
+    // The other way round: the file's own estimate turned the same way, a good previous optimum,
+    // and no warm start asked for. The cold start ends in the wrong basin; the warm one is kept.
+    let good = condense_after(&known, 1, &options, None).unwrap();
+    let mut turned = robot.clone();
+    let file_pivot = turned.poses[&ids[200]];
+    let file_turn =
+        file_pivot.compose(&Pose2::new(0.0, 0.0, std::f64::consts::PI)).compose(&file_pivot.inverse());
+    for id in turned.poses.keys().copied().filter(|id| *id > ids[200]).collect::<Vec<_>>() {
+        let x = turned.poses[&id];
+        turned.poses.insert(id, file_turn.compose(&x));
+    }
+    let offline = condense_after(&turned, 2, &options, None).unwrap();
+    let kept = condense_after(&turned, 2, &options, Some(&good)).unwrap();
+    let warmed = condense_after(&turned, 2, &warm_options, Some(&good)).unwrap();
+    eprintln!(
+        "turned file: cold alone {:.3}; checked {:.3} (retried {}); warm {:.3}",
+        offline.fit.normalised(),
+        kept.fit.normalised(),
+        kept.retried,
+        warmed.fit.normalised()
+    );
+    assert!(offline.fit.error > 2.0 * warmed.fit.error, "the turned file ends in a wrong basin");
+    assert!(kept.retried && !warmed.retried);
+    assert_eq!(kept.fit, warmed.fit);
+}
+
+/// [`slam2d::graph::Fit::admits`]: a rise of the error by about half the degrees of
+/// freedom added passes; one far beyond passes only for a fit whose noise model is too tight
+/// by as much.
+#[test]
+fn a_fit_admits_the_rise_the_added_data_explain() {
+    use slam2d::graph::Fit;
+    let before = Fit { error: 5000.0, dof: 10_000 };
+    let next = |rise: f64, added: usize| Fit { error: before.error + rise, dof: before.dof + added };
+    assert!(before.admits(&next(50.0, 100)));
+    assert!(before.admits(&next(-10.0, 100)));
+    assert!(before.admits(&next(0.5 * (100.0 + 8.0 * 200f64.sqrt() + 16.0) - 1.0, 100)));
+    assert!(!before.admits(&next(0.5 * (100.0 + 8.0 * 200f64.sqrt() + 16.0) + 1.0, 100)));
+    assert!(!before.admits(&next(3e5, 100)));
+    // Ten times too tight a noise model: ten times the error, and ten times the rise.
+    let tight = Fit { error: 50_000.0, dof: 10_000 };
+    assert!(tight.admits(&Fit { error: 50_000.0 + 500.0, dof: 10_100 }));
+    assert!(!tight.admits(&Fit { error: 50_000.0 + 3e5, dof: 10_100 }));
 }
 
 /// [`coverage`] agrees with the condensation for uniform keyframes too, and refuses what the
