@@ -161,6 +161,7 @@ fn run_writes_maps_and_a_timeline() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("converged"));
     let timeline = std::fs::read_to_string(out_dir.join("timeline.json")).unwrap();
     assert!(timeline.contains("\"naive_bytes\"") && timeline.contains("\"timeline\""));
+    assert!(timeline.contains("\"retried_condensations\": 0"), "no wrong basin on box: {timeline}");
     for r in ["r0", "r2", "r3"] {
         assert!(out_dir.join(format!("map_{r}.g2o")).exists());
     }

@@ -21,7 +21,8 @@
 //! not admit (`Condensation::retried`), so that the other start was solved too.
 //!
 //! `-- --run ROBOTS STEPS LANDMARKS HELD [never]`: one such run of `city` (seed 1) at the default
-//! thresholds, or never relinearising; e.g. `-- --run 2 8000 2000 8 never` (about 10 minutes).
+//! thresholds, or never relinearising, with the paper's map; e.g. `-- --run 2 8000 2000 8 never`
+//! (about 20 minutes).
 //! The centralized optimum is the better of the solves from dead reckoning and from the
 //! incremental estimate (`tests::reference_centralized`).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
@@ -124,7 +125,7 @@ fn single(args: &[String]) {
         std::process::exit(2);
     };
     let r = if args.iter().any(|a| a == "never") { Relinearise::never() } else { Relinearise::default() };
-    sweep((robots, steps, landmarks), &[held], &[r], false);
+    sweep((robots, steps, landmarks), &[held], &[r], true);
 }
 
 /// Asynchronous runs of `city` (seed 1, warm starts, merges at the end) for every number of held
