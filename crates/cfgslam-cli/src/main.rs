@@ -1313,11 +1313,18 @@ fn run_cmd(
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let started = Instant::now();
+    // Without a terminal the bar is hidden: a line on stderr at every tenth of the mission.
+    let plain = bar.is_hidden();
+    let mut tenths = 0;
     let run = run_scenario(&scenario, &options, |t, steps| {
         bar.set_length(steps);
         bar.set_position(t);
         if t >= steps {
             bar.set_message("settling");
+        }
+        if plain && steps > 0 && t * 10 >= (tenths + 1) * steps {
+            tenths = t * 10 / steps;
+            eprintln!("step {t}/{steps}, {:.0} s", started.elapsed().as_secs_f64());
         }
     })?;
     bar.finish_and_clear();

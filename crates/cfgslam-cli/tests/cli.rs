@@ -159,6 +159,9 @@ fn run_writes_maps_and_a_timeline() {
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("converged"));
+    // Progress without a terminal: a line at every tenth of the mission.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("step 8/80, ") && stderr.contains("step 80/80, "), "{stderr}");
     let timeline = std::fs::read_to_string(out_dir.join("timeline.json")).unwrap();
     assert!(timeline.contains("\"naive_bytes\"") && timeline.contains("\"timeline\""));
     assert!(timeline.contains("\"retried_condensations\": 0"), "no wrong basin on box: {timeline}");
