@@ -336,20 +336,31 @@ fn held_segments_send_less_than_half_the_naive_bytes_on_city() {
     assert!(d.0 < 1.25 * e.0 && d.1 < 1.25 * e.1);
 }
 
+/// One `city` robot of 400 steps (100 landmarks, seed 2), and automatic keyframes.
+fn city_robot_400() -> (RobotFile, LocalOptions) {
+    let params =
+        SimParams { robots: 1, steps: 400, landmarks: 100, ..SimParams::for_kind(ScenarioKind::City) };
+    let robot = simulate(ScenarioKind::City, &params, 2).unwrap().robots.remove(0);
+    let options = LocalOptions {
+        partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
+        ..LocalOptions::default()
+    };
+    (robot, options)
+}
+
+/// Half a turn about `pivot`'s position: a wrong basin for everything after it.
+fn half_turn_about(pivot: Pose2) -> Pose2 {
+    pivot.compose(&Pose2::new(0.0, 0.0, std::f64::consts::PI)).compose(&pivot.inverse())
+}
+
 /// `LocalOptions::warm_start`: a condensation started from the previous version's optimum
 /// reaches the same optimum in fewer iterations, and gives the same map. "The same" is to the
 /// optimiser's stop: LM's relative tolerance of 1e-10 leaves weak directions loose by about
 /// 1e-7 here, whichever the start.
 #[test]
 fn a_warm_start_reaches_the_same_optimum_in_fewer_iterations() {
-    let params =
-        SimParams { robots: 1, steps: 400, landmarks: 100, ..SimParams::for_kind(ScenarioKind::City) };
-    let scenario = simulate(ScenarioKind::City, &params, 2).unwrap();
-    let robot = &scenario.robots[0];
-    let options = LocalOptions {
-        partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
-        ..LocalOptions::default()
-    };
+    let (robot, options) = city_robot_400();
+    let robot = &robot;
     let before = condense_after(&robot.first_poses(380), 1, &options, None).unwrap();
     let cold = condense_after(robot, 2, &options, Some(&before)).unwrap();
     let warm_options = LocalOptions { warm_start: true, ..options.clone() };
@@ -377,19 +388,12 @@ fn a_warm_start_reaches_the_same_optimum_in_fewer_iterations() {
 /// and a cold start from a file turned the same way falls back on the warm start.
 #[test]
 fn a_start_in_a_wrong_basin_is_caught_and_the_other_start_kept() {
-    let params =
-        SimParams { robots: 1, steps: 400, landmarks: 100, ..SimParams::for_kind(ScenarioKind::City) };
-    let scenario = simulate(ScenarioKind::City, &params, 2).unwrap();
-    let robot = &scenario.robots[0];
-    let options = LocalOptions {
-        partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
-        ..LocalOptions::default()
-    };
+    let (robot, options) = city_robot_400();
+    let robot = &robot;
     let known = robot.first_poses(380);
     let mut before = condense_after(&known, 1, &options, None).unwrap();
     let ids: Vec<u64> = known.poses.keys().copied().collect();
-    let pivot = *before.optimum.get::<Pose2>(pose_key(0, ids[200]).unwrap()).unwrap();
-    let turn = pivot.compose(&Pose2::new(0.0, 0.0, std::f64::consts::PI)).compose(&pivot.inverse());
+    let turn = half_turn_about(*before.optimum.get::<Pose2>(pose_key(0, ids[200]).unwrap()).unwrap());
     for &id in &ids[201..] {
         let k = pose_key(0, id).unwrap();
         let x = *before.optimum.get::<Pose2>(k).unwrap();
@@ -420,9 +424,7 @@ fn a_start_in_a_wrong_basin_is_caught_and_the_other_start_kept() {
     // and no warm start asked for. The cold start ends in the wrong basin; the warm one is kept.
     let good = condense_after(&known, 1, &options, None).unwrap();
     let mut turned = robot.clone();
-    let file_pivot = turned.poses[&ids[200]];
-    let file_turn =
-        file_pivot.compose(&Pose2::new(0.0, 0.0, std::f64::consts::PI)).compose(&file_pivot.inverse());
+    let file_turn = half_turn_about(turned.poses[&ids[200]]);
     for id in turned.poses.keys().copied().filter(|id| *id > ids[200]).collect::<Vec<_>>() {
         let x = turned.poses[&id];
         turned.poses.insert(id, file_turn.compose(&x));
