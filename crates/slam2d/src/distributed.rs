@@ -650,7 +650,9 @@ pub struct LocalOptions {
     /// solved too and the lower error kept ([`Condensation::retried`]): on city at 2 robots x
     /// 8000 steps, robot 0's warm start at 3030 poses ended in a wrong basin ([`Fit::normalised`]
     /// 28.0, against 1.00 from dead reckoning), and the run's map 0.58 m in shape from the
-    /// centralized optimum until the cold start was tried too (6.2 mm after).
+    /// centralized optimum until the cold start was tried too (6.2 mm after). Without warm
+    /// starts the same robot's cold starts failed the check at 44 versions between 3100 and
+    /// 7510 poses, where the warm start was kept (its last version, at 8000 poses, passed).
     pub warm_start: bool,
 }
 
