@@ -258,13 +258,13 @@ impl Agent for SlamAgent<'_> {
         if coverage(&known, local, previous).is_ok_and(|n| n == self.published) {
             return None;
         }
-        match condense_after(&known, version, local, previous) {
-            Ok(c) if c.covered == self.published => {
-                self.retries += usize::from(c.retried);
-                None
-            }
+        let condensed = condense_after(&known, version, local, previous);
+        if let Ok(c) = &condensed {
+            self.retries += usize::from(c.retried);
+        }
+        match condensed {
+            Ok(c) if c.covered == self.published => None,
             Ok(c) => {
-                self.retries += usize::from(c.retried);
                 self.published = c.covered;
                 self.version = version;
                 let map = c.map.clone();
