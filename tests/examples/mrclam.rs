@@ -4,7 +4,7 @@
 //! and Cauchy after incremental initialisation.
 //!
 //! ```text
-//! cargo run --release -p tests --example mrclam            # about 5 minutes on 2 cores
+//! cargo run --release -p tests --example mrclam -- ../shared/data   # about 5 minutes on 2 cores
 //! ```
 //!
 //! Conversion: `slam2d::mrclam::MrclamOptions::default()` (the defaults of `cfgslam import mrclam`).
@@ -23,7 +23,11 @@ fn rmse(landmarks: &std::collections::BTreeMap<u64, slam2d::Point2>, s: &Scenari
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let data = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+    // The folder that holds mrclam1, mrclam6 and mrclam7 (the UTIAS data sets).
+    let Some(data) = std::env::args_os().nth(1).map(std::path::PathBuf::from) else {
+        eprintln!("usage: cargo run --release -p tests --example mrclam -- DATA_DIR (holding mrclam1, mrclam6, mrclam7)");
+        std::process::exit(1);
+    };
     let cauchy = FactorOptions { robust: Some(factorgraph::RobustKernel::Cauchy { k: 1.0 }), gnc: None };
     let gnc = FactorOptions { robust: None, gnc: Some(3.0) };
     let incremental = Initialisation::Incremental(IncrementalOptions::default());

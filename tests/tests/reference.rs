@@ -43,12 +43,3 @@ fn distributed_reproduces_gtsam_condensed() {
         assert!(max < 1e-4, "{name}: {max}");
     }
 }
-
-/// `docs/FORMAT.md` is kept identical to `shared/FORMAT.md`, the contract with tools outside.
-#[test]
-fn docs_format_is_the_shared_format() {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let ours = std::fs::read_to_string(root.join("docs/FORMAT.md")).unwrap();
-    let shared = std::fs::read_to_string(root.join("../shared/FORMAT.md")).unwrap();
-    assert_eq!(ours, shared, "copy ../shared/FORMAT.md to docs/FORMAT.md");
-}

@@ -2,12 +2,13 @@
 
 use std::path::PathBuf;
 
-/// The shared reference scenarios' folder (`../shared/reference` beside the workspace).
+/// A reference scenario with GTSAM's solutions (`tests/data/reference/NAME`; its README says how
+/// they were made).
 pub fn reference_dir(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference").join(name)
+    data_dir("reference").join(name)
 }
 
-/// This crate's test data folder `name` (`crates/tests/data/`).
+/// This crate's test data folder `name` (`tests/data/`).
 pub fn data_dir(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data").join(name)
 }
