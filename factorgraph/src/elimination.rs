@@ -526,6 +526,46 @@ impl GaussianFactorGraph {
         let (c, _) = eliminate(&refs, key_order)?;
         Ok(DenseFactor { keys: c.frontals, r: c.r, d: c.d, hard: c.hard })
     }
+
+    /// Combines all factors into one upper-trapezoidal factor `‖R x − d‖²` over `columns`
+    /// (every key of the graph, in the column order wanted) by a QR factorisation of their
+    /// stacked rows: `R` has `min(rows, cols)` rows, zero below the diagonal. Unlike
+    /// [`Self::to_dense_factor`] it accepts a rank-deficient density (a free segment's is, along
+    /// the rigid motions of its variables) and ignores hard rows' flags.
+    ///
+    /// # Errors
+    /// [`FactorGraphError::InvalidOrdering`] if a factor has a key `columns` lacks.
+    pub fn to_trapezoidal_factor(&self, columns: &[Key]) -> Result<(Mat<f64>, Vec<f64>)> {
+        let dims = self.dims()?;
+        let mut offset = BTreeMap::new();
+        let mut cols = 0;
+        for k in columns {
+            offset.insert(*k, cols);
+            cols += dims.get(k).copied().unwrap_or(0);
+        }
+        if let Some(k) = dims.keys().find(|k| !offset.contains_key(k)) {
+            return Err(FactorGraphError::InvalidOrdering(format!("the columns lack {k}")));
+        }
+        // [A | b]: the last column of R holds Qᵀb.
+        let rows: usize = self.factors().iter().map(|f| f.rows()).sum();
+        let mut aug = Mat::<f64>::zeros(rows, cols + 1);
+        let mut row = 0;
+        for f in self.factors() {
+            for (i, k) in f.keys().iter().enumerate() {
+                aug.as_mut()
+                    .get_mut(row..row + f.rows(), offset[k]..offset[k] + dims[k])
+                    .copy_from(f.block(i));
+            }
+            for (r, v) in f.rhs().iter().enumerate() {
+                aug[(row + r, cols)] = *v;
+            }
+            row += f.rows();
+        }
+        let qr = aug.qr().thin_R().to_owned();
+        let kept = rows.min(cols);
+        let r = Mat::from_fn(kept, cols, |i, j| if j < i { 0.0 } else { qr[(i, j)] });
+        Ok((r, (0..kept).map(|i| qr[(i, cols)]).collect()))
+    }
 }
 
 /// Joint marginal covariance of `keys` (in that order): eliminates all other keys, combines

@@ -79,6 +79,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod components;
 pub mod elimination;
 pub mod error;
 pub mod factor;

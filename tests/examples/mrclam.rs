@@ -25,7 +25,9 @@ fn rmse(landmarks: &std::collections::BTreeMap<u64, slam2d::Point2>, s: &Scenari
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     // The folder that holds mrclam1, mrclam6 and mrclam7 (the UTIAS data sets).
     let Some(data) = std::env::args_os().nth(1).map(std::path::PathBuf::from) else {
-        eprintln!("usage: cargo run --release -p tests --example mrclam -- DATA_DIR (holding mrclam1, mrclam6, mrclam7)");
+        eprintln!(
+            "usage: cargo run --release -p tests --example mrclam -- DATA_DIR (holding mrclam1, mrclam6, mrclam7)"
+        );
         std::process::exit(1);
     };
     let cauchy = FactorOptions { robust: Some(factorgraph::RobustKernel::Cauchy { k: 1.0 }), gnc: None };

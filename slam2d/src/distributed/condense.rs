@@ -1,0 +1,279 @@
+//! The local module (the paper's section II-C): optimise a robot's graph in its own frame,
+//! relinearise at the optimum and eliminate the private variables.
+
+use super::condensation::Condensation;
+use super::density::{condense_at, sighted_landmarks};
+use super::held::{condense_closed, kept_keyframes};
+use super::kept_factors::keep_factors;
+use super::keyframes::Keyframes;
+use super::map::SharedVariable;
+use super::options::LocalOptions;
+use crate::error::{Result, Slam2dError};
+use crate::format::RobotFile;
+use crate::geometry::{Point2, Pose2};
+use crate::graph::{FactorOptions, Fit, PriorFrame, landmark_key, optimize_graph, pose_key, robot_factors};
+use factorgraph::{Key, NonlinearFactorGraph, Values};
+use std::collections::BTreeSet;
+use std::time::Instant;
+
+/// The local graph of one robot, in its own frame, with its initial values and the fixed key.
+///
+/// # Errors
+/// Invalid ids or noise.
+pub fn local_graph(
+    robot: &RobotFile,
+    options: &FactorOptions,
+) -> Result<(NonlinearFactorGraph, Values, Key)> {
+    let mut graph = NonlinearFactorGraph::new();
+    for f in robot_factors(robot, 0, PriorFrame::Local, options)? {
+        graph.add_boxed(f);
+    }
+    let mut values = Values::new();
+    for (id, p) in &robot.poses {
+        values.insert(pose_key(0, *id)?, *p);
+    }
+    let used = graph.keys();
+    for (id, p) in robot.initial_landmarks() {
+        let k = landmark_key(id)?;
+        if used.contains(&k) {
+            values.insert(k, p);
+        }
+    }
+    Ok((graph, values, pose_key(0, robot.fix)?))
+}
+
+/// The local module: optimise, relinearise at the optimum, partially eliminate the private
+/// variables, and package the density on the shared ones.
+///
+/// # Errors
+/// Optimiser errors; [`factorgraph::FactorGraphError::RankDeficient`] (wrapped) if a shared
+/// landmark is not determined by the robot's measurements.
+pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Result<Condensation> {
+    condense_after(robot, version, options, None)
+}
+
+/// [`condense`] for a robot that condensed before (`previous`, of an older part of the same
+/// data). The map is linearised at the robot's optimum, except that, with
+/// [`LocalOptions::relinearise`] and a sparse map, a segment whose linearisation point holds
+/// ([`Relinearise::holds`]: same variables, same measurements, shape within the thresholds)
+/// keeps the previous version's factor bit for bit, with the point it was linearised at
+/// ([`MapFactor::point`]); a receiver carries it to the map's estimates
+/// ([`ContributedMap::at_estimates`]). A new version then repeats most of the previous one,
+/// and travels as a [`crate::delta::MapDelta`] of the parts that changed. With
+/// [`LocalOptions::held_segments`], the map covers only the measurements up to a keyframe
+/// ([`Condensation::covered`]).
+///
+/// The optimiser starts from the robot's initialisation, or, with [`LocalOptions::warm_start`],
+/// from `previous`'s optimum. If `previous`'s [`Fit`] does not admit the optimum reached (its
+/// error rose far more than the added data explain: the optimiser stopped in a wrong basin),
+/// the other start is solved too and the optimum of lower error kept.
+///
+/// # Errors
+/// As [`condense`].
+pub fn condense_after(
+    robot: &RobotFile,
+    version: u64,
+    options: &LocalOptions,
+    previous: Option<&Condensation>,
+) -> Result<Condensation> {
+    let start = Instant::now();
+    // Two starts: the initialisation (cold), and, after a previous condensation, its optimum
+    // with the new part hung off it (warm). The option picks the first; the other is solved
+    // too only if the previous fit does not admit the first one's optimum (a wrong basin).
+    let cold = options.init.apply(robot)?;
+    let warm = match previous {
+        Some(p) => {
+            let mut w = cold.clone();
+            warm_start(&mut w, &p.optimum)?;
+            Some(w)
+        }
+        None => None,
+    };
+    let (first, other) = match (options.warm_start, warm) {
+        (true, Some(w)) => (w, Some(cold)),
+        (_, w) => (cold, w),
+    };
+    let mut solved = solve_local(&first, options)?;
+    let mut initialised = first;
+    let mut retried = false;
+    if let (Some(p), Some(other)) = (previous, other)
+        && !p.fit.admits(&solved.fit)
+    {
+        retried = true;
+        // The first start's optimum stands if the other start fails to solve.
+        if let Ok(second) = solve_local(&other, options) {
+            let iterations = solved.iterations + second.iterations;
+            if second.fit.error < solved.fit.error {
+                solved = second;
+                initialised = other;
+            }
+            solved.iterations = iterations;
+        }
+    }
+    let robot = &initialised;
+    let LocalSolve { graph, report, iterations, fit, fixed } = solved;
+    // Auto also sends the landmarks seen only from the FIX pose as measured, where smaller.
+    let raw = if options.partition.keyframes == Keyframes::Auto {
+        sighted_landmarks(robot)
+    } else {
+        BTreeSet::new()
+    };
+    let mut shared: Vec<SharedVariable> = robot
+        .landmark_ids()
+        .into_iter()
+        .filter(|j| !raw.contains(j))
+        .filter(|j| landmark_key(*j).map(|k| report.values.contains(k)).unwrap_or(false))
+        .map(SharedVariable::Landmark)
+        .collect();
+    if options.partition.latest_pose
+        && let Some((&last, _)) = robot.poses.iter().next_back()
+        && last != robot.fix
+    {
+        shared.push(SharedVariable::Pose(last));
+    }
+    let with_keyframes = |ids: Vec<u64>| -> Vec<SharedVariable> {
+        let mut s = shared.clone();
+        for id in ids {
+            if !s.contains(&SharedVariable::Pose(id)) {
+                s.push(SharedVariable::Pose(id));
+            }
+        }
+        s
+    };
+    let point = report.values.clone();
+    if options.held_segments > 0 {
+        return condense_closed(robot, (&graph, &fixed), point, report.values, version, options, previous)
+            .map(|c| Condensation {
+                local_error: report.final_error,
+                iterations,
+                seconds: start.elapsed().as_secs_f64(),
+                fit,
+                retried,
+                ..c
+            });
+    }
+    // One linearisation serves every candidate partition.
+    let linear = graph.linearize(&point, &fixed)?;
+    let (mut map, bayes_net, mut supports) = match options.partition.keyframes {
+        Keyframes::None => condense_at(robot, &linear, &point, &shared, version, false, &raw)?,
+        Keyframes::Every(n) => {
+            if n == 0 {
+                return Err(Slam2dError::InvalidParameter("keyframes every 0 poses".into()));
+            }
+            condense_at(
+                robot,
+                &linear,
+                &point,
+                &with_keyframes(Keyframes::ids(robot, n)),
+                version,
+                true,
+                &raw,
+            )?
+        }
+        Keyframes::Auto => {
+            // With relinearisation the previous version's keyframes stay (so its segments can
+            // repeat) and only the new part of the trajectory is cut.
+            // So do those of a condensation that held back its open segment.
+            let kept: Vec<u64> = match previous {
+                Some(p)
+                    if (options.relinearise.is_some() || p.held_back) && !options.partition.latest_pose =>
+                {
+                    kept_keyframes(robot, Some(p))
+                }
+                _ => Vec::new(),
+            };
+            if let Some(&last) = kept.last() {
+                let mut ids = kept.clone();
+                ids.extend(Keyframes::smallest(robot, 1000, Some(last)).0);
+                condense_at(robot, &linear, &point, &with_keyframes(ids), version, true, &raw)?
+            } else {
+                // The model of the size picks the keyframes (it agreed with the measured sizes
+                // of every candidate tried: dense, the chosen cut, every 10 … 640 poses). The
+                // dense map is computed too only in a close call (within 20%), as it costs O(m³).
+                let (ids, cut, dense) = Keyframes::smallest(robot, 1000, None);
+                if ids.is_empty() {
+                    condense_at(robot, &linear, &point, &shared, version, false, &raw)?
+                } else {
+                    let sparse =
+                        condense_at(robot, &linear, &point, &with_keyframes(ids), version, true, &raw)?;
+                    if cut < 0.8 * dense {
+                        sparse
+                    } else {
+                        let full = condense_at(robot, &linear, &point, &shared, version, false, &raw)?;
+                        if full.0.floats() <= sparse.0.floats() { full } else { sparse }
+                    }
+                }
+            }
+        }
+    };
+    if let (Some(r), Some(p)) = (options.relinearise, previous) {
+        keep_factors(&mut map, &mut supports, p, r);
+    }
+    Ok(Condensation {
+        map,
+        point,
+        optimum: report.values,
+        bayes_net,
+        local_error: report.final_error,
+        iterations,
+        seconds: start.elapsed().as_secs_f64(),
+        raw_floats: robot.raw_floats(),
+        covered: robot.measurements.len(),
+        held_back: false,
+        supports,
+        fit,
+        retried,
+    })
+}
+
+/// The robot's graph solved from `robot`'s initial values.
+struct LocalSolve {
+    graph: NonlinearFactorGraph,
+    report: factorgraph::OptimizationReport,
+    iterations: usize,
+    fit: Fit,
+    fixed: BTreeSet<Key>,
+}
+
+fn solve_local(robot: &RobotFile, options: &LocalOptions) -> Result<LocalSolve> {
+    let (_, values, fix) = local_graph(robot, &FactorOptions::default())?;
+    let fixed: BTreeSet<Key> = [fix].into();
+    let (graph, report, iterations) =
+        optimize_graph(|f| Ok(local_graph(robot, f)?.0), &options.factors, values, &fixed, &options.lm)?;
+    let fit = Fit::of(&graph, &report.values, &fixed, report.final_error)?;
+    Ok(LocalSolve { graph, report, iterations, fit, fixed })
+}
+
+/// Starts `robot`'s poses and landmarks from `optimum`, a previous condensation's optimum of an
+/// older part of the same data. A pose or landmark it lacks keeps its initial value, moved
+/// rigidly with the latest earlier pose it has (its offset from that pose is kept), so that a
+/// new part of the trajectory hangs off the old part's optimum. The optimiser then only has to
+/// take in the new measurements, not solve the whole trajectory again from dead reckoning.
+fn warm_start(robot: &mut RobotFile, optimum: &Values) -> Result<()> {
+    // The rigid correction of the latest pose seen so far that the optimum has.
+    let mut correction: Option<Pose2> = None;
+    for (id, pose) in robot.poses.iter_mut() {
+        match optimum.get::<Pose2>(pose_key(0, *id)?) {
+            Ok(best) => {
+                correction = Some(best.compose(&pose.inverse()));
+                *pose = *best;
+            }
+            Err(_) => {
+                if let Some(c) = correction {
+                    *pose = c.compose(pose);
+                }
+            }
+        }
+    }
+    for (j, point) in robot.landmarks.iter_mut() {
+        match optimum.get::<Point2>(landmark_key(*j)?) {
+            Ok(best) => *point = *best,
+            Err(_) => {
+                if let Some(c) = correction {
+                    *point = c.transform_from(point);
+                }
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,238 @@
+//! The density on the shared variables: partial elimination of a robot's linearised graph,
+//! packaged as one dense factor per component (dense maps) or per segment (sparse maps).
+
+use super::condensation::Support;
+use super::map::{ContributedMap, MapFactor, SharedVariable};
+use super::sighting::Sighting;
+use crate::error::Result;
+use crate::format::RobotFile;
+use crate::geometry::{Point2, Pose2};
+use crate::graph::{landmark_key, pose_key};
+use factorgraph::{GaussianFactorGraph, Key, Values, eliminate_partial};
+use std::collections::{BTreeMap, BTreeSet};
+
+pub(super) fn shared_key(v: &SharedVariable) -> Result<Key> {
+    match v {
+        SharedVariable::Landmark(j) => landmark_key(*j),
+        SharedVariable::Pose(i) => pose_key(0, *i),
+    }
+}
+
+/// Takes the robot's graph linearised at `point`, partially eliminates every variable not in
+/// `shared`, and packages the remaining density: one dense factor per connected component, or,
+/// `sparse`, one dense factor per connected part of the private variables (a segment between
+/// keyframes, over its boundary keyframes and the landmarks it saw) plus the measurements
+/// between kept variables as they are, each with its [`Support`]. Also returns the Bayes net
+/// over the eliminated variables, which gives them from the shared ones.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn condense_at(
+    robot: &RobotFile,
+    linear: &GaussianFactorGraph,
+    point: &Values,
+    shared: &[SharedVariable],
+    version: u64,
+    sparse: bool,
+    raw: &BTreeSet<u64>,
+) -> Result<(ContributedMap, factorgraph::BayesNet, Vec<Support>)> {
+    let shared_keys: Vec<Key> = shared.iter().map(shared_key).collect::<Result<_>>()?;
+    let shared_set: BTreeSet<Key> = shared_keys.iter().copied().collect();
+    // Landmarks sent as their sightings leave the density (their factors touch nothing else:
+    // the FIX pose is held).
+    let filtered;
+    let linear = if raw.is_empty() {
+        linear
+    } else {
+        let raw_keys: BTreeSet<Key> = raw.iter().map(|j| landmark_key(*j)).collect::<Result<_>>()?;
+        let mut g = GaussianFactorGraph::new();
+        for f in linear.factors() {
+            if !f.keys().iter().any(|k| raw_keys.contains(k)) {
+                g.add(f.clone());
+            }
+        }
+        filtered = g;
+        &filtered
+    };
+    let (sightings, origin) = sightings_of(robot, point, raw)?;
+    let dims = linear.dims()?;
+    let private: Vec<Key> = dims.keys().copied().filter(|k| !shared_set.contains(k)).collect();
+    let index_of: BTreeMap<Key, usize> = shared_keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+    let (factors, net, supports) = if sparse {
+        sparse_factors(linear, &private, &index_of, point)?
+    } else {
+        let (net, rest) = eliminate_partial(linear, &private)?;
+        (dense_components(rest, &shared_keys, &index_of)?, net, Vec::new())
+    };
+    let map = ContributedMap {
+        robot: robot.name.clone(),
+        version,
+        variables: shared.to_vec(),
+        estimates: shared_estimates(&shared_keys, shared, point)?,
+        factors,
+        sightings,
+        origin,
+    };
+    Ok((map, net, supports))
+}
+
+/// The sparse density: each connected part of the `private` variables (linked by factors)
+/// eliminated on its own into one dense factor over the shared variables it touches, and every
+/// factor between shared variables only kept as it is; with their supports. A part is free
+/// unless it holds a unary factor: in a robot's own graph only a measurement from the held
+/// `FIX` pose or a prior gives one.
+#[allow(clippy::type_complexity)]
+fn sparse_factors(
+    linear: &GaussianFactorGraph,
+    private: &[Key],
+    index_of: &BTreeMap<Key, usize>,
+    point: &Values,
+) -> Result<(Vec<MapFactor>, factorgraph::BayesNet, Vec<Support>)> {
+    let slot: BTreeMap<Key, usize> = private.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+    let root = factorgraph::components::linked_roots(linear.factors(), &slot);
+    let support_point = |keys: &BTreeSet<Key>| -> Result<Values> {
+        let mut out = Values::new();
+        for k in keys {
+            out.insert_boxed(*k, point.get_dyn(*k)?.clone_boxed());
+        }
+        Ok(out)
+    };
+    let mut parts: BTreeMap<usize, (GaussianFactorGraph, bool)> = BTreeMap::new();
+    let mut factors = Vec::new();
+    let mut supports = Vec::new();
+    for f in linear.factors() {
+        match f.keys().iter().find_map(|k| slot.get(k).copied()) {
+            Some(i) => {
+                let part = parts.entry(root[i]).or_insert_with(|| (GaussianFactorGraph::new(), true));
+                part.0.add(f.clone());
+                part.1 &= f.keys().len() > 1;
+            }
+            None => {
+                factors.push(MapFactor {
+                    variables: f.keys().iter().map(|k| index_of[k]).collect(),
+                    r: row_major(f.matrix()),
+                    d: f.rhs().to_vec(),
+                    free: f.keys().len() > 1,
+                    point: None,
+                });
+                supports.push(Support {
+                    point: support_point(&f.keys().iter().copied().collect())?,
+                    measurements: 1,
+                });
+            }
+        }
+    }
+    let mut net = factorgraph::BayesNet::default();
+    for (graph, free) in parts.into_values() {
+        let keys: BTreeSet<Key> = graph.factors().iter().flat_map(|f| f.keys().iter().copied()).collect();
+        let eliminated: Vec<Key> = keys.iter().copied().filter(|k| slot.contains_key(k)).collect();
+        let (part_net, rest) = eliminate_partial(&graph, &eliminated)?;
+        net.append(part_net);
+        let mut columns: Vec<Key> = rest.dims()?.into_keys().collect();
+        if columns.is_empty() {
+            continue;
+        }
+        columns.sort_by_key(|k| index_of[k]);
+        let (r, d) = rest.to_trapezoidal_factor(&columns)?;
+        let r = row_major(r.as_ref());
+        factors.push(MapFactor {
+            variables: columns.iter().map(|k| index_of[k]).collect(),
+            r,
+            d,
+            free,
+            point: None,
+        });
+        supports.push(Support { point: support_point(&keys)?, measurements: graph.factors().len() });
+    }
+    Ok((factors, net, supports))
+}
+
+/// A matrix's entries, row by row.
+fn row_major(a: faer::MatRef<'_, f64>) -> Vec<f64> {
+    (0..a.nrows()).flat_map(|i| (0..a.ncols()).map(move |j| a[(i, j)])).collect()
+}
+
+/// One dense factor per connected component of what elimination left: the density is block
+/// diagonal across components (e.g. a stationary robot's independent sightings), and densifying
+/// across them would only add zeros.
+fn dense_components(
+    rest: GaussianFactorGraph,
+    shared_keys: &[Key],
+    index_of: &BTreeMap<Key, usize>,
+) -> Result<Vec<MapFactor>> {
+    let root = factorgraph::components::linked_roots(rest.factors(), index_of);
+    let mut components: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for (i, r) in root.iter().enumerate() {
+        components.entry(*r).or_default().push(i);
+    }
+    let mut by_component: BTreeMap<usize, GaussianFactorGraph> = BTreeMap::new();
+    for f in rest.into_factors() {
+        let Some(first) = f.keys().iter().find_map(|k| index_of.get(k).copied()) else { continue };
+        by_component.entry(root[first]).or_default().add(f);
+    }
+    let mut factors = Vec::with_capacity(components.len());
+    for (root, members) in &components {
+        let keys: Vec<Key> = members.iter().map(|&i| shared_keys[i]).collect();
+        let Some(graph) = by_component.get(root) else {
+            return Err(factorgraph::FactorGraphError::RankDeficient { near: keys[0] }.into());
+        };
+        let dense = graph.to_dense_factor(&keys)?;
+        factors.push(MapFactor {
+            variables: members.clone(),
+            r: row_major(dense.r.as_ref()),
+            d: dense.d,
+            free: false,
+            point: None,
+        });
+    }
+    Ok(factors)
+}
+
+/// Landmarks worth sending as measured: seen only from the robot's `FIX` pose, by sightings
+/// smaller in all (5 numbers a `BR`, 6 an `EDGE_SE2_XY`) than the 9 numbers of a lone landmark's
+/// density (id, estimate, 3 of `R`, 2 of `d`, its column).
+pub(super) fn sighted_landmarks(robot: &RobotFile) -> BTreeSet<u64> {
+    let mut size: BTreeMap<u64, Option<usize>> = BTreeMap::new();
+    for m in &robot.measurements {
+        let Some(j) = m.landmark() else { continue };
+        let entry = size.entry(j).or_insert(Some(0));
+        *entry = match (Sighting::of(m, robot.fix), *entry) {
+            (Some(s), Some(n)) => Some(n + s.floats()),
+            _ => None,
+        };
+    }
+    size.into_iter().filter_map(|(j, n)| n.filter(|n| *n < 9).map(|_| j)).collect()
+}
+
+/// The sightings of the landmarks in `raw`, and the `FIX` pose they were taken from.
+#[allow(clippy::type_complexity)]
+fn sightings_of(
+    robot: &RobotFile,
+    point: &Values,
+    raw: &BTreeSet<u64>,
+) -> Result<(Vec<Sighting>, Option<(u64, [f64; 3])>)> {
+    if raw.is_empty() {
+        return Ok((Vec::new(), None));
+    }
+    let sightings: Vec<Sighting> = robot
+        .measurements
+        .iter()
+        .filter_map(|m| Sighting::of(m, robot.fix))
+        .filter(|s| raw.contains(&s.landmark()))
+        .collect();
+    let fix = match point.get::<Pose2>(pose_key(0, robot.fix)?) {
+        Ok(x) => *x,
+        Err(_) => robot.poses.get(&robot.fix).copied().unwrap_or_else(Pose2::identity),
+    };
+    Ok((sightings, Some((robot.fix, fix.coords()))))
+}
+
+/// The linearisation point of the shared variables, as a map stores it.
+fn shared_estimates(keys: &[Key], shared: &[SharedVariable], point: &Values) -> Result<Vec<Vec<f64>>> {
+    Ok(keys
+        .iter()
+        .zip(shared)
+        .map(|(k, v)| match v {
+            SharedVariable::Landmark(_) => point.get::<Point2>(*k).map(|p| vec![p.x, p.y]),
+            SharedVariable::Pose(_) => point.get::<Pose2>(*k).map(|p| p.coords().to_vec()),
+        })
+        .collect::<factorgraph::Result<Vec<_>>>()?)
+}

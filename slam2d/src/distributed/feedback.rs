@@ -1,0 +1,104 @@
+//! Relinearisation with global feedback: a robot re-condenses its measurements at a point taken
+//! from a global map.
+
+use super::condensation::Condensation;
+use super::condense::local_graph;
+use super::density::{condense_at, shared_key};
+use super::keyframes::Keyframes;
+use super::map::SharedVariable;
+use super::options::LocalOptions;
+use super::sighting::Sighting;
+use crate::error::{Result, Slam2dError};
+use crate::format::{GlobalMap, RobotFile};
+use crate::geometry::Point2;
+use crate::graph::landmark_key;
+use factorgraph::{Key, LevenbergMarquardt};
+use std::collections::BTreeSet;
+use std::time::Instant;
+
+/// Relinearisation with global feedback: re-condenses the robot's own measurements at a better
+/// linearisation point taken from a global map. Its landmarks are the global landmarks seen
+/// through its base frame (`T^r ⊕ l_j`); its poses (and other private variables) follow from
+/// back-substituting the Bayes net of the previous condensation with the landmarks' change. The
+/// result is still the density of the robot's own measurements only, a new version that
+/// replaces the old one. Merged by [`merge_step`] from `global`, the maps give one Gauss-Newton
+/// step of the whole team's problem through the Schur complement; iterated, the merged map
+/// converges to the centralized optimum.
+///
+/// # Errors
+/// [`Slam2dError::InvalidParameter`] if `global` has no base frame for this robot; factor-graph
+/// errors.
+pub fn recondense(
+    robot: &RobotFile,
+    previous: &Condensation,
+    global: &GlobalMap,
+    version: u64,
+    options: &LocalOptions,
+) -> Result<Condensation> {
+    let start = Instant::now();
+    let base = global.bases.get(&robot.name).ok_or_else(|| {
+        Slam2dError::InvalidParameter(format!("the global map has no base frame for {}", robot.name))
+    })?;
+    let to_local = base.inverse();
+    let mut delta = factorgraph::VectorValues::new();
+    for v in &previous.map.variables {
+        let k = shared_key(v)?;
+        let d = match v {
+            SharedVariable::Landmark(j) => match global.landmarks.get(j) {
+                Some(g) => {
+                    let old: &Point2 = previous.point.get(k)?;
+                    let new = to_local.transform_from(g);
+                    vec![new.x - old.x, new.y - old.y]
+                }
+                None => vec![0.0; 2],
+            },
+            SharedVariable::Pose(_) => vec![0.0; 3],
+        };
+        delta.insert(k, d);
+    }
+    let full = previous.bayes_net.back_substitute_given(delta)?;
+    let start_point = previous.point.retract(&full)?;
+    let (graph, _, fix) = local_graph(robot, &options.factors)?;
+    let fixed: BTreeSet<Key> = [fix].into();
+    // With its landmarks held at the team's estimate, the robot's poses (keyframes too: the
+    // global map does not carry them) are solved exactly, not just stepped: the fixed point is
+    // the same, and the state is then one the merge's Gauss-Newton step can start from.
+    let mut held = fixed.clone();
+    for v in &previous.map.variables {
+        if let SharedVariable::Landmark(_) = v {
+            held.insert(shared_key(v)?);
+        }
+    }
+    // Sightings travel as measured, whatever the linearisation point.
+    let raw: BTreeSet<u64> = previous.map.sightings.iter().map(Sighting::landmark).collect();
+    for j in &raw {
+        held.insert(landmark_key(*j)?);
+    }
+    let point =
+        LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, start_point, &held)?.values;
+    let (map, bayes_net, supports) = condense_at(
+        robot,
+        &graph.linearize(&point, &fixed)?,
+        &point,
+        &previous.map.variables,
+        version,
+        options.partition.keyframes != Keyframes::None
+            && previous.map.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_))),
+        &raw,
+    )?;
+    Ok(Condensation {
+        map,
+        local_error: graph.error(&point)?,
+        point,
+        optimum: previous.optimum.clone(),
+        bayes_net,
+        iterations: 0,
+        seconds: start.elapsed().as_secs_f64(),
+        raw_floats: robot.raw_floats(),
+        covered: robot.measurements.len(),
+        held_back: false,
+        supports,
+        fit: previous.fit,
+        retried: false,
+    })
+}

@@ -1,0 +1,62 @@
+//! The global module: merging the contributed maps a robot holds into a global map.
+
+use super::associations::merge_rejecting;
+use super::global_graph::{Solve, merge_releasing};
+use super::map::ContributedMap;
+use super::merge_result::MergeResult;
+use super::options::MergeOptions;
+use crate::error::Result;
+use crate::format::{GlobalMap, SharedFile};
+use std::collections::BTreeSet;
+use std::time::Instant;
+
+/// The global module: merges contributed maps (the newest version per robot) into a global map.
+///
+/// # Errors
+/// [`Slam2dError::InvalidParameter`] for no maps or an inconsistent map, [`Slam2dError::UnknownRobot`]
+/// for an anchor without a map; SQP errors.
+pub fn merge(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+) -> Result<MergeResult> {
+    let start = Instant::now();
+    let Some(threshold) = options.reject_associations else {
+        let (mut result, _) =
+            merge_releasing(maps, shared, options, &BTreeSet::new(), None, true, Solve::Converge)?;
+        result.seconds = start.elapsed().as_secs_f64();
+        return Ok(result);
+    };
+    merge_rejecting(maps, shared, options, threshold, start)
+}
+
+/// One Gauss-Newton step of the global module from the global map `from`: the merge's QP with
+/// the contributed maps and the frame-of-reference constraints linearised at `from` (base frames
+/// and landmarks; each robot's copies at its map's estimates), taken in full. `from` is in the
+/// output anchor's frame and must place the anchor; robots or landmarks it lacks start where
+/// [`merge`] would start them. Copies released as wrong associations stay released
+/// (`released`: robot and landmark).
+///
+/// This is the merge that relinearisation with global feedback needs: when every map was
+/// re-condensed at `from` ([`recondense`]), the step is exactly one Gauss-Newton step of the
+/// whole team's problem (the Schur complement of its linearisation at `from`), and rounds of it
+/// converge as centralized Gauss-Newton does. A merge to convergence ([`merge`]) instead finds the
+/// minimum of the linearised maps under the exact (nonlinear) constraints, which mixes orders and
+/// converges, as rounds, only linearly (measured on hallway: a factor 0.4 a round against 0.003 for
+/// the step).
+///
+/// # Errors
+/// As [`merge`]; [`Slam2dError::InvalidParameter`] if `from` has no base frame for the anchor.
+pub fn merge_step(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    from: &GlobalMap,
+    released: &BTreeSet<(String, u64)>,
+) -> Result<MergeResult> {
+    let start = Instant::now();
+    let (mut result, _) =
+        merge_releasing(maps, shared, options, released, None, true, Solve::StepFrom(from))?;
+    result.seconds = start.elapsed().as_secs_f64();
+    Ok(result)
+}

@@ -1,0 +1,123 @@
+//! Settings of the local module, the global module and a whole distributed solve; the only
+//! place their defaults live.
+
+use super::keyframes::Partition;
+use super::relinearise::Relinearise;
+use crate::graph::FactorOptions;
+use crate::incremental::Initialisation;
+use factorgraph::{LinearSolverKind, LmParams};
+use sqp::{QpBackend, SqpParams};
+
+/// Settings of the local module.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocalOptions {
+    /// Levenberg-Marquardt for the robot's own graph (default: tight tolerances, sparse Cholesky).
+    pub lm: LmParams,
+    /// What to share besides landmarks.
+    pub partition: Partition,
+    /// Robust kernels on observations.
+    pub factors: FactorOptions,
+    /// How the robot's estimate is initialised (default: from the file).
+    pub init: Initialisation,
+    /// Relinearise with thresholds ([`condense_after`], sparse maps): a segment's factor stays as
+    /// it was in the robot's previous condensation while the segment keeps its shape within these
+    /// (default `None`: every condensation is linearised at the optimum, the paper's method).
+    pub relinearise: Option<Relinearise>,
+    /// Segments held back, newest first (needs keyframes; default 0): with 1, a map covers the
+    /// measurements up to the robot's last keyframe only, so that a segment travels once it is
+    /// complete rather than again at every version while it grows; with 2, up to the keyframe
+    /// before, so that a segment travels once the robot has moved on past it (most of its
+    /// landmarks are then as well known as they will be), and so on. The map is linearised at
+    /// the optimum of all the robot's data. The keyframes the previous version published stay;
+    /// those of the segments held back are cut anew, but a version never covers less than the
+    /// one before.
+    pub held_segments: usize,
+    /// Start the optimiser from the previous condensation's optimum ([`condense_after`]), the
+    /// new part of the trajectory hung off it by dead reckoning, instead of from the robot's
+    /// initial estimate. Long runs condense about twice as fast (a robot of city at 2000 poses:
+    /// 3 LM iterations instead of 16, 0.54 of the time). Off by default: a condensation then
+    /// depends on its data alone, so an asynchronous run ends with the offline solve's maps to
+    /// round-off; on, they agree to the optimiser's stop (about 1e-7 here). Either way, when the
+    /// previous condensation's [`Fit`] does not admit the optimum reached, the other start is
+    /// solved too and the lower error kept ([`Condensation::retried`]): on city at 2 robots x
+    /// 8000 steps, robot 0's warm start at 3030 poses ended in a wrong basin ([`Fit::normalised`]
+    /// 28.0, against 1.00 from dead reckoning), and the run's map 0.58 m in shape from the
+    /// centralized optimum until the cold start was tried too (6.2 mm after). Without warm
+    /// starts the same robot's cold starts failed the check at 44 versions between 3100 and
+    /// 7510 poses, where the warm start was kept (its last version, at 8000 poses, passed).
+    pub warm_start: bool,
+}
+
+impl Default for LocalOptions {
+    fn default() -> Self {
+        LocalOptions {
+            lm: LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky),
+            partition: Partition::default(),
+            factors: FactorOptions::default(),
+            init: Initialisation::default(),
+            relinearise: None,
+            held_segments: 0,
+            warm_start: false,
+        }
+    }
+}
+
+/// Settings of the global module.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MergeOptions {
+    /// The robot whose frame the map is expressed in (default: first by name among the maps).
+    pub anchor: Option<String>,
+    /// The robot whose local frame `shared.g2o` is written in (the scenario's first robot by
+    /// name). If its map is not among those merged, the shared factors cannot be placed and are
+    /// left out.
+    pub shared_frame: Option<String>,
+    /// SQP settings (backend: direct elimination by default).
+    pub sqp: SqpParams,
+    /// Compute each landmark's marginal covariance (skipped above this many landmarks, as the
+    /// joint covariance is dense).
+    pub covariance_limit: usize,
+    /// Reject wrong inter-robot associations: after each merge, every robot's copy of the two
+    /// landmarks worst explained ([`CopyTest::d2`]) is tried released; the one whose release
+    /// lowers the objective `χ²` most is released if that drop exceeds this threshold, and so on
+    /// until no release passes (default `None`: every association is kept, the paper's method). The
+    /// drop of a right association is about χ²(2); see [`association_threshold`]. The kept
+    /// associations stay hard constraints.
+    pub reject_associations: Option<f64>,
+}
+
+impl Default for MergeOptions {
+    fn default() -> Self {
+        MergeOptions {
+            anchor: None,
+            shared_frame: None,
+            sqp: SqpParams::default(),
+            covariance_limit: 600,
+            reject_associations: None,
+        }
+    }
+}
+
+impl MergeOptions {
+    /// Sets the QP backend.
+    pub fn with_backend(mut self, b: QpBackend) -> Self {
+        self.sqp.backend = b;
+        self
+    }
+}
+
+/// The χ²(2) quantile with false-alarm probability `p`: `−2 ln p` (for `p = 1e-6`, 27.6).
+pub fn association_threshold(p: f64) -> f64 {
+    -2.0 * p.ln()
+}
+
+/// Options of a whole distributed solve.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DistributedOptions {
+    /// The local module.
+    pub local: LocalOptions,
+    /// The global module.
+    pub merge: MergeOptions,
+    /// Rounds of relinearisation with global feedback ([`recondense`]) after the first merge
+    /// (default 0: the paper's method).
+    pub feedback_rounds: usize,
+}

@@ -1,0 +1,146 @@
+//! What both formulations of the global module share: the newest map per robot, the anchors,
+//! the base-frame initialisation and the initial global landmarks.
+
+use super::map::ContributedMap;
+use super::options::MergeOptions;
+use crate::error::{Result, Slam2dError};
+use crate::format::{GlobalMap, SharedFile};
+use crate::geometry::{Point2, Pose2};
+use crate::graph::{initialise_shared_points, landmark_key};
+use crate::score::{BaseFrames, initialise_base_frames, initialise_base_frames_robust};
+use factorgraph::{Key, Values};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// What both formulations of the global module share: the newest map per robot, the anchors,
+/// the base-frame initialisation and the initial global landmarks.
+pub(super) struct MergePlan<'a> {
+    pub(super) robots: Vec<&'a ContributedMap>,
+    pub(super) out_anchor: usize,
+    pub(super) solve_anchor: usize,
+    pub(super) use_shared: bool,
+    pub(super) frames: BaseFrames,
+    pub(super) landmarks: BTreeMap<u64, Point2>,
+}
+
+impl<'a> MergePlan<'a> {
+    pub(super) fn new(
+        maps: &'a [ContributedMap],
+        shared: Option<&SharedFile>,
+        options: &MergeOptions,
+    ) -> Result<Self> {
+        let mut newest: BTreeMap<String, &ContributedMap> = BTreeMap::new();
+        for m in maps {
+            m.validate()?;
+            if newest.get(&m.robot).is_none_or(|old| old.version < m.version) {
+                newest.insert(m.robot.clone(), m);
+            }
+        }
+        if newest.is_empty() {
+            return Err(Slam2dError::InvalidParameter("no contributed maps to merge".into()));
+        }
+        if newest.len() > 255 {
+            return Err(Slam2dError::InvalidParameter("at most 255 robots can be merged".into()));
+        }
+        let robots: Vec<&ContributedMap> = newest.values().copied().collect();
+        let index_of = |name: &str| robots.iter().position(|m| m.robot == name);
+        let out_anchor = match &options.anchor {
+            Some(a) => index_of(a).ok_or_else(|| Slam2dError::UnknownRobot(a.clone()))?,
+            None => 0,
+        };
+        let shared_robot = options.shared_frame.as_deref().and_then(index_of);
+        let use_shared = shared.is_some() && shared_robot.is_some();
+        let solve_anchor = if use_shared { shared_robot.unwrap_or(out_anchor) } else { out_anchor };
+        let local: Vec<BTreeMap<u64, Point2>> = robots
+            .iter()
+            .map(|m| {
+                m.landmark_ids().into_iter().filter_map(|j| m.landmark_estimate(j).map(|p| (j, p))).collect()
+            })
+            .collect();
+        let frames = if options.reject_associations.is_some() {
+            initialise_base_frames_robust(&local, solve_anchor)
+        } else {
+            initialise_base_frames(&local, solve_anchor)
+        };
+        let mut landmarks = frames.landmarks.clone();
+        if use_shared && let Some(s) = shared {
+            initialise_shared_points(s, &mut landmarks);
+        }
+        Ok(MergePlan { robots, out_anchor, solve_anchor, use_shared, frames, landmarks })
+    }
+
+    /// Overwrites the initial base frames and global landmarks with those of `from` (a global map
+    /// in the output anchor's frame) where it has them, expressed in the solve anchor's frame.
+    pub(super) fn insert_start(&self, values: &mut Values, from: &GlobalMap) -> Result<()> {
+        let solve_robot = &self.robots[self.solve_anchor].robot;
+        let Some(anchor_base) = from.bases.get(solve_robot) else {
+            return Err(Slam2dError::InvalidParameter(format!(
+                "the starting global map has no base frame for the anchor {solve_robot}"
+            )));
+        };
+        let to_solve = anchor_base.inverse();
+        for &r in &self.frames.order {
+            let key = base_key(Self::label(r)?);
+            if let Some(b) = from.bases.get(&self.robots[r].robot)
+                && values.contains(key)
+            {
+                // Values hold the paper's T^r (global to local): the inverse of a base.
+                values.insert(key, to_solve.compose(b).inverse());
+            }
+        }
+        for (j, p) in &from.landmarks {
+            let key = landmark_key(*j)?;
+            if values.contains(key) {
+                values.insert(key, to_solve.transform_from(p));
+            }
+        }
+        Ok(())
+    }
+
+    /// Robot `r`'s label in the global graph's keys.
+    pub(super) fn label(r: usize) -> Result<u8> {
+        u8::try_from(r + 1).map_err(|_| Slam2dError::InvalidParameter("too many robots".into()))
+    }
+
+    /// Initial values of the global landmarks among `used`.
+    pub(super) fn insert_landmarks(&self, values: &mut Values, used: &BTreeSet<Key>) -> Result<()> {
+        for (j, p) in &self.landmarks {
+            let k = landmark_key(*j)?;
+            if used.contains(&k) {
+                values.insert(k, *p);
+            }
+        }
+        Ok(())
+    }
+
+    /// The solution as a map in the output anchor's frame, and the transform that took it there.
+    pub(super) fn global_map(&self, values: &Values) -> Result<(GlobalMap, Pose2)> {
+        let base_of = |r: usize| -> Option<Pose2> {
+            let label = Self::label(r).ok()?;
+            values.get::<Pose2>(base_key(label)).ok().map(|t| t.inverse())
+        };
+        let to_out = base_of(self.out_anchor)
+            .ok_or_else(|| {
+                Slam2dError::InvalidParameter(format!(
+                    "anchor {} could not be placed",
+                    self.robots[self.out_anchor].robot
+                ))
+            })?
+            .inverse();
+        let mut map = GlobalMap::default();
+        for &r in &self.frames.order {
+            if let Some(b) = base_of(r) {
+                map.bases.insert(self.robots[r].robot.clone(), to_out.compose(&b));
+            }
+        }
+        for j in self.landmarks.keys() {
+            if let Ok(p) = values.get::<Point2>(landmark_key(*j)?) {
+                map.landmarks.insert(*j, to_out.transform_from(p));
+            }
+        }
+        Ok((map, to_out))
+    }
+}
+
+pub(super) fn base_key(label: u8) -> Key {
+    Key::labeled('t', label, 0)
+}

@@ -1,0 +1,102 @@
+//! A whole distributed solve offline: every robot condensed, all maps merged, feedback rounds.
+
+use super::condensation::Condensation;
+use super::condense::condense;
+use super::feedback::recondense;
+use super::map::ContributedMap;
+use super::merge::{merge, merge_step};
+use super::merge_result::MergeResult;
+use super::options::DistributedOptions;
+use crate::error::Result;
+use crate::format::{GlobalMap, Scenario};
+use crate::geometry::Pose2;
+use std::collections::BTreeMap;
+
+/// Every robot's condensation and one merge of all of them.
+#[derive(Debug, Clone)]
+pub struct DistributedSolution {
+    /// Per robot, in name order.
+    pub condensations: Vec<Condensation>,
+    /// The merge of all contributed maps (after the last feedback round).
+    pub merged: MergeResult,
+    /// The global map after the first merge and after each feedback round.
+    pub history: Vec<GlobalMap>,
+}
+
+impl DistributedSolution {
+    /// Bytes of all contributed maps.
+    pub fn contributed_bytes(&self) -> usize {
+        self.condensations.iter().map(|c| c.map.size_bytes()).sum()
+    }
+
+    /// Bytes of all raw measurements (8 a number).
+    pub fn raw_bytes(&self) -> usize {
+        self.condensations.iter().map(|c| 8 * c.raw_floats).sum()
+    }
+
+    /// Every merged robot's trajectory in the global map's frame: its local optimum seen through
+    /// its base frame (`B_r ∘ x`). The merge does not refine poses, so these are the robots' own
+    /// estimates, placed.
+    pub fn trajectories(&self) -> BTreeMap<String, BTreeMap<u64, Pose2>> {
+        placed_trajectories(&self.condensations, &self.merged.map)
+    }
+}
+
+/// Every robot's trajectory (its condensation's linearisation point) placed in `map`'s frame by
+/// its base frame (`B_r ∘ x`); robots `map` does not place are left out.
+pub fn placed_trajectories(
+    condensations: &[Condensation],
+    map: &GlobalMap,
+) -> BTreeMap<String, BTreeMap<u64, Pose2>> {
+    let mut out = BTreeMap::new();
+    for c in condensations {
+        let Some(base) = map.bases.get(&c.map.robot) else { continue };
+        let traj: BTreeMap<u64, Pose2> = c
+            .point
+            .keys()
+            .filter(|k| k.chr() == 'x' && k.label() == 0)
+            .filter_map(|k| c.point.get::<Pose2>(k).ok().map(|x| (k.index(), base.compose(x))))
+            .collect();
+        out.insert(c.map.robot.clone(), traj);
+    }
+    out
+}
+
+/// Condenses every robot and merges all maps (offline, as if every slot were full).
+///
+/// # Errors
+/// As [`condense`] and [`merge`].
+pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> Result<DistributedSolution> {
+    let condensations: Vec<Condensation> =
+        scenario.robots.iter().map(|r| condense(r, 1, &options.local)).collect::<Result<_>>()?;
+    let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
+    let mut merge_options = options.merge.clone();
+    if merge_options.shared_frame.is_none() {
+        merge_options.shared_frame = scenario.robots.first().map(|r| r.name.clone());
+    }
+    let mut merged = merge(&maps, scenario.shared.as_ref(), &merge_options)?;
+    let mut history = vec![merged.map.clone()];
+    let mut condensations = condensations;
+    for round in 0..options.feedback_rounds {
+        let version = 2 + round as u64;
+        condensations = scenario
+            .robots
+            .iter()
+            .zip(&condensations)
+            .map(|(r, c)| {
+                if merged.map.bases.contains_key(&r.name) {
+                    recondense(r, c, &merged.map, version, &options.local)
+                } else {
+                    Ok(c.clone())
+                }
+            })
+            .collect::<Result<_>>()?;
+        let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
+        let rejected = merged.rejected.clone();
+        let released = rejected.iter().map(|c| (c.robot.clone(), c.landmark)).collect();
+        merged = merge_step(&maps, scenario.shared.as_ref(), &merge_options, &merged.map, &released)?;
+        merged.rejected = rejected;
+        history.push(merged.map.clone());
+    }
+    Ok(DistributedSolution { condensations, merged, history })
+}

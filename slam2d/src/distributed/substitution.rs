@@ -1,0 +1,287 @@
+//! The global module by substitution: the frame constraints substituted into the map factors
+//! and the unconstrained problem solved by Levenberg-Marquardt.
+
+use super::global_graph::origin_key;
+use super::map::{ContributedMap, SharedVariable};
+use super::options::MergeOptions;
+use super::plan::{MergePlan, base_key};
+use crate::error::Result;
+use crate::format::{GlobalMap, SharedFile};
+use crate::geometry::{Point2, Pose2, frame_transform};
+use crate::graph::{landmark_key, shared_factors};
+use factorgraph::{
+    Factor, Key, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, Values,
+};
+use nalgebra::{DMatrix, DVector};
+use std::collections::BTreeSet;
+
+/// A factor of a contributed map with its frame constraints substituted:
+/// `‖R (δ) − d‖²` where a landmark column's `δ` is `T ⊕ l − s*` (the global landmark `l` seen
+/// in the robot's frame through its base frame `T`) and a keyframe column's is `x ⊖ x*`, with the
+/// constant Jacobian `R` as [`LinearizedFactor`] has. This is the formulation of GTSAM's
+/// reference solutions: constraints eliminated by substitution, an unconstrained problem.
+struct SubstitutedMapFactor {
+    /// `[T, …]` when the factor has a landmark column, then one key per column block.
+    keys: Vec<Key>,
+    blocks: Vec<SubstitutedBlock>,
+    r: DMatrix<f64>,
+    d: DVector<f64>,
+    noise: factorgraph::NoiseModel,
+}
+
+enum SubstitutedBlock {
+    Landmark(Point2),
+    Pose(Pose2),
+}
+
+impl SubstitutedBlock {
+    fn dim(&self) -> usize {
+        match self {
+            SubstitutedBlock::Landmark(_) => 2,
+            SubstitutedBlock::Pose(_) => 3,
+        }
+    }
+}
+
+impl Factor for SubstitutedMapFactor {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn noise_model(&self) -> &factorgraph::NoiseModel {
+        &self.noise
+    }
+    fn evaluate(&self, values: &Values, jacobians: bool) -> factorgraph::Result<factorgraph::Evaluation> {
+        let has_base = self.blocks.iter().any(|b| matches!(b, SubstitutedBlock::Landmark(_)));
+        let first = usize::from(has_base);
+        let t = if has_base { Some(*values.get::<Pose2>(self.keys[0])?) } else { None };
+        let rows = self.r.nrows();
+        let mut delta = DVector::zeros(self.r.ncols());
+        let mut jt = DMatrix::zeros(rows, 3);
+        let mut out = Vec::with_capacity(self.keys.len());
+        if has_base && jacobians {
+            out.push(DMatrix::zeros(rows, 3));
+        }
+        let mut col = 0;
+        for (block, key) in self.blocks.iter().zip(&self.keys[first..]) {
+            let cols = self.r.columns(col, block.dim());
+            match (block, t) {
+                (SubstitutedBlock::Landmark(e), Some(t)) => {
+                    let l: &Point2 = values.get(*key)?;
+                    let (p, dt, dl) = frame_transform(&t, l);
+                    delta[col] = p.x - e.x;
+                    delta[col + 1] = p.y - e.y;
+                    if jacobians {
+                        jt += cols * dt;
+                        let jl = cols * dl;
+                        out.push(DMatrix::from_column_slice(rows, 2, jl.as_slice()));
+                    }
+                }
+                (SubstitutedBlock::Pose(e), _) => {
+                    let x: &Pose2 = values.get(*key)?;
+                    let local = factorgraph::Manifold::local(e, x);
+                    delta.rows_mut(col, 3).copy_from_slice(&local);
+                    if jacobians {
+                        out.push(cols.into_owned());
+                    }
+                }
+                (SubstitutedBlock::Landmark(_), None) => unreachable!("a landmark block implies a base key"),
+            }
+            col += block.dim();
+        }
+        if has_base && jacobians {
+            out[0] = jt;
+        }
+        let residual = &self.r * delta - &self.d;
+        Ok(factorgraph::Evaluation { residual, jacobians: if jacobians { out } else { vec![] } })
+    }
+}
+
+/// A sighting with its frame constraint substituted: the measurement factor from the robot's
+/// origin pose (held) to `T ⊕ l`, the global landmark seen in the robot's frame, over `[T, l]`.
+struct SubstitutedSighting {
+    keys: [Key; 2],
+    inner: Box<dyn Factor>,
+    origin: (Key, Pose2),
+    copy: Key,
+}
+
+impl Factor for SubstitutedSighting {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn noise_model(&self) -> &factorgraph::NoiseModel {
+        self.inner.noise_model()
+    }
+    fn evaluate(&self, values: &Values, jacobians: bool) -> factorgraph::Result<factorgraph::Evaluation> {
+        let t: &Pose2 = values.get(self.keys[0])?;
+        let l: &Point2 = values.get(self.keys[1])?;
+        let (local, dt, dl) = frame_transform(t, l);
+        let mut inner_values = Values::new();
+        inner_values.insert(self.origin.0, self.origin.1);
+        inner_values.insert(self.copy, local);
+        let e = self.inner.evaluate(&inner_values, jacobians)?;
+        let jacobians = if jacobians {
+            // The inner factor's keys are [origin, copy]; the copy is T ⊕ l.
+            let j = &e.jacobians[1];
+            let dt = DMatrix::from_column_slice(2, 3, dt.as_slice());
+            let dl = DMatrix::from_column_slice(2, 2, dl.as_slice());
+            vec![j * dt, j * dl]
+        } else {
+            vec![]
+        };
+        Ok(factorgraph::Evaluation { residual: e.residual, jacobians })
+    }
+}
+
+/// The global module by substitution instead of SQP: each factor of a contributed map becomes
+/// `‖R δ − d‖²` with its landmark columns `T^r ⊕ l − s*` (see `SubstitutedMapFactor`) and its
+/// keyframe columns as they are, and the unconstrained problem over base frames, landmarks and
+/// keyframes is solved by Levenberg-Marquardt (sparse Cholesky), then Gauss-Newton to a step
+/// below `polish_step_tol`. The same optimum as [`merge`] (a cross-check), without the copies and
+/// constraints: on sparse maps of long runs it is the faster merge. It is also the formulation of
+/// GTSAM's reference solutions.
+///
+/// # Errors
+/// Optimiser errors.
+pub fn merge_by_substitution(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    polish_step_tol: f64,
+) -> Result<GlobalMap> {
+    let plan = MergePlan::new(maps, shared, options)?;
+    let (robots, frames) = (&plan.robots, &plan.frames);
+    let mut graph = NonlinearFactorGraph::new();
+    let mut values = Values::new();
+    let mut fixed = BTreeSet::new();
+    if plan.use_shared
+        && let Some(s) = shared
+    {
+        for f in shared_factors(s)? {
+            graph.add_boxed(f);
+        }
+    }
+    for &r in &frames.order {
+        let m = robots[r].at_estimates()?;
+        let m = m.as_ref();
+        let label = MergePlan::label(r)?;
+        let t_key = base_key(label);
+        values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
+        if r == plan.solve_anchor {
+            fixed.insert(t_key);
+        }
+        if let (Some(x), Some(origin)) = (origin_key(m, label)?, m.origin_pose()) {
+            for sighting in &m.sightings {
+                let copy = Key::try_labeled('l', label, sighting.landmark())?;
+                graph.add(SubstitutedSighting {
+                    keys: [t_key, landmark_key(sighting.landmark())?],
+                    inner: sighting.factor(x, copy)?,
+                    origin: (x, origin),
+                    copy,
+                });
+            }
+        }
+        for f in &m.factors {
+            let mut keys = Vec::with_capacity(f.variables.len() + 1);
+            let mut blocks = Vec::with_capacity(f.variables.len());
+            for &i in &f.variables {
+                let e = &m.estimates[i];
+                match m.variables[i] {
+                    SharedVariable::Landmark(j) => {
+                        keys.push(landmark_key(j)?);
+                        blocks.push(SubstitutedBlock::Landmark(Point2::new(e[0], e[1])));
+                    }
+                    SharedVariable::Pose(id) => {
+                        let k = Key::try_labeled('x', label, id)?;
+                        let x = Pose2::new(e[0], e[1], e[2]);
+                        values.insert(k, x);
+                        keys.push(k);
+                        blocks.push(SubstitutedBlock::Pose(x));
+                    }
+                }
+            }
+            if blocks.iter().any(|b| matches!(b, SubstitutedBlock::Landmark(_))) {
+                keys.insert(0, t_key);
+            }
+            graph.add(SubstitutedMapFactor {
+                keys,
+                blocks,
+                r: DMatrix::from_row_slice(f.rows(), f.cols(), &f.r),
+                d: DVector::from_column_slice(&f.d),
+                noise: factorgraph::NoiseModel::unit(f.rows().max(1))?,
+            });
+        }
+    }
+    plan.insert_landmarks(&mut values, &graph.keys())?;
+    let lm = LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky);
+    let mut report = LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
+    if polish_step_tol > 0.0 {
+        let gn = LmParams {
+            relative_error_tol: 0.0,
+            absolute_error_tol: 0.0,
+            step_tol: polish_step_tol,
+            max_iterations: 30,
+            ..lm
+        };
+        report = factorgraph::GaussNewton::new(gn).optimize_with_fixed(&graph, report.values, &fixed)?;
+    }
+    let (map, _) = plan.global_map(&report.values)?;
+    Ok(map)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::distributed::Sighting;
+    use crate::distributed::plan::base_key;
+    use factorgraph::NoiseModel;
+    use factorgraph::testing::assert_jacobians_match;
+
+    /// The substituted factors' Jacobians against numerical differentiation: base frame and
+    /// landmarks away from the linearisation point (so every chain-rule term is exercised); a
+    /// keyframe at its linearisation point, where the constant Jacobian `R` of a linearised
+    /// factor is the derivative (elsewhere it is the convention of `LinearizedFactor`).
+    #[test]
+    fn substituted_factors_have_the_numerical_jacobians() {
+        let (t_key, l1, l2, x) =
+            (base_key(1), landmark_key(1).unwrap(), landmark_key(2).unwrap(), Key::labeled('x', 1, 5));
+        let mut values = Values::new();
+        values.insert(t_key, Pose2::new(0.7, -1.2, 0.9));
+        values.insert(l1, Point2::new(3.0, 4.0));
+        values.insert(l2, Point2::new(-2.0, 1.5));
+        values.insert(x, Pose2::new(0.8, 2.1, -0.3));
+        let r = DMatrix::from_fn(7, 7, |i, j| if j >= i { 1.0 + 0.1 * (i + 2 * j) as f64 } else { 0.0 });
+        let f = SubstitutedMapFactor {
+            keys: vec![t_key, l1, l2, x],
+            blocks: vec![
+                SubstitutedBlock::Landmark(Point2::new(1.0, 1.0)),
+                SubstitutedBlock::Landmark(Point2::new(-1.0, 0.5)),
+                SubstitutedBlock::Pose(Pose2::new(0.8, 2.1, -0.3)),
+            ],
+            r,
+            d: DVector::from_fn(7, |i, _| 0.1 * i as f64),
+            noise: NoiseModel::unit(7).unwrap(),
+        };
+        assert_jacobians_match(&f, &values, 1e-6, 1e-6);
+        let copy = Key::labeled('l', 1, 1);
+        let origin = (Key::labeled('x', 1, 0), Pose2::new(0.2, 0.1, 0.3));
+        for sighting in [
+            Sighting::BearingRange {
+                landmark: 1,
+                bearing: 0.4,
+                range: 5.0,
+                bearing_sigma: 0.02,
+                range_sigma: 0.1,
+            },
+            Sighting::PointInPose { landmark: 1, z: [3.0, 1.0], information: [100.0, 10.0, 50.0] },
+        ] {
+            let f = SubstitutedSighting {
+                keys: [t_key, l1],
+                inner: sighting.factor(origin.0, copy).unwrap(),
+                origin,
+                copy,
+            };
+            assert_jacobians_match(&f, &values, 1e-6, 1e-6);
+        }
+    }
+}
