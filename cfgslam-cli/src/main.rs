@@ -17,9 +17,9 @@ macro_rules! say {
 
 mod svg;
 
+use cfgslam_cli::team::{AsyncOptions, run_scenario};
 use clap::{Parser, Subcommand, ValueEnum};
 use serde_json::json;
-use slam2d::agent::{AsyncOptions, run_scenario};
 use slam2d::distributed::DistributedOptions;
 use slam2d::format::{GlobalMap, read_map, write_map};
 use slam2d::incremental::{IncrementalOptions, Initialisation};

@@ -3,7 +3,7 @@
 //! reordering random delays cause, partitions that heal, nodes that fail; byte and message
 //! accounting per node and per link. And [`run`], which drives agents over it.
 
-use crate::{Node, NodeId, Payload, ProtocolConfig, Slots, Stats, Transport, Version, step_node};
+use crate::{Agent, Node, NodeId, Payload, ProtocolConfig, Stats, Transport, Version, drive};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::{BTreeMap, BTreeSet};
@@ -240,29 +240,6 @@ impl Transport for Endpoint<'_> {
     }
 }
 
-/// A participant of a run: produces its own payload over time and uses its slots.
-pub trait Agent {
-    /// The payload it publishes.
-    type Payload: Payload;
-    /// Mission tick `t`: new measurements arrive; returns a new version of the own payload to
-    /// publish, if any (versions must increase).
-    fn step(&mut self, t: u64) -> Option<(Version, Self::Payload)>;
-    /// The slots changed at tick `t` (the agent may recompute its global result, or defer).
-    fn on_slots(&mut self, t: u64, slots: &Slots<Self::Payload>);
-    /// The run ended: a last chance to compute from the final slots.
-    fn finish(&mut self, slots: &Slots<Self::Payload>);
-    /// A tick after the mission: the agent may still publish a new version (e.g. its own data
-    /// refined with what it learnt from the others). Default: nothing.
-    fn idle(&mut self, _t: u64, _slots: &Slots<Self::Payload>) -> Option<(Version, Self::Payload)> {
-        None
-    }
-    /// Whether the agent has nothing more to publish unless its slots change. The run's settling
-    /// phase ends only when the slots agree and every live agent is settled. Default: true.
-    fn settled(&self) -> bool {
-        true
-    }
-}
-
 /// Run settings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RunConfig {
@@ -327,15 +304,7 @@ pub fn run<A: Agent>(
             if !net.alive(id, t) {
                 continue;
             }
-            let mut changed = false;
-            let own = if mission { agent.step(t) } else { agent.idle(t, node.slots()) };
-            if let Some((v, p)) = own {
-                changed |= node.publish(v, p);
-            }
-            changed |= step_node(node, &mut net.endpoint(id), t);
-            if changed {
-                agent.on_slots(t, node.slots());
-            }
+            drive(agent, node, &mut net.endpoint(id), t, mission);
         }
         observe(t, &nodes);
         net.advance();

@@ -3,8 +3,11 @@
 //! receiver lacks the base.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-use comms::sim::{Agent, Faults, RunConfig, SimNetwork, run};
-use comms::{Body, Entry, Message, Node, NodeId, Payload, ProtocolConfig, Slots, Version, decode, encode};
+use comms::sim::{Faults, RunConfig, SimNetwork, run};
+use comms::{
+    Agent, Body, CommsError, Entry, Message, Node, NodeId, Payload, ProtocolConfig, Slots, Version, decode,
+    encode,
+};
 use serde::{Deserialize, Serialize};
 
 /// An append-only log; its delta against an older log is the new tail.
@@ -16,17 +19,25 @@ struct Log {
 
 impl Payload for Log {
     type Delta = (usize, Vec<u64>);
-    fn validate(&self, origin: NodeId) -> Result<(), String> {
-        if self.origin == origin { Ok(()) } else { Err("wrong origin".into()) }
+    fn validate(&self, origin: NodeId) -> Result<(), CommsError> {
+        if self.origin == origin {
+            Ok(())
+        } else {
+            Err(CommsError::InvalidPayload { origin, reason: "wrong origin".into() })
+        }
     }
     fn delta(&self, base: &Self) -> Option<(usize, Vec<u64>)> {
         self.items
             .starts_with(&base.items)
             .then(|| (base.items.len(), self.items[base.items.len()..].to_vec()))
     }
-    fn apply_delta(base: &Self, delta: &(usize, Vec<u64>)) -> Result<Self, String> {
+    fn apply_delta(base: &Self, delta: &(usize, Vec<u64>)) -> Result<Self, CommsError> {
         if delta.0 != base.items.len() {
-            return Err(format!("delta for a base of {} items, base has {}", delta.0, base.items.len()));
+            return Err(CommsError::DeltaMismatch(format!(
+                "delta for a base of {} items, base has {}",
+                delta.0,
+                base.items.len()
+            )));
         }
         let mut items = base.items.clone();
         items.extend(&delta.1);

@@ -1,8 +1,8 @@
 //! Properties of the gossip protocol over the simulated network, with a toy payload.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-use comms::sim::{Agent, Faults, Partition, RunConfig, SimNetwork, run};
-use comms::{NodeId, Payload, ProtocolConfig, Slots, Version};
+use comms::sim::{Faults, Partition, RunConfig, SimNetwork, run};
+use comms::{Agent, CommsError, NodeId, Payload, ProtocolConfig, Slots, Version};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -16,8 +16,15 @@ struct Map {
 
 impl Payload for Map {
     type Delta = ();
-    fn validate(&self, origin: NodeId) -> Result<(), String> {
-        if self.origin == origin { Ok(()) } else { Err(format!("map of {} sent as {origin}", self.origin)) }
+    fn validate(&self, origin: NodeId) -> Result<(), CommsError> {
+        if self.origin == origin {
+            Ok(())
+        } else {
+            Err(CommsError::InvalidPayload {
+                origin,
+                reason: format!("map of {} sent as {origin}", self.origin),
+            })
+        }
     }
 }
 

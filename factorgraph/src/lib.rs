@@ -21,8 +21,9 @@
 //! Modules: [`key`] (symbols), [`manifold`] and [`values`] (variables), [`noise`] (whitening,
 //! hard rows, robust kernels), [`factor`] (nonlinear factors), [`linear`] (Jacobian factors,
 //! conditionals, Bayes nets), [`ordering`] (AMD), [`elimination`], [`sparse`] (sparse Cholesky
-//! back end), [`optimize`] (Gauss-Newton, Levenberg-Marquardt), [`testing`] (numerical
-//! Jacobians).
+//! back end), [`optimize`] (Gauss-Newton, Levenberg-Marquardt), [`components`] (connected
+//! parts), and, with the `testing` feature, `testing` (numerical Jacobians, manifold laws,
+//! fixtures for other crates' tests).
 //!
 //! # Example
 //! A point `p` with a prior at (0, 0) and a measured offset to a second point `q`; optimise,
@@ -92,6 +93,7 @@ pub mod noise;
 pub mod optimize;
 pub mod ordering;
 pub mod sparse;
+#[cfg(any(test, feature = "testing"))]
 pub mod testing;
 pub mod values;
 

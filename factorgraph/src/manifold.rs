@@ -10,7 +10,7 @@ use std::fmt::Debug;
 /// inverse: the tangent vector that takes `self` to `other`.
 ///
 /// Invariants: `x.retract(&x.local(&y)) ≈ y` and `x.local(&x.retract(&v)) ≈ v` for small `v`,
-/// and `x.local(&x) == 0`. [`crate::testing::check_manifold_laws`] checks them.
+/// and `x.local(&x) == 0`. `testing::check_manifold_laws` (feature `testing`) checks them.
 pub trait Manifold: Clone + Debug + Send + Sync + 'static {
     /// Tangent-space dimension.
     const DIM: usize;

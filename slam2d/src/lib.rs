@@ -2,7 +2,6 @@
 //! simulated scenarios, scoring, and the solvers (centralized and distributed).
 #![warn(missing_docs)]
 
-pub mod agent;
 pub mod centralized;
 pub mod delta;
 pub mod distributed;

@@ -93,6 +93,7 @@
 
 pub mod constraint;
 pub mod error;
+#[cfg(any(test, feature = "testing"))]
 pub mod fixtures;
 pub mod qp;
 pub mod solver;

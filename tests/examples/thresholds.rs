@@ -27,7 +27,7 @@
 //! incremental estimate (`tests::reference_centralized`).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
-use slam2d::agent::{AsyncOptions, AsyncRun, run_scenario};
+use cfgslam_cli::team::{AsyncOptions, AsyncRun, run_scenario};
 use slam2d::distributed::{DistributedOptions, Keyframes, Relinearise, solve_distributed};
 use slam2d::score::{aligned_error, raw_difference};
 use slam2d::{Point2, ScenarioKind, SimParams, simulate, solve_centralized};

@@ -1,7 +1,7 @@
 //! Asynchronous runs of the whole system over the simulated network.
 
+use cfgslam_cli::team::{AsyncOptions, run_scenario};
 use comms::sim::Faults;
-use slam2d::agent::{AsyncOptions, run_scenario};
 use slam2d::score::{aligned_error, raw_difference};
 use slam2d::{DistributedOptions, ScenarioKind, SimParams, simulate, solve_distributed};
 

@@ -1,8 +1,8 @@
 //! Contributed maps on the wire: packed factors, deltas that rebuild the new map exactly, and
 //! relinearisation with thresholds that makes versions repeat.
 
+use cfgslam_cli::team::{AsyncOptions, SlotMap, run_scenario};
 use comms::{Body, Entry, Message, decode, encode};
-use slam2d::agent::{AsyncOptions, SlotMap, run_scenario};
 use slam2d::delta::{FactorItem, MapDelta};
 use slam2d::distributed::{Condensation, Keyframes, LocalOptions, Relinearise, condense_after, coverage};
 use slam2d::graph::pose_key;
@@ -123,7 +123,8 @@ fn deltas_over_gossip_give_the_same_maps_in_fewer_bytes() {
 fn corrupted_transfers_never_panic() {
     let vs = versions(Some(Relinearise { translation: 0.05, rotation: 0.005 }));
     let (old, new) = (&vs[0].map, &vs[1].map);
-    let delta = MapDelta::between(new, old).map(|map| slam2d::agent::SlotDelta { map, relinearised: false });
+    let delta =
+        MapDelta::between(new, old).map(|map| cfgslam_cli::team::SlotDelta { map, relinearised: false });
     let base = SlotMap { origin: 0, map: old.clone(), relinearised: false };
     let mut bodies = vec![Body::Full(SlotMap { origin: 0, map: new.clone(), relinearised: false })];
     bodies.push(Body::Delta {
@@ -310,7 +311,7 @@ fn held_segments_send_less_than_half_the_naive_bytes_on_city() {
         SimParams { robots: 4, steps: 250, landmarks: 100, ..SimParams::for_kind(ScenarioKind::City) };
     let scenario = simulate(ScenarioKind::City, &params, 1).unwrap();
     let central = slam2d::solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
-    let diff = |run: &slam2d::agent::AsyncRun| {
+    let diff = |run: &cfgslam_cli::team::AsyncRun| {
         slam2d::score::raw_difference(&run.finals[0].as_ref().unwrap().map.landmarks, &central.map.landmarks)
     };
     let mut options = AsyncOptions::default();
@@ -319,7 +320,7 @@ fn held_segments_send_less_than_half_the_naive_bytes_on_city() {
     options.local.relinearise = Some(Relinearise::default());
     options.local.held_segments = 2;
     let run = run_scenario(&scenario, &options, |_, _| {}).unwrap();
-    let ratio = |r: &slam2d::agent::AsyncRun| r.bytes_sent() as f64 / r.naive_bytes as f64;
+    let ratio = |r: &cfgslam_cli::team::AsyncRun| r.bytes_sent() as f64 / r.naive_bytes as f64;
     let (d, e) = (diff(&run), diff(&exact));
     eprintln!(
         "city 4x250: {:.3} of the naive bytes ({:.3} relinearised at every version); from centralized: \

@@ -24,7 +24,7 @@ pub struct Condensation {
     /// Raw measurement numbers of the robot (what the naive approach sends).
     pub raw_floats: usize,
     /// How many of the robot's measurements the map covers: all of them, unless
-    /// [`LocalOptions::held_segments`] held back the newest segments'.
+    /// [`LocalOptions::held_segments`](super::LocalOptions::held_segments) held back the newest segments'.
     pub covered: usize,
     /// Whether measurements were held back (then the next condensation keeps the keyframes this
     /// one published, whether it holds segments back or not).
@@ -34,9 +34,9 @@ pub struct Condensation {
     /// How well the local optimum `X*` explains the robot's data: a later condensation's
     /// optimum must continue it plausibly ([`Fit::admits`]).
     pub fit: Fit,
-    /// Whether the optimiser's first start (warm or cold, [`LocalOptions::warm_start`]) gave an
+    /// Whether the optimiser's first start (warm or cold, [`LocalOptions::warm_start`](super::LocalOptions::warm_start)) gave an
     /// optimum the previous condensation's fit did not admit, so the other start was solved too
-    /// and the lower error kept ([`condense_after`]).
+    /// and the lower error kept ([`condense_after`](super::condense_after)).
     pub retried: bool,
 }
 

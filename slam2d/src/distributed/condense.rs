@@ -55,10 +55,10 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
 /// [`condense`] for a robot that condensed before (`previous`, of an older part of the same
 /// data). The map is linearised at the robot's optimum, except that, with
 /// [`LocalOptions::relinearise`] and a sparse map, a segment whose linearisation point holds
-/// ([`Relinearise::holds`]: same variables, same measurements, shape within the thresholds)
+/// ([`Relinearise::holds`](super::Relinearise::holds): same variables, same measurements, shape within the thresholds)
 /// keeps the previous version's factor bit for bit, with the point it was linearised at
-/// ([`MapFactor::point`]); a receiver carries it to the map's estimates
-/// ([`ContributedMap::at_estimates`]). A new version then repeats most of the previous one,
+/// ([`MapFactor::point`](super::MapFactor::point)); a receiver carries it to the map's estimates
+/// ([`ContributedMap::at_estimates`](super::ContributedMap::at_estimates)). A new version then repeats most of the previous one,
 /// and travels as a [`crate::delta::MapDelta`] of the parts that changed. With
 /// [`LocalOptions::held_segments`], the map covers only the measurements up to a keyframe
 /// ([`Condensation::covered`]).

@@ -21,7 +21,7 @@ use std::time::Instant;
 /// through its base frame (`T^r ⊕ l_j`); its poses (and other private variables) follow from
 /// back-substituting the Bayes net of the previous condensation with the landmarks' change. The
 /// result is still the density of the robot's own measurements only, a new version that
-/// replaces the old one. Merged by [`merge_step`] from `global`, the maps give one Gauss-Newton
+/// replaces the old one. Merged by [`merge_step`](super::merge_step) from `global`, the maps give one Gauss-Newton
 /// step of the whole team's problem through the Schur complement; iterated, the merged map
 /// converges to the centralized optimum.
 ///

@@ -74,14 +74,14 @@ fn ends_by(m: &RobotMeasurement, last: Option<u64>) -> bool {
     m.poses().all(|i| Some(i) <= last)
 }
 
-/// How many of `robot`'s measurements [`condense_after`] would cover ([`Condensation::covered`]),
+/// How many of `robot`'s measurements [`condense_after`](super::condense_after) would cover ([`Condensation::covered`]),
 /// without optimising: all of them, unless [`LocalOptions::held_segments`] holds the newest
 /// segments back. The keyframes depend on the structure of the data only, so a robot can tell
 /// cheaply whether a new condensation would publish anything new (one that covers what the last
 /// version covered repeats it).
 ///
 /// # Errors
-/// The option errors of [`condense_after`] (holding back segments without keyframes, or with
+/// The option errors of [`condense_after`](super::condense_after) (holding back segments without keyframes, or with
 /// the latest pose shared).
 pub fn coverage(robot: &RobotFile, options: &LocalOptions, previous: Option<&Condensation>) -> Result<usize> {
     if options.held_segments == 0 {

@@ -29,7 +29,7 @@ pub enum Keyframes {
     Every(usize),
     /// The keyframes that minimise a model of the map's size (dynamic programming over cut
     /// points, segments of up to 1000 poses), or none when the dense map is smaller; in a close
-    /// call both are computed and the smaller kept. With [`LocalOptions::relinearise`], a new
+    /// call both are computed and the smaller kept. With [`LocalOptions::relinearise`](super::LocalOptions::relinearise), a new
     /// version keeps the previous one's keyframes and cuts only the new part of the trajectory,
     /// so that old segments can repeat.
     Auto,

@@ -209,7 +209,7 @@ pub struct ContributedMap {
     /// gives one for a robot that moves; a stationary robot's independent sightings give one each).
     pub factors: Vec<MapFactor>,
     /// Landmarks seen only from the robot's `FIX` pose, as measured, where that is smaller than
-    /// their density ([`Keyframes::Auto`]): a single `BR` sighting is 5 numbers, its density 9.
+    /// their density ([`Keyframes::Auto`](super::Keyframes::Auto)): a single `BR` sighting is 5 numbers, its density 9.
     /// The merge uses them as the nonlinear factors they are, from [`ContributedMap::origin`].
     #[serde(default)]
     pub sightings: Vec<Sighting>,

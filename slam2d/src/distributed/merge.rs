@@ -13,7 +13,7 @@ use std::time::Instant;
 /// The global module: merges contributed maps (the newest version per robot) into a global map.
 ///
 /// # Errors
-/// [`Slam2dError::InvalidParameter`] for no maps or an inconsistent map, [`Slam2dError::UnknownRobot`]
+/// [`Slam2dError::InvalidParameter`](crate::error::Slam2dError::InvalidParameter) for no maps or an inconsistent map, [`Slam2dError::UnknownRobot`](crate::error::Slam2dError::UnknownRobot)
 /// for an anchor without a map; SQP errors.
 pub fn merge(
     maps: &[ContributedMap],
@@ -38,7 +38,7 @@ pub fn merge(
 /// (`released`: robot and landmark).
 ///
 /// This is the merge that relinearisation with global feedback needs: when every map was
-/// re-condensed at `from` ([`recondense`]), the step is exactly one Gauss-Newton step of the
+/// re-condensed at `from` ([`recondense`](super::recondense)), the step is exactly one Gauss-Newton step of the
 /// whole team's problem (the Schur complement of its linearisation at `from`), and rounds of it
 /// converge as centralized Gauss-Newton does. A merge to convergence ([`merge`]) instead finds the
 /// minimum of the linearised maps under the exact (nonlinear) constraints, which mixes orders and
@@ -46,7 +46,7 @@ pub fn merge(
 /// the step).
 ///
 /// # Errors
-/// As [`merge`]; [`Slam2dError::InvalidParameter`] if `from` has no base frame for the anchor.
+/// As [`merge`]; [`Slam2dError::InvalidParameter`](crate::error::Slam2dError::InvalidParameter) if `from` has no base frame for the anchor.
 pub fn merge_step(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,

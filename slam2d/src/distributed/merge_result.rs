@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 pub struct MergeResult {
     /// Landmarks and base frames, in the anchor's frame.
     pub map: GlobalMap,
-    /// Marginal covariance of each landmark (empty above [`MergeOptions::covariance_limit`]).
+    /// Marginal covariance of each landmark (empty above [`MergeOptions::covariance_limit`](super::MergeOptions::covariance_limit)).
     pub covariances: BTreeMap<u64, Matrix2<f64>>,
     /// The maps merged: (robot, version).
     pub merged: Vec<(String, u64)>,
@@ -23,7 +23,7 @@ pub struct MergeResult {
     /// Seconds spent.
     pub seconds: f64,
     /// Robot copies released as wrong associations, in the order they were found, with their
-    /// statistic when released (empty unless [`MergeOptions::reject_associations`]).
+    /// statistic when released (empty unless [`MergeOptions::reject_associations`](super::MergeOptions::reject_associations)).
     pub rejected: Vec<CopyTest>,
     /// Merges solved: 1 without rejection; with it, every trial, and a last one for the
     /// covariances.

@@ -19,7 +19,7 @@ pub struct LocalOptions {
     pub factors: FactorOptions,
     /// How the robot's estimate is initialised (default: from the file).
     pub init: Initialisation,
-    /// Relinearise with thresholds ([`condense_after`], sparse maps): a segment's factor stays as
+    /// Relinearise with thresholds ([`condense_after`](super::condense_after), sparse maps): a segment's factor stays as
     /// it was in the robot's previous condensation while the segment keeps its shape within these
     /// (default `None`: every condensation is linearised at the optimum, the paper's method).
     pub relinearise: Option<Relinearise>,
@@ -32,15 +32,15 @@ pub struct LocalOptions {
     /// those of the segments held back are cut anew, but a version never covers less than the
     /// one before.
     pub held_segments: usize,
-    /// Start the optimiser from the previous condensation's optimum ([`condense_after`]), the
+    /// Start the optimiser from the previous condensation's optimum ([`condense_after`](super::condense_after)), the
     /// new part of the trajectory hung off it by dead reckoning, instead of from the robot's
     /// initial estimate. Long runs condense about twice as fast (a robot of city at 2000 poses:
     /// 3 LM iterations instead of 16, 0.54 of the time). Off by default: a condensation then
     /// depends on its data alone, so an asynchronous run ends with the offline solve's maps to
     /// round-off; on, they agree to the optimiser's stop (about 1e-7 here). Either way, when the
-    /// previous condensation's [`Fit`] does not admit the optimum reached, the other start is
-    /// solved too and the lower error kept ([`Condensation::retried`]): on city at 2 robots x
-    /// 8000 steps, robot 0's warm start at 3030 poses ended in a wrong basin ([`Fit::normalised`]
+    /// previous condensation's [`Fit`](crate::graph::Fit) does not admit the optimum reached, the other start is
+    /// solved too and the lower error kept ([`Condensation::retried`](super::Condensation::retried)): on city at 2 robots x
+    /// 8000 steps, robot 0's warm start at 3030 poses ended in a wrong basin ([`Fit::normalised`](crate::graph::Fit::normalised)
     /// 28.0, against 1.00 from dead reckoning), and the run's map 0.58 m in shape from the
     /// centralized optimum until the cold start was tried too (6.2 mm after). Without warm
     /// starts the same robot's cold starts failed the check at 44 versions between 3100 and
@@ -77,7 +77,7 @@ pub struct MergeOptions {
     /// joint covariance is dense).
     pub covariance_limit: usize,
     /// Reject wrong inter-robot associations: after each merge, every robot's copy of the two
-    /// landmarks worst explained ([`CopyTest::d2`]) is tried released; the one whose release
+    /// landmarks worst explained ([`CopyTest::d2`](super::CopyTest::d2)) is tried released; the one whose release
     /// lowers the objective `χ²` most is released if that drop exceeds this threshold, and so on
     /// until no release passes (default `None`: every association is kept, the paper's method). The
     /// drop of a right association is about χ²(2); see [`association_threshold`]. The kept
@@ -117,7 +117,7 @@ pub struct DistributedOptions {
     pub local: LocalOptions,
     /// The global module.
     pub merge: MergeOptions,
-    /// Rounds of relinearisation with global feedback ([`recondense`]) after the first merge
+    /// Rounds of relinearisation with global feedback ([`recondense`](super::recondense)) after the first merge
     /// (default 0: the paper's method).
     pub feedback_rounds: usize,
 }

@@ -41,7 +41,7 @@ impl Relinearise {
     /// every variable moved by less than the thresholds, after the rigid motion that best fits
     /// the positions of `old` to `new` when the segment is `free` (its density does not change
     /// under that motion, and a receiver carries the factor along, see
-    /// [`ContributedMap::at_estimates`]).
+    /// [`ContributedMap::at_estimates`](super::ContributedMap::at_estimates)).
     pub fn holds(&self, old: &Values, new: &Values, free: bool) -> bool {
         if !old.keys().eq(new.keys()) {
             return false;

@@ -8,7 +8,7 @@ use factorgraph::{Factor, Key, NoiseModel};
 use nalgebra::DMatrix;
 
 /// A landmark measurement taken from the robot's `FIX` pose, carried in a contributed map as it
-/// was measured ([`ContributedMap::sightings`]).
+/// was measured ([`ContributedMap::sightings`](super::ContributedMap::sightings)).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Sighting {
     /// A `BR` line.

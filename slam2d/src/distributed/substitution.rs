@@ -137,7 +137,7 @@ impl Factor for SubstitutedSighting {
 /// `‖R δ − d‖²` with its landmark columns `T^r ⊕ l − s*` (see `SubstitutedMapFactor`) and its
 /// keyframe columns as they are, and the unconstrained problem over base frames, landmarks and
 /// keyframes is solved by Levenberg-Marquardt (sparse Cholesky), then Gauss-Newton to a step
-/// below `polish_step_tol`. The same optimum as [`merge`] (a cross-check), without the copies and
+/// below `polish_step_tol`. The same optimum as [`merge`](super::merge) (a cross-check), without the copies and
 /// constraints: on sparse maps of long runs it is the faster merge. It is also the formulation of
 /// GTSAM's reference solutions.
 ///

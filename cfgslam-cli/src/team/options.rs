@@ -1,0 +1,58 @@
+//! Settings of an asynchronous run.
+
+use comms::ProtocolConfig;
+use comms::sim::Faults;
+use slam2d::distributed::{LocalOptions, MergeOptions};
+
+/// Settings of an asynchronous run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AsyncOptions {
+    /// Radio range on the robots' true positions (m); `None`: everyone always in range.
+    pub radio_range: Option<f64>,
+    /// Network faults (loss, duplication, delay).
+    pub faults: Faults,
+    /// Robots that fail: (name, mission step).
+    pub failures: Vec<(String, u64)>,
+    /// Partitions of the network (groups of node indices, in scenario order) that heal.
+    pub partitions: Vec<comms::sim::Partition>,
+    /// A robot publishes a new contributed map every this many steps (and at its last).
+    pub condense_every: u64,
+    /// A robot re-merges at most every this many ticks when its slots change (and at the end).
+    pub merge_every: u64,
+    /// Gossip at most this many ticks after the mission.
+    pub max_settle_ticks: u64,
+    /// Protocol settings.
+    pub protocol: ProtocolConfig,
+    /// The local module.
+    pub local: LocalOptions,
+    /// The global module.
+    pub merge: MergeOptions,
+    /// Relinearisation with global feedback after the mission: each robot re-condenses its
+    /// measurements at its newest global map ([`recondense`](slam2d::distributed::recondense)) and publishes the result, up to this
+    /// many times (default 0: the paper's method). Merges of re-condensed maps are one
+    /// Gauss-Newton step from the robot's previous global map ([`merge_step`](slam2d::distributed::merge_step)).
+    pub feedback_rounds: usize,
+    /// A robot re-condenses only while its global map has moved by more than this (m, largest
+    /// change of a landmark or a base frame's origin) since the map its version was linearised at
+    /// (default 1e-9).
+    pub feedback_tol: f64,
+}
+
+impl Default for AsyncOptions {
+    fn default() -> Self {
+        AsyncOptions {
+            radio_range: None,
+            faults: Faults::default(),
+            failures: vec![],
+            partitions: vec![],
+            condense_every: 10,
+            merge_every: 5,
+            max_settle_ticks: 500,
+            protocol: ProtocolConfig::default(),
+            local: LocalOptions::default(),
+            merge: MergeOptions { covariance_limit: 0, ..MergeOptions::default() },
+            feedback_rounds: 0,
+            feedback_tol: 1e-9,
+        }
+    }
+}

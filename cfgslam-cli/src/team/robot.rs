@@ -1,0 +1,280 @@
+//! One robot of the team as a gossip [`Agent`]: it reveals its measurements step by step,
+//! condenses and publishes new versions, merges when its slots change, and feeds back after the
+//! mission.
+
+use super::options::AsyncOptions;
+use super::sample::Sample;
+use super::slot_map::SlotMap;
+use comms::{Agent, NodeId, Slots, Version};
+use slam2d::distributed::{
+    Condensation, ContributedMap, LocalOptions, MergeResult, condense_after, coverage, merge, merge_step,
+    recondense,
+};
+use slam2d::format::{GlobalMap, RobotFile, RobotMeasurement, Scenario};
+use slam2d::score::aligned_error;
+use std::collections::{BTreeMap, BTreeSet};
+
+pub(crate) struct SlamAgent<'a> {
+    id: NodeId,
+    robot: &'a RobotFile,
+    names: &'a [String],
+    /// Mission step at which each measurement is revealed.
+    times: Vec<u64>,
+    steps: u64,
+    options: &'a AsyncOptions,
+    scenario: &'a Scenario,
+    published: usize,
+    last_merge: Option<u64>,
+    pending: bool,
+    pub(super) global: Option<MergeResult>,
+    pub(super) timeline: Vec<Sample>,
+    pub(super) condense_failures: usize,
+    pub(super) retries: usize,
+    pub(super) bytes: (u64, u64),
+    /// The latest own condensation and the data it covers (kept for feedback).
+    own: Option<(RobotFile, Condensation)>,
+    /// The latest published version.
+    version: u64,
+    /// Feedback rounds done, and the global map the latest one was linearised at.
+    feedback: (usize, Option<GlobalMap>),
+}
+
+impl<'a> SlamAgent<'a> {
+    /// Robot `id` (its index in `scenario`, whose robot names are `names`) before its mission of
+    /// `steps` steps.
+    pub(super) fn new(
+        id: NodeId,
+        scenario: &'a Scenario,
+        names: &'a [String],
+        steps: u64,
+        options: &'a AsyncOptions,
+    ) -> Self {
+        let robot = &scenario.robots[id as usize];
+        SlamAgent {
+            id,
+            robot,
+            names,
+            times: reveal_times(robot, steps),
+            steps,
+            options,
+            scenario,
+            published: 0,
+            last_merge: None,
+            pending: false,
+            global: None,
+            timeline: vec![],
+            condense_failures: 0,
+            retries: 0,
+            bytes: (0, 0),
+            own: None,
+            version: 0,
+            feedback: (0, None),
+        }
+    }
+}
+
+/// When each measurement of a robot is revealed: the rank of its latest pose for a robot that
+/// moves; for a stationary robot (one pose), its position in the file spread over the mission.
+fn reveal_times(robot: &RobotFile, steps: u64) -> Vec<u64> {
+    let rank: BTreeMap<u64, u64> = robot.poses.keys().enumerate().map(|(i, id)| (*id, i as u64)).collect();
+    let n = robot.measurements.len().max(1) as u64;
+    robot
+        .measurements
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            if robot.poses.len() == 1 {
+                return k as u64 * steps / n;
+            }
+            match m {
+                RobotMeasurement::Between { i, j, .. } => rank[i].max(rank[j]),
+                RobotMeasurement::PointInPose { i, .. }
+                | RobotMeasurement::BearingRange { i, .. }
+                | RobotMeasurement::PosePrior { i, .. } => rank[i],
+            }
+        })
+        .collect()
+}
+
+/// The part of a robot's file known by step `t`.
+fn prefix(robot: &RobotFile, times: &[u64], t: u64) -> RobotFile {
+    let measurements: Vec<RobotMeasurement> =
+        robot.measurements.iter().zip(times).filter(|(_, tm)| **tm <= t).map(|(m, _)| m.clone()).collect();
+    let used: BTreeSet<u64> =
+        std::iter::once(robot.fix).chain(measurements.iter().flat_map(|m| m.poses())).collect();
+    robot.with_measurements(&used, measurements)
+}
+
+impl SlamAgent<'_> {
+    fn merge_now(&mut self, tick: u64, slots: &Slots<SlotMap>) {
+        let maps: Vec<ContributedMap> = slots.payloads().map(|(_, _, p)| p.map.clone()).collect();
+        let mut options = self.options.merge.clone();
+        options.shared_frame = self.names.first().cloned();
+        let shared = self.scenario.shared.as_ref();
+        // Once re-condensed maps arrive, a merge is one Gauss-Newton step from the previous
+        // global map (if it places every robot in the slots); otherwise SQP to convergence.
+        let step_from = self.global.as_ref().filter(|g| {
+            slots.payloads().any(|(_, _, p)| p.relinearised)
+                && maps.iter().all(|m| g.map.bases.contains_key(&m.robot))
+        });
+        let merged = match step_from {
+            Some(g) => {
+                let released = g.rejected.iter().map(|c| (c.robot.clone(), c.landmark)).collect();
+                merge_step(&maps, shared, &options, &g.map, &released).map(|mut m| {
+                    m.rejected = g.rejected.clone();
+                    m
+                })
+            }
+            None => merge(&maps, shared, &options),
+        };
+        if let Ok(m) = merged {
+            let rmse = self
+                .scenario
+                .truth_landmarks
+                .as_ref()
+                .and_then(|t| aligned_error(&m.map.landmarks, t))
+                .map(|s| s.rmse);
+            self.timeline.push(Sample {
+                tick,
+                slots: slots.versions().iter().map(|(o, v)| (self.names[*o as usize].clone(), *v)).collect(),
+                landmarks: m.map.landmarks.len(),
+                rmse,
+                bytes_sent: self.bytes.0,
+                bytes_received: self.bytes.1,
+            });
+            self.global = Some(m);
+        }
+        self.last_merge = Some(tick);
+        self.pending = false;
+    }
+}
+
+impl Agent for SlamAgent<'_> {
+    type Payload = SlotMap;
+
+    fn step(&mut self, t: u64) -> Option<(Version, SlotMap)> {
+        let due = (t + 1).is_multiple_of(self.options.condense_every.max(1)) || t + 1 == self.steps;
+        if !due {
+            return None;
+        }
+        let known = prefix(self.robot, &self.times, t);
+        if known.measurements.len() == self.published || known.landmark_ids().len() < 2 {
+            return None;
+        }
+        let version = t + 1;
+        let previous = self.own.as_ref().map(|(_, c)| c);
+        // The last version covers everything, the open segment included.
+        let last = t + 1 == self.steps;
+        let local = if last && self.options.local.held_segments > 0 {
+            &LocalOptions { held_segments: 0, ..self.options.local.clone() }
+        } else {
+            &self.options.local
+        };
+        // Holding back segments, a version repeats the last one until a segment closes; that is
+        // known from the data's structure alone, before any optimisation.
+        if coverage(&known, local, previous).is_ok_and(|n| n == self.published) {
+            return None;
+        }
+        let condensed = condense_after(&known, version, local, previous);
+        if let Ok(c) = &condensed {
+            self.retries += usize::from(c.retried);
+        }
+        match condensed {
+            Ok(c) if c.covered == self.published => None,
+            Ok(c) => {
+                self.published = c.covered;
+                self.version = version;
+                let map = c.map.clone();
+                self.own = Some((known, c));
+                Some((version, SlotMap { origin: self.id, map, relinearised: false }))
+            }
+            Err(_) => {
+                self.condense_failures += 1;
+                None
+            }
+        }
+    }
+
+    fn on_slots(&mut self, t: u64, slots: &Slots<SlotMap>) {
+        self.pending = true;
+        if self.last_merge.is_none_or(|l| t >= l.saturating_add(self.options.merge_every)) {
+            self.merge_now(t, slots);
+        }
+    }
+
+    fn finish(&mut self, slots: &Slots<SlotMap>) {
+        if self.pending || self.global.is_none() {
+            let tick = self.timeline.last().map_or(0, |s| s.tick) + 1;
+            self.merge_now(tick, slots);
+        }
+    }
+
+    fn idle(&mut self, t: u64, slots: &Slots<SlotMap>) -> Option<(Version, SlotMap)> {
+        if self.pending && self.last_merge.is_none_or(|l| t >= l.saturating_add(self.options.merge_every)) {
+            self.merge_now(t, slots);
+        }
+        if !self.wants_feedback() {
+            return None;
+        }
+        let global = &self.global.as_ref()?.map;
+        let (known, previous) = self.own.as_mut()?;
+        let version = self.version + 1;
+        match recondense(known, previous, global, version, &self.options.local) {
+            Ok(c) => {
+                self.version = version;
+                self.feedback = (self.feedback.0 + 1, Some(global.clone()));
+                let map = c.map.clone();
+                *previous = c;
+                Some((version, SlotMap { origin: self.id, map, relinearised: true }))
+            }
+            Err(_) => {
+                // Nothing to gain from retrying at the same map: stop feeding back.
+                self.feedback.0 = self.options.feedback_rounds;
+                self.condense_failures += 1;
+                None
+            }
+        }
+    }
+
+    fn settled(&self) -> bool {
+        // A pending merge changes what this robot sends only while feedback rounds are left;
+        // otherwise it can wait for the end of the run ([`Agent::finish`]).
+        let merge_due = self.pending && self.feedback.0 < self.options.feedback_rounds;
+        !merge_due && !self.wants_feedback()
+    }
+}
+
+impl SlamAgent<'_> {
+    /// Whether a feedback round is due: rounds are left, the merges are done, and the global map
+    /// (which places this robot) moved beyond the tolerance since the last round's.
+    fn wants_feedback(&self) -> bool {
+        if self.feedback.0 >= self.options.feedback_rounds || self.pending || self.own.is_none() {
+            return false;
+        }
+        let Some(global) = self.global.as_ref().map(|g| &g.map) else { return false };
+        if !global.bases.contains_key(&self.robot.name) {
+            return false;
+        }
+        match &self.feedback.1 {
+            None => true,
+            Some(at) => map_change(global, at) > self.options.feedback_tol,
+        }
+    }
+}
+
+/// The largest change between two global maps: of a landmark, or of a base frame's origin
+/// (anything present in only one of them counts as infinite).
+fn map_change(a: &GlobalMap, b: &GlobalMap) -> f64 {
+    if a.landmarks.len() != b.landmarks.len() || a.bases.len() != b.bases.len() {
+        return f64::INFINITY;
+    }
+    let mut change = 0.0f64;
+    for (j, p) in &a.landmarks {
+        change = change.max(b.landmarks.get(j).map_or(f64::INFINITY, |q| (p - q).norm()));
+    }
+    for (r, x) in &a.bases {
+        change =
+            change.max(b.bases.get(r).map_or(f64::INFINITY, |y| (x.translation() - y.translation()).norm()));
+    }
+    change
+}

@@ -1,0 +1,135 @@
+//! The whole team over the simulated network, all robots in one process.
+
+use super::options::AsyncOptions;
+use super::robot::SlamAgent;
+use super::sample::Sample;
+use comms::NodeId;
+use comms::sim::{RunConfig, RunOutcome, SimNetwork, run};
+use slam2d::distributed::MergeResult;
+use slam2d::format::Scenario;
+use slam2d::score::raw_difference;
+
+/// The outcome of an asynchronous run.
+#[derive(Debug, Clone)]
+pub struct AsyncRun {
+    /// Robot names, in node order.
+    pub robots: Vec<String>,
+    /// Protocol and network outcome (convergence, counters, final slots).
+    pub outcome: RunOutcome,
+    /// Per robot: its samples over time.
+    pub timelines: Vec<Vec<Sample>>,
+    /// Per robot: its final global map.
+    pub finals: Vec<Option<MergeResult>>,
+    /// Largest landmark difference between any surviving robot's final map and the first
+    /// survivor's (0 when they agree exactly).
+    pub disagreement: f64,
+    /// Bytes the naive approach would send on the same team: every robot's raw measurements
+    /// delivered once to every other robot.
+    pub naive_bytes: u64,
+    /// Contributed maps that failed to condense (too few measurements yet).
+    pub condense_failures: usize,
+    /// Condensations whose first start reached an optimum the previous fit did not admit, so
+    /// the other start was solved too ([`slam2d::distributed::Condensation::retried`]).
+    pub retries: usize,
+}
+
+impl AsyncRun {
+    /// Bytes sent by all robots.
+    pub fn bytes_sent(&self) -> u64 {
+        self.outcome.nodes.iter().map(|(s, _)| s.bytes_sent).sum()
+    }
+}
+
+/// Runs the whole team over the simulated network. `progress(tick, mission_steps)` is called
+/// every tick.
+///
+/// # Errors
+/// [`slam2d::Slam2dError::UnknownRobot`] for a failure naming no robot.
+pub fn run_scenario(
+    scenario: &Scenario,
+    options: &AsyncOptions,
+    mut progress: impl FnMut(u64, u64),
+) -> slam2d::Result<AsyncRun> {
+    let names: Vec<String> = scenario.robots.iter().map(|r| r.name.clone()).collect();
+    let steps = scenario.robots.iter().map(|r| r.poses.len() as u64).max().unwrap_or(1).max(2);
+    let positions: Vec<Vec<slam2d::Point2>> = scenario
+        .robots
+        .iter()
+        .map(|r| {
+            scenario
+                .truth_poses
+                .get(&r.name)
+                .map(|t| t.values().map(|p| p.translation()).collect())
+                .unwrap_or_default()
+        })
+        .collect();
+    let link: comms::sim::LinkFn = match options.radio_range {
+        Some(range) if positions.iter().all(|p| !p.is_empty()) => Box::new(move |t, a, b| {
+            let pa = &positions[a as usize];
+            let pb = &positions[b as usize];
+            let at = |p: &Vec<slam2d::Point2>| p[(t as usize).min(p.len() - 1)];
+            (at(pa) - at(pb)).norm() <= range
+        }),
+        _ => Box::new(|_, _, _| true),
+    };
+    let mut net = SimNetwork::new(names.len(), link, options.faults.clone());
+    for p in &options.partitions {
+        net.add_partition(p.clone());
+    }
+    for (name, step) in &options.failures {
+        net.fail(scenario.robot_index(name)? as NodeId, *step);
+    }
+    let mut agents: Vec<SlamAgent<'_>> = (0..scenario.robots.len())
+        .map(|i| SlamAgent::new(i as NodeId, scenario, &names, steps, options))
+        .collect();
+    let config =
+        RunConfig { steps, max_settle_ticks: options.max_settle_ticks, protocol: options.protocol.clone() };
+    let mut traffic: Vec<(u64, u64)> = vec![(0, 0); names.len()];
+    let outcome = {
+        let traffic = &mut traffic;
+        run(&mut agents, &mut net, &config, |t, nodes| {
+            for (i, n) in nodes.iter().enumerate() {
+                traffic[i] = (n.stats().bytes_sent, n.stats().bytes_received);
+            }
+            progress(t.min(steps), steps);
+        })
+    };
+    for (a, tr) in agents.iter_mut().zip(&traffic) {
+        a.bytes = *tr;
+        if let Some(last) = a.timeline.last_mut() {
+            last.bytes_sent = tr.0;
+            last.bytes_received = tr.1;
+        }
+    }
+    let finals: Vec<Option<MergeResult>> = agents.iter().map(|a| a.global.clone()).collect();
+    let timelines: Vec<Vec<Sample>> = agents.iter().map(|a| a.timeline.clone()).collect();
+    let condense_failures = agents.iter().map(|a| a.condense_failures).sum();
+    let retries = agents.iter().map(|a| a.retries).sum();
+    drop(agents);
+    let survivors: Vec<usize> = (0..names.len()).filter(|&i| outcome.nodes[i].1).collect();
+    let mut disagreement = 0.0f64;
+    if let Some(&first) = survivors.first()
+        && let Some(base) = &finals[first]
+    {
+        for &i in &survivors[1..] {
+            match &finals[i] {
+                Some(m) => {
+                    disagreement = disagreement.max(raw_difference(&m.map.landmarks, &base.map.landmarks).0)
+                }
+                None => disagreement = f64::INFINITY,
+            }
+        }
+    }
+    let raw: Vec<u64> = scenario.robots.iter().map(|r| 8 * r.raw_floats() as u64).collect();
+    let naive_bytes = raw.iter().map(|b| b * (names.len() as u64 - 1)).sum();
+    Ok(AsyncRun {
+        robots: names,
+        outcome,
+        timelines,
+        finals,
+        disagreement,
+        naive_bytes,
+        condense_failures,
+        retries,
+    })
+}

@@ -1,0 +1,369 @@
+//! One node's protocol state machine (sans IO): announce, transfer, request.
+
+use crate::wire::{Body, Entry, Message, Rejection, decode, encode};
+use crate::{NodeId, Payload, Slots, Version};
+use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Counters of one node.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct Stats {
+    /// Messages sent.
+    pub messages_sent: u64,
+    /// Bytes sent.
+    pub bytes_sent: u64,
+    /// Messages received (accepted or not).
+    pub messages_received: u64,
+    /// Bytes received.
+    pub bytes_received: u64,
+    /// Payloads that replaced a slot.
+    pub slots_updated: u64,
+    /// Payloads received that were not newer (duplicates, stale, reordered).
+    pub stale_payloads: u64,
+    /// Rejected: oversized.
+    pub rejected_oversized: u64,
+    /// Rejected: malformed or truncated.
+    pub rejected_malformed: u64,
+    /// Rejected: wrong protocol version.
+    pub rejected_protocol: u64,
+    /// Rejected: inconsistent.
+    pub rejected_inconsistent: u64,
+    /// Payloads sent as deltas.
+    pub deltas_sent: u64,
+    /// Deltas rebuilt into payloads.
+    pub deltas_applied: u64,
+    /// Deltas whose base this node no longer held (answered with a [`Message::Request`]).
+    pub deltas_without_base: u64,
+}
+
+/// Protocol settings.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ProtocolConfig {
+    /// Announce to each neighbour every this many ticks while in contact (and at first contact).
+    pub announce_period: u64,
+    /// Largest message accepted, in bytes.
+    pub max_message_bytes: usize,
+    /// Older versions kept per slot, to send and rebuild deltas against (0: payloads always
+    /// travel whole).
+    pub delta_history: usize,
+}
+
+impl Default for ProtocolConfig {
+    fn default() -> Self {
+        ProtocolConfig { announce_period: 3, max_message_bytes: 64 << 20, delta_history: 2 }
+    }
+}
+
+/// One node's protocol state machine (sans IO).
+#[derive(Debug, Clone)]
+pub struct Node<P> {
+    id: NodeId,
+    slots: Slots<P>,
+    config: ProtocolConfig,
+    /// Per neighbour in contact: the tick of our last announcement to it.
+    last_announce: BTreeMap<NodeId, u64>,
+    /// Per origin: the versions a slot held before its current one, newest last.
+    history: BTreeMap<NodeId, Vec<(Version, P)>>,
+    stats: Stats,
+}
+
+impl<P: Payload> Node<P> {
+    /// A node with empty slots.
+    pub fn new(id: NodeId, config: ProtocolConfig) -> Self {
+        Node {
+            id,
+            slots: Slots::new(id),
+            config,
+            last_announce: BTreeMap::new(),
+            history: BTreeMap::new(),
+            stats: Stats::default(),
+        }
+    }
+
+    /// This node's id.
+    pub fn id(&self) -> NodeId {
+        self.id
+    }
+
+    /// The slots.
+    pub fn slots(&self) -> &Slots<P> {
+        &self.slots
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> &Stats {
+        &self.stats
+    }
+
+    /// The local module publishes a new version of this node's own payload.
+    pub fn publish(&mut self, version: Version, payload: P) -> bool {
+        let old = self.current(self.id);
+        let changed = self.slots.set_own(version, payload);
+        self.remember(self.id, changed, old);
+        changed
+    }
+
+    fn current(&self, origin: NodeId) -> Option<(Version, P)> {
+        self.slots.entry(origin).cloned()
+    }
+
+    /// After a slot changed, keeps the version it replaced.
+    fn remember(&mut self, origin: NodeId, changed: bool, old: Option<(Version, P)>) {
+        if !changed || self.config.delta_history == 0 {
+            return;
+        }
+        if let Some(old) = old {
+            let h = self.history.entry(origin).or_default();
+            h.push(old);
+            let excess = h.len().saturating_sub(self.config.delta_history);
+            h.drain(..excess);
+        }
+    }
+
+    /// The payload of `origin` at `version`, if this node still holds it.
+    fn held(&self, origin: NodeId, version: Version) -> Option<&P> {
+        match self.slots.entry(origin) {
+            Some((v, p)) if *v == version => Some(p),
+            _ => self.history.get(&origin)?.iter().find(|(v, _)| *v == version).map(|(_, p)| p),
+        }
+    }
+
+    /// A slot received whole or rebuilt: offered to the slots.
+    fn accept(&mut self, origin: NodeId, version: Version, payload: P) -> bool {
+        let old = self.current(origin);
+        let changed = self.slots.offer_received(origin, version, payload);
+        self.remember(origin, changed, old);
+        if changed {
+            self.stats.slots_updated += 1;
+        } else {
+            self.stats.stale_payloads += 1;
+        }
+        changed
+    }
+
+    fn out(&mut self, to: NodeId, m: &Message<P>, out: &mut Vec<(NodeId, Vec<u8>)>) {
+        if let Ok(bytes) = encode(m) {
+            self.stats.messages_sent += 1;
+            self.stats.bytes_sent += bytes.len() as u64;
+            out.push((to, bytes));
+        }
+    }
+
+    /// Time passes: announces to neighbours met for the first time or due again. Returns the
+    /// messages to send.
+    pub fn tick(&mut self, now: u64, neighbours: &BTreeSet<NodeId>) -> Vec<(NodeId, Vec<u8>)> {
+        self.last_announce.retain(|n, _| neighbours.contains(n));
+        let mut out = Vec::new();
+        for &n in neighbours {
+            if n == self.id {
+                continue;
+            }
+            let due = match self.last_announce.get(&n) {
+                None => true,
+                Some(&t) => now >= t + self.config.announce_period,
+            };
+            if due {
+                self.last_announce.insert(n, now);
+                let m = Message::Announce { sender: self.id, slots: self.slots.versions() };
+                self.out(n, &m, &mut out);
+            }
+        }
+        out
+    }
+
+    /// Handles bytes received from `from`. Returns the messages to send in reply and whether any
+    /// slot changed.
+    pub fn receive(&mut self, from: NodeId, bytes: &[u8]) -> (Vec<(NodeId, Vec<u8>)>, bool) {
+        self.stats.messages_received += 1;
+        self.stats.bytes_received += bytes.len() as u64;
+        let mut out = Vec::new();
+        let message = match decode::<P>(bytes, from, self.config.max_message_bytes) {
+            Ok(m) => m,
+            Err(r) => {
+                match r {
+                    Rejection::Oversized(_) => self.stats.rejected_oversized += 1,
+                    Rejection::Malformed(_) => self.stats.rejected_malformed += 1,
+                    Rejection::WrongProtocol(_) => self.stats.rejected_protocol += 1,
+                    Rejection::Inconsistent(_) => self.stats.rejected_inconsistent += 1,
+                }
+                return (out, false);
+            }
+        };
+        match message {
+            Message::Announce { slots, .. } => {
+                let theirs: BTreeMap<NodeId, Version> = slots.into_iter().collect();
+                let mut maps = Vec::new();
+                for (origin, version, p) in self.slots.payloads() {
+                    let Some(their) = theirs.get(&origin).copied() else {
+                        maps.push(Entry { origin, version, body: Body::Full(p.clone()) });
+                        continue;
+                    };
+                    if version <= their {
+                        continue;
+                    }
+                    let body = match self.held(origin, their).and_then(|base| p.delta(base)) {
+                        Some(delta) => {
+                            self.stats.deltas_sent += 1;
+                            Body::Delta { base: their, delta }
+                        }
+                        None => Body::Full(p.clone()),
+                    };
+                    maps.push(Entry { origin, version, body });
+                }
+                if !maps.is_empty() {
+                    let m = Message::Transfer { sender: self.id, maps };
+                    self.out(from, &m, &mut out);
+                }
+                (out, false)
+            }
+            Message::Transfer { maps, .. } => {
+                let mut changed = false;
+                let mut missing = Vec::new();
+                for e in maps {
+                    if e.origin == self.id {
+                        self.stats.rejected_inconsistent += 1;
+                        continue;
+                    }
+                    let payload = match e.body {
+                        Body::Full(p) => p,
+                        Body::Delta { base, delta } => {
+                            if self.slots.version(e.origin).is_some_and(|v| v >= e.version) {
+                                self.stats.stale_payloads += 1;
+                                continue;
+                            }
+                            let Some(base_payload) = self.held(e.origin, base) else {
+                                self.stats.deltas_without_base += 1;
+                                missing.push(e.origin);
+                                continue;
+                            };
+                            match P::apply_delta(base_payload, &delta)
+                                .and_then(|p| p.validate(e.origin).map(|()| p))
+                            {
+                                Ok(p) => {
+                                    self.stats.deltas_applied += 1;
+                                    p
+                                }
+                                Err(_) => {
+                                    self.stats.rejected_inconsistent += 1;
+                                    continue;
+                                }
+                            }
+                        }
+                    };
+                    changed |= self.accept(e.origin, e.version, payload);
+                }
+                if !missing.is_empty() {
+                    let m = Message::Request { sender: self.id, origins: missing };
+                    self.out(from, &m, &mut out);
+                }
+                (out, changed)
+            }
+            Message::Request { origins, .. } => {
+                let maps: Vec<Entry<P>> = origins
+                    .iter()
+                    .filter_map(|o| {
+                        let (version, p) = self.slots.entry(*o)?;
+                        Some(Entry { origin: *o, version: *version, body: Body::Full(p.clone()) })
+                    })
+                    .collect();
+                if !maps.is_empty() {
+                    let m = Message::Transfer { sender: self.id, maps };
+                    self.out(from, &m, &mut out);
+                }
+                (out, false)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Body, CommsError, Entry, Message, NodeId, Payload, Slots, decode, encode};
+    use serde::{Deserialize, Serialize};
+
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    struct Blob(Vec<u8>);
+    impl Payload for Blob {
+        type Delta = ();
+        fn validate(&self, origin: NodeId) -> Result<(), CommsError> {
+            if self.0.len() > 1000 {
+                Err(CommsError::InvalidPayload { origin, reason: "too long".into() })
+            } else {
+                Ok(())
+            }
+        }
+    }
+
+    #[test]
+    fn slots_only_move_forward_and_own_slot_is_private() {
+        let mut s = Slots::new(1);
+        assert!(s.set_own(1, Blob(vec![1])));
+        assert!(!s.offer_received(1, 9, Blob(vec![9])), "own slot is written only by the owner");
+        assert!(s.offer_received(2, 3, Blob(vec![3])));
+        assert!(!s.offer_received(2, 2, Blob(vec![2])), "stale");
+        assert!(!s.offer_received(2, 3, Blob(vec![3])), "duplicate");
+        assert!(s.offer_received(2, 4, Blob(vec![4])));
+        assert_eq!(s.versions(), vec![(1, 1), (2, 4)]);
+    }
+
+    #[test]
+    fn bad_messages_are_rejected_and_counted() {
+        let mut node: Node<Blob> =
+            Node::new(1, ProtocolConfig { max_message_bytes: 200, ..Default::default() });
+        node.publish(1, Blob(vec![0]));
+        let good = encode(&Message::Transfer {
+            sender: 2,
+            maps: vec![Entry { origin: 2, version: 1, body: Body::Full(Blob(vec![7])) }],
+        })
+        .unwrap();
+        // Truncated.
+        assert!(!node.receive(2, &good[..good.len() - 1]).1);
+        // Sender mismatch.
+        assert!(!node.receive(3, &good).1);
+        // Oversized.
+        assert!(!node.receive(2, &vec![0u8; 300]).1);
+        // Garbage.
+        assert!(!node.receive(2, &[0xff, 0xff, 0xff]).1);
+        // Wrong protocol version.
+        let mut bad = good.clone();
+        bad[0] = 9;
+        assert!(!node.receive(2, &bad).1);
+        // An attempt to overwrite the receiver's own slot.
+        let own = encode(&Message::Transfer {
+            sender: 2,
+            maps: vec![Entry { origin: 1, version: 99, body: Body::Full(Blob(vec![])) }],
+        })
+        .unwrap();
+        assert!(!node.receive(2, &own).1);
+        // Duplicate origins.
+        let dup = encode(&Message::Announce::<Blob> { sender: 2, slots: vec![(5, 1), (5, 2)] }).unwrap();
+        assert!(!node.receive(2, &dup).1);
+        let st = node.stats();
+        assert_eq!((st.rejected_malformed, st.rejected_oversized, st.rejected_protocol), (2, 1, 1));
+        assert_eq!(st.rejected_inconsistent, 3);
+        assert_eq!(node.slots().versions(), vec![(1, 1)], "no slot changed");
+        // The good one is accepted.
+        assert!(node.receive(2, &good).1);
+        assert_eq!(node.slots().version(2), Some(1));
+    }
+
+    #[test]
+    fn announce_is_answered_with_exactly_what_is_newer() {
+        let mut a: Node<Blob> = Node::new(1, ProtocolConfig::default());
+        a.publish(5, Blob(vec![1]));
+        let mut b: Node<Blob> = Node::new(2, ProtocolConfig::default());
+        b.publish(1, Blob(vec![2]));
+        let ann = b.tick(0, &[1].into());
+        assert_eq!(ann.len(), 1);
+        let (reply, changed) = a.receive(2, &ann[0].1);
+        assert!(!changed);
+        let m: Message<Blob> = decode(&reply[0].1, 1, 1 << 20).unwrap();
+        assert!(matches!(m, Message::Transfer { ref maps, .. } if maps.len() == 1 && maps[0].origin == 1));
+        assert!(b.receive(1, &reply[0].1).1);
+        // Now b announces what a has: a has nothing newer to send.
+        let ann = b.tick(10, &[1].into());
+        let (reply, _) = a.receive(2, &ann[0].1);
+        assert!(reply.is_empty());
+    }
+}
