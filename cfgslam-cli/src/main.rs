@@ -390,10 +390,7 @@ enum Failure {
 
 impl From<Slam2dError> for Failure {
     fn from(e: Slam2dError) -> Self {
-        match e {
-            Slam2dError::FactorGraph(_) | Slam2dError::Sqp(_) => Failure::Solver(e.to_string()),
-            other => Failure::Input(other.to_string()),
-        }
+        if e.is_solver_failure() { Failure::Solver(e.to_string()) } else { Failure::Input(e.to_string()) }
     }
 }
 

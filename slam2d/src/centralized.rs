@@ -78,7 +78,7 @@ pub struct CentralizedSolution {
 /// Builds and solves the centralized graph.
 ///
 /// # Errors
-/// [`Slam2dError::UnknownRobot`] for an unknown anchor, [`Slam2dError::InvalidParameter`] if the
+/// [`Slam2dError::UnknownRobot`] for an unknown anchor, [`Slam2dError::Unplaced`] if the
 /// chosen anchor cannot be placed; the optimiser's errors.
 pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> Result<CentralizedSolution> {
     let anchor_out = match &options.anchor {
@@ -158,10 +158,10 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
     let to_out = match base_of(anchor_out)? {
         Some(b) => b.inverse(),
         None => {
-            return Err(Slam2dError::InvalidParameter(format!(
-                "anchor {} shares fewer than two landmarks with the others and cannot be placed",
-                scenario.robots[anchor_out].name
-            )));
+            return Err(Slam2dError::Unplaced {
+                robot: scenario.robots[anchor_out].name.clone(),
+                reason: "the anchor shares fewer than two landmarks with the others".into(),
+            });
         }
     };
     let mut map = GlobalMap::default();

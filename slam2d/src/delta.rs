@@ -147,9 +147,10 @@ impl MapDelta {
     /// Rebuilds the new map from `base`, the map this delta was made against.
     ///
     /// # Errors
-    /// [`Slam2dError::InvalidParameter`] if the delta does not fit `base`.
+    /// [`Slam2dError::InvalidMap`] if the delta does not fit `base`.
     pub fn apply(&self, base: &ContributedMap) -> Result<ContributedMap> {
-        let bad = |m: &str| Slam2dError::InvalidParameter(format!("delta of {}'s map: {m}", base.robot));
+        let bad =
+            |m: &str| Slam2dError::InvalidMap { robot: base.robot.clone(), reason: format!("delta: {m}") };
         if self.version <= base.version {
             return Err(bad("not newer than its base"));
         }

@@ -35,15 +35,64 @@ pub enum Slam2dError {
     /// A robot name was asked for that the scenario does not have.
     #[error("unknown robot {0:?}")]
     UnknownRobot(String),
-    /// A parameter is out of range.
+    /// A parameter is out of range, or two options exclude each other.
     #[error("invalid parameter: {0}")]
     InvalidParameter(String),
+    /// A robot's contributed map (or a delta of it) is inconsistent: sizes, finiteness, indices.
+    #[error("contributed map of {robot}: {reason}")]
+    InvalidMap {
+        /// Whose map.
+        robot: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// There is nothing to merge.
+    #[error("no contributed maps to merge")]
+    NoMaps,
+    /// More robots than the keys of a graph can label (255).
+    #[error("at most 255 robots are supported, got {count}")]
+    TooManyRobots {
+        /// How many there were.
+        count: usize,
+    },
+    /// A robot could not be placed in the global frame: its base frame is not determined (it
+    /// shares fewer than two landmarks with the placed robots), or a global map lacks it.
+    #[error("robot {robot} could not be placed: {reason}")]
+    Unplaced {
+        /// The robot.
+        robot: String,
+        /// Why.
+        reason: String,
+    },
+    /// A robot's contributed map does not determine its variables: its information is singular.
+    /// Likely causes: a landmark seen once by bearing only, or a segment with no anchoring
+    /// measurement whose density is taken on its own.
+    #[error("{robot}'s contributed map has a singular information")]
+    SingularMap {
+        /// The robot.
+        robot: String,
+    },
     /// The factor-graph machinery failed.
     #[error(transparent)]
     FactorGraph(#[from] factorgraph::FactorGraphError),
     /// The constrained (SQP) solve failed.
     #[error(transparent)]
     Sqp(#[from] sqp::SqpError),
+}
+
+impl Slam2dError {
+    /// Whether the error is an outcome of a solve on valid input (a robot that cannot be placed,
+    /// a singular density, the factor-graph or SQP machinery failing) rather than a mistake in
+    /// the input or the options. The command line exits with 2 for the former, 1 for the latter.
+    pub fn is_solver_failure(&self) -> bool {
+        matches!(
+            self,
+            Slam2dError::Unplaced { .. }
+                | Slam2dError::SingularMap { .. }
+                | Slam2dError::FactorGraph(_)
+                | Slam2dError::Sqp(_)
+        )
+    }
 }
 
 /// Result with this crate's error.

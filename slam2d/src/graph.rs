@@ -35,11 +35,9 @@ pub fn pose_key(label: u8, i: u64) -> Result<Key> {
 /// The label of robot index `r` in multi-robot graphs (`r + 1`).
 ///
 /// # Errors
-/// [`Slam2dError::InvalidParameter`] beyond 255 robots.
+/// [`Slam2dError::TooManyRobots`] beyond 255 robots.
 pub fn robot_label(r: usize) -> Result<u8> {
-    u8::try_from(r + 1).map_err(|_| {
-        Slam2dError::InvalidParameter(format!("at most 255 robots are supported, got index {r}"))
-    })
+    u8::try_from(r + 1).map_err(|_| Slam2dError::TooManyRobots { count: r + 1 })
 }
 
 /// Options for turning measurements into factors.

@@ -61,6 +61,11 @@ fn incremental_initialisation_survives_heading_drift() {
 /// and match the clean data's map; without rejection the map bends by metres; on clean data
 /// nothing is released.
 fn check_wrong_associations(seed: u64) {
+    check_wrong_associations_with(seed, slam2d::distributed::Keyframes::None);
+}
+
+/// [`check_wrong_associations`] with contributed maps of these keyframes.
+fn check_wrong_associations_with(seed: u64, keyframes: slam2d::distributed::Keyframes) {
     use slam2d::distributed::{DistributedOptions, association_threshold, solve_distributed};
     use slam2d::sim::inject_wrong_associations;
     let kind = ScenarioKind::Box;
@@ -69,8 +74,10 @@ fn check_wrong_associations(seed: u64) {
     let last = scenario.robots.len() - 1;
     let wrong = inject_wrong_associations(&mut scenario, last, 0.3, seed).unwrap();
     assert!(wrong.len() >= 2, "seed {seed}: {} wrong", wrong.len());
-    let plain = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
-    let mut options = DistributedOptions::default();
+    let mut plain_options = DistributedOptions::default();
+    plain_options.local.partition.keyframes = keyframes;
+    let plain = solve_distributed(&scenario, &plain_options).unwrap();
+    let mut options = plain_options.clone();
     options.merge.reject_associations = Some(association_threshold(1e-6));
     let robust = solve_distributed(&scenario, &options).unwrap();
     let reference = solve_distributed(&clean, &DistributedOptions::default()).unwrap();
@@ -87,7 +94,7 @@ fn check_wrong_associations(seed: u64) {
         rmse(&reference.merged.map, &clean),
     );
     eprintln!(
-        "seed {seed}: {} wrong, {} released, precision {precision:.2}, recall {recall:.2}; landmark RMSE \
+        "seed {seed}, keyframes {keyframes:?}: {} wrong, {} released, precision {precision:.2}, recall {recall:.2}; landmark RMSE \
          {:.1} mm without rejection, {:.1} mm with, {:.1} mm on the clean data ({} merges, {:.1} s)",
         truth.len(),
         found.len(),
@@ -104,7 +111,7 @@ fn check_wrong_associations(seed: u64) {
         assert!(t.drop > association_threshold(1e-6));
     }
     // On clean data the test releases nothing.
-    let mut clean_options = DistributedOptions::default();
+    let mut clean_options = plain_options;
     clean_options.merge.reject_associations = Some(association_threshold(1e-6));
     assert!(solve_distributed(&clean, &clean_options).unwrap().merged.rejected.is_empty());
 }
@@ -112,6 +119,17 @@ fn check_wrong_associations(seed: u64) {
 #[test]
 fn wrong_associations_are_found_and_released_in_the_merge() {
     check_wrong_associations(2);
+}
+
+/// Association rejection with sparse contributed maps (issue: `--reject-associations
+/// --keyframes 10` stopped with "r0's contributed map has a singular information", as each free
+/// segment's information was inverted on its own): the same copies are released as with dense
+/// maps, and the map is as good.
+#[test]
+fn wrong_associations_are_released_from_sparse_maps() {
+    for keyframes in [slam2d::distributed::Keyframes::Every(10), slam2d::distributed::Keyframes::Auto] {
+        check_wrong_associations_with(2, keyframes);
+    }
 }
 
 /// Five seeds (about a minute): `cargo test --release -p tests -- --ignored wrong_associations

@@ -16,35 +16,53 @@ use std::time::Instant;
 pub(super) const ASSOCIATION_CANDIDATES: usize = 2;
 
 /// Marginal covariance of each landmark estimate of a contributed map, in the robot's frame:
-/// the inverse of the information `RᵀR` of the factor (connected component) that holds it.
+/// the landmark's block of the inverse of the map's whole information `Σ_f R_fᵀ R_f` (every
+/// factor, keyframes included). A sparse map's free segments are singular on their own (they do
+/// not see the held `FIX` pose); together with the anchored one they determine every variable.
 /// Landmarks carried as [`ContributedMap::sightings`] have none (association tests skip them).
 ///
 /// # Errors
-/// An inconsistent map, or a singular information (a landmark the robot does not determine).
+/// [`Slam2dError::InvalidMap`] for an inconsistent map; [`Slam2dError::SingularMap`] if the
+/// information is singular (a landmark or keyframe the robot does not determine).
 pub fn landmark_marginals(map: &ContributedMap) -> Result<BTreeMap<u64, Matrix2<f64>>> {
     map.validate()?;
     let map = map.at_estimates()?;
-    let dims: Vec<usize> = map.variables.iter().map(|v| v.dim()).collect();
-    let mut out = BTreeMap::new();
+    let mut offsets = Vec::with_capacity(map.variables.len());
+    let mut n = 0;
+    for v in &map.variables {
+        offsets.push(n);
+        n += v.dim();
+    }
+    let mut information = DMatrix::<f64>::zeros(n, n);
     for f in &map.factors {
-        let cols: usize = f.variables.iter().map(|&i| dims[i]).sum();
-        let r = DMatrix::from_row_slice(f.rows(), cols, &f.r);
-        let info = r.transpose() * &r;
-        let cov = info.cholesky().map(|c| c.inverse()).ok_or_else(|| {
-            Slam2dError::InvalidParameter(format!(
-                "{}'s contributed map has a singular information",
-                map.robot
-            ))
-        })?;
-        let mut offset = 0;
-        for &i in &f.variables {
-            if let SharedVariable::Landmark(j) = map.variables[i] {
-                out.insert(j, cov.fixed_view::<2, 2>(offset, offset).into_owned());
+        let r = DMatrix::from_row_slice(f.rows(), f.cols(), &f.r);
+        let block = r.transpose() * &r;
+        let (mut row, mut col) = (0, 0);
+        for &a in &f.variables {
+            let da = map.variables[a].dim();
+            for &b in &f.variables {
+                let db = map.variables[b].dim();
+                let mut target = information.view_mut((offsets[a], offsets[b]), (da, db));
+                target += block.view((row, col), (da, db));
+                col += db;
             }
-            offset += dims[i];
+            row += da;
+            col = 0;
         }
     }
-    Ok(out)
+    let covariance = information
+        .cholesky()
+        .map(|c| c.inverse())
+        .ok_or_else(|| Slam2dError::SingularMap { robot: map.robot.clone() })?;
+    Ok(map
+        .variables
+        .iter()
+        .zip(&offsets)
+        .filter_map(|(v, &o)| match v {
+            SharedVariable::Landmark(j) => Some((*j, covariance.fixed_view::<2, 2>(o, o).into_owned())),
+            SharedVariable::Pose(_) => None,
+        })
+        .collect())
 }
 
 /// [`super::merge`] with association rejection: after each merge, every robot's copy of the
@@ -110,6 +128,43 @@ pub(super) fn merge_rejecting(
                 current.merges = merges + 1;
                 current.seconds = start.elapsed().as_secs_f64();
                 return Ok(current);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::distributed::{Keyframes, LocalOptions, condense};
+    use crate::{ScenarioKind, SimParams, simulate};
+
+    /// A sparse map is the same density as the dense one with keyframes kept, so every landmark's
+    /// marginal covariance is the same, whichever keyframes: to round-off of the two
+    /// eliminations (1e-9 of the largest entry, about 1e-6 m² on box).
+    #[test]
+    fn marginals_of_sparse_maps_equal_those_of_the_dense_map() {
+        let kind = ScenarioKind::Box;
+        let scenario = simulate(kind, &SimParams::for_kind(kind), 2).unwrap();
+        for robot in &scenario.robots {
+            let dense =
+                landmark_marginals(&condense(robot, 1, &LocalOptions::default()).unwrap().map).unwrap();
+            let scale = dense.values().map(|c| c.amax()).fold(0.0, f64::max);
+            for keyframes in [Keyframes::Every(10), Keyframes::Every(25), Keyframes::Auto] {
+                let mut options = LocalOptions::default();
+                options.partition.keyframes = keyframes;
+                let map = condense(robot, 1, &options).unwrap().map;
+                assert!(map.factors.len() > 1 || keyframes == Keyframes::Auto, "{keyframes:?}: a sparse map");
+                let sparse = landmark_marginals(&map).unwrap();
+                let sighted: BTreeSet<u64> = map.sightings.iter().map(|s| s.landmark()).collect();
+                for (j, c) in &dense {
+                    if sighted.contains(j) {
+                        assert!(!sparse.contains_key(j), "a sighted landmark has no marginal");
+                        continue;
+                    }
+                    let d = (sparse[j] - c).amax();
+                    assert!(d < 1e-9 * scale, "{} {keyframes:?}: landmark {j} differs by {d:e}", robot.name);
+                }
             }
         }
     }

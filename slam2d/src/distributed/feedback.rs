@@ -26,7 +26,7 @@ use std::time::Instant;
 /// converges to the centralized optimum.
 ///
 /// # Errors
-/// [`Slam2dError::InvalidParameter`] if `global` has no base frame for this robot; factor-graph
+/// [`Slam2dError::Unplaced`] if `global` has no base frame for this robot; factor-graph
 /// errors.
 pub fn recondense(
     robot: &RobotFile,
@@ -36,8 +36,9 @@ pub fn recondense(
     options: &LocalOptions,
 ) -> Result<Condensation> {
     let start = Instant::now();
-    let base = global.bases.get(&robot.name).ok_or_else(|| {
-        Slam2dError::InvalidParameter(format!("the global map has no base frame for {}", robot.name))
+    let base = global.bases.get(&robot.name).ok_or_else(|| Slam2dError::Unplaced {
+        robot: robot.name.clone(),
+        reason: "the global map has no base frame for it".into(),
     })?;
     let to_local = base.inverse();
     let mut delta = factorgraph::VectorValues::new();

@@ -286,10 +286,9 @@ impl ContributedMap {
     /// Checks internal consistency (sizes, finiteness).
     ///
     /// # Errors
-    /// [`Slam2dError::InvalidParameter`] naming what is inconsistent.
+    /// [`Slam2dError::InvalidMap`] naming what is inconsistent.
     pub fn validate(&self) -> Result<()> {
-        let bad =
-            |m: &str| Err(Slam2dError::InvalidParameter(format!("contributed map of {}: {m}", self.robot)));
+        let bad = |m: &str| Err(Slam2dError::InvalidMap { robot: self.robot.clone(), reason: m.to_string() });
         if self.variables.len() != self.estimates.len() {
             return bad("variables and estimates differ in number");
         }

@@ -6,6 +6,8 @@ use super::map::ContributedMap;
 use super::merge_result::MergeResult;
 use super::options::MergeOptions;
 use crate::error::Result;
+#[cfg(doc)]
+use crate::error::Slam2dError;
 use crate::format::{GlobalMap, SharedFile};
 use std::collections::BTreeSet;
 use std::time::Instant;
@@ -13,8 +15,9 @@ use std::time::Instant;
 /// The global module: merges contributed maps (the newest version per robot) into a global map.
 ///
 /// # Errors
-/// [`Slam2dError::InvalidParameter`](crate::error::Slam2dError::InvalidParameter) for no maps or an inconsistent map, [`Slam2dError::UnknownRobot`](crate::error::Slam2dError::UnknownRobot)
-/// for an anchor without a map; SQP errors.
+/// [`Slam2dError::NoMaps`], [`Slam2dError::InvalidMap`] for an inconsistent map,
+/// [`Slam2dError::UnknownRobot`] for an anchor without a map, [`Slam2dError::Unplaced`] for an
+/// anchor that cannot be placed; SQP errors.
 pub fn merge(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
@@ -46,7 +49,7 @@ pub fn merge(
 /// the step).
 ///
 /// # Errors
-/// As [`merge`]; [`Slam2dError::InvalidParameter`](crate::error::Slam2dError::InvalidParameter) if `from` has no base frame for the anchor.
+/// As [`merge`]; [`Slam2dError::Unplaced`] if `from` has no base frame for the anchor.
 pub fn merge_step(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,

@@ -36,10 +36,10 @@ impl<'a> MergePlan<'a> {
             }
         }
         if newest.is_empty() {
-            return Err(Slam2dError::InvalidParameter("no contributed maps to merge".into()));
+            return Err(Slam2dError::NoMaps);
         }
         if newest.len() > 255 {
-            return Err(Slam2dError::InvalidParameter("at most 255 robots can be merged".into()));
+            return Err(Slam2dError::TooManyRobots { count: newest.len() });
         }
         let robots: Vec<&ContributedMap> = newest.values().copied().collect();
         let index_of = |name: &str| robots.iter().position(|m| m.robot == name);
@@ -73,9 +73,10 @@ impl<'a> MergePlan<'a> {
     pub(super) fn insert_start(&self, values: &mut Values, from: &GlobalMap) -> Result<()> {
         let solve_robot = &self.robots[self.solve_anchor].robot;
         let Some(anchor_base) = from.bases.get(solve_robot) else {
-            return Err(Slam2dError::InvalidParameter(format!(
-                "the starting global map has no base frame for the anchor {solve_robot}"
-            )));
+            return Err(Slam2dError::Unplaced {
+                robot: solve_robot.clone(),
+                reason: "the starting global map has no base frame for this anchor".into(),
+            });
         };
         let to_solve = anchor_base.inverse();
         for &r in &self.frames.order {
@@ -98,7 +99,7 @@ impl<'a> MergePlan<'a> {
 
     /// Robot `r`'s label in the global graph's keys.
     pub(super) fn label(r: usize) -> Result<u8> {
-        u8::try_from(r + 1).map_err(|_| Slam2dError::InvalidParameter("too many robots".into()))
+        u8::try_from(r + 1).map_err(|_| Slam2dError::TooManyRobots { count: r + 1 })
     }
 
     /// Initial values of the global landmarks among `used`.
@@ -119,11 +120,9 @@ impl<'a> MergePlan<'a> {
             values.get::<Pose2>(base_key(label)).ok().map(|t| t.inverse())
         };
         let to_out = base_of(self.out_anchor)
-            .ok_or_else(|| {
-                Slam2dError::InvalidParameter(format!(
-                    "anchor {} could not be placed",
-                    self.robots[self.out_anchor].robot
-                ))
+            .ok_or_else(|| Slam2dError::Unplaced {
+                robot: self.robots[self.out_anchor].robot.clone(),
+                reason: "the anchor's base frame is not in the solution".into(),
             })?
             .inverse();
         let mut map = GlobalMap::default();
