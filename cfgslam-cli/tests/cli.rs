@@ -16,6 +16,11 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// The JSON file at `path`.
+fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
@@ -51,18 +56,16 @@ fn simulate_solve_score_round_trip_on_each_kind() {
             let out =
                 cfgslam(&["solve", s(&scen), "--method", method, "--out", s(&map), "--report", s(&report)]);
             assert!(out.status.success(), "{kind} {method}: {}", String::from_utf8_lossy(&out.stderr));
-            let json = std::fs::read_to_string(&report).unwrap();
-            for field in [
-                "\"method\"",
-                "\"iterations\"",
-                "\"final_error\"",
-                "\"constraint_violation\"",
-                "\"solve_seconds\"",
-                "\"raw_measurement_bytes\"",
-                "\"landmark_rmse\"",
-            ] {
-                assert!(json.contains(field), "{kind} {method}: report lacks {field}");
+            let json = read_json(&report);
+            assert_eq!(json["method"], method);
+            assert!(json["iterations"].as_u64().is_some_and(|n| n > 0), "{kind} {method}: {json}");
+            for field in ["final_error", "constraint_violation", "solve_seconds", "landmark_rmse"] {
+                assert!(
+                    json[field].as_f64().is_some_and(f64::is_finite),
+                    "{kind} {method}: {field} in {json}"
+                );
             }
+            assert!(json["raw_measurement_bytes"].as_u64().is_some_and(|n| n > 0));
             let out = cfgslam(&["score", s(&scen), s(&map)]);
             assert!(out.status.success());
             let text = String::from_utf8_lossy(&out.stdout).to_string();
@@ -162,15 +165,19 @@ fn run_writes_maps_and_a_timeline() {
     // Progress without a terminal: a line at every tenth of the mission.
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("step 8/80, ") && stderr.contains("step 80/80, "), "{stderr}");
-    let timeline = std::fs::read_to_string(out_dir.join("timeline.json")).unwrap();
-    assert!(timeline.contains("\"naive_bytes\"") && timeline.contains("\"timeline\""));
-    assert!(timeline.contains("\"retried_condensations\": 0"), "no wrong basin on box: {timeline}");
+    let timeline = read_json(&out_dir.join("timeline.json"));
+    assert!(timeline["naive_bytes"].as_u64().is_some_and(|n| n > 0), "{timeline}");
+    assert_eq!(timeline["retried_condensations"], 0, "no wrong basin on box");
+    let robots = timeline["robots"].as_array().unwrap();
+    assert_eq!(robots.len(), 4);
+    assert!(robots.iter().all(|r| r["timeline"].as_array().is_some_and(|t| !t.is_empty())));
+    assert_eq!(robots[1]["alive"], false, "r1 failed at step 40");
     for r in ["r0", "r2", "r3"] {
         assert!(out_dir.join(format!("map_{r}.g2o")).exists());
     }
     assert_run_refuses(&scen, "--fail", "nobody@3", &out_dir, "nobody");
     assert_run_refuses(&scen, "--fail", "r1", &out_dir, "NAME@STEP");
-    assert_run_refuses(&scen, "--loss", "1.5", &out_dir, "--loss");
+    assert_run_refuses(&scen, "--loss", "1.5", &out_dir, "loss must be in [0, 1)");
 }
 
 #[test]
@@ -206,7 +213,7 @@ fn robust_kernels_from_the_command_line() {
             s(&dir.join("r.json")),
         ]);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        assert!(std::fs::read_to_string(dir.join("r.json")).unwrap().contains("Cauchy"));
+        assert_eq!(read_json(&dir.join("r.json"))["robust"], "Cauchy { k: 2.0 }");
     }
     let bad = cfgslam(&[
         "solve",
@@ -258,17 +265,15 @@ fn import_mrclam_excerpt_then_solve() {
         s(&report),
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let json = std::fs::read_to_string(&report).unwrap();
-    assert!(
-        json.contains("gnc (Geman-McClure, k = 3)") && json.contains("incremental (window 10)"),
-        "{json}"
-    );
+    let json = read_json(&report);
+    assert_eq!(json["robust"], "gnc (Geman-McClure, k = 3)");
+    assert_eq!(json["init"], "incremental (window 10)");
     let bad = cfgslam(&["solve", s(&scen), "--init", "incremental", "--window", "0", "--out", s(&map)]);
     assert_eq!(bad.status.code(), Some(1));
 
     let bad = cfgslam(&["import", "mrclam", s(&excerpt), "--fix-truth-swap", "11", "--out", s(&scen)]);
     assert_eq!(bad.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("--fix-truth-swap expects A,B"));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--fix-truth-swap"));
     let bad = cfgslam(&["import", "mrclam", s(&dir), "--out", s(&scen)]);
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a MRCLAM folder"));
@@ -323,7 +328,7 @@ fn keyframes_give_the_same_map_in_sparse_form() {
     assert!(floats[2] <= floats[0], "auto is never larger than dense: {floats:?}");
     let bad = cfgslam(&["solve", s(&scen), "--keyframes", "0", "--out", s(&dir.join("x.g2o"))]);
     assert_eq!(bad.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("--keyframes expects"));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected none, auto or a positive number"));
     // Feedback works on sparse maps too, and gives the dense feedback map.
     let mut maps = Vec::new();
     for k in ["none", "25"] {
@@ -354,7 +359,13 @@ fn run_takes_the_model_choices_of_solve() {
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("survivors' maps identical"));
-    assert_run_refuses(&scen, "--keyframes", "x", &dir.join("run"), "--keyframes expects");
+    assert_run_refuses(
+        &scen,
+        "--keyframes",
+        "x",
+        &dir.join("run"),
+        "expected none, auto or a positive number",
+    );
 }
 
 /// `run --feedback N`: the robots' final maps agree with `solve --method centralized`'s to well
@@ -432,11 +443,11 @@ fn run_sends_deltas_with_relinearisation() {
     assert_eq!(without, 0, "{text}");
     let (_, held, text) = deltas(&["--held-segments", "2"]);
     assert!(held < bytes, "{held} bytes with held segments, {bytes} without: {text}");
-    assert_run_refuses(&scen, "--relinearise", "0.05", &dir.join("x"), "--relinearise expects");
+    assert_run_refuses(&scen, "--relinearise", "0.05", &dir.join("x"), "expected METRES,RADIANS");
     // No thresholds: every factor whose segment keeps its variables and measurements stays.
     let (never, never_bytes, text) = deltas_with("never", &[]);
     assert!(never >= with && never_bytes <= bytes, "{never} deltas, {never_bytes} bytes: {text}");
-    assert_run_refuses(&scen, "--held-segments", "1", &dir.join("y"), "--held-segments needs");
+    assert_run_refuses(&scen, "--held-segments", "1", &dir.join("y"), "needs keyframes");
     let map_of = |extra: &[&str], name: &str| {
         let out_dir = dir.join(name);
         let mut args = vec!["run", s(&scen), "--keyframes", "auto", "--out", s(&out_dir)];
@@ -479,7 +490,7 @@ fn the_substitution_backend_gives_the_same_map() {
         "--out",
         s(&dir.join("x.g2o")),
     ]);
-    assert_one_line_error(&bad, 1, "--backend substitution");
+    assert_one_line_error(&bad, 1, "feedback rounds need the SQP merge");
 }
 
 /// A solve whose error is far above its degrees of freedom (here, observations whose sigmas
@@ -539,4 +550,57 @@ fn an_error_far_above_its_degrees_of_freedom_is_warned_about() {
     assert!(per_dof(&json) > 3.0, "{json}");
     let (stderr, _) = solve("distributed");
     assert!(stderr.contains("warning: robot r0's local solve ended with twice its error"), "{stderr}");
+}
+
+/// Usage errors (clap's) exit 1 with one line, like any bad input; --help and --version exit 0.
+#[test]
+fn usage_errors_exit_1_with_one_line() {
+    assert_one_line_error(&cfgslam(&["solve"]), 1, "required arguments were not provided");
+    assert_one_line_error(&cfgslam(&["solve", "/tmp", "--method", "psychic", "--out", "x"]), 1, "psychic");
+    assert_one_line_error(&cfgslam(&["solve", "/tmp", "--keyframes", "0", "--out", "x"]), 1, "--keyframes");
+    for args in [&["--help"][..], &["--version"], &["solve", "--help"]] {
+        let out = cfgslam(args);
+        assert_eq!(out.status.code(), Some(0), "{args:?}");
+        assert!(!out.stdout.is_empty());
+    }
+}
+
+/// A solve that cannot reach its goal on valid input exits 2: here the chosen anchor shares no
+/// landmark with the other robot (its landmark ids moved by 1000), so it cannot be placed.
+#[test]
+fn solver_failures_exit_2() {
+    let dir = tmp("unplaced");
+    let scen = dir.join("box");
+    assert!(cfgslam(&["simulate", "box", "--out", s(&scen)]).status.success());
+    let apart = dir.join("apart");
+    std::fs::create_dir_all(&apart).unwrap();
+    std::fs::copy(scen.join("robot_r0.g2o"), apart.join("robot_r0.g2o")).unwrap();
+    let moved: Vec<String> = std::fs::read_to_string(scen.join("robot_r1.g2o"))
+        .unwrap()
+        .lines()
+        .map(|line| {
+            let mut f: Vec<String> = line.split_whitespace().map(str::to_string).collect();
+            let at = match f.first().map(String::as_str) {
+                Some("BR") => 2,
+                Some("VERTEX_XY") => 1,
+                _ => return line.to_string(),
+            };
+            f[at] = (f[at].parse::<u64>().unwrap() + 1000).to_string();
+            f.join(" ")
+        })
+        .collect();
+    std::fs::write(apart.join("robot_r1.g2o"), moved.join("\n") + "\n").unwrap();
+    let out = cfgslam(&[
+        "solve",
+        s(&apart),
+        "--method",
+        "centralized",
+        "--anchor",
+        "r1",
+        "--out",
+        s(&dir.join("m")),
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.starts_with("solver failed: robot r1 could not be placed"), "{err}");
 }

@@ -95,6 +95,12 @@ impl Slam2dError {
     }
 }
 
+/// A setting written as text that does not parse (`--keyframes`, `--relinearise`, ...): what
+/// was expected and what was given.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct ParseError(pub String);
+
 /// Result with this crate's error.
 pub type Result<T, E = Slam2dError> = std::result::Result<T, E>;
 

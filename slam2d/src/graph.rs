@@ -51,6 +51,17 @@ pub struct FactorOptions {
     pub gnc: Option<f64>,
 }
 
+impl std::fmt::Display for FactorOptions {
+    /// `none`, the kernel (`Cauchy { k: 1.0 }`), or `gnc (Geman-McClure, k = 3)`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match (self.gnc, self.robust) {
+            (Some(k), _) => write!(f, "gnc (Geman-McClure, k = {k})"),
+            (None, Some(kernel)) => write!(f, "{kernel:?}"),
+            (None, None) => f.write_str("none"),
+        }
+    }
+}
+
 impl FactorOptions {
     /// The kernel the observations carry in the final problem.
     pub fn kernel(&self) -> Option<RobustKernel> {
@@ -266,6 +277,17 @@ impl Fit {
             free += values.dim(k)?;
         }
         Ok(Fit { error, dof: rows.saturating_sub(free) })
+    }
+
+    /// Above this many times its degrees of freedom in (twice the) error, a solve without robust
+    /// kernels has most likely stopped in a wrong basin: a χ² draw with ν degrees of freedom is
+    /// ν ± √(2ν).
+    pub const WRONG_BASIN_PER_DOF: f64 = 3.0;
+
+    /// Whether [`Fit::normalised`] exceeds [`Fit::WRONG_BASIN_PER_DOF`]: for a solve without
+    /// robust kernels, a likely wrong basin (or noise models far too tight).
+    pub fn likely_wrong_basin(&self) -> bool {
+        self.normalised() > Self::WRONG_BASIN_PER_DOF
     }
 
     /// `2 · error / dof`: about 1 at the optimum of data whose noise model is right.

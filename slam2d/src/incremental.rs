@@ -56,6 +56,16 @@ pub enum Initialisation {
     Incremental(IncrementalOptions),
 }
 
+impl std::fmt::Display for Initialisation {
+    /// `file`, or `incremental (window N)`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Initialisation::FromFile => f.write_str("file"),
+            Initialisation::Incremental(o) => write!(f, "incremental (window {})", o.window),
+        }
+    }
+}
+
 impl Initialisation {
     /// `robot` with its initial poses and landmarks replaced as this initialisation says.
     ///

@@ -19,7 +19,7 @@ pub use centralized::{CentralizedOptions, CentralizedSolution, solve_centralized
 pub use distributed::{
     ContributedMap, DistributedOptions, DistributedSolution, MergeOptions, condense, merge, solve_distributed,
 };
-pub use error::{Result, Slam2dError};
+pub use error::{ParseError, Result, Slam2dError};
 pub use format::{GlobalMap, RobotFile, RobotMeasurement, Scenario, SharedFile, SharedMeasurement};
 pub use geometry::{Point2, Pose2};
 pub use sim::{ScenarioKind, SimParams, simulate};

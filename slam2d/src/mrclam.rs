@@ -22,6 +22,7 @@
 //!   swap of landmarks 11 and 17), and each robot's Vicon poses linearly interpolated at the
 //!   pose times inside its ground-truth span (heading along the shorter arc).
 
+use crate::error::ParseError;
 use crate::error::{Result, Slam2dError};
 use crate::format::{RobotFile, RobotMeasurement, Scenario};
 use crate::geometry::{Point2, Pose2, wrap_angle};
@@ -59,6 +60,23 @@ pub struct MrclamOptions {
     pub first_pose_id: u64,
     /// Pairs of landmark subjects whose truth positions are exchanged.
     pub truth_swaps: Vec<(u64, u64)>,
+}
+
+/// Two landmark subjects whose truth positions are exchanged ([`MrclamOptions::truth_swaps`]),
+/// read as `A,B`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TruthSwap(pub u64, pub u64);
+
+impl std::str::FromStr for TruthSwap {
+    type Err = ParseError;
+
+    fn from_str(text: &str) -> std::result::Result<Self, ParseError> {
+        let parsed =
+            text.split_once(',').and_then(|(a, b)| Some((a.trim().parse().ok()?, b.trim().parse().ok()?)));
+        parsed
+            .map(|(a, b)| TruthSwap(a, b))
+            .ok_or_else(|| ParseError(format!("a truth swap is A,B (two landmark ids), got {text:?}")))
+    }
 }
 
 impl Default for MrclamOptions {

@@ -134,3 +134,65 @@ fn place_base_frames(
     }
     BaseFrames { bases, order, landmarks: global }
 }
+/// Landmark RMSE of `map` against `scenario`'s truth after SE(2) alignment (`None` without truth
+/// or with fewer than two landmarks in common).
+pub fn landmark_rmse(map: &crate::format::GlobalMap, scenario: &crate::format::Scenario) -> Option<f64> {
+    scenario.truth_landmarks.as_ref().and_then(|t| aligned_error(&map.landmarks, t)).map(|s| s.rmse)
+}
+
+/// How well association rejection found the wrong associations injected into a scenario
+/// ([`crate::sim::inject_wrong_associations`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AssociationScore {
+    /// Wrong associations injected.
+    pub injected: usize,
+    /// Copies released.
+    pub released: usize,
+    /// Released copies that were wrong.
+    pub right: usize,
+}
+
+impl AssociationScore {
+    /// Scores the copies `released` ((robot, landmark id in its file)) against the `wrong` ones.
+    pub fn of<'a>(
+        wrong: &[crate::sim::WrongAssociation],
+        released: impl IntoIterator<Item = (&'a str, u64)>,
+    ) -> Self {
+        let truth: BTreeSet<(&str, u64)> = wrong.iter().map(|w| (w.robot.as_str(), w.written)).collect();
+        let found: BTreeSet<(&str, u64)> = released.into_iter().collect();
+        AssociationScore {
+            injected: truth.len(),
+            released: found.len(),
+            right: found.intersection(&truth).count(),
+        }
+    }
+
+    /// Right releases over releases (1 when nothing was released).
+    pub fn precision(&self) -> f64 {
+        if self.released == 0 { 1.0 } else { self.right as f64 / self.released as f64 }
+    }
+
+    /// Right releases over wrong associations (1 when none was injected).
+    pub fn recall(&self) -> f64 {
+        if self.injected == 0 { 1.0 } else { self.right as f64 / self.injected as f64 }
+    }
+}
+
+/// Error of a map's base frames against the truth: each robot's `FIX` pose placed by its base
+/// frame against its true position, after the SE(2) alignment that fits them best. `None` with
+/// fewer than two robots that have both.
+pub fn base_frame_error(scenario: &crate::format::Scenario, map: &crate::format::GlobalMap) -> Option<Score> {
+    let mut from = BTreeMap::new();
+    let mut to = BTreeMap::new();
+    for (i, r) in scenario.robots.iter().enumerate() {
+        if let (Some(b), Some(t), Some(x)) = (
+            map.bases.get(&r.name),
+            scenario.truth_poses.get(&r.name).and_then(|t| t.get(&r.fix)),
+            r.poses.get(&r.fix),
+        ) {
+            from.insert(i, b.compose(x).translation());
+            to.insert(i, t.translation());
+        }
+    }
+    aligned_error(&from, &to)
+}

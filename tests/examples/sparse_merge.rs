@@ -42,8 +42,8 @@ fn main() {
         println!(
             "merge by {label}: {:.1} s, {} iterations; differs from substitution by {:.1e} m",
             t.elapsed().as_secs_f64(),
-            m.report.iterations.len(),
-            raw_difference(&m.map.landmarks, &sub.landmarks).0
+            m.report.iterations(),
+            raw_difference(&m.map.landmarks, &sub.map.landmarks).0
         );
     };
     if with_sqp {
@@ -59,6 +59,6 @@ fn main() {
         "centralized: {central_s:.1} s ({} LM iterations); distributed (substitution) / centralized time {:.2}; maps differ by {:.1e} m",
         central.report.iterations.len(),
         (sub_s + slowest) / central_s,
-        raw_difference(&sub.landmarks, &central.map.landmarks).0
+        raw_difference(&sub.map.landmarks, &central.map.landmarks).0
     );
 }

@@ -30,7 +30,7 @@ fn distributed_equals_centralized_on_a_linear_problem() {
     options.merge.sqp.step_tol = 1e-13;
     options.merge.sqp.stationarity_tol = 1e-12;
     let dist = solve_distributed(&scenario, &options).unwrap();
-    assert!(dist.merged.report.status.converged());
+    assert!(dist.merged.report.converged());
     let (max, _, n) = raw_difference(&dist.merged.map.landmarks, &central.map.landmarks);
     assert_eq!(n, 200);
     eprintln!("linear tracking: distributed vs centralized max {max:.2e} m");
@@ -52,7 +52,7 @@ fn distributed_agrees_with_centralized_on_the_paper_scenarios() {
         let truth = scenario.truth_landmarks.clone().unwrap();
         let central = solve_centralized(&scenario, &CentralizedOptions::default()).unwrap();
         let dist = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
-        assert!(dist.merged.report.status.converged(), "{kind:?}");
+        assert!(dist.merged.report.converged(), "{kind:?}");
         let (max, rms, _) = raw_difference(&dist.merged.map.landmarks, &central.map.landmarks);
         let shape = aligned_error(&dist.merged.map.landmarks, &central.map.landmarks).unwrap();
         let rc = aligned_error(&central.map.landmarks, &truth).unwrap().rmse;
@@ -243,7 +243,7 @@ fn sqp_merge_equals_merge_by_substitution() {
             options.sqp.step_tol = 1e-13;
             let sqp = merge(&maps, None, &options).unwrap();
             let sub = merge_by_substitution(&maps, None, &options, 1e-12).unwrap();
-            let (max, _, _) = raw_difference(&sqp.map.landmarks, &sub.landmarks);
+            let (max, _, _) = raw_difference(&sqp.map.landmarks, &sub.map.landmarks);
             eprintln!("{kind:?} {keyframes:?}: SQP vs substitution {max:.2e} m");
             // Measured (dense) 3.6e-11 (box) and 2.1e-9 m (hallway): SQP converges only
             // linearly along the constraint curvature and stops on a 1e-13 step, which a long

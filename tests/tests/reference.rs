@@ -36,8 +36,8 @@ fn distributed_reproduces_gtsam_condensed() {
         let raw: usize = ours.condensations.iter().map(|c| c.raw_floats).sum();
         eprintln!(
             "{name} condensed: max landmark difference {max:.3e} m, status {:?}, {} SQP iterations, floats ratio {:.3}",
-            ours.merged.report.status,
-            ours.merged.report.iterations.len(),
+            ours.merged.report.status(),
+            ours.merged.report.iterations(),
             floats as f64 / raw as f64
         );
         assert!(max < 1e-4, "{name}: {max}");

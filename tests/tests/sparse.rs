@@ -82,7 +82,7 @@ fn sparse_maps_merge_to_the_same_map_as_dense_ones() {
                     1e-12,
                 )
                 .unwrap();
-                let (to_sub, _, _) = raw_difference(&sub.landmarks, &central.map.landmarks);
+                let (to_sub, _, _) = raw_difference(&sub.map.landmarks, &central.map.landmarks);
                 eprintln!("{kind:?} {k:?}: merged by substitution {to_sub:.1e} m from centralized");
                 assert!(to_sub < 1e-6, "{to_sub:e}");
             }
@@ -144,7 +144,7 @@ fn dense_and_sparse_maps_merge_to_the_same_map_to_a_nanometre() {
             merge_by_substitution(&maps, scenario.shared.as_ref(), &options, 1e-12).unwrap()
         };
         let (dense, sparse) = (merged(Keyframes::None), merged(Keyframes::Every(10)));
-        let (diff, _, _) = raw_difference(&dense.landmarks, &sparse.landmarks);
+        let (diff, _, _) = raw_difference(&dense.map.landmarks, &sparse.map.landmarks);
         eprintln!("{kind:?}: dense vs sparse (substitution) {diff:.1e} m");
         assert!(diff < 1e-9, "{kind:?}: {diff:e}");
     }

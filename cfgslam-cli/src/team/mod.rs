@@ -20,7 +20,7 @@ mod run;
 mod sample;
 mod slot_map;
 
-pub use options::AsyncOptions;
+pub use options::{AsyncOptions, RobotFailure};
 pub use run::{AsyncRun, run_scenario};
 pub use sample::Sample;
 pub use slot_map::{SlotDelta, SlotMap};

@@ -2,7 +2,9 @@
 
 use comms::ProtocolConfig;
 use comms::sim::Faults;
-use slam2d::distributed::{LocalOptions, MergeOptions};
+use slam2d::ParseError;
+use slam2d::distributed::{LocalOptions, MergeMethod, MergeOptions};
+use slam2d::{Result, Slam2dError};
 
 /// Settings of an asynchronous run.
 #[derive(Debug, Clone, PartialEq)]
@@ -54,5 +56,63 @@ impl Default for AsyncOptions {
             feedback_rounds: 0,
             feedback_tol: 1e-9,
         }
+    }
+}
+
+impl AsyncOptions {
+    /// Checks the settings and that they combine, before any work.
+    ///
+    /// # Errors
+    /// [`Slam2dError::InvalidParameter`] naming the setting: a loss or duplication probability
+    /// outside `[0, 1)`, a radio range that is not positive, a period or delay of 0, a delay range
+    /// upside down; the local and merge settings' own ([`LocalOptions::validate`],
+    /// [`MergeOptions::validate`]); feedback rounds with the merge by substitution.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Slam2dError::InvalidParameter(m));
+        for (name, p) in [("loss", self.faults.loss), ("duplicate", self.faults.duplicate)] {
+            if !(0.0..1.0).contains(&p) {
+                return bad(format!("{name} must be in [0, 1), got {p}"));
+            }
+        }
+        if self.radio_range.is_some_and(|r| r.is_nan() || r <= 0.0) {
+            return bad("the radio range must be positive".into());
+        }
+        if self.condense_every == 0 || self.merge_every == 0 {
+            return bad("condense-every and merge-every must be at least 1".into());
+        }
+        if self.faults.min_delay == 0 || self.faults.max_delay < self.faults.min_delay {
+            return bad(format!(
+                "delays must satisfy 1 <= min <= max, got {}..={}",
+                self.faults.min_delay, self.faults.max_delay
+            ));
+        }
+        self.local.validate()?;
+        self.merge.validate()?;
+        if self.feedback_rounds > 0 && matches!(self.merge.method, MergeMethod::Substitution { .. }) {
+            return bad(
+                "feedback rounds need the SQP merge (the merge by substitution takes none yet)".into()
+            );
+        }
+        Ok(())
+    }
+}
+
+/// A robot that fails at a mission step, read as `NAME@STEP`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RobotFailure {
+    /// The robot's name.
+    pub robot: String,
+    /// The mission step at which it fails.
+    pub step: u64,
+}
+
+impl std::str::FromStr for RobotFailure {
+    type Err = ParseError;
+
+    fn from_str(text: &str) -> std::result::Result<Self, ParseError> {
+        let bad = |why: &str| ParseError(format!("a failure is NAME@STEP, got {text:?}: {why}"));
+        let (robot, step) = text.split_once('@').ok_or_else(|| bad("no @"))?;
+        let step = step.parse().map_err(|_| bad("STEP must be a non-negative integer"))?;
+        Ok(RobotFailure { robot: robot.to_string(), step })
     }
 }

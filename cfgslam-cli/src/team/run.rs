@@ -44,12 +44,14 @@ impl AsyncRun {
 /// every tick.
 ///
 /// # Errors
-/// [`slam2d::Slam2dError::UnknownRobot`] for a failure naming no robot.
+/// [`AsyncOptions::validate`]'s; [`slam2d::Slam2dError::UnknownRobot`] for a failure naming no
+/// robot.
 pub fn run_scenario(
     scenario: &Scenario,
     options: &AsyncOptions,
     mut progress: impl FnMut(u64, u64),
 ) -> slam2d::Result<AsyncRun> {
+    options.validate()?;
     let names: Vec<String> = scenario.robots.iter().map(|r| r.name.clone()).collect();
     let steps = scenario.robots.iter().map(|r| r.poses.len() as u64).max().unwrap_or(1).max(2);
     let positions: Vec<Vec<slam2d::Point2>> = scenario

@@ -108,7 +108,7 @@ pub(super) fn merge_rejecting(
             let (result, trial_tests) =
                 merge_releasing(maps, shared, options, &trial, Some(&marginals), false, Solve::Converge)?;
             merges += 1;
-            let drop = current.report.objective - result.report.objective;
+            let drop = current.report.objective() - result.report.objective();
             if best.as_ref().is_none_or(|b| drop > b.0) {
                 best = Some((drop, CopyTest { drop, ..c.clone() }, result, trial_tests));
             }

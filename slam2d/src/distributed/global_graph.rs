@@ -3,7 +3,7 @@
 
 use super::frame_constraint::FrameConstraint;
 use super::map::{ContributedMap, SharedVariable};
-use super::merge_result::{CopyTest, MergeResult};
+use super::merge_result::{CopyTest, MergeReport, MergeResult};
 use super::options::MergeOptions;
 use super::plan::{MergePlan, base_key};
 use super::sighting::Sighting;
@@ -158,7 +158,7 @@ pub(super) fn merge_releasing(
         merged: frames.order.iter().map(|&r| (robots[r].robot.clone(), robots[r].version)).collect(),
         excluded: frames.unplaced().into_iter().map(|r| robots[r].robot.clone()).collect(),
         used_shared: plan.use_shared,
-        report,
+        report: MergeReport::Sqp(report),
         seconds: 0.0,
         rejected: Vec::new(),
         merges: 1,

@@ -1,5 +1,6 @@
 //! Which of its own poses a robot keeps in its contributed map (sparse maps).
 
+use crate::error::ParseError;
 use crate::format::{RobotFile, RobotMeasurement};
 use std::collections::BTreeMap;
 
@@ -141,5 +142,34 @@ impl Keyframes {
         }
         keyframes.reverse();
         (keyframes, total.0, dense)
+    }
+}
+
+impl std::str::FromStr for Keyframes {
+    type Err = ParseError;
+
+    /// `none`, `auto`, or a positive number `N` (every `N`-th pose).
+    fn from_str(text: &str) -> std::result::Result<Self, ParseError> {
+        match text.trim() {
+            "none" => Ok(Keyframes::None),
+            "auto" => Ok(Keyframes::Auto),
+            n => match n.parse::<usize>() {
+                Ok(n) if n > 0 => Ok(Keyframes::Every(n)),
+                _ => Err(ParseError(format!(
+                    "keyframes: expected none, auto or a positive number, got {text:?}"
+                ))),
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for Keyframes {
+    /// As [`FromStr`](std::str::FromStr) reads it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Keyframes::None => f.write_str("none"),
+            Keyframes::Auto => f.write_str("auto"),
+            Keyframes::Every(n) => write!(f, "{n}"),
+        }
     }
 }

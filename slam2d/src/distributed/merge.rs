@@ -4,7 +4,8 @@ use super::associations::merge_rejecting;
 use super::global_graph::{Solve, merge_releasing};
 use super::map::ContributedMap;
 use super::merge_result::MergeResult;
-use super::options::MergeOptions;
+use super::options::{MergeMethod, MergeOptions};
+use super::substitution::merge_by_substitution;
 use crate::error::Result;
 #[cfg(doc)]
 use crate::error::Slam2dError;
@@ -23,6 +24,10 @@ pub fn merge(
     shared: Option<&SharedFile>,
     options: &MergeOptions,
 ) -> Result<MergeResult> {
+    options.validate()?;
+    if let MergeMethod::Substitution { polish_step_tol } = options.method {
+        return merge_by_substitution(maps, shared, options, polish_step_tol);
+    }
     let start = Instant::now();
     let Some(threshold) = options.reject_associations else {
         let (mut result, _) =

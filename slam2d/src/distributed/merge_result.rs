@@ -1,9 +1,71 @@
 //! What the global module returns.
 
 use crate::format::GlobalMap;
+use factorgraph::{OptimizationReport, Values};
 use nalgebra::Matrix2;
 use sqp::SqpReport;
 use std::collections::BTreeMap;
+
+/// How a merge's solve ended: the report of the method that solved it
+/// ([`MergeMethod`](super::MergeMethod)).
+#[derive(Debug, Clone)]
+pub enum MergeReport {
+    /// The constrained global graph solved by SQP.
+    Sqp(SqpReport),
+    /// The graph with the constraints substituted, solved by Levenberg-Marquardt (then
+    /// Gauss-Newton to the polish tolerance).
+    Substitution(OptimizationReport),
+}
+
+impl MergeReport {
+    /// Whether the solve reached its stopping rule (a KKT point for SQP, a converged LM).
+    pub fn converged(&self) -> bool {
+        match self {
+            MergeReport::Sqp(r) => r.status.converged(),
+            MergeReport::Substitution(r) => r.status.converged(),
+        }
+    }
+
+    /// How it ended, as the solver names it (`Converged`, `RelativeDecrease`, ...).
+    pub fn status(&self) -> String {
+        match self {
+            MergeReport::Sqp(r) => format!("{:?}", r.status),
+            MergeReport::Substitution(r) => format!("{:?}", r.status),
+        }
+    }
+
+    /// Iterations taken.
+    pub fn iterations(&self) -> usize {
+        match self {
+            MergeReport::Sqp(r) => r.iterations.len(),
+            MergeReport::Substitution(r) => r.iterations.len(),
+        }
+    }
+
+    /// The final objective `Σ‖W r‖²` (twice the graph error).
+    pub fn objective(&self) -> f64 {
+        match self {
+            MergeReport::Sqp(r) => r.objective,
+            MergeReport::Substitution(r) => 2.0 * r.final_error,
+        }
+    }
+
+    /// The final `‖c‖_∞` of the frame constraints (0 by construction when substituted).
+    pub fn constraint_violation(&self) -> f64 {
+        match self {
+            MergeReport::Sqp(r) => r.constraint_violation,
+            MergeReport::Substitution(_) => 0.0,
+        }
+    }
+
+    /// The final values of the solved graph.
+    pub fn values(&self) -> &Values {
+        match self {
+            MergeReport::Sqp(r) => &r.values,
+            MergeReport::Substitution(r) => &r.values,
+        }
+    }
+}
 
 /// A merged global map.
 #[derive(Debug, Clone)]
@@ -18,8 +80,8 @@ pub struct MergeResult {
     pub excluded: Vec<String>,
     /// Whether `shared.g2o`'s factors were used.
     pub used_shared: bool,
-    /// The SQP report.
-    pub report: SqpReport,
+    /// How the solve ended.
+    pub report: MergeReport,
     /// Seconds spent.
     pub seconds: f64,
     /// Robot copies released as wrong associations, in the order they were found, with their

@@ -1,8 +1,10 @@
 //! Settings of the local module, the global module and a whole distributed solve; the only
 //! place their defaults live.
 
+use super::keyframes::Keyframes;
 use super::keyframes::Partition;
 use super::relinearise::Relinearise;
+use crate::error::{Result, Slam2dError};
 use crate::graph::FactorOptions;
 use crate::incremental::Initialisation;
 use factorgraph::{LinearSolverKind, LmParams};
@@ -32,19 +34,15 @@ pub struct LocalOptions {
     /// those of the segments held back are cut anew, but a version never covers less than the
     /// one before.
     pub held_segments: usize,
-    /// Start the optimiser from the previous condensation's optimum ([`condense_after`](super::condense_after)), the
-    /// new part of the trajectory hung off it by dead reckoning, instead of from the robot's
-    /// initial estimate. Long runs condense about twice as fast (a robot of city at 2000 poses:
-    /// 3 LM iterations instead of 16, 0.54 of the time). Off by default: a condensation then
-    /// depends on its data alone, so an asynchronous run ends with the offline solve's maps to
-    /// round-off; on, they agree to the optimiser's stop (about 1e-7 here). Either way, when the
-    /// previous condensation's [`Fit`](crate::graph::Fit) does not admit the optimum reached, the other start is
-    /// solved too and the lower error kept ([`Condensation::retried`](super::Condensation::retried)): on city at 2 robots x
-    /// 8000 steps, robot 0's warm start at 3030 poses ended in a wrong basin ([`Fit::normalised`](crate::graph::Fit::normalised)
-    /// 28.0, against 1.00 from dead reckoning), and the run's map 0.58 m in shape from the
-    /// centralized optimum until the cold start was tried too (6.2 mm after). Without warm
-    /// starts the same robot's cold starts failed the check at 44 versions between 3100 and
-    /// 7510 poses, where the warm start was kept (its last version, at 8000 poses, passed).
+    /// Start the optimiser from the previous condensation's optimum
+    /// ([`condense_after`](super::condense_after)), the new part of the trajectory hung off it by
+    /// dead reckoning, instead of from the robot's initial estimate: long runs condense about
+    /// twice as fast. Off by default: a condensation then depends on its data alone, so an
+    /// asynchronous run ends with the offline solve's maps to round-off; on, they agree to the
+    /// optimiser's stop. Either way, when the previous condensation's
+    /// [`Fit`](crate::graph::Fit) does not admit the optimum reached (a wrong basin), the other
+    /// start is solved too and the lower error kept
+    /// ([`Condensation::retried`](super::Condensation::retried)).
     pub warm_start: bool,
 }
 
@@ -62,9 +60,57 @@ impl Default for LocalOptions {
     }
 }
 
+impl LocalOptions {
+    /// Checks the settings and that they combine, before any work.
+    ///
+    /// # Errors
+    /// [`Slam2dError::InvalidParameter`] naming the setting: keyframes every 0 poses; held
+    /// segments without keyframes, or with the latest pose shared (it would be held back);
+    /// relinearisation thresholds that are not positive.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: &str| Err(Slam2dError::InvalidParameter(m.into()));
+        if self.partition.keyframes == Keyframes::Every(0) {
+            return bad("keyframes every 0 poses");
+        }
+        if self.held_segments > 0 && self.partition.keyframes == Keyframes::None {
+            return bad("holding back segments needs keyframes (every n poses, or auto)");
+        }
+        if self.held_segments > 0 && self.partition.latest_pose {
+            return bad(
+                "held segments and sharing the latest pose exclude each other: the latest pose is held back",
+            );
+        }
+        if let Some(r) = self.relinearise
+            && (r.translation.is_nan() || r.rotation.is_nan() || r.translation <= 0.0 || r.rotation <= 0.0)
+        {
+            return bad("relinearisation thresholds must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// How the global module solves the merge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MergeMethod {
+    /// The constrained factor graph (base frames, global landmarks, each robot's copies, the
+    /// frame constraints) by SQP with the QP back end of [`MergeOptions::sqp`] (the paper's
+    /// method).
+    Sqp,
+    /// The frame constraints substituted into the map factors and the unconstrained problem
+    /// solved by Levenberg-Marquardt, then Gauss-Newton until the step is below
+    /// `polish_step_tol` (0: no polish) ([`merge_by_substitution`](super::merge_by_substitution)).
+    /// The same optimum; takes neither association rejection nor feedback rounds yet.
+    Substitution {
+        /// Gauss-Newton after LM until the step is below this (0: none).
+        polish_step_tol: f64,
+    },
+}
+
 /// Settings of the global module.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MergeOptions {
+    /// How the merge is solved (default: SQP).
+    pub method: MergeMethod,
     /// The robot whose frame the map is expressed in (default: first by name among the maps).
     pub anchor: Option<String>,
     /// The robot whose local frame `shared.g2o` is written in (the scenario's first robot by
@@ -88,6 +134,7 @@ pub struct MergeOptions {
 impl Default for MergeOptions {
     fn default() -> Self {
         MergeOptions {
+            method: MergeMethod::Sqp,
             anchor: None,
             shared_frame: None,
             sqp: SqpParams::default(),
@@ -98,6 +145,27 @@ impl Default for MergeOptions {
 }
 
 impl MergeOptions {
+    /// Checks the settings and that they combine, before any work.
+    ///
+    /// # Errors
+    /// [`Slam2dError::InvalidParameter`] naming the setting: a rejection threshold that is not
+    /// positive, or one with the merge by substitution (which cannot release copies).
+    pub fn validate(&self) -> Result<()> {
+        if let Some(t) = self.reject_associations {
+            if t.is_nan() || t <= 0.0 {
+                return Err(Slam2dError::InvalidParameter(format!(
+                    "the association threshold must be positive, got {t}"
+                )));
+            }
+            if matches!(self.method, MergeMethod::Substitution { .. }) {
+                return Err(Slam2dError::InvalidParameter(
+                    "the merge by substitution does not reject associations (use the SQP merge)".into(),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Sets the QP backend.
     pub fn with_backend(mut self, b: QpBackend) -> Self {
         self.sqp.backend = b;
@@ -120,4 +188,23 @@ pub struct DistributedOptions {
     /// Rounds of relinearisation with global feedback ([`recondense`](super::recondense)) after the first merge
     /// (default 0: the paper's method).
     pub feedback_rounds: usize,
+}
+
+impl DistributedOptions {
+    /// Checks the settings of both modules and that they combine, before any work.
+    ///
+    /// # Errors
+    /// [`Slam2dError::InvalidParameter`] naming the setting ([`LocalOptions::validate`],
+    /// [`MergeOptions::validate`]); feedback rounds with the merge by substitution (a round's
+    /// merge is one Gauss-Newton step of the SQP merge).
+    pub fn validate(&self) -> Result<()> {
+        self.local.validate()?;
+        self.merge.validate()?;
+        if self.feedback_rounds > 0 && matches!(self.merge.method, MergeMethod::Substitution { .. }) {
+            return Err(Slam2dError::InvalidParameter(
+                "feedback rounds need the SQP merge (the merge by substitution takes none yet)".into(),
+            ));
+        }
+        Ok(())
+    }
 }

@@ -1,5 +1,6 @@
 //! Thresholds of relinearisation: when a segment of a sparse map may keep its old factor.
 
+use crate::error::ParseError;
 use crate::geometry::{Point2, Pose2};
 use factorgraph::{Key, Values};
 
@@ -68,6 +69,29 @@ impl Relinearise {
             };
             (g.transform_from(a) - b).norm() <= self.translation && turned <= self.rotation
         })
+    }
+}
+
+impl std::str::FromStr for Relinearise {
+    type Err = ParseError;
+
+    /// `METRES,RADIANS` (two positive numbers, e.g. `0.05,0.0015`) or `never`.
+    fn from_str(text: &str) -> Result<Self, ParseError> {
+        if text.trim() == "never" {
+            return Ok(Relinearise::never());
+        }
+        let bad = || {
+            ParseError(format!(
+                "relinearise: expected METRES,RADIANS with two positive numbers (e.g. 0.05,0.0015) or never, got {text:?}"
+            ))
+        };
+        let (t, r) = text.split_once(',').ok_or_else(bad)?;
+        let (translation, rotation): (f64, f64) =
+            (t.trim().parse().map_err(|_| bad())?, r.trim().parse().map_err(|_| bad())?);
+        if !(translation.is_finite() && translation > 0.0 && rotation.is_finite() && rotation > 0.0) {
+            return Err(bad());
+        }
+        Ok(Relinearise { translation, rotation })
     }
 }
 

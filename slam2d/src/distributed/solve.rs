@@ -67,6 +67,7 @@ pub fn placed_trajectories(
 /// # Errors
 /// As [`condense`] and [`merge`].
 pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> Result<DistributedSolution> {
+    options.validate()?;
     let condensations: Vec<Condensation> =
         scenario.robots.iter().map(|r| condense(r, 1, &options.local)).collect::<Result<_>>()?;
     let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();

@@ -3,10 +3,11 @@
 
 use super::global_graph::origin_key;
 use super::map::{ContributedMap, SharedVariable};
+use super::merge_result::{MergeReport, MergeResult};
 use super::options::MergeOptions;
 use super::plan::{MergePlan, base_key};
 use crate::error::Result;
-use crate::format::{GlobalMap, SharedFile};
+use crate::format::SharedFile;
 use crate::geometry::{Point2, Pose2, frame_transform};
 use crate::graph::{landmark_key, shared_factors};
 use factorgraph::{
@@ -141,14 +142,18 @@ impl Factor for SubstitutedSighting {
 /// constraints: on sparse maps of long runs it is the faster merge. It is also the formulation of
 /// GTSAM's reference solutions.
 ///
+/// [`super::merge`] calls it for [`MergeMethod::Substitution`](super::MergeMethod::Substitution);
+/// it computes no covariances and rejects no associations.
+///
 /// # Errors
-/// Optimiser errors.
+/// As [`super::merge`]; the optimiser's errors.
 pub fn merge_by_substitution(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
     options: &MergeOptions,
     polish_step_tol: f64,
-) -> Result<GlobalMap> {
+) -> Result<MergeResult> {
+    let start = std::time::Instant::now();
     let plan = MergePlan::new(maps, shared, options)?;
     let (robots, frames) = (&plan.robots, &plan.frames);
     let mut graph = NonlinearFactorGraph::new();
@@ -226,7 +231,17 @@ pub fn merge_by_substitution(
         report = factorgraph::GaussNewton::new(gn).optimize_with_fixed(&graph, report.values, &fixed)?;
     }
     let (map, _) = plan.global_map(&report.values)?;
-    Ok(map)
+    Ok(MergeResult {
+        map,
+        covariances: Default::default(),
+        merged: frames.order.iter().map(|&r| (robots[r].robot.clone(), robots[r].version)).collect(),
+        excluded: frames.unplaced().into_iter().map(|r| robots[r].robot.clone()).collect(),
+        used_shared: plan.use_shared,
+        report: MergeReport::Substitution(report),
+        seconds: start.elapsed().as_secs_f64(),
+        rejected: Vec::new(),
+        merges: 1,
+    })
 }
 
 #[cfg(test)]

@@ -1,0 +1,253 @@
+//! `cfgslam run`: the asynchronous run of a whole team over a simulated network with faults
+//! ([`cfgslam_cli::team`]); writes each robot's final global map and a JSON timeline.
+
+use super::{CliError, RobustArgs, to_json, write_file};
+use cfgslam_cli::team::{AsyncOptions, RobotFailure, Sample, run_scenario};
+use clap::Args;
+use comms::{NodeId, Stats, Version};
+use serde::Serialize;
+use slam2d::Scenario;
+use slam2d::distributed::{Keyframes, Relinearise, association_threshold};
+use slam2d::format::write_map;
+use slam2d::score::aligned_error;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `cfgslam run`.
+#[derive(Args)]
+pub struct RunArgs {
+    /// Scenario directory (truth poses give the robots' positions for the radio range).
+    dir: PathBuf,
+    /// Radio range in metres (default: everyone always in range).
+    #[arg(long)]
+    radio_range: Option<f64>,
+    /// Message loss probability.
+    #[arg(long, default_value_t = 0.0)]
+    loss: f64,
+    /// Message duplication probability.
+    #[arg(long, default_value_t = 0.0)]
+    duplicate: f64,
+    /// Largest delivery delay in ticks (delays are uniform in 1..=this).
+    #[arg(long, default_value_t = comms::sim::Faults::default().max_delay)]
+    max_delay: u64,
+    /// A robot that fails at a mission step, as NAME@STEP (repeatable).
+    #[arg(long = "fail", value_name = "NAME@STEP")]
+    failures: Vec<RobotFailure>,
+    /// Publish a new contributed map every this many steps.
+    #[arg(long, default_value_t = AsyncOptions::default().condense_every)]
+    condense_every: u64,
+    /// Seed of the network faults.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory (created): `map_NAME.g2o` per robot and timeline.json.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    robust: RobustArgs,
+    /// Keyframes in the contributed maps: none, N or auto (as for solve).
+    #[arg(long, value_name = "none|N|auto", default_value_t = Keyframes::None)]
+    keyframes: Keyframes,
+    /// Every robot's merges detect and release wrong inter-robot associations.
+    #[arg(long)]
+    reject_associations: bool,
+    /// After the mission, each robot re-condenses its measurements at its newest global map
+    /// and publishes that version, at most this many times and while its map still moves
+    /// by more than 1e-9 m (0: the paper's method). The team converges to the centralized
+    /// optimum.
+    #[arg(long, default_value_t = 0)]
+    feedback: usize,
+    /// Relinearise with thresholds, as METRES,RADIANS (e.g. 0.05,0.0015, the library's
+    /// default): with --keyframes, a robot keeps a segment's factor while the segment keeps
+    /// its shape within these (its rigid motion taken out), so a new version repeats most
+    /// factors of the last and travels as a delta. `never`: a segment keeps its factor while
+    /// its variables and measurements stay the same (fewest bytes; the whole map may turn
+    /// about the anchor by a fraction of its uncertainty).
+    #[arg(long, value_name = "METRES,RADIANS|never")]
+    relinearise: Option<Relinearise>,
+    /// With --keyframes, hold back the newest N segments of each robot's map: 1 sends a
+    /// segment once it is complete, 2 once the robot has moved on past it (fewer versions,
+    /// fewer bytes, later news). The last version covers everything.
+    #[arg(long, default_value_t = 0)]
+    held_segments: usize,
+    /// Send every map whole, never as a delta against an older version (the paper's way).
+    #[arg(long)]
+    whole_maps: bool,
+    /// Start each robot's optimiser from its previous version's optimum instead of from
+    /// dead reckoning: long runs condense about twice as fast; the maps agree with the
+    /// default's to the optimiser's stop (about 1e-7).
+    #[arg(long)]
+    warm_start: bool,
+}
+
+/// `timeline.json`: how the run ended, and each robot's samples.
+#[derive(Serialize)]
+struct Timeline<'a> {
+    scenario: String,
+    converged: bool,
+    settle_ticks: u64,
+    disagreement_m: f64,
+    bytes_sent: u64,
+    naive_bytes: u64,
+    retried_condensations: usize,
+    condense_failures: usize,
+    network: NetworkCounts,
+    robots: Vec<RobotTimeline<'a>>,
+}
+
+/// The simulated network's message counters.
+#[derive(Serialize)]
+struct NetworkCounts {
+    sent: u64,
+    delivered: u64,
+    lost: u64,
+    unreachable: u64,
+    duplicated: u64,
+}
+
+/// One robot in `timeline.json`.
+#[derive(Serialize)]
+struct RobotTimeline<'a> {
+    name: &'a str,
+    alive: bool,
+    slots: &'a [(NodeId, Version)],
+    final_landmark_rmse: Option<f64>,
+    stats: &'a Stats,
+    timeline: &'a [Sample],
+}
+
+impl RunArgs {
+    /// The run's options these arguments choose.
+    fn options(&self) -> Result<AsyncOptions, CliError> {
+        let mut options = AsyncOptions {
+            radio_range: self.radio_range,
+            faults: comms::sim::Faults {
+                loss: self.loss,
+                duplicate: self.duplicate,
+                min_delay: 1,
+                max_delay: self.max_delay,
+                seed: self.seed,
+            },
+            failures: self.failures.iter().map(|f| (f.robot.clone(), f.step)).collect(),
+            condense_every: self.condense_every,
+            feedback_rounds: self.feedback,
+            ..AsyncOptions::default()
+        };
+        options.local.factors = self.robust.factor_options()?;
+        options.local.partition.keyframes = self.keyframes;
+        options.local.relinearise = self.relinearise;
+        options.local.held_segments = self.held_segments;
+        options.local.warm_start = self.warm_start;
+        if self.whole_maps {
+            options.protocol.delta_history = 0;
+        }
+        if self.reject_associations {
+            options.merge.reject_associations = Some(association_threshold(1e-6));
+        }
+        options.validate()?;
+        Ok(options)
+    }
+}
+
+/// Runs the team and writes its maps and timeline.
+pub fn exec(args: RunArgs) -> Result<(), CliError> {
+    let options = args.options()?;
+    let scenario = Scenario::load(&args.dir)?;
+    for f in &args.failures {
+        scenario.robot(&f.robot)?;
+    }
+    let (dir, out) = (&args.dir, &args.out);
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:40}] step {pos}/{len} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let started = Instant::now();
+    // Without a terminal the bar is hidden: a line on stderr at every tenth of the mission.
+    let plain = bar.is_hidden();
+    let mut tenths = 0;
+    let run = run_scenario(&scenario, &options, |t, steps| {
+        bar.set_length(steps);
+        bar.set_position(t);
+        if t >= steps {
+            bar.set_message("settling");
+        }
+        if plain && steps > 0 && t * 10 >= (tenths + 1) * steps {
+            tenths = t * 10 / steps;
+            eprintln!("step {t}/{steps}, {:.0} s", started.elapsed().as_secs_f64());
+        }
+    })?;
+    bar.finish_and_clear();
+    std::fs::create_dir_all(out).map_err(|e| CliError::Input(format!("{}: {e}", out.display())))?;
+    let truth = scenario.truth_landmarks.clone().unwrap_or_default();
+    let mut robots = Vec::new();
+    for (i, name) in run.robots.iter().enumerate() {
+        let (stats, alive) = &run.outcome.nodes[i];
+        let rmse =
+            run.finals[i].as_ref().and_then(|m| aligned_error(&m.map.landmarks, &truth)).map(|s| s.rmse);
+        if let Some(m) = &run.finals[i] {
+            write_map(
+                &out.join(format!("map_{name}.g2o")),
+                &m.map,
+                &format!("cfgslam run {}: global map of robot {name}", dir.display()),
+            )?;
+        }
+        say!(
+            "{name:<8} {} slots {:>3}  RMSE {:>8}  sent {:>10} B  received {:>10} B",
+            if *alive { "alive " } else { "failed" },
+            run.outcome.slots[i].len(),
+            rmse.map_or("-".to_string(), |r| format!("{:.1} mm", r * 1e3)),
+            stats.bytes_sent,
+            stats.bytes_received
+        );
+        robots.push(RobotTimeline {
+            name,
+            alive: *alive,
+            slots: &run.outcome.slots[i],
+            final_landmark_rmse: rmse,
+            stats,
+            timeline: &run.timelines[i],
+        });
+    }
+    say!(
+        "{} after {} settle ticks; survivors' maps {}; {} bytes sent in all ({} maps as deltas), naive approach {} bytes; {:.1} s",
+        if run.outcome.converged { "converged" } else { "did NOT converge" },
+        run.outcome.settle_ticks,
+        if run.disagreement == 0.0 {
+            "identical".to_string()
+        } else {
+            format!("differ by up to {:.2e} m", run.disagreement)
+        },
+        run.bytes_sent(),
+        run.outcome.nodes.iter().map(|(s, _)| s.deltas_sent).sum::<u64>(),
+        run.naive_bytes,
+        started.elapsed().as_secs_f64()
+    );
+    if run.retries > 0 {
+        say!(
+            "{} condensations reached an optimum their previous fit did not admit (a wrong basin) and were \
+             solved from the other start too",
+            run.retries
+        );
+    }
+    let network = &run.outcome.network;
+    let timeline = Timeline {
+        scenario: dir.display().to_string(),
+        converged: run.outcome.converged,
+        settle_ticks: run.outcome.settle_ticks,
+        disagreement_m: run.disagreement,
+        bytes_sent: run.bytes_sent(),
+        naive_bytes: run.naive_bytes,
+        retried_condensations: run.retries,
+        condense_failures: run.condense_failures,
+        network: NetworkCounts {
+            sent: network.sent,
+            delivered: network.delivered,
+            lost: network.lost,
+            unreachable: network.unreachable,
+            duplicated: network.duplicated,
+        },
+        robots,
+    };
+    write_file(&out.join("timeline.json"), &to_json(&timeline)?)?;
+    Ok(())
+}

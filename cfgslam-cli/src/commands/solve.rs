@@ -1,0 +1,352 @@
+//! `cfgslam solve`: a scenario solved offline by the distributed method (every robot condensed,
+//! all maps merged) or centrally; writes the global map, and optionally a JSON report and an SVG.
+
+use super::{CliError, InitArgs, RobustArgs, to_json, warn_wrong_basin, write_file};
+use crate::figure::{LabeledMap, figure_for};
+use clap::{Args, ValueEnum};
+use serde::Serialize;
+use slam2d::distributed::{Keyframes, MergeMethod, association_threshold};
+use slam2d::format::write_map;
+use slam2d::graph::FactorOptions;
+use slam2d::incremental::Initialisation;
+use slam2d::score::{AssociationScore, landmark_rmse};
+use slam2d::sim::read_wrong_associations;
+use slam2d::{CentralizedOptions, DistributedOptions, Scenario, solve_centralized, solve_distributed};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `cfgslam solve`.
+#[derive(Args)]
+pub struct SolveArgs {
+    /// Scenario directory.
+    dir: PathBuf,
+    /// Which method.
+    #[arg(long, value_enum, default_value_t = Method::Distributed)]
+    method: Method,
+    /// How the distributed merge is solved: SQP with a QP back end, or by substitution.
+    #[arg(long, value_enum, default_value_t = Backend::Direct)]
+    backend: Backend,
+    /// The robot whose frame the map is written in (default: first by name).
+    #[arg(long)]
+    anchor: Option<String>,
+    /// The map file to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// A JSON report to write.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// An SVG picture to write.
+    #[arg(long)]
+    svg: Option<PathBuf>,
+    /// Also write the centralized graph (global frame, initial values, anchor FIX) as one g2o
+    /// file for another solver (e.g. bench/compare_gtsam.py).
+    #[arg(long)]
+    export_graph: Option<PathBuf>,
+    #[command(flatten)]
+    robust: RobustArgs,
+    #[command(flatten)]
+    init: InitArgs,
+    /// Detect wrong inter-robot associations in the merge and release them (distributed
+    /// only): a copy is released when releasing it lowers the merge's χ² by more than the
+    /// χ²(2) quantile at 1e-6 (27.6). With wrong_associations.txt in the scenario, the
+    /// report gives precision and recall.
+    #[arg(long)]
+    reject_associations: bool,
+    /// Keyframes kept in each contributed map (distributed only): none (the paper's dense
+    /// maps), a number N (every N-th pose), or auto (the smallest map). The merged map is
+    /// the same; sparse maps are smaller on long trajectories.
+    #[arg(long, value_name = "none|N|auto", default_value_t = Keyframes::None)]
+    keyframes: Keyframes,
+    /// Rounds of relinearisation with global feedback after the first merge (distributed
+    /// only; 0 is the paper's method). Each round is one Gauss-Newton step of the centralized
+    /// problem: 3 rounds reach it to about 1e-7 m.
+    #[arg(long, default_value_t = 0)]
+    feedback: usize,
+}
+
+/// Which method solves the scenario.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Method {
+    /// The paper's method: contributed maps merged by SQP.
+    Distributed,
+    /// The naive approach: one graph with every measurement.
+    Centralized,
+}
+
+/// How the distributed merge is solved.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Backend {
+    /// Direct elimination of the constraints (the paper's method).
+    Direct,
+    /// Clarabel's interior-point QP solver (a cross-check).
+    Clarabel,
+    /// SQP as `direct`, with each QP's constraints substituted up front (every frame constraint
+    /// gives its robot's copy explicitly) and the rest solved by sparse Cholesky: the same
+    /// steps, faster on large merges.
+    Explicit,
+    /// No QP: the constraints substituted (`T ⊕ l` in place of each robot's copy) and the
+    /// unconstrained problem solved by Levenberg-Marquardt. The same map; much faster on sparse
+    /// maps of long runs.
+    Substitution,
+}
+
+impl Backend {
+    /// The name the report gives it.
+    fn name(self) -> &'static str {
+        match self {
+            Backend::Direct => "direct-elimination",
+            Backend::Clarabel => "clarabel",
+            Backend::Explicit => "explicit-substitution",
+            Backend::Substitution => "substitution",
+        }
+    }
+}
+
+/// A released copy, as the report lists it.
+#[derive(Serialize)]
+struct Released {
+    robot: String,
+    landmark: u64,
+    d2: f64,
+    chi2_drop: f64,
+}
+
+/// The JSON report of a solve. Fields a method does not have are left out.
+#[derive(Serialize)]
+struct SolveReport {
+    method: &'static str,
+    backend: &'static str,
+    status: String,
+    iterations: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    initial_error: Option<f64>,
+    final_error: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gradient_norm: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    optimize_seconds: Option<f64>,
+    constraint_violation: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    stationarity: Option<f64>,
+    raw_measurement_bytes: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    unplaced_robots: Option<Vec<String>>,
+    robust: String,
+    init: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    error_per_dof: Option<f64>,
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    distributed: Option<DistributedReport>,
+    solve_seconds: f64,
+    landmarks: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    landmark_rmse: Option<f64>,
+}
+
+/// The part of the report only a distributed solve has.
+#[derive(Serialize)]
+struct DistributedReport {
+    contributed_map_bytes: usize,
+    contributed_map_floats: usize,
+    raw_measurement_floats: usize,
+    condensation_seconds: Vec<f64>,
+    merge_seconds: f64,
+    excluded_robots: Vec<String>,
+    feedback_rounds: usize,
+    rejected_associations: Vec<Released>,
+    merges: usize,
+    keyframes: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    association_precision: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    association_recall: Option<f64>,
+}
+
+impl SolveArgs {
+    /// Refuses flags that do not apply to the chosen method, before any work.
+    fn check(&self) -> Result<(), CliError> {
+        if self.method == Method::Centralized {
+            let distributed_only = [
+                ("--backend", self.backend != Backend::Direct),
+                ("--keyframes", self.keyframes != Keyframes::None),
+                ("--feedback", self.feedback > 0),
+                ("--reject-associations", self.reject_associations),
+            ];
+            if let Some((flag, _)) = distributed_only.iter().find(|(_, set)| *set) {
+                return Err(CliError::Input(format!("{flag} applies to --method distributed only")));
+            }
+        }
+        Ok(())
+    }
+
+    /// The distributed options these arguments choose.
+    fn distributed_options(&self, factors: FactorOptions, init: &Initialisation) -> DistributedOptions {
+        let mut options =
+            DistributedOptions { feedback_rounds: self.feedback, ..DistributedOptions::default() };
+        options.local.factors = factors;
+        options.local.init = init.clone();
+        options.local.partition.keyframes = self.keyframes;
+        options.merge.anchor = self.anchor.clone();
+        if self.reject_associations {
+            options.merge.reject_associations = Some(association_threshold(1e-6));
+        }
+        match self.backend {
+            Backend::Direct => options.merge.sqp.backend = sqp::QpBackend::DirectElimination,
+            Backend::Clarabel => options.merge.sqp.backend = sqp::QpBackend::Clarabel,
+            Backend::Explicit => options.merge.sqp.backend = sqp::QpBackend::ExplicitSubstitution,
+            Backend::Substitution => {
+                options.merge.method = MergeMethod::Substitution { polish_step_tol: 0.0 }
+            }
+        }
+        options
+    }
+}
+
+/// Solves the scenario and writes what was asked for.
+pub fn exec(args: SolveArgs) -> Result<(), CliError> {
+    args.check()?;
+    let factors = args.robust.factor_options()?;
+    let init = args.init.initialisation()?;
+    let options = args.distributed_options(factors, &init);
+    if args.method == Method::Distributed {
+        options.validate()?;
+    }
+    let scenario = Scenario::load(&args.dir)?;
+    if let Some(a) = &args.anchor {
+        scenario.robot(a)?;
+    }
+    let raw_measurement_bytes = scenario.raw_floats() * 8;
+    if let Some(p) = &args.export_graph {
+        slam2d::centralized::export_global_graph(&scenario, p)?;
+    }
+    let start = Instant::now();
+    let (map, covariances, trajectories, mut report) = match args.method {
+        Method::Centralized => {
+            let s = solve_centralized(
+                &scenario,
+                &CentralizedOptions {
+                    anchor: args.anchor.clone(),
+                    factors,
+                    init: init.clone(),
+                    ..Default::default()
+                },
+            )?;
+            warn_wrong_basin("the centralized solve", &s.fit, &factors, &init);
+            let report = SolveReport {
+                method: "centralized",
+                backend: "levenberg-marquardt (sparse cholesky)",
+                status: format!("{:?}", s.report.status),
+                iterations: s.report.iterations.len(),
+                initial_error: Some(s.report.initial_error),
+                final_error: s.report.final_error,
+                gradient_norm: Some(s.gradient_norm),
+                optimize_seconds: Some(s.optimize_seconds),
+                constraint_violation: 0.0,
+                stationarity: None,
+                raw_measurement_bytes,
+                unplaced_robots: Some(s.unplaced.clone()),
+                robust: factors.to_string(),
+                init: init.to_string(),
+                error_per_dof: Some(s.fit.normalised()),
+                distributed: None,
+                solve_seconds: 0.0,
+                landmarks: 0,
+                landmark_rmse: None,
+            };
+            (s.map, BTreeMap::new(), s.trajectories, report)
+        }
+        Method::Distributed => {
+            let d = solve_distributed(&scenario, &options)?;
+            for c in &d.condensations {
+                warn_wrong_basin(&format!("robot {}'s local solve", c.map.robot), &c.fit, &factors, &init);
+            }
+            let r = &d.merged.report;
+            let score = read_wrong_associations(&args.dir)?.map(|wrong| {
+                AssociationScore::of(&wrong, d.merged.rejected.iter().map(|t| (t.robot.as_str(), t.landmark)))
+            });
+            if let Some(s) = &score {
+                say!(
+                    "wrong associations: {} injected, {} released, {} of them right",
+                    s.injected,
+                    s.released,
+                    s.right
+                );
+            }
+            let report = SolveReport {
+                method: "distributed",
+                backend: args.backend.name(),
+                status: r.status(),
+                iterations: r.iterations(),
+                initial_error: None,
+                final_error: r.objective() / 2.0,
+                gradient_norm: None,
+                optimize_seconds: None,
+                constraint_violation: r.constraint_violation(),
+                stationarity: match r {
+                    slam2d::distributed::MergeReport::Sqp(s) => Some(s.stationarity),
+                    slam2d::distributed::MergeReport::Substitution(_) => None,
+                },
+                raw_measurement_bytes,
+                unplaced_robots: None,
+                robust: factors.to_string(),
+                init: init.to_string(),
+                error_per_dof: None,
+                distributed: Some(DistributedReport {
+                    contributed_map_bytes: d.contributed_bytes(),
+                    contributed_map_floats: d.condensations.iter().map(|c| c.map.floats()).sum(),
+                    raw_measurement_floats: d.condensations.iter().map(|c| c.raw_floats).sum(),
+                    condensation_seconds: d.condensations.iter().map(|c| c.seconds).collect(),
+                    merge_seconds: d.merged.seconds,
+                    excluded_robots: d.merged.excluded.clone(),
+                    feedback_rounds: args.feedback,
+                    rejected_associations: d
+                        .merged
+                        .rejected
+                        .iter()
+                        .map(|t| Released {
+                            robot: t.robot.clone(),
+                            landmark: t.landmark,
+                            d2: t.d2,
+                            chi2_drop: t.drop,
+                        })
+                        .collect(),
+                    merges: d.merged.merges,
+                    keyframes: args.keyframes.to_string(),
+                    association_precision: score.map(|s| s.precision()),
+                    association_recall: score.map(|s| s.recall()),
+                }),
+                solve_seconds: 0.0,
+                landmarks: 0,
+                landmark_rmse: None,
+            };
+            let trajectories = d.trajectories();
+            (d.merged.map, d.merged.covariances, trajectories, report)
+        }
+    };
+    let seconds = start.elapsed().as_secs_f64();
+    let method = report.method;
+    write_map(&args.out, &map, &format!("cfgslam solve {} --method {method}", args.dir.display()))?;
+    report.solve_seconds = seconds;
+    report.landmarks = map.landmarks.len();
+    report.landmark_rmse = landmark_rmse(&map, &scenario);
+    say!(
+        "{method}: {} landmarks, {} base frames, {seconds:.3} s{}; wrote {}",
+        map.landmarks.len(),
+        map.bases.len(),
+        report.landmark_rmse.map(|r| format!(", landmark RMSE {:.1} mm", r * 1e3)).unwrap_or_default(),
+        args.out.display()
+    );
+    if let Some(p) = &args.report {
+        write_file(p, &to_json(&report)?)?;
+    }
+    if let Some(p) = &args.svg {
+        let fig = figure_for(
+            &scenario,
+            &format!("{}: {method}", args.dir.display()),
+            &[LabeledMap { label: "global map, 95% ellipses".into(), map, covariances, trajectories }],
+        );
+        write_file(p, &fig.render())?;
+    }
+    Ok(())
+}
