@@ -1,8 +1,9 @@
 //! Asynchronous runs of the whole system over the simulated network.
 
-use cfgslam_cli::team::{AsyncOptions, run_scenario};
+use cfgslam_cli::team::{AsyncOptions, revealed, run_scenario};
 use comms::sim::Faults;
-use slam2d::score::{aligned_error, raw_difference};
+use slam2d::distributed::{condense, merge};
+use slam2d::score::raw_difference;
 use slam2d::{DistributedOptions, ScenarioKind, SimParams, simulate, solve_distributed};
 
 /// With a perfect, complete network every robot ends with every robot's final map, all global
@@ -21,7 +22,9 @@ fn a_perfect_network_reproduces_the_offline_solution() {
 }
 
 /// Radio range, 30% loss, duplication, delays, and a robot that dies mid-run: the survivors
-/// converge to identical global maps that still contain the dead robot's last map.
+/// converge to identical global maps that still contain the dead robot's last map, and each
+/// equals, bit for bit, the offline merge of the maps its final slots name (every robot's data
+/// as known at that version's step, condensed offline).
 #[test]
 fn loss_delay_and_a_failure_still_converge() {
     let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 4).unwrap();
@@ -42,8 +45,17 @@ fn loss_delay_and_a_failure_still_converge() {
                 m.merged.iter().any(|(name, v)| name == "r2" && *v <= 45),
                 "robot {i} keeps r2's last map"
             );
-            let truth = scenario.truth_landmarks.as_ref().unwrap();
-            assert!(aligned_error(&m.map.landmarks, truth).unwrap().rmse < 0.1);
+            let maps: Vec<_> = run.outcome.slots[i]
+                .iter()
+                .map(|&(origin, version)| {
+                    let robot = revealed(&scenario.robots[origin as usize], run.steps, version - 1);
+                    condense(&robot, version, &options.local).unwrap().map
+                })
+                .collect();
+            let mut merge_options = options.merge.clone();
+            merge_options.shared_frame = Some(scenario.robots[0].name.clone());
+            let offline = merge(&maps, scenario.shared.as_ref(), &merge_options).unwrap();
+            assert_eq!(m.map, offline.map, "robot {i}'s final map is the offline merge of its slots");
         }
     }
 }

@@ -21,6 +21,7 @@ mod sample;
 mod slot_map;
 
 pub use options::{AsyncOptions, RobotFailure};
+pub use robot::revealed;
 pub use run::{AsyncRun, run_scenario};
 pub use sample::Sample;
 pub use slot_map::{SlotDelta, SlotMap};

@@ -73,6 +73,12 @@ impl<'a> SlamAgent<'a> {
     }
 }
 
+/// The part of `robot`'s data it knows at mission step `t` of a mission of `steps` steps: what
+/// its condensation at that step (version `t + 1`) summarises.
+pub fn revealed(robot: &RobotFile, steps: u64, t: u64) -> RobotFile {
+    prefix(robot, &reveal_times(robot, steps), t)
+}
+
 /// When each measurement of a robot is revealed: the rank of its latest pose for a robot that
 /// moves; for a stationary robot (one pose), its position in the file spread over the mission.
 fn reveal_times(robot: &RobotFile, steps: u64) -> Vec<u64> {

@@ -14,6 +14,8 @@ use slam2d::score::raw_difference;
 pub struct AsyncRun {
     /// Robot names, in node order.
     pub robots: Vec<String>,
+    /// Mission steps (the longest robot's poses).
+    pub steps: u64,
     /// Protocol and network outcome (convergence, counters, final slots).
     pub outcome: RunOutcome,
     /// Per robot: its samples over time.
@@ -126,6 +128,7 @@ pub fn run_scenario(
     let naive_bytes = raw.iter().map(|b| b * (names.len() as u64 - 1)).sum();
     Ok(AsyncRun {
         robots: names,
+        steps,
         outcome,
         timelines,
         finals,
