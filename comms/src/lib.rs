@@ -25,6 +25,45 @@
 //! [`Payload`]. Messages are encoded with postcard (compact, varint) inside a versioned envelope,
 //! size-limited, and validated on receipt: a malformed, truncated, oversized or inconsistent
 //! message is counted in [`Stats`] and never changes a slot.
+//!
+//! Modules: `payload` ([`Payload`], ids, versions), `wire` ([`Message`], [`encode`],
+//! [`decode`]), `slots` ([`Slots`]), `node` ([`Node`], [`ProtocolConfig`], [`Stats`]),
+//! `transport` ([`Transport`], [`step_node`]), `agent` ([`Agent`], [`drive`]: a participant
+//! driven one tick at a time), `error` ([`CommsError`]); with the feature `sim`, `sim` (a
+//! deterministic network with radio range, loss, delay, duplication, partitions and failures,
+//! and a run loop).
+//!
+//! # Example
+//! Three nodes in a chain `0 – 1 – 2`: node 2's payload reaches node 0 through node 1, although
+//! 0 and 2 never meet.
+//! ```
+//! use comms::{Node, NodeId, Payload, ProtocolConfig};
+//! use std::collections::BTreeSet;
+//!
+//! #[derive(Clone, serde::Serialize, serde::Deserialize)]
+//! struct Note(String);
+//! impl Payload for Note {
+//!     type Delta = ();
+//! }
+//!
+//! let mut nodes: Vec<Node<Note>> = (0..3).map(|i| Node::new(i, ProtocolConfig::default())).collect();
+//! nodes[2].publish(7, Note("seen from r2".into()));
+//! let neighbours = |i: NodeId| -> BTreeSet<NodeId> { [i.saturating_sub(1), (i + 1).min(2)].into() };
+//! for now in 0..4 {
+//!     // Every node announces to its neighbours; answers go back until nothing is left to say.
+//!     let mut inbox: Vec<(NodeId, NodeId, Vec<u8>)> = Vec::new();
+//!     for node in &mut nodes {
+//!         let id = node.id();
+//!         inbox.extend(node.tick(now, &neighbours(id)).into_iter().map(|(to, b)| (id, to, b)));
+//!     }
+//!     while let Some((from, to, bytes)) = inbox.pop() {
+//!         let (replies, _) = nodes[to as usize].receive(from, &bytes);
+//!         inbox.extend(replies.into_iter().map(|(next, b)| (to, next, b)));
+//!     }
+//! }
+//! assert_eq!(nodes[0].slots().version(2), Some(7));
+//! assert_eq!(nodes[0].stats().rejected_malformed, 0);
+//! ```
 #![warn(missing_docs)]
 
 mod agent;

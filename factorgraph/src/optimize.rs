@@ -75,7 +75,7 @@ impl Default for LmParams {
 }
 
 impl LmParams {
-    /// The settings of the shared reference solutions (`shared/reference/README.md`): relative
+    /// The settings of GTSAM's reference solutions (`tests/data/reference/README.md`): relative
     /// tolerance 1e-10, absolute 1e-12.
     pub fn tight() -> Self {
         LmParams { relative_error_tol: 1e-10, absolute_error_tol: 1e-12, ..Self::default() }

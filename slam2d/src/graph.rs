@@ -300,10 +300,8 @@ impl Fit {
     /// degrees of freedom as were added: `next` is admitted if the rise is within eight of that
     /// draw's standard deviations, plus 16 for small additions, scaled by this fit's
     /// [`Fit::normalised`] (if above 1) so that a noise model too tight by a constant factor
-    /// passes too. An optimiser that stopped in a wrong basin leaves a far larger rise: on city
-    /// at 2 robots x 8000 steps, robot 0's condensation at 3030 poses (20,896 degrees of freedom
-    /// after the previous one) rose by 1.2e6 warm-started and by 2.09e4 from dead reckoning,
-    /// where up to 2.27e4 was admitted (the README's Numbers).
+    /// passes too. An optimiser that stopped in a wrong basin leaves a rise far larger than that
+    /// (docs/RESULTS.md has a case: 1.2e6 against 2.27e4 admitted).
     pub fn admits(&self, next: &Fit) -> bool {
         let added = next.dof.saturating_sub(self.dof) as f64;
         let scale = self.normalised().max(1.0);

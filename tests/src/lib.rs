@@ -53,3 +53,8 @@ pub fn reference_centralized(scenario: &slam2d::Scenario) -> slam2d::Result<slam
         from_files
     })
 }
+
+/// The README's library example, compiled and run as a doctest.
+#[doc = include_str!("../../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -50,8 +50,7 @@ pub fn merge(
 /// whole team's problem (the Schur complement of its linearisation at `from`), and rounds of it
 /// converge as centralized Gauss-Newton does. A merge to convergence ([`merge`]) instead finds the
 /// minimum of the linearised maps under the exact (nonlinear) constraints, which mixes orders and
-/// converges, as rounds, only linearly (measured on hallway: a factor 0.4 a round against 0.003 for
-/// the step).
+/// converges, as rounds, only linearly.
 ///
 /// # Errors
 /// As [`merge`]; [`Slam2dError::Unplaced`] if `from` has no base frame for the anchor.

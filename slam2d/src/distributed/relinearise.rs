@@ -18,11 +18,9 @@ pub struct Relinearise {
 
 impl Default for Relinearise {
     /// 5 cm and 1.5 mrad of change of shape. The rotation is the tight one: 1.5 mrad turns a
-    /// landmark 20 m away by 3 cm. Chosen on five seeds of `city` (4 robots x 500 steps, two
-    /// segments held back): the team's map ends as close to the centralized one as the paper's
-    /// (within 5%, closer on two seeds) on all five, at 1 mrad too, but not at 2 mrad; the bytes
-    /// are below half the naive approach's on all five, and at 1 mrad on four (the README's
-    /// Numbers, `cargo run --release -p tests --example thresholds`).
+    /// landmark 20 m away by 3 cm. With these the team's map ends as close to the centralized
+    /// one as the paper's (docs/RESULTS.md; `cargo run --release -p tests --example thresholds`
+    /// sweeps them).
     fn default() -> Self {
         Relinearise { translation: 0.05, rotation: 0.0015 }
     }
@@ -30,10 +28,9 @@ impl Default for Relinearise {
 
 impl Relinearise {
     /// No thresholds: a segment, once linearised, keeps its factor for as long as its variables and
-    /// measurements stay the same, however far it moves. On `city` 2 robots x 2000 steps the map's
-    /// shape stays within 2 mm of the centralized one (as the paper's), but the whole map turns
-    /// about the anchor's first pose by up to 1.6 mrad (the README's Numbers, `cargo run --release
-    /// -p tests --example thresholds -- --long`).
+    /// measurements stay the same, however far it moves: the fewest bytes; the map keeps its
+    /// shape, but as a whole it may turn about the anchor by a fraction of its own uncertainty
+    /// (docs/RESULTS.md).
     pub fn never() -> Self {
         Relinearise { translation: f64::INFINITY, rotation: f64::INFINITY }
     }
