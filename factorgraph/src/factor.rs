@@ -35,6 +35,17 @@ pub trait Factor: Send + Sync {
     /// [`FactorGraphError::KeyNotFound`] / [`FactorGraphError::WrongType`] for missing values.
     fn evaluate(&self, values: &Values, jacobians: bool) -> Result<Evaluation>;
 
+    /// [`Factor::evaluate`] into the caller's storage, which a typed factor
+    /// ([`crate::residual::Residual`]) reuses without allocating once it has its sizes. The
+    /// default evaluates and moves the result in.
+    ///
+    /// # Errors
+    /// As [`Factor::evaluate`].
+    fn evaluate_into(&self, values: &Values, jacobians: bool, out: &mut Evaluation) -> Result<()> {
+        *out = self.evaluate(values, jacobians)?;
+        Ok(())
+    }
+
     /// Residual dimension.
     fn dim(&self) -> usize {
         self.noise_model().dim()

@@ -30,30 +30,31 @@
 //! then partially eliminate `p` to get the density on `q` alone.
 //! ```
 //! use factorgraph::prelude::*;
-//! use nalgebra::{DMatrix, DVector, Vector2};
+//! use nalgebra::{Matrix2, Vector2};
 //!
-//! /// `q − p = z`.
+//! /// `q − p = z`: a typed factor ([`residual`]) writes only its residual and Jacobians.
 //! struct Offset { keys: [Key; 2], z: Vector2<f64>, noise: NoiseModel }
-//! impl Factor for Offset {
+//! impl Residual for Offset {
+//!     type Variables = (Vector2<f64>, Vector2<f64>);
 //!     fn keys(&self) -> &[Key] { &self.keys }
 //!     fn noise_model(&self) -> &NoiseModel { &self.noise }
-//!     fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
-//!         let p: &Vector2<f64> = v.get(self.keys[0])?;
-//!         let q: &Vector2<f64> = v.get(self.keys[1])?;
-//!         let r = q - p - self.z;
-//!         let jacobians = if jac { vec![-DMatrix::identity(2, 2), DMatrix::identity(2, 2)] } else { vec![] };
-//!         Ok(Evaluation { residual: DVector::from_column_slice(r.as_slice()), jacobians })
+//!     fn residual(&self, (p, q): (&Vector2<f64>, &Vector2<f64>), out: &mut Out<'_>) -> factorgraph::Result<()> {
+//!         out.residual(&(q - p - self.z));
+//!         out.jacobian(0, &-Matrix2::identity());
+//!         out.jacobian(1, &Matrix2::identity());
+//!         Ok(())
 //!     }
 //! }
 //! /// `p = z`.
 //! struct Prior { keys: [Key; 1], z: Vector2<f64>, noise: NoiseModel }
-//! impl Factor for Prior {
+//! impl Residual for Prior {
+//!     type Variables = (Vector2<f64>,);
 //!     fn keys(&self) -> &[Key] { &self.keys }
 //!     fn noise_model(&self) -> &NoiseModel { &self.noise }
-//!     fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
-//!         let p: &Vector2<f64> = v.get(self.keys[0])?;
-//!         let jacobians = if jac { vec![DMatrix::identity(2, 2)] } else { vec![] };
-//!         Ok(Evaluation { residual: DVector::from_column_slice((p - self.z).as_slice()), jacobians })
+//!     fn residual(&self, (p,): (&Vector2<f64>,), out: &mut Out<'_>) -> factorgraph::Result<()> {
+//!         out.residual(&(p - self.z));
+//!         out.jacobian(0, &Matrix2::identity());
+//!         Ok(())
 //!     }
 //! }
 //!
@@ -92,6 +93,7 @@ pub mod manifold;
 pub mod noise;
 pub mod optimize;
 pub mod ordering;
+pub mod residual;
 pub mod sparse;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
@@ -109,6 +111,7 @@ pub use optimize::{
     GaussNewton, IterationRecord, LevenbergMarquardt, LinearSolverKind, LmParams, OptimizationReport, Status,
 };
 pub use ordering::Ordering;
+pub use residual::{Out, Residual};
 pub use values::{Values, VectorValues};
 
 /// Sets how many threads faer's dense and sparse factorisations use. 1 (the default) is
@@ -139,7 +142,7 @@ pub fn set_threads(threads: usize) -> Result<()> {
 pub mod prelude {
     pub use crate::{
         Evaluation, Factor, GaussianFactorGraph, JacobianFactor, Key, LevenbergMarquardt, LmParams, Manifold,
-        NoiseModel, NonlinearFactorGraph, Ordering, Values, VectorValues, eliminate_partial,
+        NoiseModel, NonlinearFactorGraph, Ordering, Out, Residual, Values, VectorValues, eliminate_partial,
         eliminate_sequential,
     };
 }

@@ -141,61 +141,73 @@ pub fn check_manifold_laws<T: Manifold>(samples: &[T], tol: f64) {
 
 /// Fixtures with known structure, shared by tests and benchmarks.
 pub mod fixtures {
-    use crate::factor::{Evaluation, Factor, NonlinearFactorGraph};
+    use crate::factor::NonlinearFactorGraph;
     use crate::noise::NoiseModel;
+    use crate::residual::{Out, Residual};
     use crate::values::Values;
     use crate::{Key, Result};
-    use nalgebra::{DMatrix, DVector, Vector2};
+    use nalgebra::{SMatrix, SVector, Vector2};
 
-    /// `q − p = z` between two 2D points.
+    /// `q − p = z` between two vectors of dimension `N`.
     #[derive(Debug, Clone)]
-    pub struct PointOffset {
-        /// `[p, q]`.
-        pub keys: [Key; 2],
+    pub struct VectorOffset<const N: usize> {
+        keys: [Key; 2],
         /// The measured offset.
-        pub z: Vector2<f64>,
-        /// Its noise.
-        pub noise: NoiseModel,
+        pub z: SVector<f64, N>,
+        noise: NoiseModel,
     }
 
-    impl Factor for PointOffset {
+    impl<const N: usize> VectorOffset<N> {
+        /// `q − p` is measured as `z`.
+        pub fn new(p: Key, q: Key, z: SVector<f64, N>, noise: NoiseModel) -> Self {
+            VectorOffset { keys: [p, q], z, noise }
+        }
+    }
+
+    impl<const N: usize> Residual for VectorOffset<N> {
+        type Variables = (SVector<f64, N>, SVector<f64, N>);
         fn keys(&self) -> &[Key] {
             &self.keys
         }
         fn noise_model(&self) -> &NoiseModel {
             &self.noise
         }
-        fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
-            let p: &Vector2<f64> = v.get(self.keys[0])?;
-            let q: &Vector2<f64> = v.get(self.keys[1])?;
-            let jacobians =
-                if jac { vec![-DMatrix::identity(2, 2), DMatrix::identity(2, 2)] } else { vec![] };
-            Ok(Evaluation { residual: DVector::from_column_slice((q - p - self.z).as_slice()), jacobians })
+        fn residual(&self, (p, q): (&SVector<f64, N>, &SVector<f64, N>), out: &mut Out<'_>) -> Result<()> {
+            out.residual(&(q - p - self.z));
+            out.jacobian(0, &-SMatrix::<f64, N, N>::identity());
+            out.jacobian(1, &SMatrix::<f64, N, N>::identity());
+            Ok(())
         }
     }
 
-    /// `p = z` for a 2D point.
+    /// `p = z` for a vector of dimension `N` (a prior, or a pull towards a target).
     #[derive(Debug, Clone)]
-    pub struct PointPrior {
-        /// `[p]`.
-        pub keys: [Key; 1],
+    pub struct VectorPrior<const N: usize> {
+        keys: [Key; 1],
         /// The prior mean.
-        pub z: Vector2<f64>,
-        /// Its noise.
-        pub noise: NoiseModel,
+        pub z: SVector<f64, N>,
+        noise: NoiseModel,
     }
 
-    impl Factor for PointPrior {
+    impl<const N: usize> VectorPrior<N> {
+        /// `p` is measured as `z`.
+        pub fn new(p: Key, z: SVector<f64, N>, noise: NoiseModel) -> Self {
+            VectorPrior { keys: [p], z, noise }
+        }
+    }
+
+    impl<const N: usize> Residual for VectorPrior<N> {
+        type Variables = (SVector<f64, N>,);
         fn keys(&self) -> &[Key] {
             &self.keys
         }
         fn noise_model(&self) -> &NoiseModel {
             &self.noise
         }
-        fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
-            let p: &Vector2<f64> = v.get(self.keys[0])?;
-            let jacobians = if jac { vec![DMatrix::identity(2, 2)] } else { vec![] };
-            Ok(Evaluation { residual: DVector::from_column_slice((p - self.z).as_slice()), jacobians })
+        fn residual(&self, (p,): (&SVector<f64, N>,), out: &mut Out<'_>) -> Result<()> {
+            out.residual(&(p - self.z));
+            out.jacobian(0, &SMatrix::<f64, N, N>::identity());
+            Ok(())
         }
     }
 
@@ -215,7 +227,7 @@ pub mod fixtures {
         let key = |i: usize| Key::symbol('p', i as u64);
         let mut g = NonlinearFactorGraph::new();
         let odo = NoiseModel::isotropic(2, 0.01).unwrap_or_else(|_| unreachable!());
-        g.add(PointPrior { keys: [key(0)], z: truth(0), noise: odo.clone() });
+        g.add(VectorPrior::new(key(0), truth(0), odo.clone()));
         let mut values = Values::new();
         let mut pos = truth(0);
         values.insert(key(0), pos);
@@ -223,10 +235,10 @@ pub mod fixtures {
             let z = truth(i) - truth(i - 1) + Vector2::new(noise(), noise());
             pos += z;
             values.insert(key(i), pos);
-            g.add(PointOffset { keys: [key(i - 1), key(i)], z, noise: odo.clone() });
+            g.add(VectorOffset::new(key(i - 1), key(i), z, odo.clone()));
             if i % 20 == 0 && i >= 10 {
                 let z = truth(i) - truth(i - 10) + Vector2::new(noise(), noise());
-                g.add(PointOffset { keys: [key(i - 10), key(i)], z, noise: odo.clone() });
+                g.add(VectorOffset::new(key(i - 10), key(i), z, odo.clone()));
             }
         }
         (g, values)

@@ -2,6 +2,7 @@
 //! back ends, and the input errors of the optimisers.
 #![allow(clippy::unwrap_used, missing_docs)]
 
+use factorgraph::testing::fixtures::VectorPrior;
 use factorgraph::testing::{assert_jacobians_match, check_manifold_laws};
 use factorgraph::{
     Evaluation, Factor, FactorGraphError, GaussNewton, Key, LevenbergMarquardt, LinearSolverKind, LmParams,
@@ -62,27 +63,6 @@ impl Factor for Range {
     }
 }
 
-/// Prior on a point.
-struct Prior {
-    keys: [Key; 1],
-    z: P2,
-    noise: NoiseModel,
-}
-
-impl Factor for Prior {
-    fn keys(&self) -> &[Key] {
-        &self.keys
-    }
-    fn noise_model(&self) -> &NoiseModel {
-        &self.noise
-    }
-    fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
-        let p: &P2 = v.get(self.keys[0])?;
-        let jacobians = if jac { vec![DMatrix::identity(2, 2)] } else { vec![] };
-        Ok(Evaluation { residual: DVector::from_column_slice((p - self.z).as_slice()), jacobians })
-    }
-}
-
 fn p(i: u64) -> Key {
     Key::symbol('p', i)
 }
@@ -102,7 +82,7 @@ fn range_network() -> (NonlinearFactorGraph, Values, Values) {
         }
     }
     for i in [0u64, 3] {
-        g.add(Prior { keys: [p(i)], z: truth(i), noise: NoiseModel::isotropic(2, 0.01).unwrap() });
+        g.add(VectorPrior::new(p(i), truth(i), NoiseModel::isotropic(2, 0.01).unwrap()));
     }
     let mut init = Values::new();
     let mut t = Values::new();
@@ -186,7 +166,7 @@ fn robust_kernel_rejects_an_outlier() {
     let mut g = NonlinearFactorGraph::new();
     let cauchy = NoiseModel::isotropic(2, 0.1).unwrap().with_robust(RobustKernel::Cauchy { k: 1.0 }).unwrap();
     for z in [P2::new(1.0, 1.0), P2::new(1.01, 0.99), P2::new(0.99, 1.0), P2::new(8.0, -5.0)] {
-        g.add(Prior { keys: [p(0)], z, noise: cauchy.clone() });
+        g.add(VectorPrior::new(p(0), z, cauchy.clone()));
     }
     let mut v = Values::new();
     v.insert(p(0), P2::new(0.9, 0.9));
@@ -244,7 +224,6 @@ fn optimiser_input_errors() {
 /// the inliers' mean.
 #[test]
 fn gnc_escapes_the_basin_a_redescending_kernel_is_stuck_in() {
-    use factorgraph::testing::fixtures::PointPrior;
     use factorgraph::{GncParams, optimize_gnc};
     let key = Key::symbol('p', 0);
     let mut points = Vec::new();
@@ -263,7 +242,7 @@ fn gnc_escapes_the_basin_a_redescending_kernel_is_stuck_in() {
             if let Some(k) = kernel {
                 noise = noise.with_robust(k)?;
             }
-            g.add(PointPrior { keys: [key], z: *z, noise });
+            g.add(VectorPrior::new(key, *z, noise));
         }
         Ok(g)
     };

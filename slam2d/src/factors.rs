@@ -1,4 +1,5 @@
-//! The planar SLAM factors, one per line type of the scenario format.
+//! The planar SLAM factors, one per line type of the scenario format, each a typed
+//! [`Residual`] (so a [`factorgraph::Factor`]).
 //!
 //! Residuals (unwhitened; Jacobians with respect to GTSAM's `Pose2` chart, see [`crate::geometry`]):
 //!
@@ -12,16 +13,8 @@
 //! | [`PointPrior`] | `EDGE_PRIOR_XY` | `a − z` |
 
 use crate::geometry::{Point2, Pose2, wrap_angle};
-use factorgraph::{Evaluation, Factor, FactorGraphError, Key, NoiseModel, Result, Values};
-use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, SMatrix};
-
-fn dm<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> DMatrix<f64> {
-    DMatrix::from_column_slice(R, C, m.as_slice())
-}
-
-fn dv(v: &[f64]) -> DVector<f64> {
-    DVector::from_column_slice(v)
-}
+use factorgraph::{FactorGraphError, Key, NoiseModel, Out, Residual, Result};
+use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 
 /// `∂ local(E ∘ P(δ)) / ∂δ` at 0 for GTSAM's chart: `diag(R_E, 1)`.
 fn right_jacobian(e: &Pose2) -> Matrix3<f64> {
@@ -46,18 +39,19 @@ impl PosePrior {
     }
 }
 
-impl Factor for PosePrior {
+impl Residual for PosePrior {
+    type Variables = (Pose2,);
     fn keys(&self) -> &[Key] {
         &self.keys
     }
     fn noise_model(&self) -> &NoiseModel {
         &self.noise
     }
-    fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
-        let x: &Pose2 = v.get(self.keys[0])?;
+    fn residual(&self, (x,): (&Pose2,), out: &mut Out<'_>) -> Result<()> {
         let e = self.z.between(x);
-        let jacobians = if jac { vec![dm(&right_jacobian(&e))] } else { vec![] };
-        Ok(Evaluation { residual: dv(&e.coords()), jacobians })
+        out.residual(&Vector3::from(e.coords()));
+        out.jacobian(0, &right_jacobian(&e));
+        Ok(())
     }
 }
 
@@ -77,30 +71,29 @@ impl Between {
     }
 }
 
-impl Factor for Between {
+impl Residual for Between {
+    type Variables = (Pose2, Pose2);
     fn keys(&self) -> &[Key] {
         &self.keys
     }
     fn noise_model(&self) -> &NoiseModel {
         &self.noise
     }
-    fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
-        let xi: &Pose2 = v.get(self.keys[0])?;
-        let xj: &Pose2 = v.get(self.keys[1])?;
+    fn residual(&self, (xi, xj): (&Pose2, &Pose2), out: &mut Out<'_>) -> Result<()> {
         let h = xi.between(xj);
         let e = self.z.between(&h);
-        let jacobians = if jac {
+        out.residual(&Vector3::from(e.coords()));
+        if out.wants_jacobians() {
             // x_i ← x_i ∘ P(δ): E ← z⁻¹ P(δ)⁻¹ h.
             let rzt = self.z.rotation().transpose();
             let mut ji = Matrix3::zeros();
             ji.fixed_view_mut::<2, 2>(0, 0).copy_from(&(-rzt));
             ji.fixed_view_mut::<2, 1>(0, 2).copy_from(&(rzt * Point2::new(h.y, -h.x)));
             ji[(2, 2)] = -1.0;
-            vec![dm(&ji), dm(&right_jacobian(&e))]
-        } else {
-            vec![]
-        };
-        Ok(Evaluation { residual: dv(&e.coords()), jacobians })
+            out.jacobian(0, &ji);
+            out.jacobian(1, &right_jacobian(&e));
+        }
+        Ok(())
     }
 }
 
@@ -132,16 +125,15 @@ impl BearingRange {
     }
 }
 
-impl Factor for BearingRange {
+impl Residual for BearingRange {
+    type Variables = (Pose2, Point2);
     fn keys(&self) -> &[Key] {
         &self.keys
     }
     fn noise_model(&self) -> &NoiseModel {
         &self.noise
     }
-    fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
-        let x: &Pose2 = v.get(self.keys[0])?;
-        let l: &Point2 = v.get(self.keys[1])?;
+    fn residual(&self, (x, l): (&Pose2, &Point2), out: &mut Out<'_>) -> Result<()> {
         let (d, jx, jl) = relative_point(x, l);
         let r2 = d.norm_squared();
         if r2 < 1e-24 {
@@ -153,14 +145,13 @@ impl Factor for BearingRange {
             });
         }
         let r = r2.sqrt();
-        let residual = dv(&[wrap_angle(d.y.atan2(d.x) - self.bearing), r - self.range]);
-        let jacobians = if jac {
+        out.residual(&Vector2::new(wrap_angle(d.y.atan2(d.x) - self.bearing), r - self.range));
+        if out.wants_jacobians() {
             let dd = Matrix2::new(-d.y / r2, d.x / r2, d.x / r, d.y / r);
-            vec![dm(&(dd * jx)), dm(&(dd * jl))]
-        } else {
-            vec![]
-        };
-        Ok(Evaluation { residual, jacobians })
+            out.jacobian(0, &(dd * jx));
+            out.jacobian(1, &(dd * jl));
+        }
+        Ok(())
     }
 }
 
@@ -180,19 +171,20 @@ impl PointInPose {
     }
 }
 
-impl Factor for PointInPose {
+impl Residual for PointInPose {
+    type Variables = (Pose2, Point2);
     fn keys(&self) -> &[Key] {
         &self.keys
     }
     fn noise_model(&self) -> &NoiseModel {
         &self.noise
     }
-    fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
-        let x: &Pose2 = v.get(self.keys[0])?;
-        let l: &Point2 = v.get(self.keys[1])?;
+    fn residual(&self, (x, l): (&Pose2, &Point2), out: &mut Out<'_>) -> Result<()> {
         let (d, jx, jl) = relative_point(x, l);
-        let jacobians = if jac { vec![dm(&jx), dm(&jl)] } else { vec![] };
-        Ok(Evaluation { residual: dv((d - self.z).as_slice()), jacobians })
+        out.residual(&(d - self.z));
+        out.jacobian(0, &jx);
+        out.jacobian(1, &jl);
+        Ok(())
     }
 }
 
@@ -212,18 +204,19 @@ impl PointDisplacement {
     }
 }
 
-impl Factor for PointDisplacement {
+impl Residual for PointDisplacement {
+    type Variables = (Point2, Point2);
     fn keys(&self) -> &[Key] {
         &self.keys
     }
     fn noise_model(&self) -> &NoiseModel {
         &self.noise
     }
-    fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
-        let a: &Point2 = v.get(self.keys[0])?;
-        let b: &Point2 = v.get(self.keys[1])?;
-        let jacobians = if jac { vec![-DMatrix::identity(2, 2), DMatrix::identity(2, 2)] } else { vec![] };
-        Ok(Evaluation { residual: dv((b - a - self.z).as_slice()), jacobians })
+    fn residual(&self, (a, b): (&Point2, &Point2), out: &mut Out<'_>) -> Result<()> {
+        out.residual(&(b - a - self.z));
+        out.jacobian(0, &-Matrix2::identity());
+        out.jacobian(1, &Matrix2::identity());
+        Ok(())
     }
 }
 
@@ -243,17 +236,18 @@ impl PointPrior {
     }
 }
 
-impl Factor for PointPrior {
+impl Residual for PointPrior {
+    type Variables = (Point2,);
     fn keys(&self) -> &[Key] {
         &self.keys
     }
     fn noise_model(&self) -> &NoiseModel {
         &self.noise
     }
-    fn evaluate(&self, v: &Values, jac: bool) -> Result<Evaluation> {
-        let a: &Point2 = v.get(self.keys[0])?;
-        let jacobians = if jac { vec![DMatrix::identity(2, 2)] } else { vec![] };
-        Ok(Evaluation { residual: dv((a - self.z).as_slice()), jacobians })
+    fn residual(&self, (a,): (&Point2,), out: &mut Out<'_>) -> Result<()> {
+        out.residual(&(a - self.z));
+        out.jacobian(0, &Matrix2::identity());
+        Ok(())
     }
 }
 
@@ -261,7 +255,7 @@ impl Factor for PointPrior {
 mod tests {
     use super::*;
     use factorgraph::testing::assert_jacobians_match;
-    use factorgraph::{LevenbergMarquardt, LmParams, NonlinearFactorGraph};
+    use factorgraph::{Factor, LevenbergMarquardt, LmParams, NonlinearFactorGraph, Values};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use std::f64::consts::PI;

@@ -51,19 +51,19 @@
 //! iteration. That ratio is small when the constraint forces are small next to the measurement
 //! information, as for the frame-of-reference constraints of the map merge.
 //! ```
-//! use factorgraph::{Evaluation, Factor, Key, NoiseModel, Values};
-//! use nalgebra::{DMatrix, DVector, Vector2};
+//! use factorgraph::{Key, NoiseModel, Out, Residual, Values};
+//! use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
 //! use sqp::{Constraint, ConstrainedFactorGraph, Sqp, SqpParams};
 //!
 //! struct Pull { keys: [Key; 1], noise: NoiseModel }
-//! impl Factor for Pull {
+//! impl Residual for Pull {
+//!     type Variables = (Vector2<f64>,);
 //!     fn keys(&self) -> &[Key] { &self.keys }
 //!     fn noise_model(&self) -> &NoiseModel { &self.noise }
-//!     fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
-//!         let p: &Vector2<f64> = v.get(self.keys[0])?;
-//!         let r = p - Vector2::new(1.2, 0.0);
-//!         Ok(Evaluation { residual: DVector::from_column_slice(r.as_slice()),
-//!                         jacobians: if jac { vec![DMatrix::identity(2, 2)] } else { vec![] } })
+//!     fn residual(&self, (p,): (&Vector2<f64>,), out: &mut Out<'_>) -> factorgraph::Result<()> {
+//!         out.residual(&(p - Vector2::new(1.2, 0.0)));
+//!         out.jacobian(0, &Matrix2::identity());
+//!         Ok(())
 //!     }
 //! }
 //! struct Circle { keys: [Key; 1] }

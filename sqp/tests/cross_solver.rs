@@ -7,9 +7,8 @@
 //! on multipliers, whose recovery (from `(C Cᵀ) λ = −C g`) squares the condition of `C`.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-use factorgraph::{
-    Evaluation, Factor, FactorGraphError, JacobianFactor, Key, NoiseModel, Values, VectorValues,
-};
+use factorgraph::testing::fixtures::VectorPrior;
+use factorgraph::{FactorGraphError, JacobianFactor, Key, NoiseModel, Values, VectorValues};
 use faer::Mat;
 use nalgebra::{DMatrix, DVector, Vector2, Vector3};
 use sqp::fixtures::{base_key, landmark_key, merge_problem, random_qp};
@@ -63,29 +62,6 @@ fn random_constrained_least_squares_agree() {
     }
 }
 
-/// Pull towards (1.2, 0) with sigma 0.1, constrained to the unit circle: x* = (1, 0), λ = 20.
-struct Pull {
-    keys: [Key; 1],
-    target: Vector2<f64>,
-    noise: NoiseModel,
-}
-
-impl Factor for Pull {
-    fn keys(&self) -> &[Key] {
-        &self.keys
-    }
-    fn noise_model(&self) -> &NoiseModel {
-        &self.noise
-    }
-    fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
-        let p: &Vector2<f64> = v.get(self.keys[0])?;
-        Ok(Evaluation {
-            residual: DVector::from_column_slice((p - self.target).as_slice()),
-            jacobians: if jac { vec![DMatrix::identity(2, 2)] } else { vec![] },
-        })
-    }
-}
-
 struct Circle {
     keys: [Key; 1],
 }
@@ -109,11 +85,8 @@ impl Constraint for Circle {
 fn circle_problem() -> (ConstrainedFactorGraph, Values) {
     let k = Key::symbol('p', 0);
     let mut g = ConstrainedFactorGraph::new();
-    g.soft.add(Pull {
-        keys: [k],
-        target: Vector2::new(1.2, 0.0),
-        noise: NoiseModel::isotropic(2, 0.1).unwrap(),
-    });
+    // Pull towards (1.2, 0) with sigma 0.1, constrained to the unit circle: x* = (1, 0), λ = 20.
+    g.soft.add(VectorPrior::new(k, Vector2::new(1.2, 0.0), NoiseModel::isotropic(2, 0.1).unwrap()));
     g.add_constraint(Circle { keys: [k] });
     let mut v = Values::new();
     v.insert(k, Vector2::new(0.3, 0.8));
@@ -153,28 +126,6 @@ impl Constraint for RelativePose {
     }
 }
 
-struct Prior3 {
-    keys: [Key; 1],
-    z: Vector3<f64>,
-    noise: NoiseModel,
-}
-
-impl Factor for Prior3 {
-    fn keys(&self) -> &[Key] {
-        &self.keys
-    }
-    fn noise_model(&self) -> &NoiseModel {
-        &self.noise
-    }
-    fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
-        let p: &Vector3<f64> = v.get(self.keys[0])?;
-        Ok(Evaluation {
-            residual: DVector::from_column_slice((p - self.z).as_slice()),
-            jacobians: if jac { vec![DMatrix::identity(3, 3)] } else { vec![] },
-        })
-    }
-}
-
 fn relative_pose_problem() -> (ConstrainedFactorGraph, Values, Vector3<f64>, Vector3<f64>) {
     let (a, b) = (Key::symbol('x', 1), Key::symbol('x', 2));
     let z = Vector3::new(2.0, 1.0, 0.7);
@@ -182,8 +133,8 @@ fn relative_pose_problem() -> (ConstrainedFactorGraph, Values, Vector3<f64>, Vec
     let (s, c) = x1.z.sin_cos();
     let x2 = Vector3::new(x1.x + c * z.x - s * z.y, x1.y + s * z.x + c * z.y, x1.z + z.z);
     let mut g = ConstrainedFactorGraph::new();
-    g.soft.add(Prior3 { keys: [a], z: x1, noise: NoiseModel::from_sigmas(&[0.1, 0.1, 0.05]).unwrap() });
-    g.soft.add(Prior3 { keys: [b], z: x2, noise: NoiseModel::from_sigmas(&[0.2, 0.2, 0.1]).unwrap() });
+    g.soft.add(VectorPrior::new(a, x1, NoiseModel::from_sigmas(&[0.1, 0.1, 0.05]).unwrap()));
+    g.soft.add(VectorPrior::new(b, x2, NoiseModel::from_sigmas(&[0.2, 0.2, 0.1]).unwrap()));
     g.add_constraint(RelativePose { keys: [a, b], z });
     let mut v = Values::new();
     v.insert(a, x1 + Vector3::new(0.5, -0.3, 0.4));
