@@ -1,6 +1,6 @@
 //! The one error type of this crate.
 
-use crate::NodeId;
+use crate::ids::NodeId;
 
 /// What can go wrong encoding a message or handling a payload.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -68,6 +68,7 @@
 
 mod agent;
 mod error;
+mod ids;
 mod node;
 mod payload;
 #[cfg(feature = "sim")]
@@ -78,8 +79,9 @@ mod wire;
 
 pub use agent::{Agent, drive};
 pub use error::CommsError;
+pub use ids::{NodeId, Version};
 pub use node::{Node, ProtocolConfig, Stats};
-pub use payload::{NodeId, Payload, Version};
+pub use payload::Payload;
 pub use slots::Slots;
 pub use transport::{Transport, step_node};
 pub use wire::{Body, Entry, Message, PROTOCOL_VERSION, Rejection, decode, encode};

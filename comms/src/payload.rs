@@ -1,14 +1,9 @@
 //! What slots hold: the payload trait, node ids and versions.
 
 use crate::CommsError;
+use crate::ids::NodeId;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
-
-/// A node (robot) of the network.
-pub type NodeId = u32;
-
-/// A payload version (a timestamp): larger is newer.
-pub type Version = u64;
 
 /// What slots hold.
 pub trait Payload: Clone + Serialize + DeserializeOwned {

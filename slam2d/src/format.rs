@@ -141,7 +141,7 @@ impl RobotFile {
 
     /// The part of this robot's data up to its `n`-th pose in id order: those poses, the
     /// measurements among them, and the `VERTEX_XY` values of the landmarks they see (the data
-    /// of an earlier version, for [`crate::distributed::condense_after`]).
+    /// of an earlier version, for `distributed::condense_after`).
     pub fn first_poses(&self, n: usize) -> RobotFile {
         let keep: BTreeSet<u64> = self.poses.keys().take(n).copied().collect();
         let measurements =

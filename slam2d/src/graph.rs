@@ -72,6 +72,32 @@ impl FactorOptions {
     }
 }
 
+/// The local graph of one robot, in its own frame, with its initial values and the fixed key.
+///
+/// # Errors
+/// Invalid ids or noise.
+pub fn local_graph(
+    robot: &RobotFile,
+    options: &FactorOptions,
+) -> Result<(NonlinearFactorGraph, Values, Key)> {
+    let mut graph = NonlinearFactorGraph::new();
+    for f in robot_factors(robot, 0, PriorFrame::Local, options)? {
+        graph.add_boxed(f);
+    }
+    let mut values = Values::new();
+    for (id, p) in &robot.poses {
+        values.insert(pose_key(0, *id)?, *p);
+    }
+    let used = graph.keys();
+    for (id, p) in robot.initial_landmarks() {
+        let k = landmark_key(id)?;
+        if used.contains(&k) {
+            values.insert(k, p);
+        }
+    }
+    Ok((graph, values, pose_key(0, robot.fix)?))
+}
+
 /// Minimises the graph `build(options)` from `values`, holding `fixed`: Levenberg-Marquardt with
 /// `lm`, or, with [`FactorOptions::gnc`], graduated non-convexity ending with `lm`. Returns the
 /// final graph (to linearise consistently), the report and the iterations over all solves.

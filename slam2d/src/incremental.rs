@@ -147,7 +147,7 @@ pub fn incremental_estimate(robot: &RobotFile, options: &IncrementalOptions) -> 
             }
             _ => true,
         });
-        let (graph, mut values, fix) = crate::distributed::local_graph(&active, &factors)?;
+        let (graph, mut values, fix) = crate::graph::local_graph(&active, &factors)?;
         // Poses no factor touches yet stay as placed.
         let used = graph.keys();
         let idle: Vec<_> = values.keys().filter(|k| !used.contains(k)).collect();

@@ -11,36 +11,10 @@ use super::options::LocalOptions;
 use crate::error::{Result, Slam2dError};
 use crate::format::RobotFile;
 use crate::geometry::{Point2, Pose2};
-use crate::graph::{FactorOptions, Fit, PriorFrame, landmark_key, optimize_graph, pose_key, robot_factors};
+use crate::graph::{FactorOptions, Fit, landmark_key, local_graph, optimize_graph, pose_key};
 use factorgraph::{Key, NonlinearFactorGraph, Values};
 use std::collections::BTreeSet;
 use std::time::Instant;
-
-/// The local graph of one robot, in its own frame, with its initial values and the fixed key.
-///
-/// # Errors
-/// Invalid ids or noise.
-pub fn local_graph(
-    robot: &RobotFile,
-    options: &FactorOptions,
-) -> Result<(NonlinearFactorGraph, Values, Key)> {
-    let mut graph = NonlinearFactorGraph::new();
-    for f in robot_factors(robot, 0, PriorFrame::Local, options)? {
-        graph.add_boxed(f);
-    }
-    let mut values = Values::new();
-    for (id, p) in &robot.poses {
-        values.insert(pose_key(0, *id)?, *p);
-    }
-    let used = graph.keys();
-    for (id, p) in robot.initial_landmarks() {
-        let k = landmark_key(id)?;
-        if used.contains(&k) {
-            values.insert(k, p);
-        }
-    }
-    Ok((graph, values, pose_key(0, robot.fix)?))
-}
 
 /// The local module: optimise, relinearise at the optimum, partially eliminate the private
 /// variables, and package the density on the shared ones.
@@ -59,7 +33,7 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
 /// keeps the previous version's factor bit for bit, with the point it was linearised at
 /// ([`MapFactor::point`](super::MapFactor::point)); a receiver carries it to the map's estimates
 /// ([`ContributedMap::at_estimates`](super::ContributedMap::at_estimates)). A new version then repeats most of the previous one,
-/// and travels as a [`crate::delta::MapDelta`] of the parts that changed. With
+/// and travels as a `delta::MapDelta` of the parts that changed. With
 /// [`LocalOptions::held_segments`], the map covers only the measurements up to a keyframe
 /// ([`Condensation::covered`]).
 ///

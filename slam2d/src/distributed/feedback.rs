@@ -2,7 +2,6 @@
 //! from a global map.
 
 use super::condensation::Condensation;
-use super::condense::local_graph;
 use super::density::{condense_at, shared_key};
 use super::keyframes::Keyframes;
 use super::map::SharedVariable;
@@ -12,6 +11,7 @@ use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, RobotFile};
 use crate::geometry::Point2;
 use crate::graph::landmark_key;
+use crate::graph::local_graph;
 use factorgraph::{Key, LevenbergMarquardt};
 use std::collections::BTreeSet;
 use std::time::Instant;

@@ -29,7 +29,7 @@
 //! | `density` | partial elimination into dense or per-segment factors |
 //! | `kept_factors` | a previous version's factors reused where the point holds |
 //! | `held` | [`coverage`] and condensations that hold back the newest segments |
-//! | `condense` | [`condense`], [`condense_after`], [`local_graph`]: the local module |
+//! | `condense` | [`condense`], [`condense_after`]: the local module (its graph: [`local_graph`]) |
 //! | `feedback` | [`recondense`]: relinearisation with global feedback |
 //! | `frame_constraint` | [`FrameConstraint`]: `T^r ⊕ l_j = l^r_j` (eq. 4) |
 //! | `merge_result` | [`MergeResult`], [`CopyTest`]: what the global module returns |
@@ -60,9 +60,10 @@ mod sighting;
 mod solve;
 mod substitution;
 
+pub use crate::graph::local_graph;
 pub use associations::landmark_marginals;
 pub use condensation::{Condensation, Support};
-pub use condense::{condense, condense_after, local_graph};
+pub use condense::{condense, condense_after};
 pub use feedback::recondense;
 pub use frame_constraint::FrameConstraint;
 pub use global_graph::{map_factors, origin_key};
