@@ -8,7 +8,7 @@ use super::kept_factors::keep_factors;
 use super::keyframes::Keyframes;
 use super::map::SharedVariable;
 use super::options::LocalOptions;
-use crate::error::{Result, Slam2dError};
+use crate::error::Result;
 use crate::format::RobotFile;
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{FactorOptions, Fit, landmark_key, local_graph, optimize_graph, pose_key};
@@ -50,6 +50,7 @@ pub fn condense_after(
     options: &LocalOptions,
     previous: Option<&Condensation>,
 ) -> Result<Condensation> {
+    options.validate()?;
     let start = Instant::now();
     // Two starts: the initialisation (cold), and, after a previous condensation, its optimum
     // with the new part hung off it (warm). The option picks the first; the other is solved
@@ -130,20 +131,15 @@ pub fn condense_after(
     let linear = graph.linearize(&point, &fixed)?;
     let (mut map, bayes_net, mut supports) = match options.partition.keyframes {
         Keyframes::None => condense_at(robot, &linear, &point, &shared, version, false, &raw)?,
-        Keyframes::Every(n) => {
-            if n == 0 {
-                return Err(Slam2dError::InvalidParameter("keyframes every 0 poses".into()));
-            }
-            condense_at(
-                robot,
-                &linear,
-                &point,
-                &with_keyframes(Keyframes::ids(robot, n)),
-                version,
-                true,
-                &raw,
-            )?
-        }
+        Keyframes::Every(n) => condense_at(
+            robot,
+            &linear,
+            &point,
+            &with_keyframes(Keyframes::ids(robot, n)),
+            version,
+            true,
+            &raw,
+        )?,
         Keyframes::Auto => {
             // With relinearisation the previous version's keyframes stay (so its segments can
             // repeat) and only the new part of the trajectory is cut.

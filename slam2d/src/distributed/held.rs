@@ -6,7 +6,7 @@ use super::kept_factors::keep_factors;
 use super::keyframes::Keyframes;
 use super::map::{ContributedMap, SharedVariable};
 use super::options::LocalOptions;
-use crate::error::{Result, Slam2dError};
+use crate::error::Result;
 use crate::format::{RobotFile, RobotMeasurement};
 use crate::graph::{Fit, landmark_key, pose_key};
 use factorgraph::{GaussianFactorGraph, Key, NonlinearFactorGraph, Values};
@@ -39,23 +39,14 @@ fn closed_keyframes(
     options: &LocalOptions,
     previous: Option<&Condensation>,
 ) -> Result<(Vec<u64>, Option<u64>)> {
-    if options.partition.latest_pose {
-        return Err(Slam2dError::InvalidParameter(
-            "held segments and sharing the latest pose exclude each other: the latest pose is held back"
-                .into(),
-        ));
-    }
+    options.validate()?;
     // The keyframes published before stay; those of the segments held back are cut anew with
     // what the robot knows now, but a version never ends before the one it follows.
     let mut keyframes = kept_keyframes(robot, previous);
     let published = keyframes.last().copied();
     match options.partition.keyframes {
-        Keyframes::None => {
-            return Err(Slam2dError::InvalidParameter(
-                "holding back segments needs keyframes (every n poses, or auto)".into(),
-            ));
-        }
-        Keyframes::Every(0) => return Err(Slam2dError::InvalidParameter("keyframes every 0 poses".into())),
+        // Refused by validate with held segments: no keyframes to cut.
+        Keyframes::None | Keyframes::Every(0) => {}
         Keyframes::Every(n) => keyframes = Keyframes::ids(robot, n),
         Keyframes::Auto => {
             keyframes.extend(Keyframes::smallest(robot, 1000, keyframes.iter().max().copied()).0)
@@ -81,8 +72,7 @@ fn ends_by(m: &RobotMeasurement, last: Option<u64>) -> bool {
 /// version covered repeats it).
 ///
 /// # Errors
-/// The option errors of [`condense_after`](super::condense_after) (holding back segments without keyframes, or with
-/// the latest pose shared).
+/// [`LocalOptions::validate`]'s.
 pub fn coverage(robot: &RobotFile, options: &LocalOptions, previous: Option<&Condensation>) -> Result<usize> {
     if options.held_segments == 0 {
         return Ok(robot.measurements.len());
