@@ -69,9 +69,8 @@ pub struct CentralizedSolution {
     /// Seconds spent in the optimiser alone (LM and the optional Gauss-Newton polish).
     pub optimize_seconds: f64,
     /// The error at the solution against the graph's degrees of freedom: far above 1 per
-    /// degree of freedom ([`Fit::normalised`]), the solve most likely stopped in a wrong basin
-    /// (city, 2 robots x 8000 steps, from dead reckoning: 10.1, against 1.00 from the
-    /// incremental estimate).
+    /// degree of freedom ([`Fit::normalised`], [`Fit::likely_wrong_basin`]), the solve most
+    /// likely stopped in a wrong basin.
     pub fit: Fit,
 }
 

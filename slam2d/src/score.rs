@@ -84,7 +84,7 @@ pub fn initialise_base_frames(local_landmarks: &[BTreeMap<u64, Point2>], anchor:
 /// [`initialise_base_frames`] with [`align_robust`]: a few wrong associations do not throw a
 /// robot's frame off. Least squares stays the default: on long drifting runs the local maps
 /// are bent, not wrong, and the least-median fit follows one half of a map at the other's
-/// expense (a worse start for the centralized solve on city 16x2000).
+/// expense.
 pub fn initialise_base_frames_robust(local_landmarks: &[BTreeMap<u64, Point2>], anchor: usize) -> BaseFrames {
     place_base_frames(local_landmarks, anchor, align_robust)
 }

@@ -1,0 +1,27 @@
+//! The shared scenario and map format (`docs/FORMAT.md`): g2o's 2D text format, extended.
+//!
+//! [`Scenario::load`] reads a directory (`robot_<NAME>.g2o`, optional `shared.g2o`,
+//! `truth_landmarks.g2o`, `truth_<NAME>.g2o`); [`Scenario::write`] writes one. Every error names
+//! the file, the line and what is wrong, and nothing half-loaded is returned.
+
+//!
+//! Files: `lines` (the tokenizer that names file and line), `robot` ([`RobotFile`]), `shared`
+//! ([`SharedFile`]), `map` ([`GlobalMap`], [`read_map`], [`write_map`]), `scenario`
+//! ([`Scenario`]).
+
+mod lines;
+mod map;
+mod robot;
+mod scenario;
+mod shared;
+
+pub use map::{GlobalMap, format_map, parse_map, read_map, write_map};
+pub use robot::{
+    RobotFile, RobotMeasurement, format_robot_file, format_robot_measurement, parse_robot_file,
+    valid_robot_name,
+};
+pub use scenario::Scenario;
+pub use shared::{
+    SharedFile, SharedMeasurement, format_shared_file, format_shared_measurement, parse_shared_file,
+    reachable_points,
+};

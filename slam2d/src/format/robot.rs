@@ -1,0 +1,326 @@
+//! A robot's file `robot_<NAME>.g2o`: its poses, its `FIX` pose and its measurements, in its frame.
+
+use super::lines::{Parser, fmt_info2, fmt_info3};
+use crate::error::{Result, Slam2dError};
+use crate::geometry::{Point2, Pose2};
+use nalgebra::{Matrix2, Matrix3};
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// A measurement line of a robot file.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RobotMeasurement {
+    /// `EDGE_SE2 i j dx dy dθ I…`: pose `j` seen from pose `i`.
+    Between {
+        /// From.
+        i: u64,
+        /// To.
+        j: u64,
+        /// Relative pose.
+        z: Pose2,
+        /// Information matrix.
+        information: Matrix3<f64>,
+    },
+    /// `EDGE_SE2_XY i l dx dy I…`: landmark `l` at `z` in pose `i`'s frame.
+    PointInPose {
+        /// Pose.
+        i: u64,
+        /// Landmark.
+        l: u64,
+        /// The point in the pose's frame.
+        z: Point2,
+        /// Information matrix.
+        information: Matrix2<f64>,
+    },
+    /// `BR i l bearing range σ_b σ_r`.
+    BearingRange {
+        /// Pose.
+        i: u64,
+        /// Landmark.
+        l: u64,
+        /// Bearing (radians).
+        bearing: f64,
+        /// Range.
+        range: f64,
+        /// Bearing sigma.
+        bearing_sigma: f64,
+        /// Range sigma.
+        range_sigma: f64,
+    },
+    /// `EDGE_PRIOR_SE2 i x y θ I…`: prior on pose `i`, local frame.
+    PosePrior {
+        /// Pose.
+        i: u64,
+        /// Prior mean.
+        z: Pose2,
+        /// Information matrix.
+        information: Matrix3<f64>,
+    },
+}
+
+impl RobotMeasurement {
+    /// The landmark this measurement observes, if any.
+    pub fn landmark(&self) -> Option<u64> {
+        match self {
+            RobotMeasurement::PointInPose { l, .. } | RobotMeasurement::BearingRange { l, .. } => Some(*l),
+            _ => None,
+        }
+    }
+
+    /// The poses this measurement involves.
+    pub fn poses(&self) -> impl Iterator<Item = u64> {
+        let (i, j) = match self {
+            RobotMeasurement::Between { i, j, .. } => (*i, Some(*j)),
+            RobotMeasurement::PointInPose { i, .. }
+            | RobotMeasurement::BearingRange { i, .. }
+            | RobotMeasurement::PosePrior { i, .. } => (*i, None),
+        };
+        std::iter::once(i).chain(j)
+    }
+
+    /// Numbers on the line, the measurement's size as raw data (ids included).
+    pub fn floats(&self) -> usize {
+        match self {
+            RobotMeasurement::Between { .. } => 11,
+            RobotMeasurement::PointInPose { .. } => 7,
+            RobotMeasurement::BearingRange { .. } => 6,
+            RobotMeasurement::PosePrior { .. } => 10,
+        }
+    }
+}
+
+/// One robot's file: its poses, landmarks and measurements, all in its own frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotFile {
+    /// The robot's name (`robot_<NAME>.g2o`).
+    pub name: String,
+    /// Initial pose estimates by id.
+    pub poses: BTreeMap<u64, Pose2>,
+    /// Initial landmark estimates given by `VERTEX_XY` lines.
+    pub landmarks: BTreeMap<u64, Point2>,
+    /// The pose that defines the local frame (`FIX`, else the lowest pose id).
+    pub fix: u64,
+    /// The measurements in file order.
+    pub measurements: Vec<RobotMeasurement>,
+}
+
+impl RobotFile {
+    /// Every landmark id this robot observes or defines.
+    pub fn landmark_ids(&self) -> BTreeSet<u64> {
+        self.measurements.iter().filter_map(|m| m.landmark()).chain(self.landmarks.keys().copied()).collect()
+    }
+
+    /// Initial landmark estimates: the `VERTEX_XY` value, else from the first observation
+    /// through the initial estimate of the observing pose.
+    pub fn initial_landmarks(&self) -> BTreeMap<u64, Point2> {
+        let mut out = self.landmarks.clone();
+        for m in &self.measurements {
+            let (i, l, local) = match m {
+                RobotMeasurement::PointInPose { i, l, z, .. } => (*i, *l, *z),
+                RobotMeasurement::BearingRange { i, l, bearing, range, .. } => {
+                    (*i, *l, Point2::new(range * bearing.cos(), range * bearing.sin()))
+                }
+                _ => continue,
+            };
+            if let (false, Some(p)) = (out.contains_key(&l), self.poses.get(&i)) {
+                out.insert(l, p.transform_from(&local));
+            }
+        }
+        out
+    }
+
+    /// Raw measurement size in numbers (what the naive approach sends).
+    pub fn raw_floats(&self) -> usize {
+        self.measurements.iter().map(|m| m.floats()).sum()
+    }
+
+    /// The part of this robot's data up to its `n`-th pose in id order: those poses, the
+    /// measurements among them, and the `VERTEX_XY` values of the landmarks they see (the data
+    /// of an earlier version, for `distributed::condense_after`).
+    pub fn first_poses(&self, n: usize) -> RobotFile {
+        let keep: BTreeSet<u64> = self.poses.keys().take(n).copied().collect();
+        let measurements =
+            self.measurements.iter().filter(|m| m.poses().all(|i| keep.contains(&i))).cloned().collect();
+        self.with_measurements(&keep, measurements)
+    }
+
+    /// This robot's data cut down to `measurements` (some of its own) and the poses in `poses`,
+    /// with the `VERTEX_XY` values of the landmarks those measurements see.
+    pub fn with_measurements(&self, poses: &BTreeSet<u64>, measurements: Vec<RobotMeasurement>) -> RobotFile {
+        let seen: BTreeSet<u64> = measurements.iter().filter_map(|m| m.landmark()).collect();
+        RobotFile {
+            name: self.name.clone(),
+            poses: self.poses.iter().filter(|(k, _)| poses.contains(k)).map(|(k, v)| (*k, *v)).collect(),
+            landmarks: self
+                .landmarks
+                .iter()
+                .filter(|(k, _)| seen.contains(k))
+                .map(|(k, v)| (*k, *v))
+                .collect(),
+            fix: self.fix,
+            measurements,
+        }
+    }
+}
+
+/// Whether `name` is a valid robot name: `[A-Za-z0-9_-]{1,64}`.
+pub fn valid_robot_name(name: &str) -> bool {
+    (1..=64).contains(&name.len())
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
+/// Parses one robot file.
+///
+/// # Errors
+/// [`Slam2dError::Format`] naming the line for every kind of bad input; [`Slam2dError::Io`].
+pub fn parse_robot_file(path: &Path, name: &str, text: &str) -> Result<RobotFile> {
+    let p = Parser { path };
+    let mut poses = BTreeMap::new();
+    let mut landmarks = BTreeMap::new();
+    let mut fix: Option<(u64, usize)> = None;
+    let mut measurements = Vec::new();
+    // (pose id, line) references and (landmark id, line) references, checked after the pass.
+    let mut pose_refs: Vec<(u64, usize)> = Vec::new();
+    let mut landmark_refs: Vec<(u64, usize)> = Vec::new();
+    for l in p.lines(text) {
+        match l.fields[0] {
+            "VERTEX_SE2" => {
+                p.arity(&l, 4, "id x y theta")?;
+                let id = p.id(&l, 1)?;
+                let pose = Pose2::new(p.num(&l, 2)?, p.num(&l, 3)?, p.num(&l, 4)?);
+                if poses.insert(id, pose).is_some() {
+                    return Err(p.err(l.number, format!("duplicate VERTEX_SE2 {id}")));
+                }
+            }
+            "VERTEX_XY" => {
+                p.arity(&l, 3, "id x y")?;
+                let id = p.id(&l, 1)?;
+                if landmarks.insert(id, Point2::new(p.num(&l, 2)?, p.num(&l, 3)?)).is_some() {
+                    return Err(p.err(l.number, format!("duplicate VERTEX_XY {id}")));
+                }
+                landmark_refs.push((id, l.number));
+            }
+            "FIX" => {
+                p.arity(&l, 1, "id")?;
+                let id = p.id(&l, 1)?;
+                if fix.is_some() {
+                    return Err(p.err(l.number, "a second FIX line (one pose defines the local frame)"));
+                }
+                fix = Some((id, l.number));
+                pose_refs.push((id, l.number));
+            }
+            "EDGE_SE2" => {
+                p.arity(&l, 11, "i j dx dy dtheta I11 I12 I13 I22 I23 I33")?;
+                let (i, j) = (p.id(&l, 1)?, p.id(&l, 2)?);
+                let z = Pose2::new(p.num(&l, 3)?, p.num(&l, 4)?, p.num(&l, 5)?);
+                let information = p.info3(&l, 6)?;
+                pose_refs.extend([(i, l.number), (j, l.number)]);
+                measurements.push(RobotMeasurement::Between { i, j, z, information });
+            }
+            "EDGE_SE2_XY" => {
+                p.arity(&l, 7, "i l dx dy I11 I12 I22")?;
+                let (i, lm) = (p.id(&l, 1)?, p.id(&l, 2)?);
+                let z = Point2::new(p.num(&l, 3)?, p.num(&l, 4)?);
+                let information = p.info2(&l, 5)?;
+                pose_refs.push((i, l.number));
+                landmark_refs.push((lm, l.number));
+                measurements.push(RobotMeasurement::PointInPose { i, l: lm, z, information });
+            }
+            "BR" => {
+                p.arity(&l, 6, "i l bearing range bearing_sigma range_sigma")?;
+                let (i, lm) = (p.id(&l, 1)?, p.id(&l, 2)?);
+                let (bearing, range) = (p.num(&l, 3)?, p.num(&l, 4)?);
+                if range <= 0.0 {
+                    return Err(p.err(l.number, format!("range must be > 0, found {range}")));
+                }
+                let bearing_sigma = p.sigma(&l, 5, "bearing")?;
+                let range_sigma = p.sigma(&l, 6, "range")?;
+                pose_refs.push((i, l.number));
+                landmark_refs.push((lm, l.number));
+                measurements.push(RobotMeasurement::BearingRange {
+                    i,
+                    l: lm,
+                    bearing,
+                    range,
+                    bearing_sigma,
+                    range_sigma,
+                });
+            }
+            "EDGE_PRIOR_SE2" => {
+                p.arity(&l, 10, "i x y theta I11 I12 I13 I22 I23 I33")?;
+                let i = p.id(&l, 1)?;
+                let z = Pose2::new(p.num(&l, 2)?, p.num(&l, 3)?, p.num(&l, 4)?);
+                let information = p.info3(&l, 5)?;
+                pose_refs.push((i, l.number));
+                measurements.push(RobotMeasurement::PosePrior { i, z, information });
+            }
+            other => {
+                return Err(p.err(l.number, format!("unknown tag {other:?} in a robot file")));
+            }
+        }
+    }
+    if poses.is_empty() {
+        return Err(Slam2dError::Scenario {
+            path: path.to_path_buf(),
+            message: "robot file has no VERTEX_SE2 lines".into(),
+        });
+    }
+    for (id, line) in pose_refs {
+        if !poses.contains_key(&id) {
+            return Err(p.err(line, format!("pose {id} has no VERTEX_SE2")));
+        }
+    }
+    for (id, line) in landmark_refs {
+        if poses.contains_key(&id) {
+            return Err(p.err(line, format!("id {id} is both a pose and a landmark in this file")));
+        }
+    }
+    let fix = match fix {
+        Some((id, _)) => id,
+        None => *poses.keys().next().unwrap_or(&0),
+    };
+    Ok(RobotFile { name: name.to_string(), poses, landmarks, fix, measurements })
+}
+
+/// Appends one robot-file measurement line, with pose ids mapped by `pose_id` (the identity for
+/// a robot file; a renumbering when several robots share one file).
+pub fn format_robot_measurement(s: &mut String, m: &RobotMeasurement, pose_id: impl Fn(u64) -> u64) {
+    match m {
+        RobotMeasurement::Between { i, j, z, information } => {
+            let _ = write!(s, "EDGE_SE2 {} {} {} {} {}", pose_id(*i), pose_id(*j), z.x, z.y, z.theta);
+            fmt_info3(s, information);
+        }
+        RobotMeasurement::PointInPose { i, l, z, information } => {
+            let _ = write!(s, "EDGE_SE2_XY {} {l} {} {}", pose_id(*i), z.x, z.y);
+            fmt_info2(s, information);
+        }
+        RobotMeasurement::BearingRange { i, l, bearing, range, bearing_sigma, range_sigma } => {
+            let _ = write!(s, "BR {} {l} {bearing} {range} {bearing_sigma} {range_sigma}", pose_id(*i));
+        }
+        RobotMeasurement::PosePrior { i, z, information } => {
+            let _ = write!(s, "EDGE_PRIOR_SE2 {} {} {} {}", pose_id(*i), z.x, z.y, z.theta);
+            fmt_info3(s, information);
+        }
+    }
+    s.push('\n');
+}
+
+/// A robot file's text.
+pub fn format_robot_file(r: &RobotFile, header: &str) -> String {
+    let mut s = String::new();
+    for h in header.lines() {
+        let _ = writeln!(s, "# {h}");
+    }
+    for (id, p) in &r.poses {
+        let _ = writeln!(s, "VERTEX_SE2 {id} {} {} {}", p.x, p.y, p.theta);
+    }
+    for (id, p) in &r.landmarks {
+        let _ = writeln!(s, "VERTEX_XY {id} {} {}", p.x, p.y);
+    }
+    let _ = writeln!(s, "FIX {}", r.fix);
+    for m in &r.measurements {
+        format_robot_measurement(&mut s, m, |id| id);
+    }
+    s
+}
