@@ -517,8 +517,8 @@ fn an_error_far_above_its_degrees_of_freedom_is_warned_about() {
         (String::from_utf8_lossy(&out.stderr).into_owned(), std::fs::read_to_string(&report).unwrap())
     };
     let per_dof = |json: &str| -> f64 {
-        let line = json.lines().find(|l| l.contains("\"error_per_dof\"")).expect("error_per_dof");
-        line.split(':').nth(1).unwrap().trim().trim_end_matches(',').parse().unwrap()
+        let report: serde_json::Value = serde_json::from_str(json).unwrap();
+        report["error_per_dof"].as_f64().expect("error_per_dof")
     };
     let (stderr, json) = solve("centralized");
     assert!(!stderr.contains("warning"), "{stderr}");
