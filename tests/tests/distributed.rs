@@ -288,3 +288,24 @@ fn a_cauchy_kernel_rejects_gross_range_outliers() {
     assert!(rc < 0.7 * p && rd < 0.7 * p, "{p} {rc} {rd}");
     assert!(rc < 0.04 && rd < 0.04);
 }
+
+/// Robots condensed side by side give the same solution, bit for bit, whatever the thread count:
+/// every condensation runs on one thread, and the results come back in robot order (with sparse
+/// maps and a feedback round, so recondensation runs side by side too).
+#[test]
+fn the_thread_count_does_not_change_the_solution() {
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 5).unwrap();
+    let solve = |threads: usize| {
+        let mut options = DistributedOptions { threads, feedback_rounds: 1, ..Default::default() };
+        options.local.partition.keyframes = slam2d::distributed::Keyframes::Auto;
+        solve_distributed(&scenario, &options).unwrap()
+    };
+    let one = solve(1);
+    for threads in [2, 3] {
+        let many = solve(threads);
+        assert_eq!(one.merged.map, many.merged.map, "{threads} threads");
+        for (a, b) in one.condensations.iter().zip(&many.condensations) {
+            assert_eq!(a.map, b.map, "{threads} threads: {}'s map", a.map.robot);
+        }
+    }
+}

@@ -38,6 +38,7 @@
 //! | `associations` | [`landmark_marginals`] and the release of wrong associations |
 //! | `merge` | [`merge`], [`merge_step`]: the global module |
 //! | `substitution` | [`merge_by_substitution`]: the same optimum without constraints |
+//! | `parallel` | independent robots' work on several threads, results in robot order |
 //! | `solve` | [`solve_distributed`]: every robot condensed and merged offline |
 
 mod associations;
@@ -54,6 +55,7 @@ mod map;
 mod merge;
 mod merge_result;
 mod options;
+mod parallel;
 mod plan;
 mod relinearise;
 mod sighting;

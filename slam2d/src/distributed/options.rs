@@ -179,7 +179,7 @@ pub fn association_threshold(p: f64) -> f64 {
 }
 
 /// Options of a whole distributed solve.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct DistributedOptions {
     /// The local module.
     pub local: LocalOptions,
@@ -188,6 +188,20 @@ pub struct DistributedOptions {
     /// Rounds of relinearisation with global feedback ([`recondense`](super::recondense)) after the first merge
     /// (default 0: the paper's method).
     pub feedback_rounds: usize,
+    /// Robots condensed side by side, on this many threads (default: the machine's cores). The
+    /// result is the same whatever the number: each robot's condensation runs on one thread.
+    pub threads: usize,
+}
+
+impl Default for DistributedOptions {
+    fn default() -> Self {
+        DistributedOptions {
+            local: LocalOptions::default(),
+            merge: MergeOptions::default(),
+            feedback_rounds: 0,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
 }
 
 impl DistributedOptions {

@@ -7,6 +7,7 @@ use super::map::ContributedMap;
 use super::merge::{merge, merge_step};
 use super::merge_result::MergeResult;
 use super::options::DistributedOptions;
+use super::parallel;
 use crate::error::Result;
 use crate::format::{GlobalMap, Scenario};
 use crate::geometry::Pose2;
@@ -68,8 +69,9 @@ pub fn placed_trajectories(
 /// As [`condense`] and [`merge`].
 pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> Result<DistributedSolution> {
     options.validate()?;
+    let robots = &scenario.robots;
     let condensations: Vec<Condensation> =
-        scenario.robots.iter().map(|r| condense(r, 1, &options.local)).collect::<Result<_>>()?;
+        parallel::each(robots.len(), options.threads, |i| condense(&robots[i], 1, &options.local))?;
     let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
     let mut merge_options = options.merge.clone();
     if merge_options.shared_frame.is_none() {
@@ -80,18 +82,14 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     let mut condensations = condensations;
     for round in 0..options.feedback_rounds {
         let version = 2 + round as u64;
-        condensations = scenario
-            .robots
-            .iter()
-            .zip(&condensations)
-            .map(|(r, c)| {
-                if merged.map.bases.contains_key(&r.name) {
-                    recondense(r, c, &merged.map, version, &options.local)
-                } else {
-                    Ok(c.clone())
-                }
-            })
-            .collect::<Result<_>>()?;
+        let (previous, at) = (&condensations, &merged.map);
+        condensations = parallel::each(robots.len(), options.threads, |i| {
+            if at.bases.contains_key(&robots[i].name) {
+                recondense(&robots[i], &previous[i], at, version, &options.local)
+            } else {
+                Ok(previous[i].clone())
+            }
+        })?;
         let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
         let rejected = merged.rejected.clone();
         let released = rejected.iter().map(|c| (c.robot.clone(), c.landmark)).collect();
