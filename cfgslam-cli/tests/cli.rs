@@ -462,7 +462,8 @@ fn run_sends_deltas_with_relinearisation() {
 }
 
 /// `solve --backend explicit` and `--backend substitution` give the SQP merge's map (sparse maps
-/// too); substitution refuses the options it does not take.
+/// too), with feedback rounds too (measured on hallway: 2.7e-11 m apart after two rounds);
+/// substitution refuses association rejection, which it does not take.
 #[test]
 fn the_substitution_backend_gives_the_same_map() {
     let dir = tmp("substitution");
@@ -480,17 +481,37 @@ fn the_substitution_backend_gives_the_same_map() {
         // All stop at their default tolerances (SQP 1e-9 stationarity, LM tight): about 1e-6 m.
         assert!(max < 1e-4, "{max:e}");
     }
+    // Feedback rounds compose with it: the same Gauss-Newton steps as the SQP merge's.
+    let (direct, substituted) = (dir.join("fd.g2o"), dir.join("fs.g2o"));
+    for (backend, map) in [("direct", &direct), ("substitution", &substituted)] {
+        let out = cfgslam(&[
+            "solve",
+            s(&scen),
+            "--keyframes",
+            "10",
+            "--feedback",
+            "2",
+            "--backend",
+            backend,
+            "--out",
+            s(map),
+        ]);
+        assert!(out.status.success(), "{backend}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let (a, b) =
+        (slam2d::format::read_map(&direct).unwrap(), slam2d::format::read_map(&substituted).unwrap());
+    let (max, _, _) = slam2d::score::raw_difference(&a.landmarks, &b.landmarks);
+    assert!(max < 1e-8, "feedback by substitution differs from SQP's by {max:e} m");
     let bad = cfgslam(&[
         "solve",
         s(&scen),
         "--backend",
         "substitution",
-        "--feedback",
-        "1",
+        "--reject-associations",
         "--out",
         s(&dir.join("x.g2o")),
     ]);
-    assert_one_line_error(&bad, 1, "feedback rounds need the SQP merge");
+    assert_one_line_error(&bad, 1, "does not reject associations");
 }
 
 /// A solve whose error is far above its degrees of freedom (here, observations whose sigmas

@@ -122,3 +122,64 @@ fn feedback_rounds_converge_with_keyframes() {
         assert!(diffs[3] < 1e-6, "{kind:?}: {diffs:?}");
     }
 }
+
+/// Feedback rounds with the merge by substitution: from a map where every copy is `T^r ⊕ l_j`,
+/// one Gauss-Newton step of the substituted problem is the SQP step with the constraints
+/// linearised and eliminated, so every round's map agrees with the SQP merge's, dense maps and
+/// sparse alike (measured: 1e-14 m on box; on hallway the first merges differ by 1.2e-8 m where
+/// the two solvers stopped, and the rounds take that to 2.5e-14 m), and three rounds reach the
+/// centralized optimum.
+#[test]
+fn feedback_rounds_by_substitution_take_the_same_steps() {
+    use slam2d::distributed::{Keyframes, MergeMethod};
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway] {
+        let scenario = simulate(kind, &SimParams::for_kind(kind), 6).unwrap();
+        for keyframes in [Keyframes::None, Keyframes::Auto] {
+            let mut sqp = tight_distributed(3);
+            sqp.local.partition.keyframes = keyframes;
+            let mut substitution = sqp.clone();
+            substitution.merge.method = MergeMethod::Substitution { polish_step_tol: 1e-12 };
+            let label = format!("{kind:?}, keyframes {keyframes}, substitution");
+            let diffs = differences_per_round(&scenario, &substitution, &label);
+            assert!(diffs[3] < 1e-6, "{label}: {diffs:?}");
+            let (a, b) = (
+                solve_distributed(&scenario, &sqp).unwrap(),
+                solve_distributed(&scenario, &substitution).unwrap(),
+            );
+            let gaps: Vec<f64> = a
+                .history
+                .iter()
+                .zip(&b.history)
+                .map(|(x, y)| raw_difference(&x.landmarks, &y.landmarks).0)
+                .collect();
+            eprintln!(
+                "{label}: differences from SQP's rounds {:?}",
+                gaps.iter().map(|d| format!("{d:.1e}")).collect::<Vec<_>>()
+            );
+            assert_eq!(a.history.len(), b.history.len());
+            // The first merges differ by where each solver stopped (hallway: 1.2e-8 m); the
+            // rounds then take the same steps and the difference contracts with them.
+            assert!(gaps[0] < 1e-7, "{label}: the first merges differ by {:e} m", gaps[0]);
+            for (round, d) in gaps.iter().enumerate().skip(1) {
+                assert!(*d < 1e-9, "{label}: round {round} differs from SQP's by {d:e} m");
+            }
+        }
+    }
+}
+
+/// Feedback rounds stop once a round moves the map by no more than the tolerance (the rule of
+/// asynchronous runs): with a cap of 20, box takes a few rounds and its last one moves the map
+/// by at most 1e-9 m; with a tolerance of 1 m, none after the first.
+#[test]
+fn feedback_rounds_stop_when_the_map_stops_moving() {
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 6).unwrap();
+    let dist = solve_distributed(&scenario, &tight_distributed(20)).unwrap();
+    let rounds = dist.history.len() - 1;
+    let n = dist.history.len();
+    let last = dist.history[n - 1].largest_change(&dist.history[n - 2]);
+    eprintln!("box: {rounds} rounds, the last moved the map {last:.1e} m");
+    assert!((2..20).contains(&rounds), "{rounds} rounds");
+    assert!(last <= 1e-9, "{last:e}");
+    let loose = DistributedOptions { feedback_tol: 1.0, ..tight_distributed(20) };
+    assert_eq!(solve_distributed(&scenario, &loose).unwrap().history.len(), 2);
+}

@@ -3,7 +3,7 @@
 use comms::ProtocolConfig;
 use comms::sim::Faults;
 use slam2d::ParseError;
-use slam2d::distributed::{LocalOptions, MergeMethod, MergeOptions};
+use slam2d::distributed::{LocalOptions, MergeOptions};
 use slam2d::{Result, Slam2dError};
 
 /// Settings of an asynchronous run.
@@ -66,7 +66,7 @@ impl AsyncOptions {
     /// [`Slam2dError::InvalidParameter`] naming the setting: a loss or duplication probability
     /// outside `[0, 1)`, a radio range that is not positive, a period or delay of 0, a delay range
     /// upside down; the local and merge settings' own ([`LocalOptions::validate`],
-    /// [`MergeOptions::validate`]); feedback rounds with the merge by substitution.
+    /// [`MergeOptions::validate`]).
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Slam2dError::InvalidParameter(m));
         for (name, p) in [("loss", self.faults.loss), ("duplicate", self.faults.duplicate)] {
@@ -88,11 +88,6 @@ impl AsyncOptions {
         }
         self.local.validate()?;
         self.merge.validate()?;
-        if self.feedback_rounds > 0 && matches!(self.merge.method, MergeMethod::Substitution { .. }) {
-            return bad(
-                "feedback rounds need the SQP merge (the merge by substitution takes none yet)".into()
-            );
-        }
         Ok(())
     }
 }

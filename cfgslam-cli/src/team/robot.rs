@@ -263,24 +263,7 @@ impl SlamAgent<'_> {
         }
         match &self.feedback.1 {
             None => true,
-            Some(at) => map_change(global, at) > self.options.feedback_tol,
+            Some(at) => global.largest_change(at) > self.options.feedback_tol,
         }
     }
-}
-
-/// The largest change between two global maps: of a landmark, or of a base frame's origin
-/// (anything present in only one of them counts as infinite).
-fn map_change(a: &GlobalMap, b: &GlobalMap) -> f64 {
-    if a.landmarks.len() != b.landmarks.len() || a.bases.len() != b.bases.len() {
-        return f64::INFINITY;
-    }
-    let mut change = 0.0f64;
-    for (j, p) in &a.landmarks {
-        change = change.max(b.landmarks.get(j).map_or(f64::INFINITY, |q| (p - q).norm()));
-    }
-    for (r, x) in &a.bases {
-        change =
-            change.max(b.bases.get(r).map_or(f64::INFINITY, |y| (x.translation() - y.translation()).norm()));
-    }
-    change
 }

@@ -5,9 +5,8 @@ use super::global_graph::{Solve, merge_releasing};
 use super::map::ContributedMap;
 use super::merge_result::MergeResult;
 use super::options::{MergeMethod, MergeOptions};
-use super::substitution::merge_by_substitution;
+use super::substitution::{merge_by_substitution, step_by_substitution};
 use crate::error::Result;
-#[cfg(doc)]
 use crate::error::Slam2dError;
 use crate::format::{GlobalMap, SharedFile};
 use std::collections::BTreeSet;
@@ -61,6 +60,15 @@ pub fn merge_step(
     from: &GlobalMap,
     released: &BTreeSet<(String, u64)>,
 ) -> Result<MergeResult> {
+    options.validate()?;
+    if let MergeMethod::Substitution { .. } = options.method {
+        if !released.is_empty() {
+            return Err(Slam2dError::InvalidParameter(
+                "the merge by substitution does not release copies (use the SQP merge)".into(),
+            ));
+        }
+        return step_by_substitution(maps, shared, options, from);
+    }
     let start = Instant::now();
     let (mut result, _) =
         merge_releasing(maps, shared, options, released, None, true, Solve::StepFrom(from))?;

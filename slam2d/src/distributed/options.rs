@@ -5,6 +5,8 @@ use super::keyframes::Keyframes;
 use super::keyframes::Partition;
 use super::relinearise::Relinearise;
 use crate::error::{Result, Slam2dError};
+#[cfg(doc)]
+use crate::format::GlobalMap;
 use crate::graph::FactorOptions;
 use crate::incremental::Initialisation;
 use factorgraph::{LinearSolverKind, LmParams};
@@ -99,7 +101,8 @@ pub enum MergeMethod {
     /// The frame constraints substituted into the map factors and the unconstrained problem
     /// solved by Levenberg-Marquardt, then Gauss-Newton until the step is below
     /// `polish_step_tol` (0: no polish) ([`merge_by_substitution`](super::merge_by_substitution)).
-    /// The same optimum; takes neither association rejection nor feedback rounds yet.
+    /// The same optimum, and in feedback rounds the same Gauss-Newton step; it does not reject
+    /// associations yet.
     Substitution {
         /// Gauss-Newton after LM until the step is below this (0: none).
         polish_step_tol: f64,
@@ -185,9 +188,13 @@ pub struct DistributedOptions {
     pub local: LocalOptions,
     /// The global module.
     pub merge: MergeOptions,
-    /// Rounds of relinearisation with global feedback ([`recondense`](super::recondense)) after the first merge
-    /// (default 0: the paper's method).
+    /// Rounds of relinearisation with global feedback ([`recondense`](super::recondense)) after
+    /// the first merge, at most (default 0: the paper's method).
     pub feedback_rounds: usize,
+    /// A round is taken only while the global map has moved by more than this (m, the largest
+    /// change of a landmark or a base frame's origin, [`GlobalMap::largest_change`]) since the map
+    /// the robots last re-condensed at (default 1e-9): the rule of asynchronous runs too.
+    pub feedback_tol: f64,
     /// Robots condensed side by side, on this many threads (default: the machine's cores). The
     /// result is the same whatever the number: each robot's condensation runs on one thread.
     pub threads: usize,
@@ -199,6 +206,7 @@ impl Default for DistributedOptions {
             local: LocalOptions::default(),
             merge: MergeOptions::default(),
             feedback_rounds: 0,
+            feedback_tol: 1e-9,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
         }
     }
@@ -209,15 +217,15 @@ impl DistributedOptions {
     ///
     /// # Errors
     /// [`Slam2dError::InvalidParameter`] naming the setting ([`LocalOptions::validate`],
-    /// [`MergeOptions::validate`]); feedback rounds with the merge by substitution (a round's
-    /// merge is one Gauss-Newton step of the SQP merge).
+    /// [`MergeOptions::validate`]); a feedback tolerance that is negative or not a number.
     pub fn validate(&self) -> Result<()> {
         self.local.validate()?;
         self.merge.validate()?;
-        if self.feedback_rounds > 0 && matches!(self.merge.method, MergeMethod::Substitution { .. }) {
-            return Err(Slam2dError::InvalidParameter(
-                "feedback rounds need the SQP merge (the merge by substitution takes none yet)".into(),
-            ));
+        if self.feedback_tol.is_nan() || self.feedback_tol < 0.0 {
+            return Err(Slam2dError::InvalidParameter(format!(
+                "the feedback tolerance must be at least 0, got {}",
+                self.feedback_tol
+            )));
         }
         Ok(())
     }

@@ -81,6 +81,13 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     let mut history = vec![merged.map.clone()];
     let mut condensations = condensations;
     for round in 0..options.feedback_rounds {
+        // After a round, the robots were re-condensed at the map before the last: stop once the
+        // last round moved the map by no more than the tolerance.
+        if let [.., at, last] = history.as_slice()
+            && last.largest_change(at) <= options.feedback_tol
+        {
+            break;
+        }
         let version = 2 + round as u64;
         let (previous, at) = (&condensations, &merged.map);
         condensations = parallel::each(robots.len(), options.threads, |i| {

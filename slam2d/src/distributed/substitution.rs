@@ -1,13 +1,14 @@
 //! The global module by substitution: the frame constraints substituted into the map factors
 //! and the unconstrained problem solved by Levenberg-Marquardt.
 
+use super::global_graph::Solve;
 use super::global_graph::origin_key;
 use super::map::{ContributedMap, SharedVariable};
 use super::merge_result::{MergeReport, MergeResult};
 use super::options::MergeOptions;
 use super::plan::{MergePlan, base_key};
 use crate::error::Result;
-use crate::format::SharedFile;
+use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
 use crate::graph::{landmark_key, shared_factors};
 use factorgraph::{
@@ -153,6 +154,33 @@ pub fn merge_by_substitution(
     options: &MergeOptions,
     polish_step_tol: f64,
 ) -> Result<MergeResult> {
+    solve_substituted(maps, shared, options, Solve::Converge, polish_step_tol)
+}
+
+/// [`super::merge_step`] by substitution: one full Gauss-Newton step of the substituted problem
+/// from the global map `from`. When every map was re-condensed at `from` (so each copy is
+/// `T^r ⊕ l_j` there), it is the same linear system as the SQP step with the frame constraints
+/// linearised and eliminated, so the same step.
+///
+/// # Errors
+/// As [`super::merge_step`].
+pub(super) fn step_by_substitution(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    from: &GlobalMap,
+) -> Result<MergeResult> {
+    solve_substituted(maps, shared, options, Solve::StepFrom(from), 0.0)
+}
+
+/// The substituted graph of `maps`, solved as `solve` says.
+fn solve_substituted(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    solve: Solve<'_>,
+    polish_step_tol: f64,
+) -> Result<MergeResult> {
     let start = std::time::Instant::now();
     let plan = MergePlan::new(maps, shared, options)?;
     let (robots, frames) = (&plan.robots, &plan.frames);
@@ -219,6 +247,18 @@ pub fn merge_by_substitution(
     }
     plan.insert_landmarks(&mut values, &graph.keys())?;
     let lm = LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky);
+    if let Solve::StepFrom(from) = solve {
+        plan.insert_start(&mut values, from)?;
+        let step = LmParams {
+            relative_error_tol: 0.0,
+            absolute_error_tol: 0.0,
+            step_tol: 0.0,
+            max_iterations: 1,
+            ..lm
+        };
+        let report = factorgraph::GaussNewton::new(step).optimize_with_fixed(&graph, values, &fixed)?;
+        return substituted_result(&plan, report, start);
+    }
     let mut report = LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
     if polish_step_tol > 0.0 {
         let gn = LmParams {
@@ -230,6 +270,16 @@ pub fn merge_by_substitution(
         };
         report = factorgraph::GaussNewton::new(gn).optimize_with_fixed(&graph, report.values, &fixed)?;
     }
+    substituted_result(&plan, report, start)
+}
+
+/// The merge's result from the substituted problem's report.
+fn substituted_result(
+    plan: &MergePlan<'_>,
+    report: factorgraph::OptimizationReport,
+    start: std::time::Instant,
+) -> Result<MergeResult> {
+    let (robots, frames) = (&plan.robots, &plan.frames);
     let (map, _) = plan.global_map(&report.values)?;
     Ok(MergeResult {
         map,

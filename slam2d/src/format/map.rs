@@ -19,6 +19,27 @@ pub struct GlobalMap {
     pub bases: BTreeMap<String, Pose2>,
 }
 
+impl GlobalMap {
+    /// The largest change between two maps: of a landmark, or of a base frame's origin
+    /// (anything present in only one of them counts as infinite). Feedback rounds stop once the
+    /// map moves by less than a tolerance.
+    pub fn largest_change(&self, other: &GlobalMap) -> f64 {
+        if self.landmarks.len() != other.landmarks.len() || self.bases.len() != other.bases.len() {
+            return f64::INFINITY;
+        }
+        let mut change = 0.0f64;
+        for (j, p) in &self.landmarks {
+            change = change.max(other.landmarks.get(j).map_or(f64::INFINITY, |q| (p - q).norm()));
+        }
+        for (r, x) in &self.bases {
+            change = change.max(
+                other.bases.get(r).map_or(f64::INFINITY, |y| (x.translation() - y.translation()).norm()),
+            );
+        }
+        change
+    }
+}
+
 /// Parses a global map file (`VERTEX_XY` lines and `# base NAME x y theta` comments).
 ///
 /// # Errors
