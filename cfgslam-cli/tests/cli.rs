@@ -287,13 +287,17 @@ fn wrong_associations_are_injected_then_released() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("injected 2 wrong associations"));
     let (map, report) = (dir.join("map.g2o"), dir.join("report.json"));
-    let out =
-        cfgslam(&["solve", s(&scen), "--reject-associations", "--out", s(&map), "--report", s(&report)]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-    assert_eq!(json["association_precision"], 1.0);
-    assert_eq!(json["association_recall"], 1.0);
-    assert_eq!(json["rejected_associations"].as_array().unwrap().len(), 2);
+    for extra in [&[][..], &["--keyframes", "auto", "--backend", "substitution"]] {
+        let mut args =
+            vec!["solve", s(&scen), "--reject-associations", "--out", s(&map), "--report", s(&report)];
+        args.extend_from_slice(extra);
+        let out = cfgslam(&args);
+        assert!(out.status.success(), "{extra:?}: {}", String::from_utf8_lossy(&out.stderr));
+        let json = read_json(&report);
+        assert_eq!(json["association_precision"], 1.0, "{extra:?}");
+        assert_eq!(json["association_recall"], 1.0, "{extra:?}");
+        assert_eq!(json["rejected_associations"].as_array().unwrap().len(), 2, "{extra:?}");
+    }
     let bad =
         cfgslam(&["solve", s(&scen), "--method", "centralized", "--reject-associations", "--out", s(&map)]);
     assert_eq!(bad.status.code(), Some(1));
@@ -462,8 +466,7 @@ fn run_sends_deltas_with_relinearisation() {
 }
 
 /// `solve --backend explicit` and `--backend substitution` give the SQP merge's map (sparse maps
-/// too), with feedback rounds too (measured on hallway: 2.7e-11 m apart after two rounds);
-/// substitution refuses association rejection, which it does not take.
+/// too), with feedback rounds too (measured on hallway: 2.7e-11 m apart after two rounds).
 #[test]
 fn the_substitution_backend_gives_the_same_map() {
     let dir = tmp("substitution");
@@ -502,16 +505,6 @@ fn the_substitution_backend_gives_the_same_map() {
         (slam2d::format::read_map(&direct).unwrap(), slam2d::format::read_map(&substituted).unwrap());
     let (max, _, _) = slam2d::score::raw_difference(&a.landmarks, &b.landmarks);
     assert!(max < 1e-8, "feedback by substitution differs from SQP's by {max:e} m");
-    let bad = cfgslam(&[
-        "solve",
-        s(&scen),
-        "--backend",
-        "substitution",
-        "--reject-associations",
-        "--out",
-        s(&dir.join("x.g2o")),
-    ]);
-    assert_one_line_error(&bad, 1, "does not reject associations");
 }
 
 /// A solve whose error is far above its degrees of freedom (here, observations whose sigmas

@@ -61,11 +61,19 @@ fn incremental_initialisation_survives_heading_drift() {
 /// and match the clean data's map; without rejection the map bends by metres; on clean data
 /// nothing is released.
 fn check_wrong_associations(seed: u64) {
-    check_wrong_associations_with(seed, slam2d::distributed::Keyframes::None);
+    check_wrong_associations_with(
+        seed,
+        slam2d::distributed::Keyframes::None,
+        slam2d::distributed::MergeMethod::Sqp,
+    );
 }
 
-/// [`check_wrong_associations`] with contributed maps of these keyframes.
-fn check_wrong_associations_with(seed: u64, keyframes: slam2d::distributed::Keyframes) {
+/// [`check_wrong_associations`] with contributed maps of these keyframes, merged this way.
+fn check_wrong_associations_with(
+    seed: u64,
+    keyframes: slam2d::distributed::Keyframes,
+    method: slam2d::distributed::MergeMethod,
+) {
     use slam2d::distributed::{DistributedOptions, association_threshold, solve_distributed};
     use slam2d::sim::inject_wrong_associations;
     let kind = ScenarioKind::Box;
@@ -76,6 +84,7 @@ fn check_wrong_associations_with(seed: u64, keyframes: slam2d::distributed::Keyf
     assert!(wrong.len() >= 2, "seed {seed}: {} wrong", wrong.len());
     let mut plain_options = DistributedOptions::default();
     plain_options.local.partition.keyframes = keyframes;
+    plain_options.merge.method = method;
     let plain = solve_distributed(&scenario, &plain_options).unwrap();
     let mut options = plain_options.clone();
     options.merge.reject_associations = Some(association_threshold(1e-6));
@@ -94,7 +103,7 @@ fn check_wrong_associations_with(seed: u64, keyframes: slam2d::distributed::Keyf
         rmse(&reference.merged.map, &clean),
     );
     eprintln!(
-        "seed {seed}, keyframes {keyframes:?}: {} wrong, {} released, precision {precision:.2}, recall {recall:.2}; landmark RMSE \
+        "seed {seed}, keyframes {keyframes:?}, {method:?}: {} wrong, {} released, precision {precision:.2}, recall {recall:.2}; landmark RMSE \
          {:.1} mm without rejection, {:.1} mm with, {:.1} mm on the clean data ({} merges, {:.1} s)",
         truth.len(),
         found.len(),
@@ -127,9 +136,12 @@ fn wrong_associations_are_found_and_released_in_the_merge() {
 /// maps, and the map is as good.
 #[test]
 fn wrong_associations_are_released_from_sparse_maps() {
-    for keyframes in [slam2d::distributed::Keyframes::Every(10), slam2d::distributed::Keyframes::Auto] {
-        check_wrong_associations_with(2, keyframes);
+    use slam2d::distributed::{Keyframes, MergeMethod};
+    for keyframes in [Keyframes::Every(10), Keyframes::Auto] {
+        check_wrong_associations_with(2, keyframes, MergeMethod::Sqp);
     }
+    // The merge by substitution releases the same copies.
+    check_wrong_associations_with(2, Keyframes::Auto, MergeMethod::Substitution { polish_step_tol: 0.0 });
 }
 
 /// Five seeds (about a minute): `cargo test --release -p tests -- --ignored wrong_associations

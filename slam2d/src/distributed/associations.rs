@@ -1,10 +1,11 @@
 //! Association rejection: copies of landmarks the merged map explains badly are released, one
 //! at a time, while a release lowers the merge's χ² by more than a threshold.
 
-use super::global_graph::{Marginals, Solve, merge_releasing};
+use super::global_graph::{Solve, merge_releasing};
 use super::map::{ContributedMap, SharedVariable};
-use super::merge_result::{CopyTest, MergeResult};
-use super::options::MergeOptions;
+use super::merge_result::{CopyTest, Marginals, MergeResult};
+use super::options::{MergeMethod, MergeOptions};
+use super::substitution::merge_by_substitution_releasing;
 use crate::error::{Result, Slam2dError};
 use crate::format::SharedFile;
 use nalgebra::{DMatrix, Matrix2};
@@ -65,6 +66,25 @@ pub fn landmark_marginals(map: &ContributedMap) -> Result<BTreeMap<u64, Matrix2<
         .collect())
 }
 
+/// One merge with the copies in `released` not tied to their global landmark, and the statistic
+/// of every kept copy, by the method of `options` (without covariances).
+fn trial_merge(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    released: &BTreeSet<(String, u64)>,
+    marginals: &Marginals,
+) -> Result<(MergeResult, Vec<CopyTest>)> {
+    match options.method {
+        MergeMethod::Sqp => {
+            merge_releasing(maps, shared, options, released, Some(marginals), false, Solve::Converge)
+        }
+        MergeMethod::Substitution { polish_step_tol } => {
+            merge_by_substitution_releasing(maps, shared, options, released, Some(marginals), polish_step_tol)
+        }
+    }
+}
+
 /// [`super::merge`] with association rejection: after each merge, every robot's copy of the
 /// [`ASSOCIATION_CANDIDATES`] landmarks worst explained ([`CopyTest::d2`]) is tried released;
 /// the release that lowers the objective `χ²` most is kept if that drop exceeds `threshold`, and
@@ -83,8 +103,7 @@ pub(super) fn merge_rejecting(
         .iter()
         .map(|m| Ok(((m.robot.clone(), m.version), landmark_marginals(m)?)))
         .collect::<Result<_>>()?;
-    let (mut current, mut tests) =
-        merge_releasing(maps, shared, options, &released, Some(&marginals), false, Solve::Converge)?;
+    let (mut current, mut tests) = trial_merge(maps, shared, options, &released, &marginals)?;
     let mut merges = 1;
     loop {
         // Each robot keeps at least three associations, so its base frame stays determined.
@@ -105,8 +124,7 @@ pub(super) fn merge_rejecting(
         for c in candidates {
             let mut trial = released.clone();
             trial.insert((c.robot.clone(), c.landmark));
-            let (result, trial_tests) =
-                merge_releasing(maps, shared, options, &trial, Some(&marginals), false, Solve::Converge)?;
+            let (result, trial_tests) = trial_merge(maps, shared, options, &trial, &marginals)?;
             merges += 1;
             let drop = current.report.objective() - result.report.objective();
             if best.as_ref().is_none_or(|b| drop > b.0) {
@@ -122,10 +140,17 @@ pub(super) fn merge_rejecting(
             }
             _ => {
                 // Covariances were skipped in the trials; the final merge computes them.
-                (current, _) =
-                    merge_releasing(maps, shared, options, &released, None, true, Solve::Converge)?;
+                let last = match options.method {
+                    MergeMethod::Sqp => {
+                        merges += 1;
+                        merge_releasing(maps, shared, options, &released, None, true, Solve::Converge)?.0
+                    }
+                    // The substituted merge has no covariances: the last trial is the result.
+                    MergeMethod::Substitution { .. } => current,
+                };
+                current = last;
                 current.rejected = rejected;
-                current.merges = merges + 1;
+                current.merges = merges;
                 current.seconds = start.elapsed().as_secs_f64();
                 return Ok(current);
             }

@@ -3,13 +3,13 @@
 
 use super::frame_constraint::FrameConstraint;
 use super::map::{ContributedMap, SharedVariable};
-use super::merge_result::{CopyTest, MergeReport, MergeResult};
+use super::merge_result::{CopyTest, Marginals, MergeReport, MergeResult};
 use super::options::MergeOptions;
 use super::plan::{MergePlan, base_key};
 use super::sighting::Sighting;
 use crate::error::Result;
 use crate::format::{GlobalMap, SharedFile};
-use crate::geometry::{Point2, Pose2, frame_transform};
+use crate::geometry::{Point2, Pose2};
 use crate::graph::{landmark_key, shared_factors};
 use factorgraph::{
     Factor, GaussianFactorGraph, JacobianFactor, Key, LinearizedFactor, Values, marginal_covariance,
@@ -27,9 +27,6 @@ pub(super) enum Solve<'a> {
     /// One full Gauss-Newton step from this global map.
     StepFrom(&'a GlobalMap),
 }
-
-/// Landmark marginals ([`landmark_marginals`]) of each contributed map, by (robot, version).
-pub(super) type Marginals = BTreeMap<(String, u64), BTreeMap<u64, Matrix2<f64>>>;
 
 /// One merge with the copies in `released` not tied to their global landmark; with `test` (the
 /// maps' marginals), the statistic of every kept copy; with `with_covariances`, the landmarks' marginal covariances.
@@ -128,30 +125,10 @@ pub(super) fn merge_releasing(
             covariances.insert(*j, rot * c * rot.transpose());
         }
     }
-    let mut tests = Vec::new();
-    if let Some(all) = test {
-        for &r in &frames.order {
-            let m = robots[r];
-            let label = MergePlan::label(r)?;
-            let Ok(t) = report.values.get::<Pose2>(base_key(label)) else { continue };
-            let Some(marginals) = all.get(&(m.robot.clone(), m.version)) else { continue };
-            for j in m.landmark_ids() {
-                if released.contains(&(m.robot.clone(), j)) {
-                    continue;
-                }
-                let (Ok(l), Some(own), Some(cov)) = (
-                    report.values.get::<Point2>(landmark_key(j)?),
-                    m.landmark_estimate(j),
-                    marginals.get(&j),
-                ) else {
-                    continue;
-                };
-                let e = frame_transform(t, l).0 - own;
-                let d2 = cov.cholesky().map_or(f64::INFINITY, |c| e.dot(&c.solve(&e)));
-                tests.push(CopyTest { robot: m.robot.clone(), landmark: j, d2, drop: 0.0 });
-            }
-        }
-    }
+    let tests = match test {
+        Some(all) => plan.copy_tests(&report.values, all, released)?,
+        None => Vec::new(),
+    };
     let result = MergeResult {
         map,
         covariances,

@@ -7,6 +7,7 @@ use super::merge_result::MergeResult;
 use super::options::{MergeMethod, MergeOptions};
 use super::substitution::{merge_by_substitution, step_by_substitution};
 use crate::error::Result;
+#[cfg(doc)]
 use crate::error::Slam2dError;
 use crate::format::{GlobalMap, SharedFile};
 use std::collections::BTreeSet;
@@ -24,17 +25,19 @@ pub fn merge(
     options: &MergeOptions,
 ) -> Result<MergeResult> {
     options.validate()?;
+    let start = Instant::now();
+    if let Some(threshold) = options.reject_associations {
+        return merge_rejecting(maps, shared, options, threshold, start);
+    }
     if let MergeMethod::Substitution { polish_step_tol } = options.method {
         return merge_by_substitution(maps, shared, options, polish_step_tol);
     }
-    let start = Instant::now();
-    let Some(threshold) = options.reject_associations else {
+    {
         let (mut result, _) =
             merge_releasing(maps, shared, options, &BTreeSet::new(), None, true, Solve::Converge)?;
         result.seconds = start.elapsed().as_secs_f64();
-        return Ok(result);
-    };
-    merge_rejecting(maps, shared, options, threshold, start)
+        Ok(result)
+    }
 }
 
 /// One Gauss-Newton step of the global module from the global map `from`: the merge's QP with
@@ -62,12 +65,7 @@ pub fn merge_step(
 ) -> Result<MergeResult> {
     options.validate()?;
     if let MergeMethod::Substitution { .. } = options.method {
-        if !released.is_empty() {
-            return Err(Slam2dError::InvalidParameter(
-                "the merge by substitution does not release copies (use the SQP merge)".into(),
-            ));
-        }
-        return step_by_substitution(maps, shared, options, from);
+        return step_by_substitution(maps, shared, options, from, released);
     }
     let start = Instant::now();
     let (mut result, _) =

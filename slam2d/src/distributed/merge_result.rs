@@ -108,3 +108,6 @@ pub struct CopyTest {
     /// (about χ²(2) for a right association); 0 for a copy that was only tested.
     pub drop: f64,
 }
+
+/// Landmark marginals ([`landmark_marginals`]) of each contributed map, by (robot, version).
+pub(super) type Marginals = BTreeMap<(String, u64), BTreeMap<u64, Matrix2<f64>>>;

@@ -101,8 +101,8 @@ pub enum MergeMethod {
     /// The frame constraints substituted into the map factors and the unconstrained problem
     /// solved by Levenberg-Marquardt, then Gauss-Newton until the step is below
     /// `polish_step_tol` (0: no polish) ([`merge_by_substitution`](super::merge_by_substitution)).
-    /// The same optimum, and in feedback rounds the same Gauss-Newton step; it does not reject
-    /// associations yet.
+    /// The same optimum, and in feedback rounds the same Gauss-Newton step; with association
+    /// rejection, the same releases (it computes no covariances).
     Substitution {
         /// Gauss-Newton after LM until the step is below this (0: none).
         polish_step_tol: f64,
@@ -152,19 +152,21 @@ impl MergeOptions {
     ///
     /// # Errors
     /// [`Slam2dError::InvalidParameter`] naming the setting: a rejection threshold that is not
-    /// positive, or one with the merge by substitution (which cannot release copies).
+    /// positive, a polish tolerance that is negative.
     pub fn validate(&self) -> Result<()> {
-        if let Some(t) = self.reject_associations {
-            if t.is_nan() || t <= 0.0 {
-                return Err(Slam2dError::InvalidParameter(format!(
-                    "the association threshold must be positive, got {t}"
-                )));
-            }
-            if matches!(self.method, MergeMethod::Substitution { .. }) {
-                return Err(Slam2dError::InvalidParameter(
-                    "the merge by substitution does not reject associations (use the SQP merge)".into(),
-                ));
-            }
+        if let Some(t) = self.reject_associations
+            && (t.is_nan() || t <= 0.0)
+        {
+            return Err(Slam2dError::InvalidParameter(format!(
+                "the association threshold must be positive, got {t}"
+            )));
+        }
+        if let MergeMethod::Substitution { polish_step_tol } = self.method
+            && (polish_step_tol.is_nan() || polish_step_tol < 0.0)
+        {
+            return Err(Slam2dError::InvalidParameter(format!(
+                "the polish tolerance must be at least 0, got {polish_step_tol}"
+            )));
         }
         Ok(())
     }

@@ -2,10 +2,11 @@
 //! the base-frame initialisation and the initial global landmarks.
 
 use super::map::ContributedMap;
+use super::merge_result::{CopyTest, Marginals};
 use super::options::MergeOptions;
 use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, SharedFile};
-use crate::geometry::{Point2, Pose2};
+use crate::geometry::{Point2, Pose2, frame_transform};
 use crate::graph::{initialise_shared_points, landmark_key};
 use crate::score::{BaseFrames, initialise_base_frames, initialise_base_frames_robust};
 use factorgraph::{Key, Values};
@@ -137,6 +138,37 @@ impl<'a> MergePlan<'a> {
             }
         }
         Ok((map, to_out))
+    }
+
+    /// How well the solution `values` explains every kept copy (robot, landmark), against each
+    /// map's marginals (`all`, by robot and version): the screen of association rejection.
+    pub(super) fn copy_tests(
+        &self,
+        values: &Values,
+        all: &Marginals,
+        released: &BTreeSet<(String, u64)>,
+    ) -> Result<Vec<CopyTest>> {
+        let mut tests = Vec::new();
+        for &r in &self.frames.order {
+            let m = self.robots[r];
+            let label = MergePlan::label(r)?;
+            let Ok(t) = values.get::<Pose2>(base_key(label)) else { continue };
+            let Some(marginals) = all.get(&(m.robot.clone(), m.version)) else { continue };
+            for j in m.landmark_ids() {
+                if released.contains(&(m.robot.clone(), j)) {
+                    continue;
+                }
+                let (Ok(l), Some(own), Some(cov)) =
+                    (values.get::<Point2>(landmark_key(j)?), m.landmark_estimate(j), marginals.get(&j))
+                else {
+                    continue;
+                };
+                let e = frame_transform(t, l).0 - own;
+                let d2 = cov.cholesky().map_or(f64::INFINITY, |c| e.dot(&c.solve(&e)));
+                tests.push(CopyTest { robot: m.robot.clone(), landmark: j, d2, drop: 0.0 });
+            }
+        }
+        Ok(tests)
     }
 }
 

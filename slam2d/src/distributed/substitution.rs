@@ -4,7 +4,7 @@
 use super::global_graph::Solve;
 use super::global_graph::origin_key;
 use super::map::{ContributedMap, SharedVariable};
-use super::merge_result::{MergeReport, MergeResult};
+use super::merge_result::{CopyTest, Marginals, MergeReport, MergeResult};
 use super::options::MergeOptions;
 use super::plan::{MergePlan, base_key};
 use crate::error::Result;
@@ -32,14 +32,19 @@ struct SubstitutedMapFactor {
 }
 
 enum SubstitutedBlock {
+    /// A copy tied to its global landmark: `T ⊕ l − s*`.
     Landmark(Point2),
+    /// A keyframe: `x ⊖ x*`.
     Pose(Pose2),
+    /// A copy released from its global landmark (a wrong association): its own variable in the
+    /// robot's frame, `l^r − s*`.
+    Released(Point2),
 }
 
 impl SubstitutedBlock {
     fn dim(&self) -> usize {
         match self {
-            SubstitutedBlock::Landmark(_) => 2,
+            SubstitutedBlock::Landmark(_) | SubstitutedBlock::Released(_) => 2,
             SubstitutedBlock::Pose(_) => 3,
         }
     }
@@ -76,6 +81,14 @@ impl Factor for SubstitutedMapFactor {
                         jt += cols * dt;
                         let jl = cols * dl;
                         out.push(DMatrix::from_column_slice(rows, 2, jl.as_slice()));
+                    }
+                }
+                (SubstitutedBlock::Released(e), _) => {
+                    let l: &Point2 = values.get(*key)?;
+                    delta[col] = l.x - e.x;
+                    delta[col + 1] = l.y - e.y;
+                    if jacobians {
+                        out.push(cols.into_owned());
                     }
                 }
                 (SubstitutedBlock::Pose(e), _) => {
@@ -154,7 +167,25 @@ pub fn merge_by_substitution(
     options: &MergeOptions,
     polish_step_tol: f64,
 ) -> Result<MergeResult> {
-    solve_substituted(maps, shared, options, Solve::Converge, polish_step_tol)
+    let none = BTreeSet::new();
+    Ok(solve_substituted(maps, shared, options, (&none, None), Solve::Converge, polish_step_tol)?.0)
+}
+
+/// [`merge_by_substitution`] with the copies in `released` not tied to their global landmark,
+/// and with `test` (the maps' marginals) the statistic of every kept copy: a trial merge of
+/// association rejection.
+///
+/// # Errors
+/// As [`merge_by_substitution`].
+pub(super) fn merge_by_substitution_releasing(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    released: &BTreeSet<(String, u64)>,
+    test: Option<&Marginals>,
+    polish_step_tol: f64,
+) -> Result<(MergeResult, Vec<CopyTest>)> {
+    solve_substituted(maps, shared, options, (released, test), Solve::Converge, polish_step_tol)
 }
 
 /// [`super::merge_step`] by substitution: one full Gauss-Newton step of the substituted problem
@@ -169,18 +200,21 @@ pub(super) fn step_by_substitution(
     shared: Option<&SharedFile>,
     options: &MergeOptions,
     from: &GlobalMap,
+    released: &BTreeSet<(String, u64)>,
 ) -> Result<MergeResult> {
-    solve_substituted(maps, shared, options, Solve::StepFrom(from), 0.0)
+    Ok(solve_substituted(maps, shared, options, (released, None), Solve::StepFrom(from), 0.0)?.0)
 }
 
-/// The substituted graph of `maps`, solved as `solve` says.
+/// The substituted graph of `maps` with the copies in `released` on their own, solved as
+/// `solve` says; with marginals, the statistic of every kept copy too.
 fn solve_substituted(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
     options: &MergeOptions,
+    (released, test): (&BTreeSet<(String, u64)>, Option<&Marginals>),
     solve: Solve<'_>,
     polish_step_tol: f64,
-) -> Result<MergeResult> {
+) -> Result<(MergeResult, Vec<CopyTest>)> {
     let start = std::time::Instant::now();
     let plan = MergePlan::new(maps, shared, options)?;
     let (robots, frames) = (&plan.robots, &plan.frames);
@@ -204,7 +238,10 @@ fn solve_substituted(
             fixed.insert(t_key);
         }
         if let (Some(x), Some(origin)) = (origin_key(m, label)?, m.origin_pose()) {
-            for sighting in &m.sightings {
+            // A released sighting alone determines its own copy: it adds nothing, and is left out.
+            for sighting in
+                m.sightings.iter().filter(|s| !released.contains(&(m.robot.clone(), s.landmark())))
+            {
                 let copy = Key::try_labeled('l', label, sighting.landmark())?;
                 graph.add(SubstitutedSighting {
                     keys: [t_key, landmark_key(sighting.landmark())?],
@@ -220,6 +257,13 @@ fn solve_substituted(
             for &i in &f.variables {
                 let e = &m.estimates[i];
                 match m.variables[i] {
+                    SharedVariable::Landmark(j) if released.contains(&(m.robot.clone(), j)) => {
+                        let k = Key::try_labeled('l', label, j)?;
+                        let copy = Point2::new(e[0], e[1]);
+                        values.insert(k, copy);
+                        keys.push(k);
+                        blocks.push(SubstitutedBlock::Released(copy));
+                    }
                     SharedVariable::Landmark(j) => {
                         keys.push(landmark_key(j)?);
                         blocks.push(SubstitutedBlock::Landmark(Point2::new(e[0], e[1])));
@@ -257,7 +301,7 @@ fn solve_substituted(
             ..lm
         };
         let report = factorgraph::GaussNewton::new(step).optimize_with_fixed(&graph, values, &fixed)?;
-        return substituted_result(&plan, report, start);
+        return Ok((substituted_result(&plan, report, start)?, Vec::new()));
     }
     let mut report = LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
     if polish_step_tol > 0.0 {
@@ -270,7 +314,11 @@ fn solve_substituted(
         };
         report = factorgraph::GaussNewton::new(gn).optimize_with_fixed(&graph, report.values, &fixed)?;
     }
-    substituted_result(&plan, report, start)
+    let tests = match test {
+        Some(all) => plan.copy_tests(&report.values, all, released)?,
+        None => Vec::new(),
+    };
+    Ok((substituted_result(&plan, report, start)?, tests))
 }
 
 /// The merge's result from the substituted problem's report.
