@@ -239,12 +239,24 @@ fn sqp_merge_equals_merge_by_substitution() {
             local.partition.keyframes = keyframes;
             let maps: Vec<ContributedMap> =
                 scenario.robots.iter().map(|r| condense(r, 1, &local).unwrap().map).collect();
-            let mut options = MergeOptions { covariance_limit: 0, ..MergeOptions::default() };
+            let mut options = MergeOptions::default();
             options.sqp.step_tol = 1e-13;
             let sqp = merge(&maps, None, &options).unwrap();
             let sub = merge_by_substitution(&maps, None, &options, 1e-12).unwrap();
             let (max, _, _) = raw_difference(&sqp.map.landmarks, &sub.map.landmarks);
-            eprintln!("{kind:?} {keyframes:?}: SQP vs substitution {max:.2e} m");
+            // The same density on the global landmarks, linearised at the same optimum: the same
+            // marginal covariances, to round-off of two eliminations (relative 1e-6).
+            assert_eq!(sqp.covariances.len(), sub.covariances.len());
+            assert!(!sub.covariances.is_empty());
+            let cov = sqp
+                .covariances
+                .iter()
+                .map(|(j, c)| (c - sub.covariances[j]).amax() / c.amax())
+                .fold(0.0, f64::max);
+            eprintln!(
+                "{kind:?} {keyframes:?}: SQP vs substitution {max:.2e} m, covariances {cov:.1e} relative"
+            );
+            assert!(cov < 1e-6, "{kind:?} {keyframes:?}: covariances differ by {cov:e} relative");
             // Measured (dense) 3.6e-11 (box) and 2.1e-9 m (hallway): SQP converges only
             // linearly along the constraint curvature and stops on a 1e-13 step, which a long
             // hallway's lever arm makes nanometres. 1e-7 m leaves a margin of 50.

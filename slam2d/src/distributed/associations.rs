@@ -145,8 +145,18 @@ pub(super) fn merge_rejecting(
                         merges += 1;
                         merge_releasing(maps, shared, options, &released, None, true, Solve::Converge)?.0
                     }
-                    // The substituted merge has no covariances: the last trial is the result.
-                    MergeMethod::Substitution { .. } => current,
+                    MergeMethod::Substitution { polish_step_tol } => {
+                        merges += 1;
+                        merge_by_substitution_releasing(
+                            maps,
+                            shared,
+                            options,
+                            &released,
+                            None,
+                            polish_step_tol,
+                        )?
+                        .0
+                    }
                 };
                 current = last;
                 current.rejected = rejected;

@@ -5,17 +5,14 @@ use super::frame_constraint::FrameConstraint;
 use super::map::{ContributedMap, SharedVariable};
 use super::merge_result::{CopyTest, Marginals, MergeReport, MergeResult};
 use super::options::MergeOptions;
-use super::plan::{MergePlan, base_key};
+use super::plan::{MergePlan, base_key, landmark_covariances};
 use super::sighting::Sighting;
 use crate::error::Result;
 use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{landmark_key, shared_factors};
-use factorgraph::{
-    Factor, GaussianFactorGraph, JacobianFactor, Key, LinearizedFactor, Values, marginal_covariance,
-};
+use factorgraph::{Factor, GaussianFactorGraph, JacobianFactor, Key, LinearizedFactor, Values};
 use faer::Mat;
-use nalgebra::Matrix2;
 use sqp::{ConstrainedFactorGraph, Sqp};
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -112,18 +109,7 @@ pub(super) fn merge_releasing(
                 vec![true; value.len()],
             )?);
         }
-        let keys: Vec<Key> = landmark_keys.iter().map(|(_, k)| *k).collect();
-        let joint = marginal_covariance(&linear, &keys)?;
-        let rot = to_out.rotation();
-        for (i, (j, _)) in landmark_keys.iter().enumerate() {
-            let c = Matrix2::new(
-                joint[(2 * i, 2 * i)],
-                joint[(2 * i, 2 * i + 1)],
-                joint[(2 * i + 1, 2 * i)],
-                joint[(2 * i + 1, 2 * i + 1)],
-            );
-            covariances.insert(*j, rot * c * rot.transpose());
-        }
+        covariances = landmark_covariances(&linear, &landmark_keys, &to_out)?;
     }
     let tests = match test {
         Some(all) => plan.copy_tests(&report.values, all, released)?,

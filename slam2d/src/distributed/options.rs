@@ -101,8 +101,8 @@ pub enum MergeMethod {
     /// The frame constraints substituted into the map factors and the unconstrained problem
     /// solved by Levenberg-Marquardt, then Gauss-Newton until the step is below
     /// `polish_step_tol` (0: no polish) ([`merge_by_substitution`](super::merge_by_substitution)).
-    /// The same optimum, and in feedback rounds the same Gauss-Newton step; with association
-    /// rejection, the same releases (it computes no covariances).
+    /// The same optimum, the same covariances, in feedback rounds the same Gauss-Newton step, and
+    /// with association rejection the same releases.
     Substitution {
         /// Gauss-Newton after LM until the step is below this (0: none).
         polish_step_tol: f64,

@@ -6,7 +6,7 @@ use super::global_graph::origin_key;
 use super::map::{ContributedMap, SharedVariable};
 use super::merge_result::{CopyTest, Marginals, MergeReport, MergeResult};
 use super::options::MergeOptions;
-use super::plan::{MergePlan, base_key};
+use super::plan::{MergePlan, base_key, landmark_covariances};
 use crate::error::Result;
 use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
@@ -157,7 +157,7 @@ impl Factor for SubstitutedSighting {
 /// GTSAM's reference solutions.
 ///
 /// [`super::merge`] calls it for [`MergeMethod::Substitution`](super::MergeMethod::Substitution);
-/// it computes no covariances and rejects no associations.
+/// association rejection runs its trial merges through it too.
 ///
 /// # Errors
 /// As [`super::merge`]; the optimiser's errors.
@@ -301,7 +301,7 @@ fn solve_substituted(
             ..lm
         };
         let report = factorgraph::GaussNewton::new(step).optimize_with_fixed(&graph, values, &fixed)?;
-        return Ok((substituted_result(&plan, report, start)?, Vec::new()));
+        return Ok((substituted_result(&plan, report, start, Some((&graph, &fixed, options)))?, Vec::new()));
     }
     let mut report = LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
     if polish_step_tol > 0.0 {
@@ -318,20 +318,34 @@ fn solve_substituted(
         Some(all) => plan.copy_tests(&report.values, all, released)?,
         None => Vec::new(),
     };
-    Ok((substituted_result(&plan, report, start)?, tests))
+    // Trials (with a test) skip the covariances, as the SQP merge's do.
+    let covariances = if test.is_none() { Some((&graph, &fixed, options)) } else { None };
+    Ok((substituted_result(&plan, report, start, covariances)?, tests))
 }
 
 /// The merge's result from the substituted problem's report.
+/// With `covariances` (the graph, its fixed keys, the options' limit), the landmarks' marginal
+/// covariances too.
 fn substituted_result(
     plan: &MergePlan<'_>,
     report: factorgraph::OptimizationReport,
     start: std::time::Instant,
+    covariances: Option<(&NonlinearFactorGraph, &BTreeSet<Key>, &MergeOptions)>,
 ) -> Result<MergeResult> {
     let (robots, frames) = (&plan.robots, &plan.frames);
-    let (map, _) = plan.global_map(&report.values)?;
+    let (map, to_out) = plan.global_map(&report.values)?;
+    let landmark_keys: Vec<(u64, Key)> =
+        map.landmarks.keys().map(|j| landmark_key(*j).map(|k| (*j, k))).collect::<Result<_>>()?;
+    let covariances = match covariances {
+        Some((graph, fixed, options)) if landmark_keys.len() <= options.covariance_limit => {
+            let linear = graph.linearize(&report.values, fixed)?;
+            landmark_covariances(&linear, &landmark_keys, &to_out)?
+        }
+        _ => Default::default(),
+    };
     Ok(MergeResult {
         map,
-        covariances: Default::default(),
+        covariances,
         merged: frames.order.iter().map(|&r| (robots[r].robot.clone(), robots[r].version)).collect(),
         excluded: frames.unplaced().into_iter().map(|r| robots[r].robot.clone()).collect(),
         used_shared: plan.use_shared,
