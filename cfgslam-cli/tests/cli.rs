@@ -32,7 +32,15 @@ fn demo_writes_a_valid_svg() {
     let out = cfgslam(&["demo", "--svg", s(&svg)]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("distributed (paper's method)") && stdout.contains("centralized"));
+    assert!(
+        stdout.contains("distributed (defaults")
+            && stdout.contains("--paper")
+            && stdout.contains("centralized")
+    );
+    // The defaults end at the centralized map: "... e-1N m from the centralized map".
+    let line = stdout.lines().find(|l| l.starts_with("distributed (defaults")).unwrap();
+    let gap: f64 = line.rsplit("; ").next().unwrap().split(' ').next().unwrap().parse().unwrap();
+    assert!(gap < 1e-6, "{line}");
     let text = std::fs::read_to_string(&svg).unwrap();
     assert!(text.starts_with("<svg") && text.trim_end().ends_with("</svg>"));
     assert!(text.matches("<ellipse").count() >= 24, "one covariance ellipse per landmark");

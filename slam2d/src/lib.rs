@@ -24,7 +24,7 @@
 //!
 //! # Example
 //! The hallway scenario solved both ways: the paper's method lands within centimetres of the
-//! centralized map, and three rounds of feedback take it to the centralized optimum.
+//! centralized map, and the defaults (rounds of feedback after the merge) at its optimum.
 //! ```
 //! use slam2d::score::raw_difference;
 //! use slam2d::{CentralizedOptions, DistributedOptions, ScenarioKind, SimParams};
@@ -33,8 +33,8 @@
 //! let scenario = slam2d::simulate(kind, &SimParams::for_kind(kind), 1)?;
 //! // The centralized optimum, polished with Gauss-Newton until the step is below 1e-10.
 //! let central = slam2d::solve_centralized(&scenario, &CentralizedOptions { polish_step_tol: 1e-10, ..Default::default() })?;
-//! let paper = slam2d::solve_distributed(&scenario, &DistributedOptions::default())?;
-//! let feedback = slam2d::solve_distributed(&scenario, &DistributedOptions { feedback_rounds: 3, ..Default::default() })?;
+//! let paper = slam2d::solve_distributed(&scenario, &DistributedOptions::paper())?;
+//! let feedback = slam2d::solve_distributed(&scenario, &DistributedOptions::default())?;
 //! let gap = |m: &slam2d::GlobalMap| raw_difference(&m.landmarks, &central.map.landmarks).0;
 //! assert!(gap(&paper.merged.map) > 1e-4 && gap(&paper.merged.map) < 0.1);
 //! assert!(gap(&feedback.merged.map) < 1e-6, "{}", gap(&feedback.merged.map));

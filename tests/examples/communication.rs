@@ -84,7 +84,7 @@ fn main() {
         };
         if eight || team {
             // The map the paper's run would end with: its maps condensed at the robots' optima.
-            let mut paper = DistributedOptions::default();
+            let mut paper = DistributedOptions::paper();
             paper.local.partition.keyframes = Keyframes::Auto;
             let paper = solve_distributed(&scenario, &paper).expect("distributed");
             let diff = raw_difference(&paper.merged.map.landmarks, &central.map.landmarks).0;

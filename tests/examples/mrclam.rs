@@ -59,7 +59,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         cells.push(central(cauchy)?);
         let distributed =
             |factors: FactorOptions, init: Initialisation| -> Result<String, slam2d::Slam2dError> {
-                let mut o = DistributedOptions::default();
+                let mut o = DistributedOptions::paper();
                 o.local.factors = factors;
                 o.local.init = init;
                 let t = Instant::now();

@@ -167,7 +167,7 @@ fn sweep(
         );
     };
     if paper {
-        let mut o = DistributedOptions::default();
+        let mut o = DistributedOptions::paper();
         o.local.partition.keyframes = Keyframes::Auto;
         let paper = solve_distributed(&scenario, &o).expect("distributed");
         row(

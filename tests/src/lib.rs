@@ -16,7 +16,7 @@ pub fn data_dir(name: &str) -> PathBuf {
 /// Distributed-solve options whose merge runs SQP to its tightest stop (steps below 1e-13,
 /// stationarity 1e-13, feasibility 1e-12) and skips covariances: for comparing maps to 1e-9.
 pub fn tight_distributed() -> slam2d::DistributedOptions {
-    let mut o = slam2d::DistributedOptions::default();
+    let mut o = slam2d::DistributedOptions::paper();
     o.merge.sqp.step_tol = 1e-13;
     o.merge.sqp.stationarity_tol = 1e-13;
     o.merge.sqp.feasibility_tol = 1e-12;

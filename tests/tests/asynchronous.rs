@@ -14,7 +14,7 @@ fn a_perfect_network_reproduces_the_offline_solution() {
     let run = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
     assert!(run.outcome.converged);
     assert_eq!(run.disagreement, 0.0);
-    let offline = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
+    let offline = solve_distributed(&scenario, &DistributedOptions::paper()).unwrap();
     let ours = run.finals[0].as_ref().unwrap();
     let (max, _, _) = raw_difference(&ours.map.landmarks, &offline.merged.map.landmarks);
     assert!(max < 1e-9, "{max}");

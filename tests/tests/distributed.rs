@@ -26,7 +26,7 @@ fn distributed_equals_centralized_on_a_linear_problem() {
     let central =
         solve_centralized(&scenario, &CentralizedOptions { polish_step_tol: 1e-12, ..Default::default() })
             .unwrap();
-    let mut options = DistributedOptions::default();
+    let mut options = DistributedOptions::paper();
     options.merge.sqp.step_tol = 1e-13;
     options.merge.sqp.stationarity_tol = 1e-12;
     let dist = solve_distributed(&scenario, &options).unwrap();
@@ -51,7 +51,7 @@ fn distributed_agrees_with_centralized_on_the_paper_scenarios() {
         let scenario = simulate(kind, &SimParams::for_kind(kind), 2).unwrap();
         let truth = scenario.truth_landmarks.clone().unwrap();
         let central = solve_centralized(&scenario, &CentralizedOptions::default()).unwrap();
-        let dist = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
+        let dist = solve_distributed(&scenario, &DistributedOptions::paper()).unwrap();
         assert!(dist.merged.report.converged(), "{kind:?}");
         let (max, rms, _) = raw_difference(&dist.merged.map.landmarks, &central.map.landmarks);
         let shape = aligned_error(&dist.merged.map.landmarks, &central.map.landmarks).unwrap();
@@ -285,7 +285,7 @@ fn a_cauchy_kernel_rejects_gross_range_outliers() {
     let plain_c = solve_centralized(&scenario, &CentralizedOptions::default()).unwrap();
     let robust_c =
         solve_centralized(&scenario, &CentralizedOptions { factors: robust, ..Default::default() }).unwrap();
-    let mut d = DistributedOptions::default();
+    let mut d = DistributedOptions::paper();
     d.local.factors = robust;
     let robust_d = solve_distributed(&scenario, &d).unwrap();
     let rmse = |m: &std::collections::BTreeMap<u64, slam2d::Point2>| aligned_error(m, &truth).unwrap().rmse;
@@ -319,5 +319,37 @@ fn the_thread_count_does_not_change_the_solution() {
         for (a, b) in one.condensations.iter().zip(&many.condensations) {
             assert_eq!(a.map, b.map, "{threads} threads: {}'s map", a.map.robot);
         }
+    }
+}
+
+/// The defaults (sparse maps, the merge by substitution, feedback rounds until the map moves by
+/// at most 1e-9 m) end at the centralized optimum (polished to a step below 1e-10) to 1e-6 m on
+/// the four scenario kinds, from contributed maps no larger than the paper's dense ones.
+#[test]
+fn the_defaults_reach_the_centralized_optimum() {
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::Tracking, ScenarioKind::City] {
+        let params = match kind {
+            ScenarioKind::City => {
+                SimParams { robots: 3, steps: 300, landmarks: 100, ..SimParams::for_kind(kind) }
+            }
+            _ => SimParams::for_kind(kind),
+        };
+        let scenario = simulate(kind, &params, 8).unwrap();
+        let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+        let defaults = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
+        let paper = solve_distributed(&scenario, &DistributedOptions::paper()).unwrap();
+        let gap = |m: &slam2d::GlobalMap| raw_difference(&m.landmarks, &central.map.landmarks).0;
+        let floats =
+            |d: &slam2d::DistributedSolution| d.condensations.iter().map(|c| c.map.floats()).sum::<usize>();
+        eprintln!(
+            "{kind:?}: defaults {:.1e} m from the centralized optimum after {} rounds ({} numbers), the paper's {:.1e} m ({} numbers)",
+            gap(&defaults.merged.map),
+            defaults.history.len() - 1,
+            floats(&defaults),
+            gap(&paper.merged.map),
+            floats(&paper)
+        );
+        assert!(gap(&defaults.merged.map) < 1e-6, "{kind:?}");
+        assert!(floats(&defaults) <= floats(&paper), "{kind:?}");
     }
 }

@@ -2,6 +2,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 mod asynchronous;
+mod combinations;
 mod deltas;
 mod distributed;
 mod feedback;

@@ -28,7 +28,7 @@ fn distributed_reproduces_gtsam_condensed() {
     for name in SCENARIOS {
         let dir = reference_dir(name);
         let scenario = Scenario::load(&dir).unwrap();
-        let ours = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
+        let ours = solve_distributed(&scenario, &DistributedOptions::paper()).unwrap();
         let reference = read_map(&dir.join("reference_condensed.g2o")).unwrap();
         let (max, _, n) = raw_difference(&ours.merged.map.landmarks, &reference.landmarks);
         assert_eq!(n, reference.landmarks.len());

@@ -82,14 +82,14 @@ fn check_wrong_associations_with(
     let last = scenario.robots.len() - 1;
     let wrong = inject_wrong_associations(&mut scenario, last, 0.3, seed).unwrap();
     assert!(wrong.len() >= 2, "seed {seed}: {} wrong", wrong.len());
-    let mut plain_options = DistributedOptions::default();
+    let mut plain_options = DistributedOptions::paper();
     plain_options.local.partition.keyframes = keyframes;
     plain_options.merge.method = method;
     let plain = solve_distributed(&scenario, &plain_options).unwrap();
     let mut options = plain_options.clone();
     options.merge.reject_associations = Some(association_threshold(1e-6));
     let robust = solve_distributed(&scenario, &options).unwrap();
-    let reference = solve_distributed(&clean, &DistributedOptions::default()).unwrap();
+    let reference = solve_distributed(&clean, &DistributedOptions::paper()).unwrap();
 
     let truth: std::collections::BTreeSet<(String, u64)> =
         wrong.iter().map(|w| (w.robot.clone(), w.written)).collect();

@@ -36,6 +36,9 @@ pub fn exec(args: DemoArgs) -> Result<(), CliError> {
     let dist = solve_distributed(&scenario, &DistributedOptions::default())?;
     let dist_time = t.elapsed().as_secs_f64();
     let t = Instant::now();
+    let paper = solve_distributed(&scenario, &DistributedOptions::paper())?;
+    let paper_time = t.elapsed().as_secs_f64();
+    let t = Instant::now();
     let central = solve_centralized(&scenario, &CentralizedOptions::default())?;
     let central_time = t.elapsed().as_secs_f64();
     let truth = scenario.truth_landmarks.clone().unwrap_or_default();
@@ -70,20 +73,29 @@ pub fn exec(args: DemoArgs) -> Result<(), CliError> {
     );
     let rd = landmark_rmse(&dist.merged.map, &scenario).unwrap_or(f64::NAN) * 1e3;
     let rc = landmark_rmse(&central.map, &scenario).unwrap_or(f64::NAN) * 1e3;
-    let (max, _, _) = slam2d::score::raw_difference(&dist.merged.map.landmarks, &central.map.landmarks);
+    let rp = landmark_rmse(&paper.merged.map, &scenario).unwrap_or(f64::NAN) * 1e3;
+    let gap = |m: &slam2d::GlobalMap| slam2d::score::raw_difference(&m.landmarks, &central.map.landmarks).0;
     say!();
     say!(
-        "distributed (paper's method): landmark RMSE {rd:.1} mm, {} SQP iterations, {dist_time:.2} s",
-        dist.merged.report.iterations()
+        "distributed (defaults: sparse maps, merge by substitution, {} feedback rounds): landmark RMSE {rd:.1} mm, \
+         {dist_time:.2} s; {:.1e} m from the centralized map",
+        dist.history.len() - 1,
+        gap(&dist.merged.map)
+    );
+    say!(
+        "distributed (--paper: dense maps, SQP merge, no feedback): landmark RMSE {rp:.1} mm, {} SQP iterations, \
+         {paper_time:.2} s; {:.2} mm from the centralized map",
+        paper.merged.report.iterations(),
+        gap(&paper.merged.map) * 1e3
     );
     say!(
         "centralized (naive approach): landmark RMSE {rc:.1} mm, {} LM iterations, {central_time:.2} s",
         central.report.iterations.len()
     );
-    say!("largest landmark difference between the two: {:.2} mm", max * 1e3);
     say!(
-        "one contributed map per robot: {} bytes in all; raw measurements: {} bytes ({:.2}x)",
+        "one contributed map per robot: {} bytes in all ({} with --paper); raw measurements: {} bytes ({:.2}x)",
         dist.contributed_bytes(),
+        paper.contributed_bytes(),
         dist.raw_bytes(),
         dist.contributed_bytes() as f64 / dist.raw_bytes().max(1) as f64
     );
@@ -92,7 +104,7 @@ pub fn exec(args: DemoArgs) -> Result<(), CliError> {
         &format!("box scenario, seed {seed}: landmark RMSE distributed {rd:.1} mm, centralized {rc:.1} mm"),
         &[
             LabeledMap {
-                label: "distributed global map (paper's method), 95% ellipses".into(),
+                label: "distributed global map, 95% ellipses".into(),
                 map: dist.merged.map.clone(),
                 covariances: dist.merged.covariances.clone(),
                 trajectories: dist.trajectories(),

@@ -24,9 +24,15 @@ pub struct SolveArgs {
     /// Which method.
     #[arg(long, value_enum, default_value_t = Method::Distributed)]
     method: Method,
-    /// How the distributed merge is solved: SQP with a QP back end, or by substitution.
-    #[arg(long, value_enum, default_value_t = Backend::Direct)]
-    backend: Backend,
+    /// The paper's method (distributed only): dense contributed maps, the SQP merge with direct
+    /// elimination, no feedback rounds. --keyframes, --backend and --feedback given too apply on
+    /// top of it.
+    #[arg(long)]
+    paper: bool,
+    /// How the distributed merge is solved: SQP with a QP back end, or by substitution (the
+    /// default; with --paper, direct).
+    #[arg(long, value_enum)]
+    backend: Option<Backend>,
     /// The robot whose frame the map is written in (default: first by name).
     #[arg(long)]
     anchor: Option<String>,
@@ -54,15 +60,15 @@ pub struct SolveArgs {
     #[arg(long)]
     reject_associations: bool,
     /// Keyframes kept in each contributed map (distributed only): none (the paper's dense
-    /// maps), a number N (every N-th pose), or auto (the smallest map). The merged map is
-    /// the same; sparse maps are smaller on long trajectories.
-    #[arg(long, value_name = "none|N|auto", default_value_t = Keyframes::None)]
-    keyframes: Keyframes,
-    /// Rounds of relinearisation with global feedback after the first merge (distributed
-    /// only; 0 is the paper's method). Each round is one Gauss-Newton step of the centralized
-    /// problem: 3 rounds reach it to about 1e-7 m.
-    #[arg(long, default_value_t = 0)]
-    feedback: usize,
+    /// maps), a number N (every N-th pose), or auto (the smallest map; the default). The merged
+    /// map is the same; sparse maps are smaller on long trajectories.
+    #[arg(long, value_name = "none|N|auto")]
+    keyframes: Option<Keyframes>,
+    /// At most this many rounds of relinearisation with global feedback after the first merge
+    /// (distributed only), while a round moves the map by more than 1e-9 m (default 10; with
+    /// --paper, 0). Each round is one Gauss-Newton step of the centralized problem.
+    #[arg(long)]
+    feedback: Option<usize>,
 }
 
 /// Which method solves the scenario.
@@ -91,15 +97,13 @@ pub enum Backend {
     Substitution,
 }
 
-impl Backend {
-    /// The name the report gives it.
-    fn name(self) -> &'static str {
-        match self {
-            Backend::Direct => "direct-elimination",
-            Backend::Clarabel => "clarabel",
-            Backend::Explicit => "explicit-substitution",
-            Backend::Substitution => "substitution",
-        }
+/// The name the report gives the merge of `options`.
+fn backend_name(options: &DistributedOptions) -> &'static str {
+    match (options.merge.method, options.merge.sqp.backend) {
+        (MergeMethod::Substitution { .. }, _) => "substitution",
+        (MergeMethod::Sqp, sqp::QpBackend::Clarabel) => "clarabel",
+        (MergeMethod::Sqp, sqp::QpBackend::ExplicitSubstitution) => "explicit-substitution",
+        (MergeMethod::Sqp, _) => "direct-elimination",
     }
 }
 
@@ -168,9 +172,10 @@ impl SolveArgs {
     fn check(&self) -> Result<(), CliError> {
         if self.method == Method::Centralized {
             let distributed_only = [
-                ("--backend", self.backend != Backend::Direct),
-                ("--keyframes", self.keyframes != Keyframes::None),
-                ("--feedback", self.feedback > 0),
+                ("--paper", self.paper),
+                ("--backend", self.backend.is_some()),
+                ("--keyframes", self.keyframes.is_some()),
+                ("--feedback", self.feedback.is_some()),
                 ("--reject-associations", self.reject_associations),
             ];
             if let Some((flag, _)) = distributed_only.iter().find(|(_, set)| *set) {
@@ -180,25 +185,35 @@ impl SolveArgs {
         Ok(())
     }
 
-    /// The distributed options these arguments choose.
+    /// The distributed options these arguments choose: the defaults, or with --paper the
+    /// paper's method, with the flags given on top.
     fn distributed_options(&self, factors: FactorOptions, init: &Initialisation) -> DistributedOptions {
         let mut options =
-            DistributedOptions { feedback_rounds: self.feedback, ..DistributedOptions::default() };
+            if self.paper { DistributedOptions::paper() } else { DistributedOptions::default() };
+        if let Some(rounds) = self.feedback {
+            options.feedback_rounds = rounds;
+        }
+        if let Some(keyframes) = self.keyframes {
+            options.local.partition.keyframes = keyframes;
+        }
         options.local.factors = factors;
         options.local.init = init.clone();
-        options.local.partition.keyframes = self.keyframes;
         options.merge.anchor = self.anchor.clone();
         if self.reject_associations {
             options.merge.reject_associations = Some(association_threshold(1e-6));
         }
-        match self.backend {
-            Backend::Direct => options.merge.sqp.backend = sqp::QpBackend::DirectElimination,
-            Backend::Clarabel => options.merge.sqp.backend = sqp::QpBackend::Clarabel,
-            Backend::Explicit => options.merge.sqp.backend = sqp::QpBackend::ExplicitSubstitution,
-            Backend::Substitution => {
-                options.merge.method = MergeMethod::Substitution { polish_step_tol: 0.0 }
+        let sqp_with = |backend| (MergeMethod::Sqp, backend);
+        let (method, backend) = match self.backend {
+            None => (options.merge.method, options.merge.sqp.backend),
+            Some(Backend::Direct) => sqp_with(sqp::QpBackend::DirectElimination),
+            Some(Backend::Clarabel) => sqp_with(sqp::QpBackend::Clarabel),
+            Some(Backend::Explicit) => sqp_with(sqp::QpBackend::ExplicitSubstitution),
+            Some(Backend::Substitution) => {
+                (MergeMethod::Substitution { polish_step_tol: 0.0 }, options.merge.sqp.backend)
             }
-        }
+        };
+        options.merge.method = method;
+        options.merge.sqp.backend = backend;
         options
     }
 }
@@ -275,7 +290,7 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
             }
             let report = SolveReport {
                 method: "distributed",
-                backend: args.backend.name(),
+                backend: backend_name(&options),
                 status: r.status(),
                 iterations: r.iterations(),
                 initial_error: None,
@@ -299,7 +314,7 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
                     condensation_seconds: d.condensations.iter().map(|c| c.seconds).collect(),
                     merge_seconds: d.merged.seconds,
                     excluded_robots: d.merged.excluded.clone(),
-                    feedback_rounds: args.feedback,
+                    feedback_rounds: d.history.len() - 1,
                     rejected_associations: d
                         .merged
                         .rejected
@@ -312,7 +327,7 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
                         })
                         .collect(),
                     merges: d.merged.merges,
-                    keyframes: args.keyframes.to_string(),
+                    keyframes: options.local.partition.keyframes.to_string(),
                     association_precision: score.map(|s| s.precision()),
                     association_recall: score.map(|s| s.recall()),
                 }),

@@ -183,7 +183,10 @@ pub fn association_threshold(p: f64) -> f64 {
     -2.0 * p.ln()
 }
 
-/// Options of a whole distributed solve.
+/// Options of a whole distributed solve. The default is the best pipeline we know: sparse
+/// contributed maps ([`Keyframes::Auto`]), the merge by substitution, and feedback rounds until
+/// the map moves by at most 1e-9 m (at most 10): the centralized optimum, from maps no larger
+/// than the dense ones. [`DistributedOptions::paper`] is the paper's method.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DistributedOptions {
     /// The local module.
@@ -191,7 +194,7 @@ pub struct DistributedOptions {
     /// The global module.
     pub merge: MergeOptions,
     /// Rounds of relinearisation with global feedback ([`recondense`](super::recondense)) after
-    /// the first merge, at most (default 0: the paper's method).
+    /// the first merge, at most (default 10; the paper's method: 0).
     pub feedback_rounds: usize,
     /// A round is taken only while the global map has moved by more than this (m, the largest
     /// change of a landmark or a base frame's origin, [`GlobalMap::largest_change`]) since the map
@@ -204,6 +207,24 @@ pub struct DistributedOptions {
 
 impl Default for DistributedOptions {
     fn default() -> Self {
+        let mut local = LocalOptions::default();
+        local.partition.keyframes = Keyframes::Auto;
+        DistributedOptions {
+            local,
+            merge: MergeOptions {
+                method: MergeMethod::Substitution { polish_step_tol: 0.0 },
+                ..MergeOptions::default()
+            },
+            feedback_rounds: 10,
+            ..DistributedOptions::paper()
+        }
+    }
+}
+
+impl DistributedOptions {
+    /// The paper's method: dense contributed maps (every pose eliminated), the SQP merge with
+    /// direct elimination of the constraints, no feedback rounds.
+    pub fn paper() -> Self {
         DistributedOptions {
             local: LocalOptions::default(),
             merge: MergeOptions::default(),
