@@ -4,7 +4,7 @@
 //! and Cauchy after incremental initialisation.
 //!
 //! ```text
-//! cargo run --release -p tests --example mrclam -- ../shared/data   # about 5 minutes on 2 cores
+//! cargo run --release -p tests --example mrclam -- DATA   # DATA holds mrclam1, mrclam6, mrclam7; about 5 minutes
 //! ```
 //!
 //! Conversion: `slam2d::mrclam::MrclamOptions::default()` (the defaults of `cfgslam import mrclam`).

@@ -5,12 +5,12 @@ use super::frame_constraint::FrameConstraint;
 use super::map::{ContributedMap, SharedVariable};
 use super::merge_result::{CopyTest, Marginals, MergeReport, MergeResult};
 use super::options::MergeOptions;
-use super::plan::{MergePlan, base_key, landmark_covariances};
+use super::plan::{MergePlan, landmark_covariances};
 use super::sighting::Sighting;
 use crate::error::Result;
 use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2};
-use crate::graph::{landmark_key, shared_factors};
+use crate::graph::landmark_key;
 use factorgraph::{Factor, GaussianFactorGraph, JacobianFactor, Key, LinearizedFactor, Values};
 use faer::Mat;
 use sqp::{ConstrainedFactorGraph, Sqp};
@@ -38,25 +38,16 @@ pub(super) fn merge_releasing(
     solve: Solve<'_>,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
     let plan = MergePlan::new(maps, shared, options)?;
-    let (robots, frames, solve_anchor) = (&plan.robots, &plan.frames, plan.solve_anchor);
+    let (robots, frames) = (&plan.robots, &plan.frames);
     let mut problem = ConstrainedFactorGraph::new();
     let mut values = Values::new();
-    if plan.use_shared
-        && let Some(s) = shared
-    {
-        for f in shared_factors(s)? {
-            problem.soft.add_boxed(f);
-        }
+    for f in plan.shared_factors(shared)? {
+        problem.soft.add_boxed(f);
     }
     for &r in &frames.order {
         let m = robots[r].at_estimates()?;
         let m = m.as_ref();
-        let label = MergePlan::label(r)?;
-        let t_key = base_key(label);
-        values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
-        if r == solve_anchor {
-            problem.fixed.insert(t_key);
-        }
+        let (label, t_key) = plan.insert_base(r, &mut values, &mut problem.fixed)?;
         for j in m.landmark_ids() {
             if !released.contains(&(m.robot.clone(), j)) {
                 problem.add_constraint(FrameConstraint::new(

@@ -7,9 +7,9 @@ use super::options::MergeOptions;
 use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
-use crate::graph::{initialise_shared_points, landmark_key};
+use crate::graph::{initialise_shared_points, landmark_key, shared_factors};
 use crate::score::{BaseFrames, initialise_base_frames, initialise_base_frames_robust};
-use factorgraph::{GaussianFactorGraph, Key, Values, marginal_covariance};
+use factorgraph::{Factor, GaussianFactorGraph, Key, Values, marginal_covariance};
 use nalgebra::Matrix2;
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -97,6 +97,37 @@ impl<'a> MergePlan<'a> {
             }
         }
         Ok(())
+    }
+
+    /// `shared.g2o`'s factors, when the merge uses them ([`MergePlan::use_shared`]).
+    ///
+    /// # Errors
+    /// Invalid ids or noise in the shared file.
+    pub(super) fn shared_factors(&self, shared: Option<&SharedFile>) -> Result<Vec<Box<dyn Factor>>> {
+        match shared {
+            Some(s) if self.use_shared => shared_factors(s),
+            _ => Ok(Vec::new()),
+        }
+    }
+
+    /// Robot `r`'s base frame `T^r` in the graph: its label and key, its initial value inserted
+    /// into `values`, and the key added to `fixed` for the solve anchor.
+    ///
+    /// # Errors
+    /// More robots than labels.
+    pub(super) fn insert_base(
+        &self,
+        r: usize,
+        values: &mut Values,
+        fixed: &mut BTreeSet<Key>,
+    ) -> Result<(u8, Key)> {
+        let label = Self::label(r)?;
+        let key = base_key(label);
+        values.insert(key, self.frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
+        if r == self.solve_anchor {
+            fixed.insert(key);
+        }
+        Ok((label, key))
     }
 
     /// Robot `r`'s label in the global graph's keys.

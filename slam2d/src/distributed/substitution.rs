@@ -6,11 +6,11 @@ use super::global_graph::origin_key;
 use super::map::{ContributedMap, SharedVariable};
 use super::merge_result::{CopyTest, Marginals, MergeReport, MergeResult};
 use super::options::MergeOptions;
-use super::plan::{MergePlan, base_key, landmark_covariances};
+use super::plan::{MergePlan, landmark_covariances};
 use crate::error::Result;
 use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
-use crate::graph::{landmark_key, shared_factors};
+use crate::graph::landmark_key;
 use factorgraph::{
     Factor, Key, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, Values,
 };
@@ -221,22 +221,13 @@ fn solve_substituted(
     let mut graph = NonlinearFactorGraph::new();
     let mut values = Values::new();
     let mut fixed = BTreeSet::new();
-    if plan.use_shared
-        && let Some(s) = shared
-    {
-        for f in shared_factors(s)? {
-            graph.add_boxed(f);
-        }
+    for f in plan.shared_factors(shared)? {
+        graph.add_boxed(f);
     }
     for &r in &frames.order {
         let m = robots[r].at_estimates()?;
         let m = m.as_ref();
-        let label = MergePlan::label(r)?;
-        let t_key = base_key(label);
-        values.insert(t_key, frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
-        if r == plan.solve_anchor {
-            fixed.insert(t_key);
-        }
+        let (label, t_key) = plan.insert_base(r, &mut values, &mut fixed)?;
         if let (Some(x), Some(origin)) = (origin_key(m, label)?, m.origin_pose()) {
             // A released sighting alone determines its own copy: it adds nothing, and is left out.
             for sighting in
