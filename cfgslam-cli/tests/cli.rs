@@ -588,7 +588,8 @@ fn usage_errors_exit_1_with_one_line() {
 }
 
 /// A solve that cannot reach its goal on valid input exits 2: here the chosen anchor shares no
-/// landmark with the other robot (its landmark ids moved by 1000), so it cannot be placed.
+/// landmark with the other robot (its landmark ids moved by 1000), so it cannot be placed; a
+/// robot left out of a distributed merge is named in a warning.
 #[test]
 fn solver_failures_exit_2() {
     let dir = tmp("unplaced");
@@ -625,4 +626,9 @@ fn solver_failures_exit_2() {
     assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.starts_with("solver failed: robot r1 could not be placed"), "{err}");
+    // The distributed solve anchored at r0 leaves r1 out, and says so.
+    let out = cfgslam(&["solve", s(&apart), "--out", s(&dir.join("d"))]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("left out of the global map") && err.contains("r1"), "{err}");
 }

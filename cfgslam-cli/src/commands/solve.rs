@@ -74,7 +74,8 @@ pub struct SolveArgs {
 /// Which method solves the scenario.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Method {
-    /// The paper's method: contributed maps merged by SQP.
+    /// Each robot condenses its own measurements into a contributed map; the maps are merged
+    /// (with the defaults, to the centralized optimum; --paper for the paper's method).
     Distributed,
     /// The naive approach: one graph with every measurement.
     Centralized,
@@ -273,6 +274,12 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
         }
         Method::Distributed => {
             let d = solve_distributed(&scenario, &options)?;
+            if !d.merged.excluded.is_empty() {
+                eprintln!(
+                    "warning: left out of the global map, sharing fewer than two landmarks with the rest: {}",
+                    d.merged.excluded.join(", ")
+                );
+            }
             for c in &d.condensations {
                 warn_wrong_basin(&format!("robot {}'s local solve", c.map.robot), &c.fit, &factors, &init);
             }
