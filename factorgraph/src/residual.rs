@@ -99,6 +99,9 @@ variables!(3; A 0, B 1, C 2);
 pub struct Out<'a> {
     residual: &'a mut DVector<f64>,
     jacobians: Option<&'a mut [DMatrix<f64>]>,
+    /// The first write of the wrong size: (variable, or `None` for the residual; expected and
+    /// found length).
+    mismatch: Option<(Option<usize>, usize, usize)>,
 }
 
 impl Out<'_> {
@@ -107,16 +110,30 @@ impl Out<'_> {
         self.jacobians.is_some()
     }
 
-    /// Writes the residual (of the factor's dimension).
+    /// Writes the residual (of the factor's dimension; another size is reported as a
+    /// [`FactorGraphError::DimensionMismatch`] by the evaluation).
     pub fn residual<const R: usize>(&mut self, r: &SMatrix<f64, R, 1>) {
-        self.residual.as_mut_slice().copy_from_slice(r.as_slice());
+        if self.residual.len() == R {
+            self.residual.as_mut_slice().copy_from_slice(r.as_slice());
+        } else {
+            self.mismatch.get_or_insert((None, self.residual.len(), R));
+        }
     }
 
     /// Writes the Jacobian with respect to variable `i` (rows: the residual, columns: the
-    /// variable's tangent space); nothing when Jacobians are not wanted.
+    /// variable's tangent space); nothing when Jacobians are not wanted. A block of the wrong
+    /// shape, or a variable out of range, is reported by the evaluation.
     pub fn jacobian<const R: usize, const C: usize>(&mut self, i: usize, j: &SMatrix<f64, R, C>) {
-        if let Some(all) = self.jacobians.as_deref_mut() {
-            all[i].as_mut_slice().copy_from_slice(j.as_slice());
+        let Some(all) = self.jacobians.as_deref_mut() else { return };
+        match all.get_mut(i) {
+            Some(block) if block.shape() == (R, C) => block.as_mut_slice().copy_from_slice(j.as_slice()),
+            Some(block) => {
+                let expected = block.len();
+                self.mismatch.get_or_insert((Some(i), expected, R * C));
+            }
+            None => {
+                self.mismatch.get_or_insert((Some(i), 0, R * C));
+            }
         }
     }
 }
@@ -163,8 +180,16 @@ impl<T: Residual> Factor for T {
             out.jacobians.clear();
         }
         let Evaluation { residual, jacobians: js } = out;
-        let mut sink = Out { residual, jacobians: jacobians.then_some(js.as_mut_slice()) };
-        Residual::residual(self, x, &mut sink)
+        let mut sink = Out { residual, jacobians: jacobians.then_some(js.as_mut_slice()), mismatch: None };
+        Residual::residual(self, x, &mut sink)?;
+        match sink.mismatch {
+            None => Ok(()),
+            Some((variable, expected, found)) => Err(FactorGraphError::DimensionMismatch {
+                key: variable.and_then(|i| keys.get(i).copied()).unwrap_or(keys[0]),
+                expected,
+                found,
+            }),
+        }
     }
 }
 
@@ -196,6 +221,35 @@ mod tests {
         wrong.insert(q, 1.0f64);
         assert!(
             matches!(f.evaluate(&wrong, false), Err(FactorGraphError::WrongType { key, .. }) if key == q)
+        );
+    }
+
+    /// A residual whose author writes the wrong size is an error naming the factor, not a panic.
+    #[test]
+    fn a_residual_of_the_wrong_size_is_an_error() {
+        struct Short([Key; 1], NoiseModel);
+        impl Residual for Short {
+            type Variables = (Vector2<f64>,);
+            fn keys(&self) -> &[Key] {
+                &self.0
+            }
+            fn noise_model(&self) -> &NoiseModel {
+                &self.1
+            }
+            fn residual(&self, (p,): (&Vector2<f64>,), out: &mut Out<'_>) -> Result<()> {
+                out.residual(&nalgebra::Vector1::new(p.x));
+                out.jacobian(3, &nalgebra::Matrix2::identity());
+                Ok(())
+            }
+        }
+        let p = Key::symbol('p', 0);
+        let f = Short([p], NoiseModel::isotropic(2, 1.0).unwrap());
+        let mut values = Values::new();
+        values.insert(p, Vector2::new(1.0, 2.0));
+        let e = f.evaluate(&values, true);
+        assert!(
+            matches!(e, Err(FactorGraphError::DimensionMismatch { key, expected: 2, found: 1 }) if key == p),
+            "{e:?}"
         );
     }
 }
