@@ -106,6 +106,14 @@ fn bad_shared_lines_and_directories_are_errors() {
     std::fs::write(orphan.join("robot_a.g2o"), "VERTEX_SE2 0 0 0 0\nBR 0 1 0 1 0.1 0.1\n").unwrap();
     std::fs::write(orphan.join("shared.g2o"), "EDGE_PRIOR_XY 77 0 0 1 0 1\n").unwrap();
     assert!(Scenario::load(&orphan).unwrap_err().to_string().contains("point 77"));
+    // The same robot file under two names (its information would count twice).
+    let twins = tmp("twins");
+    std::fs::create_dir_all(&twins).unwrap();
+    let text = "VERTEX_SE2 0 0 0 0\nFIX 0\nBR 0 1 0.3 1 0.1 0.1\nBR 0 2 -0.3 1 0.1 0.1\n";
+    std::fs::write(twins.join("robot_a.g2o"), text).unwrap();
+    std::fs::write(twins.join("robot_b.g2o"), text).unwrap();
+    let e = Scenario::load(&twins).unwrap_err().to_string();
+    assert!(e.contains("robot_b.g2o") && e.contains("robot_a.g2o") && e.contains("twice"), "{e}");
 }
 
 /// On the simulated paper scenarios the centralized solution is at a minimum (gradient norm near

@@ -61,7 +61,23 @@ impl Scenario {
         }
         let mut scenario = Scenario::default();
         for (name, path) in &robot_files {
-            scenario.robots.push(parse_robot_file(path, name, &read_text(path)?)?);
+            let robot = parse_robot_file(path, name, &read_text(path)?)?;
+            // The same robot's data under two names would count its information twice.
+            if let Some(twin) = scenario
+                .robots
+                .iter()
+                .find(|r| !robot.measurements.is_empty() && r.measurements == robot.measurements)
+            {
+                return Err(Slam2dError::Scenario {
+                    path: path.clone(),
+                    message: format!(
+                        "the same measurements as robot_{}.g2o: one robot's data under two names would \
+                         count its information twice",
+                        twin.name
+                    ),
+                });
+            }
+            scenario.robots.push(robot);
         }
         let shared_path = dir.join("shared.g2o");
         if shared_path.exists() {
