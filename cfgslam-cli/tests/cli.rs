@@ -474,7 +474,7 @@ fn run_sends_deltas_with_relinearisation() {
 }
 
 /// `solve --backend explicit` and `--backend substitution` give the SQP merge's map (sparse maps
-/// too), with feedback rounds too (measured on hallway: 2.7e-11 m apart after two rounds).
+/// too), with feedback rounds too (measured on hallway: 2.7e-11 m apart after the default rounds).
 #[test]
 fn the_substitution_backend_gives_the_same_map() {
     let dir = tmp("substitution");
@@ -492,21 +492,11 @@ fn the_substitution_backend_gives_the_same_map() {
         // All stop at their default tolerances (SQP 1e-9 stationarity, LM tight): about 1e-6 m.
         assert!(max < 1e-4, "{max:e}");
     }
-    // Feedback rounds compose with it: the same Gauss-Newton steps as the SQP merge's.
+    // Feedback rounds compose with it: Gauss-Newton steps as the SQP merge's, to the
+    // same fixed point (the default rounds, until the map moves by at most 1e-9 m).
     let (direct, substituted) = (dir.join("fd.g2o"), dir.join("fs.g2o"));
     for (backend, map) in [("direct", &direct), ("substitution", &substituted)] {
-        let out = cfgslam(&[
-            "solve",
-            s(&scen),
-            "--keyframes",
-            "10",
-            "--feedback",
-            "2",
-            "--backend",
-            backend,
-            "--out",
-            s(map),
-        ]);
+        let out = cfgslam(&["solve", s(&scen), "--keyframes", "10", "--backend", backend, "--out", s(map)]);
         assert!(out.status.success(), "{backend}: {}", String::from_utf8_lossy(&out.stderr));
     }
     let (a, b) =

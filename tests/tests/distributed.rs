@@ -353,3 +353,29 @@ fn the_defaults_reach_the_centralized_optimum() {
         assert!(floats(&defaults) <= floats(&paper), "{kind:?}");
     }
 }
+
+/// Far from the origin (every robot's frame 1e6 m out, as GPS-referenced frames are): the defaults
+/// still end at the centralized optimum. The merge by substitution solves in a frame centred on
+/// the landmarks; without that its Gauss-Newton steps lost their precision to the lever arm of
+/// the base frames' rotations (3.4e-5 m after one round, diverging after more).
+#[test]
+fn the_defaults_reach_the_centralized_optimum_far_from_the_origin() {
+    let mut scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 1).unwrap();
+    let out = slam2d::Pose2::new(1e6, -2e6, 0.0);
+    for robot in &mut scenario.robots {
+        for pose in robot.poses.values_mut() {
+            *pose = out.compose(pose);
+        }
+        for point in robot.landmarks.values_mut() {
+            *point = out.transform_from(point);
+        }
+    }
+    let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+    let defaults = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
+    let gap = raw_difference(&defaults.merged.map.landmarks, &central.map.landmarks).0;
+    eprintln!(
+        "1e6 m out: defaults {gap:.1e} m from the centralized optimum after {} rounds",
+        defaults.history.len() - 1
+    );
+    assert!(gap < 1e-6, "{gap:e}");
+}

@@ -101,7 +101,8 @@ pub enum MergeMethod {
     /// The frame constraints substituted into the map factors and the unconstrained problem
     /// solved by Levenberg-Marquardt, then Gauss-Newton until the step is below
     /// `polish_step_tol` (0: no polish) ([`merge_by_substitution`](super::merge_by_substitution)).
-    /// The same optimum, the same covariances, in feedback rounds the same Gauss-Newton step, and
+    /// The same optimum, the same covariances, in feedback rounds Gauss-Newton steps to the same
+    /// fixed point, and
     /// with association rejection the same releases.
     Substitution {
         /// Gauss-Newton after LM until the step is below this (0: none).

@@ -22,6 +22,9 @@ pub(super) struct MergePlan<'a> {
     pub(super) use_shared: bool,
     pub(super) frames: BaseFrames,
     pub(super) landmarks: BTreeMap<u64, Point2>,
+    /// Where the solve frame's origin sits in the solve anchor's frame ([`MergePlan::centered`]);
+    /// `None`: at the anchor's origin.
+    pub(super) center: Option<Point2>,
 }
 
 impl<'a> MergePlan<'a> {
@@ -67,7 +70,37 @@ impl<'a> MergePlan<'a> {
         if use_shared && let Some(s) = shared {
             initialise_shared_points(s, &mut landmarks);
         }
-        Ok(MergePlan { robots, out_anchor, solve_anchor, use_shared, frames, landmarks })
+        Ok(MergePlan { robots, out_anchor, solve_anchor, use_shared, frames, landmarks, center: None })
+    }
+
+    /// The plan with the solve frame's origin moved to the centroid of the initial global
+    /// landmarks, so that base frames do not carry the lever arm of coordinates far from the
+    /// anchor's origin (GPS-referenced frames are 1e6 m out): rotations then act on small
+    /// coordinates, and a Gauss-Newton step on the normal equations keeps its precision. The
+    /// solution is expressed in the output anchor's frame as before. Not with `shared.g2o`,
+    /// whose factors are written in the anchor's frame.
+    pub(super) fn centered(mut self) -> Self {
+        if !self.use_shared && !self.landmarks.is_empty() {
+            let sum = self.landmarks.values().fold(Point2::zeros(), |s, p| s + p);
+            self.center = Some(sum / self.landmarks.len() as f64);
+        }
+        self
+    }
+
+    /// `T^r` of the original solve frame made relative to the centred one.
+    fn centred_base(&self, t: Pose2) -> Pose2 {
+        match self.center {
+            Some(c) => t.compose(&Pose2::new(c.x, c.y, 0.0)),
+            None => t,
+        }
+    }
+
+    /// A point of the original solve frame in the centred one.
+    fn centred_point(&self, p: Point2) -> Point2 {
+        match self.center {
+            Some(c) => p - c,
+            None => p,
+        }
     }
 
     /// Overwrites the initial base frames and global landmarks with those of `from` (a global map
@@ -87,13 +120,13 @@ impl<'a> MergePlan<'a> {
                 && values.contains(key)
             {
                 // Values hold the paper's T^r (global to local): the inverse of a base.
-                values.insert(key, to_solve.compose(b).inverse());
+                values.insert(key, self.centred_base(to_solve.compose(b).inverse()));
             }
         }
         for (j, p) in &from.landmarks {
             let key = landmark_key(*j)?;
             if values.contains(key) {
-                values.insert(key, to_solve.transform_from(p));
+                values.insert(key, self.centred_point(to_solve.transform_from(p)));
             }
         }
         Ok(())
@@ -123,7 +156,7 @@ impl<'a> MergePlan<'a> {
     ) -> Result<(u8, Key)> {
         let label = Self::label(r)?;
         let key = base_key(label);
-        values.insert(key, self.frames.bases[r].unwrap_or_else(Pose2::identity).inverse());
+        values.insert(key, self.centred_base(self.frames.bases[r].unwrap_or_else(Pose2::identity).inverse()));
         if r == self.solve_anchor {
             fixed.insert(key);
         }
@@ -140,7 +173,7 @@ impl<'a> MergePlan<'a> {
         for (j, p) in &self.landmarks {
             let k = landmark_key(*j)?;
             if used.contains(&k) {
-                values.insert(k, *p);
+                values.insert(k, self.centred_point(*p));
             }
         }
         Ok(())

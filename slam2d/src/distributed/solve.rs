@@ -63,7 +63,10 @@ pub fn placed_trajectories(
     out
 }
 
-/// Condenses every robot and merges all maps (offline, as if every slot were full).
+/// Condenses every robot and merges all maps (offline, as if every slot were full), then takes
+/// up to [`DistributedOptions::feedback_rounds`] rounds of feedback: they stop once a round moves
+/// the map by at most [`DistributedOptions::feedback_tol`], or when a round would move it more
+/// than the one before (round-off or divergence; the map before that round is kept).
 ///
 /// # Errors
 /// As [`condense`] and [`merge`].
@@ -90,18 +93,30 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
         }
         let version = 2 + round as u64;
         let (previous, at) = (&condensations, &merged.map);
-        condensations = parallel::each(robots.len(), options.threads, |i| {
+        let recondensed = parallel::each(robots.len(), options.threads, |i| {
             if at.bases.contains_key(&robots[i].name) {
                 recondense(&robots[i], &previous[i], at, version, &options.local)
             } else {
                 Ok(previous[i].clone())
             }
         })?;
-        let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
+        let maps: Vec<ContributedMap> = recondensed.iter().map(|c| c.map.clone()).collect();
         let rejected = merged.rejected.clone();
         let released = rejected.iter().map(|c| (c.robot.clone(), c.landmark)).collect();
-        merged = merge_step(&maps, scenario.shared.as_ref(), &merge_options, &merged.map, &released)?;
-        merged.rejected = rejected;
+        let mut stepped =
+            merge_step(&maps, scenario.shared.as_ref(), &merge_options, &merged.map, &released)?;
+        stepped.rejected = rejected;
+        // Gauss-Newton rounds contract near the optimum; a round that moves the map more than
+        // the one before has reached round-off (far from the origin, 1e-9 m is below what the
+        // arithmetic resolves) or diverges: the map before it stands.
+        let moved = stepped.map.largest_change(&merged.map);
+        if let [.., before, last] = history.as_slice()
+            && moved > last.largest_change(before)
+        {
+            break;
+        }
+        condensations = recondensed;
+        merged = stepped;
         history.push(merged.map.clone());
     }
     Ok(DistributedSolution { condensations, merged, history })

@@ -190,8 +190,9 @@ pub(super) fn merge_by_substitution_releasing(
 
 /// [`super::merge_step`] by substitution: one full Gauss-Newton step of the substituted problem
 /// from the global map `from`. When every map was re-condensed at `from` (so each copy is
-/// `T^r ⊕ l_j` there), it is the same linear system as the SQP step with the frame constraints
-/// linearised and eliminated, so the same step.
+/// `T^r ⊕ l_j` there), it is, to first order, the SQP step with the frame constraints linearised
+/// and eliminated (the centred frame of the base frames changes it at second order), so rounds of
+/// it converge to the same fixed point.
 ///
 /// # Errors
 /// As [`super::merge_step`].
@@ -216,7 +217,7 @@ fn solve_substituted(
     polish_step_tol: f64,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
     let start = std::time::Instant::now();
-    let plan = MergePlan::new(maps, shared, options)?;
+    let plan = MergePlan::new(maps, shared, options)?.centered();
     let (robots, frames) = (&plan.robots, &plan.frames);
     let mut graph = NonlinearFactorGraph::new();
     let mut values = Values::new();
