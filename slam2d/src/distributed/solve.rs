@@ -83,12 +83,11 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     let mut merged = merge(&maps, scenario.shared.as_ref(), &merge_options)?;
     let mut history = vec![merged.map.clone()];
     let mut condensations = condensations;
+    // How far the last round moved the map (none yet).
+    let mut last_move: Option<f64> = None;
     for round in 0..options.feedback_rounds {
-        // After a round, the robots were re-condensed at the map before the last: stop once the
-        // last round moved the map by no more than the tolerance.
-        if let [.., at, last] = history.as_slice()
-            && last.largest_change(at) <= options.feedback_tol
-        {
+        // Stop once the last round moved the map by no more than the tolerance.
+        if last_move.is_some_and(|m| m <= options.feedback_tol) {
             break;
         }
         let version = 2 + round as u64;
@@ -110,11 +109,10 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
         // the one before has reached round-off (far from the origin, 1e-9 m is below what the
         // arithmetic resolves) or diverges: the map before it stands.
         let moved = stepped.map.largest_change(&merged.map);
-        if let [.., before, last] = history.as_slice()
-            && moved > last.largest_change(before)
-        {
+        if last_move.is_some_and(|m| moved > m) {
             break;
         }
+        last_move = Some(moved);
         condensations = recondensed;
         merged = stepped;
         history.push(merged.map.clone());
