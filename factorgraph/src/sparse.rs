@@ -142,6 +142,49 @@ impl SparseNormalEquations {
     /// definite, e.g. gauge freedom at `λ = 0`; [`FactorGraphError::InvalidParameter`] if nothing
     /// is loaded.
     pub fn solve(&mut self, lambda: f64) -> Result<VectorValues> {
+        let llt = self.factor(lambda)?;
+        let mut x = Col::<f64>::from_fn(self.n, |i| self.rhs[i]);
+        llt.solve_in_place(x.as_mat_mut());
+        self.unpack(&x)
+    }
+
+    /// Solves `(AᵀA + λI) X = B` for several right-hand sides with one numeric factorisation:
+    /// each of `rhs` is a vector over the loaded system's keys (keys it lacks are zero). The
+    /// loaded `Aᵀb` is not used.
+    ///
+    /// # Errors
+    /// As [`SparseNormalEquations::solve`]; [`FactorGraphError::KeyNotFound`] for a key the
+    /// system lacks, [`FactorGraphError::DimensionMismatch`] for a block of the wrong size.
+    pub fn solve_many(&mut self, lambda: f64, rhs: &[VectorValues]) -> Result<Vec<VectorValues>> {
+        let llt = self.factor(lambda)?;
+        let mut out = Vec::with_capacity(rhs.len());
+        for b in rhs {
+            let mut x = Col::<f64>::zeros(self.n);
+            for (k, v) in b.iter() {
+                match self.layout.get(&k) {
+                    Some(&(o, d)) if d == v.len() => {
+                        for (i, vi) in v.iter().enumerate() {
+                            x[o + i] = *vi;
+                        }
+                    }
+                    Some(&(_, d)) => {
+                        return Err(FactorGraphError::DimensionMismatch {
+                            key: k,
+                            expected: d,
+                            found: v.len(),
+                        });
+                    }
+                    None => return Err(FactorGraphError::KeyNotFound(k)),
+                }
+            }
+            llt.solve_in_place(x.as_mat_mut());
+            out.push(self.unpack(&x)?);
+        }
+        Ok(out)
+    }
+
+    /// The numeric Cholesky factorisation of `AᵀA + λI` on the cached symbolic one.
+    fn factor(&mut self, lambda: f64) -> Result<Llt<usize, f64>> {
         let Some((sym, argsort, llt_sym)) = &self.pattern else {
             return Err(FactorGraphError::InvalidParameter("no system loaded".into()));
         };
@@ -152,13 +195,15 @@ impl SparseNormalEquations {
         }
         let err = |e: &dyn std::fmt::Debug| FactorGraphError::SparseCholesky(format!("{e:?}"));
         let h = SparseColMat::new_from_argsort(sym.clone(), argsort, &self.values).map_err(|e| err(&e))?;
-        let llt = Llt::try_new_with_symbolic(llt_sym.clone(), h.as_ref(), Side::Upper).map_err(|e| {
+        Llt::try_new_with_symbolic(llt_sym.clone(), h.as_ref(), Side::Upper).map_err(|e| {
             FactorGraphError::SparseCholesky(format!(
                 "normal equations not positive definite ({e:?}): gauge freedom or an unobserved variable?"
             ))
-        })?;
-        let mut x = Col::<f64>::from_fn(n, |i| self.rhs[i]);
-        llt.solve_in_place(x.as_mat_mut());
+        })
+    }
+
+    /// A solution vector by key, refused if any entry is not finite.
+    fn unpack(&self, x: &Col<f64>) -> Result<VectorValues> {
         if x.iter().any(|v| !v.is_finite()) {
             return Err(FactorGraphError::SparseCholesky("non-finite solution".into()));
         }

@@ -245,6 +245,66 @@ fn marginal_covariance_matches_dense_inverse() {
     }
 }
 
+/// One sparse Cholesky factorisation, many right-hand sides: each solution of
+/// `(AᵀA + λI) x = b` equals the dense one, and the loaded system's own `Aᵀb` gives what
+/// `solve` gives; a right-hand side for an unknown key or of the wrong size is an error.
+#[test]
+fn solve_many_matches_dense_solves() {
+    use factorgraph::sparse::SparseNormalEquations;
+    let (g, dims) = random_soft_graph(11, 9, 14);
+    let order = order_of(9);
+    let (a, b, _) = g.to_dense(&order).unwrap();
+    let n = a.ncols();
+    let lambda = 0.3;
+    let h = a.transpose() * &a + Mat::<f64>::identity(n, n) * lambda;
+    let mut sparse = SparseNormalEquations::new();
+    sparse.load(&g).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut rhs: Vec<VectorValues> = (0..3)
+        .map(|_| {
+            order
+                .iter()
+                .zip(&dims)
+                .map(|(key, &d)| (*key, (0..d).map(|_| rng.random_range(-1.0..1.0)).collect()))
+                .collect()
+        })
+        .collect();
+    // A sparse right-hand side: the keys it lacks are zero.
+    rhs.push([(k(4), vec![1.0; dims[4]])].into_iter().collect());
+    let atb: Vec<f64> = (0..n).map(|i| (0..a.nrows()).map(|r| a[(r, i)] * b[r]).sum()).collect();
+    rhs.push({
+        let mut v = VectorValues::new();
+        let mut o = 0;
+        for (key, &d) in order.iter().zip(&dims) {
+            v.insert(*key, atb[o..o + d].to_vec());
+            o += d;
+        }
+        v
+    });
+    let solutions = sparse.solve_many(lambda, &rhs).unwrap();
+    for (x, r) in solutions.iter().zip(&rhs) {
+        let mut dense_rhs = Col::<f64>::zeros(n);
+        let mut o = 0;
+        for (key, &d) in order.iter().zip(&dims) {
+            if let Some(v) = r.get(*key) {
+                for (i, vi) in v.iter().enumerate() {
+                    dense_rhs[o + i] = *vi;
+                }
+            }
+            o += d;
+        }
+        let expected: Col<f64> = h.partial_piv_lu().solve(&dense_rhs);
+        let expected: Vec<f64> = expected.iter().copied().collect();
+        assert!(rel_diff(&flatten(x, &order), &expected) < 1e-10);
+    }
+    let own = sparse.solve(lambda).unwrap();
+    assert!(rel_diff(&flatten(&own, &order), &flatten(&solutions[4], &order)) < 1e-12);
+    let unknown: VectorValues = [(k(99), vec![1.0])].into_iter().collect();
+    assert!(matches!(sparse.solve_many(lambda, &[unknown]), Err(FactorGraphError::KeyNotFound(_))));
+    let wrong: VectorValues = [(k(0), vec![1.0; dims[0] + 1])].into_iter().collect();
+    assert!(matches!(sparse.solve_many(lambda, &[wrong]), Err(FactorGraphError::DimensionMismatch { .. })));
+}
+
 fn eye(d: usize) -> Mat<f64> {
     Mat::identity(d, d)
 }

@@ -550,9 +550,13 @@ pub struct WrongAssociation {
 /// format: readers of the scenario ignore it; scoring uses it).
 pub const WRONG_ASSOCIATIONS_FILE: &str = "wrong_associations.txt";
 
+/// Landmarks swapped by [`inject_wrong_associations`] are more than this far apart (m).
+pub const MIN_SWAP_DISTANCE: f64 = 1.0;
+
 /// Swaps landmark labels in robot `robot`'s observations: each landmark it observes that another
-/// robot also observes is picked with probability `p`; the picked ones are paired at random and
-/// the two labels of each pair exchanged. The robot's own map stays self-consistent (only its
+/// robot also observes is picked with probability `p`; the picked ones are paired at random
+/// (each with the next one more than [`MIN_SWAP_DISTANCE`] from it in the truth, where the
+/// scenario has one) and the two labels of each pair exchanged. The robot's own map stays self-consistent (only its
 /// labels are wrong), so the damage shows only where maps meet: in the merge. Returns the wrong
 /// associations, two per swapped pair.
 ///
@@ -585,10 +589,24 @@ pub fn inject_wrong_associations(
         let k = rng.random_range(0..=i);
         picked.swap(i, k);
     }
+    // Pairs of landmarks more than 1 m apart (a swap of near neighbours is not a gross error):
+    // each picked landmark goes with the next one left that is far enough, if any.
+    let far = |a: u64, b: u64| match &scenario.truth_landmarks {
+        Some(truth) => match (truth.get(&a), truth.get(&b)) {
+            (Some(p), Some(q)) => (p - q).norm() > MIN_SWAP_DISTANCE,
+            _ => true,
+        },
+        None => true,
+    };
     let mut relabel: BTreeMap<u64, u64> = BTreeMap::new();
-    for pair in picked.chunks_exact(2) {
-        relabel.insert(pair[0], pair[1]);
-        relabel.insert(pair[1], pair[0]);
+    let mut left = picked;
+    while let Some(a) = left.first().copied() {
+        left.remove(0);
+        if let Some(i) = left.iter().position(|&b| far(a, b)) {
+            let b = left.remove(i);
+            relabel.insert(a, b);
+            relabel.insert(b, a);
+        }
     }
     let file = &mut scenario.robots[robot];
     for m in &mut file.measurements {

@@ -61,22 +61,24 @@ fn incremental_initialisation_survives_heading_drift() {
 /// and match the clean data's map; without rejection the map bends by metres; on clean data
 /// nothing is released.
 fn check_wrong_associations(seed: u64) {
+    // The defaults: sparse maps, the merge by substitution and its score test.
     check_wrong_associations_with(
+        ScenarioKind::Box,
         seed,
-        slam2d::distributed::Keyframes::None,
-        slam2d::distributed::MergeMethod::Sqp,
+        slam2d::distributed::Keyframes::Auto,
+        slam2d::distributed::MergeMethod::Substitution { polish_step_tol: 0.0 },
     );
 }
 
 /// [`check_wrong_associations`] with contributed maps of these keyframes, merged this way.
 fn check_wrong_associations_with(
+    kind: ScenarioKind,
     seed: u64,
     keyframes: slam2d::distributed::Keyframes,
     method: slam2d::distributed::MergeMethod,
 ) {
     use slam2d::distributed::{DistributedOptions, association_threshold, solve_distributed};
     use slam2d::sim::inject_wrong_associations;
-    let kind = ScenarioKind::Box;
     let clean = simulate(kind, &SimParams::for_kind(kind), seed).unwrap();
     let mut scenario = clean.clone();
     let last = scenario.robots.len() - 1;
@@ -89,7 +91,7 @@ fn check_wrong_associations_with(
     let mut options = plain_options.clone();
     options.merge.reject_associations = Some(association_threshold(1e-6));
     let robust = solve_distributed(&scenario, &options).unwrap();
-    let reference = solve_distributed(&clean, &DistributedOptions::paper()).unwrap();
+    let reference = solve_distributed(&clean, &plain_options).unwrap();
 
     let truth: std::collections::BTreeSet<(String, u64)> =
         wrong.iter().map(|w| (w.robot.clone(), w.written)).collect();
@@ -103,15 +105,18 @@ fn check_wrong_associations_with(
         rmse(&reference.merged.map, &clean),
     );
     eprintln!(
-        "seed {seed}, keyframes {keyframes:?}, {method:?}: {} wrong, {} released, precision {precision:.2}, recall {recall:.2}; landmark RMSE \
-         {:.1} mm without rejection, {:.1} mm with, {:.1} mm on the clean data ({} merges, {:.1} s)",
+        "{kind:?} seed {seed}, keyframes {keyframes:?}, {method:?}: {} wrong, {} released, precision {precision:.2}, recall {recall:.2}; landmark RMSE \
+         {:.1} mm without rejection, {:.1} mm with, {:.1} mm on the clean data; {} merges, {:.3} s against {:.3} s \
+         for the plain merge of the same maps and {:.3} s on the clean data",
         truth.len(),
         found.len(),
         r_plain * 1e3,
         r_robust * 1e3,
         r_clean * 1e3,
         robust.merged.merges,
-        robust.merged.seconds
+        robust.merged.seconds,
+        plain.merged.seconds,
+        reference.merged.seconds,
     );
     assert_eq!((precision, recall), (1.0, 1.0), "seed {seed}: released {found:?}, wrong {truth:?}");
     assert!(r_plain > 3.0 * r_clean, "seed {seed}: the wrong associations should bend the plain merge");
@@ -137,15 +142,16 @@ fn wrong_associations_are_found_and_released_in_the_merge() {
 #[test]
 fn wrong_associations_are_released_from_sparse_maps() {
     use slam2d::distributed::{Keyframes, MergeMethod};
-    for keyframes in [Keyframes::Every(10), Keyframes::Auto] {
-        check_wrong_associations_with(2, keyframes, MergeMethod::Sqp);
+    let substitution = MergeMethod::Substitution { polish_step_tol: 0.0 };
+    for keyframes in [Keyframes::None, Keyframes::Every(10)] {
+        check_wrong_associations_with(ScenarioKind::Box, 2, keyframes, substitution);
     }
-    // The merge by substitution releases the same copies.
-    check_wrong_associations_with(2, Keyframes::Auto, MergeMethod::Substitution { polish_step_tol: 0.0 });
+    // The SQP merge (the paper's) with its trial merges releases the same copies.
+    check_wrong_associations_with(ScenarioKind::Box, 2, Keyframes::Auto, MergeMethod::Sqp);
 }
 
-/// Five seeds (about a minute): `cargo test --release -p tests -- --ignored wrong_associations
-/// --nocapture` prints the table of the README.
+/// Five seeds (a few seconds): `cargo test --release -p tests -- --ignored wrong_associations
+/// --nocapture` prints the table of docs/RESULTS.md.
 #[test]
 #[ignore]
 fn wrong_associations_on_five_seeds() {

@@ -8,7 +8,7 @@ use super::slot_map::SlotMap;
 use comms::{Agent, NodeId, Slots, Version};
 use slam2d::distributed::{
     Condensation, ContributedMap, LocalOptions, MergeResult, condense_after, coverage, merge, merge_step,
-    recondense,
+    recondense_releasing,
 };
 use slam2d::format::{GlobalMap, RobotFile, RobotMeasurement, Scenario};
 use slam2d::score::aligned_error;
@@ -222,10 +222,15 @@ impl Agent for SlamAgent<'_> {
         if !self.wants_feedback() {
             return None;
         }
-        let global = &self.global.as_ref()?.map;
+        let merged = self.global.as_ref()?;
+        let global = &merged.map;
+        // Copies of this robot's that the merge released stay where the robot has them.
+        let name = &self.own.as_ref()?.0.name;
+        let released: BTreeSet<u64> =
+            merged.rejected.iter().filter(|c| &c.robot == name).map(|c| c.landmark).collect();
         let (known, previous) = self.own.as_mut()?;
         let version = self.version + 1;
-        match recondense(known, previous, global, version, &self.options.local) {
+        match recondense_releasing(known, previous, global, version, &self.options.local, &released) {
             Ok(c) => {
                 self.version = version;
                 self.feedback = (self.feedback.0 + 1, Some(global.clone()));

@@ -5,7 +5,7 @@ use super::global_graph::{Solve, merge_releasing};
 use super::map::{ContributedMap, SharedVariable};
 use super::merge_result::{CopyTest, Marginals, MergeResult};
 use super::options::{MergeMethod, MergeOptions};
-use super::substitution::merge_by_substitution_releasing;
+use super::substitution::{merge_by_substitution_from, merge_by_substitution_releasing, release_drops};
 use crate::error::{Result, Slam2dError};
 use crate::format::SharedFile;
 use nalgebra::{DMatrix, Matrix2};
@@ -15,6 +15,12 @@ use std::time::Instant;
 /// Landmarks (those with the largest screening statistics) whose copies are tried before each
 /// release.
 pub(super) const ASSOCIATION_CANDIDATES: usize = 2;
+
+/// Candidates, best score first, tried in turn (by substitution) until one's drop passes.
+const VERIFIED_CANDIDATES: usize = 3;
+
+/// Scores closer than this (relative) are a tie.
+const TIE: f64 = 1e-6;
 
 /// Marginal covariance of each landmark estimate of a contributed map, in the robot's frame:
 /// the landmark's block of the inverse of the map's whole information `Σ_f R_fᵀ R_f` (every
@@ -86,9 +92,13 @@ fn trial_merge(
 }
 
 /// [`super::merge`] with association rejection: after each merge, every robot's copy of the
-/// [`ASSOCIATION_CANDIDATES`] landmarks worst explained ([`CopyTest::d2`]) is tried released;
-/// the release that lowers the objective `χ²` most is kept if that drop exceeds `threshold`, and
-/// so on until no release passes. `start` is when the caller's merge began (for its seconds).
+/// [`ASSOCIATION_CANDIDATES`] landmarks worst explained ([`CopyTest::d2`]) is a candidate; the
+/// release that lowers the objective `χ²` most is kept if that drop exceeds `threshold`, and so
+/// on until no release passes. With the SQP merge every candidate is a trial merge; with the
+/// merge by substitution the candidates are ranked by a score test from the current solution
+/// ([`release_drops`]: two solves each with one factorisation) and only the best ones, whose
+/// score passes, are merged (from the current solution) to confirm the exact drop. `start` is
+/// when the caller's merge began (for its seconds).
 pub(super) fn merge_rejecting(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
@@ -120,17 +130,71 @@ pub(super) fn merge_rejecting(
         // objective when a copy is released.
         let candidates: Vec<&CopyTest> =
             tests.iter().filter(|t| suspects.contains(&t.landmark) && kept[t.robot.as_str()] > 3).collect();
-        let mut best: Option<(f64, CopyTest, MergeResult, Vec<CopyTest>)> = None;
-        for c in candidates {
-            let mut trial = released.clone();
-            trial.insert((c.robot.clone(), c.landmark));
-            let (result, trial_tests) = trial_merge(maps, shared, options, &trial, &marginals)?;
-            merges += 1;
-            let drop = current.report.objective() - result.report.objective();
-            if best.as_ref().is_none_or(|b| drop > b.0) {
-                best = Some((drop, CopyTest { drop, ..c.clone() }, result, trial_tests));
+        let best = match options.method {
+            MergeMethod::Sqp => {
+                let mut best: Option<(f64, CopyTest, MergeResult, Vec<CopyTest>)> = None;
+                for c in candidates {
+                    let mut trial = released.clone();
+                    trial.insert((c.robot.clone(), c.landmark));
+                    let (result, trial_tests) = trial_merge(maps, shared, options, &trial, &marginals)?;
+                    merges += 1;
+                    let drop = current.report.objective() - result.report.objective();
+                    if best.as_ref().is_none_or(|b| drop > b.0) {
+                        best = Some((drop, CopyTest { drop, ..c.clone() }, result, trial_tests));
+                    }
+                }
+                best
             }
-        }
+            MergeMethod::Substitution { polish_step_tol } => {
+                // The score test ranks the candidates from the current solution alone; the
+                // best ones are then merged (from the current solution) until one's exact drop
+                // passes; only those whose score could pass are tried.
+                let pairs: Vec<(String, u64)> =
+                    candidates.iter().map(|c| (c.robot.clone(), c.landmark)).collect();
+                let from = current.report.values();
+                let scores = release_drops(maps, shared, options, &released, from, &pairs)?;
+                let mut ranked: Vec<(f64, &CopyTest)> = scores.into_iter().zip(candidates).collect();
+                // A landmark with two copies scores the same whichever is released: the data
+                // cannot tell which is wrong. Of copies that tie, the one of the robot with the
+                // most copies released already is tried first (wrong associations come from one
+                // robot's front end more often than from two), then that of the robot whose map
+                // disagrees with the merge most (the sum of its copies' d²).
+                let mut blame: BTreeMap<&str, (usize, f64)> = BTreeMap::new();
+                for t in &tests {
+                    blame.entry(t.robot.as_str()).or_default().1 += t.d2;
+                }
+                for (robot, _) in &released {
+                    blame.entry(robot.as_str()).or_default().0 += 1;
+                }
+                let tie = |a: f64, b: f64| (a - b).abs() <= TIE * a.abs().max(b.abs());
+                ranked.sort_by(|a, b| {
+                    if tie(a.0, b.0) {
+                        let (x, y) = (blame[a.1.robot.as_str()], blame[b.1.robot.as_str()]);
+                        y.0.cmp(&x.0).then(y.1.total_cmp(&x.1))
+                    } else {
+                        b.0.total_cmp(&a.0)
+                    }
+                });
+                let mut best = None;
+                for (score, c) in ranked.into_iter().take(VERIFIED_CANDIDATES) {
+                    if score <= threshold {
+                        break;
+                    }
+                    let mut trial = released.clone();
+                    trial.insert((c.robot.clone(), c.landmark));
+                    let trial = (&trial, Some(&marginals));
+                    let (result, trial_tests) =
+                        merge_by_substitution_from(maps, shared, options, trial, polish_step_tol, from)?;
+                    merges += 1;
+                    let drop = current.report.objective() - result.report.objective();
+                    if drop > threshold {
+                        best = Some((drop, CopyTest { drop, ..c.clone() }, result, trial_tests));
+                        break;
+                    }
+                }
+                best
+            }
+        };
         match best {
             Some((drop, copy, result, trial_tests)) if drop > threshold => {
                 released.insert((copy.robot.clone(), copy.landmark));
@@ -147,13 +211,14 @@ pub(super) fn merge_rejecting(
                     }
                     MergeMethod::Substitution { polish_step_tol } => {
                         merges += 1;
-                        merge_by_substitution_releasing(
+                        let start = current.report.values();
+                        merge_by_substitution_from(
                             maps,
                             shared,
                             options,
-                            &released,
-                            None,
+                            (&released, None),
                             polish_step_tol,
+                            start,
                         )?
                         .0
                     }
@@ -171,8 +236,55 @@ pub(super) fn merge_rejecting(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::distributed::{Keyframes, LocalOptions, condense};
+    use crate::distributed::{Keyframes, LocalOptions, association_threshold, condense};
     use crate::{ScenarioKind, SimParams, simulate};
+
+    /// The score test against the exact drop of a trial merge, for every copy of every landmark
+    /// the last robot shares, with wrong associations injected: the scores pick the same copy
+    /// as the trial merges do, and each wrong copy's score is within 25% of its exact drop (the
+    /// map it bends is not linear).
+    #[test]
+    fn release_scores_match_the_trial_merges() {
+        let kind = ScenarioKind::Box;
+        let mut scenario = simulate(kind, &SimParams::for_kind(kind), 2).unwrap();
+        let last = scenario.robots.len() - 1;
+        let wrong = crate::sim::inject_wrong_associations(&mut scenario, last, 0.3, 2).unwrap();
+        let mut local = LocalOptions::default();
+        local.partition.keyframes = Keyframes::Auto;
+        let maps: Vec<ContributedMap> =
+            scenario.robots.iter().map(|r| condense(r, 1, &local).unwrap().map).collect();
+        let options =
+            MergeOptions { method: MergeMethod::Substitution { polish_step_tol: 0.0 }, ..Default::default() };
+        let marginals: Marginals =
+            maps.iter().map(|m| ((m.robot.clone(), m.version), landmark_marginals(m).unwrap())).collect();
+        let none = BTreeSet::new();
+        let (merged, tests) = trial_merge(&maps, None, &options, &none, &marginals).unwrap();
+        let robot = &scenario.robots[last].name;
+        let shared: Vec<(String, u64)> = tests
+            .iter()
+            .filter(|t| scenario.robots.iter().filter(|r| r.landmark_ids().contains(&t.landmark)).count() > 1)
+            .map(|t| (t.robot.clone(), t.landmark))
+            .collect();
+        let scores = release_drops(&maps, None, &options, &none, merged.report.values(), &shared).unwrap();
+        let threshold = association_threshold(1e-6);
+        let mut exact = Vec::new();
+        for (copy, score) in shared.iter().zip(&scores) {
+            let trial: BTreeSet<(String, u64)> = [copy.clone()].into();
+            let from = merged.report.values();
+            let (result, _) =
+                merge_by_substitution_from(&maps, None, &options, (&trial, None), 0.0, from).unwrap();
+            let drop = merged.report.objective() - result.report.objective();
+            if &copy.0 == robot && wrong.iter().any(|w| w.written == copy.1) {
+                assert!(
+                    drop > threshold && (score - drop).abs() < 0.25 * drop,
+                    "{copy:?}: score {score}, drop {drop}"
+                );
+            }
+            exact.push(drop);
+        }
+        let argmax = |v: &[f64]| (0..v.len()).max_by(|&a, &b| v[a].total_cmp(&v[b])).unwrap();
+        assert_eq!(shared[argmax(&scores)].1, shared[argmax(&exact)].1, "the same landmark first");
+    }
 
     /// A sparse map is the same density as the dense one with keyframes kept, so every landmark's
     /// marginal covariance is the same, whichever keyframes: to round-off of the two

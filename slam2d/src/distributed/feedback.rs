@@ -35,6 +35,23 @@ pub fn recondense(
     version: u64,
     options: &LocalOptions,
 ) -> Result<Condensation> {
+    recondense_releasing(robot, previous, global, version, options, &BTreeSet::new())
+}
+
+/// [`recondense`] when the merge released some of this robot's copies as wrong associations
+/// (`released`, landmark ids): the global landmark of that id is another one, so those copies
+/// are not moved to it; they are solved with the robot's poses instead.
+///
+/// # Errors
+/// As [`recondense`].
+pub fn recondense_releasing(
+    robot: &RobotFile,
+    previous: &Condensation,
+    global: &GlobalMap,
+    version: u64,
+    options: &LocalOptions,
+    released: &BTreeSet<u64>,
+) -> Result<Condensation> {
     let start = Instant::now();
     let base = global.bases.get(&robot.name).ok_or_else(|| Slam2dError::Unplaced {
         robot: robot.name.clone(),
@@ -45,6 +62,7 @@ pub fn recondense(
     for v in &previous.map.variables {
         let k = shared_key(v)?;
         let d = match v {
+            SharedVariable::Landmark(j) if released.contains(j) => vec![0.0; 2],
             SharedVariable::Landmark(j) => match global.landmarks.get(j) {
                 Some(g) => {
                     let old: &Point2 = previous.point.get(k)?;
@@ -66,7 +84,9 @@ pub fn recondense(
     // the same, and the state is then one the merge's Gauss-Newton step can start from.
     let mut held = fixed.clone();
     for v in &previous.map.variables {
-        if let SharedVariable::Landmark(_) = v {
+        if let SharedVariable::Landmark(j) = v
+            && !released.contains(j)
+        {
             held.insert(shared_key(v)?);
         }
     }

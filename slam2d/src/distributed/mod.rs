@@ -66,7 +66,7 @@ pub use crate::graph::local_graph;
 pub use associations::landmark_marginals;
 pub use condensation::{Condensation, Support};
 pub use condense::{condense, condense_after};
-pub use feedback::recondense;
+pub use feedback::{recondense, recondense_releasing};
 pub use frame_constraint::FrameConstraint;
 pub use global_graph::{map_factors, origin_key};
 pub use held::coverage;

@@ -131,7 +131,11 @@ pub struct MergeOptions {
     /// lowers the objective `χ²` most is released if that drop exceeds this threshold, and so on
     /// until no release passes (default `None`: every association is kept, the paper's method). The
     /// drop of a right association is about χ²(2); see [`association_threshold`]. The kept
-    /// associations stay hard constraints.
+    /// associations stay hard constraints. With [`MergeMethod::Substitution`] the candidates are
+    /// ranked by a score test on the current solution and only the best are merged; of two
+    /// copies that tie (a landmark only two robots see: either release explains the data), the
+    /// copy of the robot with more copies released already, then with the larger disagreement,
+    /// goes first.
     pub reject_associations: Option<f64>,
 }
 

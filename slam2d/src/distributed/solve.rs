@@ -2,7 +2,7 @@
 
 use super::condensation::Condensation;
 use super::condense::condense;
-use super::feedback::recondense;
+use super::feedback::recondense_releasing;
 use super::map::ContributedMap;
 use super::merge::{merge, merge_step};
 use super::merge_result::MergeResult;
@@ -11,7 +11,7 @@ use super::parallel;
 use crate::error::Result;
 use crate::format::{GlobalMap, Scenario};
 use crate::geometry::Pose2;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// Every robot's condensation and one merge of all of them.
 #[derive(Debug, Clone)]
@@ -94,7 +94,13 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
         let (previous, at) = (&condensations, &merged.map);
         let recondensed = parallel::each(robots.len(), options.threads, |i| {
             if at.bases.contains_key(&robots[i].name) {
-                recondense(&robots[i], &previous[i], at, version, &options.local)
+                let released: BTreeSet<u64> = merged
+                    .rejected
+                    .iter()
+                    .filter(|c| c.robot == robots[i].name)
+                    .map(|c| c.landmark)
+                    .collect();
+                recondense_releasing(&robots[i], &previous[i], at, version, &options.local, &released)
             } else {
                 Ok(previous[i].clone())
             }

@@ -14,7 +14,7 @@ use crate::graph::landmark_key;
 use factorgraph::{
     Factor, Key, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, Values,
 };
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
 use std::collections::BTreeSet;
 
 /// A factor of a contributed map with its frame constraints substituted:
@@ -206,8 +206,111 @@ pub(super) fn step_by_substitution(
     Ok(solve_substituted(maps, shared, options, (released, None), Solve::StepFrom(from), 0.0)?.0)
 }
 
+/// The substituted problem of some maps: its graph, starting values and fixed keys, and which
+/// robot each factor comes from.
+struct SubstitutedProblem<'a> {
+    plan: MergePlan<'a>,
+    graph: NonlinearFactorGraph,
+    values: Values,
+    fixed: BTreeSet<Key>,
+    /// Per factor of `graph`, the robot (index into `plan.robots`) whose map it comes from;
+    /// `None` for `shared.g2o`.
+    owner: Vec<Option<usize>>,
+}
+
+impl<'a> SubstitutedProblem<'a> {
+    /// The substituted graph of `maps` with the copies in `released` on their own variables.
+    fn new(
+        maps: &'a [ContributedMap],
+        shared: Option<&SharedFile>,
+        options: &MergeOptions,
+        released: &BTreeSet<(String, u64)>,
+    ) -> Result<Self> {
+        let plan = MergePlan::new(maps, shared, options)?.centered();
+        let (robots, frames) = (&plan.robots, &plan.frames);
+        let mut graph = NonlinearFactorGraph::new();
+        let mut owner = Vec::new();
+        let mut values = Values::new();
+        let mut fixed = BTreeSet::new();
+        for f in plan.shared_factors(shared)? {
+            graph.add_boxed(f);
+            owner.push(None);
+        }
+        for &r in &frames.order {
+            let m = robots[r].at_estimates()?;
+            let m = m.as_ref();
+            let (label, t_key) = plan.insert_base(r, &mut values, &mut fixed)?;
+            if let (Some(x), Some(origin)) = (origin_key(m, label)?, m.origin_pose()) {
+                // A released sighting alone determines its own copy: it adds nothing, and is left out.
+                for sighting in
+                    m.sightings.iter().filter(|s| !released.contains(&(m.robot.clone(), s.landmark())))
+                {
+                    let copy = Key::try_labeled('l', label, sighting.landmark())?;
+                    graph.add(SubstitutedSighting {
+                        keys: [t_key, landmark_key(sighting.landmark())?],
+                        inner: sighting.factor(x, copy)?,
+                        origin: (x, origin),
+                        copy,
+                    });
+                    owner.push(Some(r));
+                }
+            }
+            for f in &m.factors {
+                let mut keys = Vec::with_capacity(f.variables.len() + 1);
+                let mut blocks = Vec::with_capacity(f.variables.len());
+                for &i in &f.variables {
+                    let e = &m.estimates[i];
+                    match m.variables[i] {
+                        SharedVariable::Landmark(j) if released.contains(&(m.robot.clone(), j)) => {
+                            let k = Key::try_labeled('l', label, j)?;
+                            let copy = Point2::new(e[0], e[1]);
+                            values.insert(k, copy);
+                            keys.push(k);
+                            blocks.push(SubstitutedBlock::Released(copy));
+                        }
+                        SharedVariable::Landmark(j) => {
+                            keys.push(landmark_key(j)?);
+                            blocks.push(SubstitutedBlock::Landmark(Point2::new(e[0], e[1])));
+                        }
+                        SharedVariable::Pose(id) => {
+                            let k = Key::try_labeled('x', label, id)?;
+                            let x = Pose2::new(e[0], e[1], e[2]);
+                            values.insert(k, x);
+                            keys.push(k);
+                            blocks.push(SubstitutedBlock::Pose(x));
+                        }
+                    }
+                }
+                if blocks.iter().any(|b| matches!(b, SubstitutedBlock::Landmark(_))) {
+                    keys.insert(0, t_key);
+                }
+                graph.add(SubstitutedMapFactor {
+                    keys,
+                    blocks,
+                    r: DMatrix::from_row_slice(f.rows(), f.cols(), &f.r),
+                    d: DVector::from_column_slice(&f.d),
+                    noise: factorgraph::NoiseModel::unit(f.rows().max(1))?,
+                });
+                owner.push(Some(r));
+            }
+        }
+        plan.insert_landmarks(&mut values, &graph.keys())?;
+        Ok(SubstitutedProblem { plan, graph, values, fixed, owner })
+    }
+
+    /// Starts from `start` (a solution of these maps with fewer copies released) wherever it
+    /// has the variable.
+    fn start_from(&mut self, start: &Values) {
+        for (k, v) in start.iter() {
+            if self.values.contains(k) {
+                self.values.insert_boxed(k, v.clone_boxed());
+            }
+        }
+    }
+}
+
 /// The substituted graph of `maps` with the copies in `released` on their own, solved as
-/// `solve` says; with marginals, the statistic of every kept copy too.
+/// `solve` says (from `start` where given); with marginals, the statistic of every kept copy too.
 fn solve_substituted(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
@@ -216,72 +319,26 @@ fn solve_substituted(
     solve: Solve<'_>,
     polish_step_tol: f64,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
+    solve_substituted_from(maps, shared, options, (released, test), solve, polish_step_tol, None)
+}
+
+/// [`solve_substituted`], from `start_values` where given (a solution of these maps with fewer
+/// copies released), wherever they have the variable.
+fn solve_substituted_from(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    (released, test): (&BTreeSet<(String, u64)>, Option<&Marginals>),
+    solve: Solve<'_>,
+    polish_step_tol: f64,
+    start_values: Option<&Values>,
+) -> Result<(MergeResult, Vec<CopyTest>)> {
     let start = std::time::Instant::now();
-    let plan = MergePlan::new(maps, shared, options)?.centered();
-    let (robots, frames) = (&plan.robots, &plan.frames);
-    let mut graph = NonlinearFactorGraph::new();
-    let mut values = Values::new();
-    let mut fixed = BTreeSet::new();
-    for f in plan.shared_factors(shared)? {
-        graph.add_boxed(f);
+    let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
+    if let Some(v) = start_values {
+        problem.start_from(v);
     }
-    for &r in &frames.order {
-        let m = robots[r].at_estimates()?;
-        let m = m.as_ref();
-        let (label, t_key) = plan.insert_base(r, &mut values, &mut fixed)?;
-        if let (Some(x), Some(origin)) = (origin_key(m, label)?, m.origin_pose()) {
-            // A released sighting alone determines its own copy: it adds nothing, and is left out.
-            for sighting in
-                m.sightings.iter().filter(|s| !released.contains(&(m.robot.clone(), s.landmark())))
-            {
-                let copy = Key::try_labeled('l', label, sighting.landmark())?;
-                graph.add(SubstitutedSighting {
-                    keys: [t_key, landmark_key(sighting.landmark())?],
-                    inner: sighting.factor(x, copy)?,
-                    origin: (x, origin),
-                    copy,
-                });
-            }
-        }
-        for f in &m.factors {
-            let mut keys = Vec::with_capacity(f.variables.len() + 1);
-            let mut blocks = Vec::with_capacity(f.variables.len());
-            for &i in &f.variables {
-                let e = &m.estimates[i];
-                match m.variables[i] {
-                    SharedVariable::Landmark(j) if released.contains(&(m.robot.clone(), j)) => {
-                        let k = Key::try_labeled('l', label, j)?;
-                        let copy = Point2::new(e[0], e[1]);
-                        values.insert(k, copy);
-                        keys.push(k);
-                        blocks.push(SubstitutedBlock::Released(copy));
-                    }
-                    SharedVariable::Landmark(j) => {
-                        keys.push(landmark_key(j)?);
-                        blocks.push(SubstitutedBlock::Landmark(Point2::new(e[0], e[1])));
-                    }
-                    SharedVariable::Pose(id) => {
-                        let k = Key::try_labeled('x', label, id)?;
-                        let x = Pose2::new(e[0], e[1], e[2]);
-                        values.insert(k, x);
-                        keys.push(k);
-                        blocks.push(SubstitutedBlock::Pose(x));
-                    }
-                }
-            }
-            if blocks.iter().any(|b| matches!(b, SubstitutedBlock::Landmark(_))) {
-                keys.insert(0, t_key);
-            }
-            graph.add(SubstitutedMapFactor {
-                keys,
-                blocks,
-                r: DMatrix::from_row_slice(f.rows(), f.cols(), &f.r),
-                d: DVector::from_column_slice(&f.d),
-                noise: factorgraph::NoiseModel::unit(f.rows().max(1))?,
-            });
-        }
-    }
-    plan.insert_landmarks(&mut values, &graph.keys())?;
+    let SubstitutedProblem { plan, graph, mut values, fixed, .. } = problem;
     let lm = LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky);
     if let Solve::StepFrom(from) = solve {
         plan.insert_start(&mut values, from)?;
@@ -313,6 +370,136 @@ fn solve_substituted(
     // Trials (with a test) skip the covariances, as the SQP merge's do.
     let covariances = if test.is_none() { Some((&graph, &fixed, options)) } else { None };
     Ok((substituted_result(&plan, report, start, covariances)?, tests))
+}
+
+/// [`merge_by_substitution_releasing`] from `start`, the solution of the same maps with fewer
+/// copies released (its variables where it has them): a trial merge of association rejection
+/// that begins next to its optimum.
+///
+/// # Errors
+/// As [`merge_by_substitution`].
+pub(super) fn merge_by_substitution_from(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    (released, test): (&BTreeSet<(String, u64)>, Option<&Marginals>),
+    polish_step_tol: f64,
+    start: &Values,
+) -> Result<(MergeResult, Vec<CopyTest>)> {
+    solve_substituted_from(
+        maps,
+        shared,
+        options,
+        (released, test),
+        Solve::Converge,
+        polish_step_tol,
+        Some(start),
+    )
+}
+
+/// The score test of releasing each of `candidates` (robot, landmark) from the merge solved at
+/// `at` (the merge's values with the copies in `released` on their own): how much the merge's
+/// objective `χ²` would drop, to second order, if that copy were its own variable. Releasing a
+/// copy adds a variable `u` to the rows of the robot's factors that see the landmark, with the
+/// Jacobian `J_u` their rows have for the landmark; with `H = AᵀA` and `g = Aᵀb` of the
+/// linearisation at `at`, the Gauss-Newton decrease grows by `vᵀ S⁻¹ v`, where
+/// `S = J_uᵀJ_u − Bᵀ H⁻¹ B` (the Schur complement of the new variable, `B = AᵀJ_u`) and
+/// `v = J_uᵀ b_u − Bᵀ H⁻¹ g` (`H⁻¹ g = 0` at an optimum). One factorisation of `H` serves every
+/// candidate: two solves each. A candidate whose `S` is singular (the released copy would be
+/// undetermined) scores 0 in those directions.
+///
+/// # Errors
+/// As [`merge_by_substitution`]; a singular `H` (an undetermined variable).
+pub(super) fn release_drops(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    released: &BTreeSet<(String, u64)>,
+    at: &Values,
+    candidates: &[(String, u64)],
+) -> Result<Vec<f64>> {
+    let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
+    problem.start_from(at);
+    let SubstitutedProblem { plan, graph, values, fixed, owner } = problem;
+    let mut linear = factorgraph::GaussianFactorGraph::new();
+    // Per robot, its linearised factors (indices into `linear`).
+    let mut of_robot: Vec<Vec<usize>> = vec![Vec::new(); plan.robots.len()];
+    for (f, who) in graph.factors().iter().zip(&owner) {
+        if let Some(l) = f.linearize(&values, &fixed)? {
+            if let Some(r) = who {
+                of_robot[*r].push(linear.len());
+            }
+            linear.add(l);
+        }
+    }
+    let mut normal = factorgraph::sparse::SparseNormalEquations::new();
+    normal.load(&linear)?;
+    // `Aᵀb`: its solution is the Gauss-Newton step `H⁻¹ g` (0 at an optimum).
+    let mut rhs = vec![linear.gradient(&factorgraph::VectorValues::new()).scaled(-1.0)];
+    // Per candidate: J_uᵀJ_u, J_uᵀ b_u and the two columns of B.
+    let mut parts = Vec::with_capacity(candidates.len());
+    for (robot, j) in candidates {
+        let l = landmark_key(*j)?;
+        let Some(r) = plan.robots.iter().position(|m| &m.robot == robot) else {
+            parts.push(None);
+            continue;
+        };
+        let mut c = Matrix2::zeros();
+        let mut g = Vector2::zeros();
+        let mut columns = [factorgraph::VectorValues::new(), factorgraph::VectorValues::new()];
+        for &fi in &of_robot[r] {
+            let f = &linear.factors()[fi];
+            let Some(li) = f.keys().iter().position(|k| *k == l) else { continue };
+            let ju = f.block(li);
+            for a in 0..2 {
+                for b in 0..2 {
+                    c[(a, b)] += (0..f.rows()).map(|i| ju[(i, a)] * ju[(i, b)]).sum::<f64>();
+                }
+                g[a] += (0..f.rows()).map(|i| ju[(i, a)] * f.rhs()[i]).sum::<f64>();
+            }
+            for (bi, key) in f.keys().iter().enumerate() {
+                let block = f.block(bi);
+                for (a, column) in columns.iter_mut().enumerate() {
+                    let add: Vec<f64> = (0..block.ncols())
+                        .map(|col| (0..f.rows()).map(|i| block[(i, col)] * ju[(i, a)]).sum::<f64>())
+                        .collect();
+                    match column.get_mut(*key) {
+                        Some(entry) => entry.iter_mut().zip(&add).for_each(|(e, x)| *e += x),
+                        None => column.insert(*key, add),
+                    }
+                }
+            }
+        }
+        if c == Matrix2::zeros() {
+            parts.push(None);
+            continue;
+        }
+        parts.push(Some((c, g, rhs.len())));
+        rhs.extend(columns);
+    }
+    let solved = normal.solve_many(0.0, &rhs)?;
+    let step = &solved[0];
+    Ok(parts
+        .iter()
+        .map(|p| {
+            let Some((c, g, at)) = p else { return 0.0 };
+            let (b0, b1) = (&rhs[*at], &rhs[*at + 1]);
+            let (z0, z1) = (&solved[*at], &solved[*at + 1]);
+            let btz = Matrix2::new(b0.dot(z0), b0.dot(z1), b1.dot(z0), b1.dot(z1));
+            let s = c - btz;
+            let v = g - Vector2::new(b0.dot(step), b1.dot(step));
+            // S is symmetric positive semi-definite: its pseudo-inverse on the directions the
+            // released copy is determined in.
+            let eig = s.symmetric_eigen();
+            let top = eig.eigenvalues.max().max(0.0);
+            (0..2)
+                .map(|i| {
+                    let (lambda, u) = (eig.eigenvalues[i], eig.eigenvectors.column(i));
+                    if lambda > 1e-9 * top && lambda > 0.0 { u.dot(&v).powi(2) / lambda } else { 0.0 }
+                })
+                .sum()
+        })
+        .collect())
 }
 
 /// The merge's result from the substituted problem's report.
