@@ -178,7 +178,10 @@ fn run_writes_maps_and_a_timeline() {
     assert_eq!(timeline["retried_condensations"], 0, "no wrong basin on box");
     let robots = timeline["robots"].as_array().unwrap();
     assert_eq!(robots.len(), 4);
-    assert!(robots.iter().all(|r| r["timeline"].as_array().is_some_and(|t| !t.is_empty())));
+    // r1 fails before its first segments leave (the defaults hold two back): only the
+    // survivors must have merged.
+    let merged = |r: &serde_json::Value| r["timeline"].as_array().is_some_and(|t| !t.is_empty());
+    assert!(robots.iter().filter(|r| r["alive"] == true).all(merged));
     assert_eq!(robots[1]["alive"], false, "r1 failed at step 40");
     for r in ["r0", "r2", "r3"] {
         assert!(out_dir.join(format!("map_{r}.g2o")).exists());
@@ -402,8 +405,8 @@ fn run_with_feedback_ends_at_the_centralized_map() {
 
 /// `run --keyframes N --relinearise M,R` sends maps as deltas; `--whole-maps` turns them off;
 /// `--held-segments 2` sends fewer bytes; a malformed threshold, or held segments without
-/// keyframes, is a one-line error. `--warm-start` ends with the same maps to the optimiser's
-/// stop.
+/// keyframes, is a one-line error. The default warm start ends with the same maps as
+/// `--warm-start false` to the optimiser's stop.
 #[test]
 fn run_sends_deltas_with_relinearisation() {
     let dir = tmp("run-deltas");
@@ -425,7 +428,7 @@ fn run_sends_deltas_with_relinearisation() {
         .success()
     );
     let deltas_with = |relinearise: &str, extra: &[&str]| -> (u64, u64, String) {
-        let mut args = vec!["run", s(&scen), "--keyframes", "20", "--relinearise", relinearise];
+        let mut args = vec!["run", s(&scen), "--paper", "--keyframes", "20", "--relinearise", relinearise];
         args.extend_from_slice(extra);
         let out_dir = dir.join(format!("run-{relinearise}-{}", extra.len()));
         args.extend_from_slice(&["--out", s(&out_dir)]);
@@ -459,16 +462,18 @@ fn run_sends_deltas_with_relinearisation() {
     // No thresholds: every factor whose segment keeps its variables and measurements stays.
     let (never, never_bytes, text) = deltas_with("never", &[]);
     assert!(never >= with && never_bytes <= bytes, "{never} deltas, {never_bytes} bytes: {text}");
-    assert_run_refuses(&scen, "--held-segments", "1", &dir.join("y"), "needs keyframes");
+    let y = dir.join("y");
+    let dense = ["run", s(&scen), "--paper", "--held-segments", "1", "--out", s(&y)];
+    assert_one_line_error(&cfgslam(&dense), 1, "needs keyframes");
     let map_of = |extra: &[&str], name: &str| {
         let out_dir = dir.join(name);
-        let mut args = vec!["run", s(&scen), "--keyframes", "auto", "--out", s(&out_dir)];
+        let mut args = vec!["run", s(&scen), "--feedback", "0", "--out", s(&out_dir)];
         args.extend_from_slice(extra);
         let out = cfgslam(&args);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         slam2d::format::read_map(&out_dir.join("map_r0.g2o")).unwrap()
     };
-    let (cold, warm) = (map_of(&[], "cold"), map_of(&["--warm-start"], "warm"));
+    let (cold, warm) = (map_of(&["--warm-start", "false"], "cold"), map_of(&[], "warm"));
     let (max, _, _) = slam2d::score::raw_difference(&warm.landmarks, &cold.landmarks);
     assert!(max < 1e-6, "warm start moved the map by {max:e} m");
 }

@@ -93,7 +93,7 @@ fn main() {
             );
         }
         let variant = |keyframes: Keyframes, relinearise: bool, held: usize, deltas: bool| {
-            let mut o = AsyncOptions::default();
+            let mut o = AsyncOptions::paper();
             if long || eight || team {
                 o.merge_every = u64::MAX;
                 o.local.warm_start = true;

@@ -53,7 +53,7 @@ fn main() {
         let scenario = simulate(ScenarioKind::City, &params, seed).expect("simulate");
         let central = solve_centralized(&scenario, &tests::tight_centralized()).expect("centralized");
         let run = |relinearise: Option<Relinearise>, held: usize| {
-            let mut o = AsyncOptions { merge_every: u64::MAX, ..AsyncOptions::default() };
+            let mut o = AsyncOptions { merge_every: u64::MAX, ..AsyncOptions::paper() };
             if relinearise.is_some() {
                 o.local.partition.keyframes = Keyframes::Auto;
             }
@@ -179,7 +179,7 @@ fn sweep(
     }
     for &held in helds {
         for &relinearise in thresholds {
-            let mut o = AsyncOptions { merge_every: u64::MAX, ..AsyncOptions::default() };
+            let mut o = AsyncOptions { merge_every: u64::MAX, ..AsyncOptions::paper() };
             o.local.partition.keyframes = Keyframes::Auto;
             o.local.relinearise = Some(relinearise);
             o.local.held_segments = held;

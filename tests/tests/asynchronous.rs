@@ -11,7 +11,7 @@ use slam2d::{DistributedOptions, ScenarioKind, SimParams, simulate, solve_distri
 #[test]
 fn a_perfect_network_reproduces_the_offline_solution() {
     let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 3).unwrap();
-    let run = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
+    let run = run_scenario(&scenario, &AsyncOptions::paper(), |_, _| {}).unwrap();
     assert!(run.outcome.converged);
     assert_eq!(run.disagreement, 0.0);
     let offline = solve_distributed(&scenario, &DistributedOptions::paper()).unwrap();
@@ -32,7 +32,7 @@ fn loss_delay_and_a_failure_still_converge() {
         radio_range: Some(25.0),
         faults: Faults { loss: 0.3, duplicate: 0.2, min_delay: 1, max_delay: 4, seed: 9 },
         failures: vec![("r2".into(), 45)],
-        ..AsyncOptions::default()
+        ..AsyncOptions::paper()
     };
     let run = run_scenario(&scenario, &options, |_, _| {}).unwrap();
     assert!(run.outcome.converged, "settled in {}", run.outcome.settle_ticks);
@@ -65,11 +65,11 @@ fn loss_delay_and_a_failure_still_converge() {
 #[test]
 fn loss_and_a_healing_partition_give_the_perfect_network_map() {
     let scenario = simulate(ScenarioKind::Hallway, &SimParams::for_kind(ScenarioKind::Hallway), 5).unwrap();
-    let perfect = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
+    let perfect = run_scenario(&scenario, &AsyncOptions::paper(), |_, _| {}).unwrap();
     let faulty = AsyncOptions {
         faults: Faults { loss: 0.3, duplicate: 0.3, min_delay: 1, max_delay: 5, seed: 3 },
         partitions: vec![comms::sim::Partition { from: 10, until: 70, groups: vec![[0].into(), [1].into()] }],
-        ..AsyncOptions::default()
+        ..AsyncOptions::paper()
     };
     let run = run_scenario(&scenario, &faulty, |_, _| {}).unwrap();
     assert!(run.outcome.converged && perfect.outcome.converged);
@@ -85,6 +85,29 @@ fn loss_and_a_healing_partition_give_the_perfect_network_map() {
 /// than 1e-9 m. On a perfect network and on one with 30% loss, duplication and delays, every
 /// robot ends at the centralized optimum (the paper's method ends 1.4e-2 m from it).
 #[test]
+fn the_default_team_ends_at_the_centralized_optimum() {
+    // The defaults (sparse maps with thresholds, two segments held back, warm starts, the
+    // merge by substitution, feedback rounds) against the polished centralized optimum, on a
+    // perfect network and with loss, duplication and delays.
+    use slam2d::solve_centralized;
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 6).unwrap();
+    let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+    for faults in
+        [Faults::default(), Faults { loss: 0.3, duplicate: 0.2, min_delay: 1, max_delay: 4, seed: 5 }]
+    {
+        let options = AsyncOptions { faults, ..AsyncOptions::default() };
+        let run = run_scenario(&scenario, &options, |_, _| {}).unwrap();
+        assert!(run.outcome.converged, "settled in {}", run.outcome.settle_ticks);
+        for f in &run.finals {
+            let m = f.as_ref().unwrap();
+            let d = raw_difference(&m.map.landmarks, &central.map.landmarks).0;
+            assert!(d < 1e-6, "loss {}: {d:e} m from the centralized optimum", options.faults.loss);
+        }
+        assert!(run.disagreement < 1e-6, "{}", run.disagreement);
+    }
+}
+
+#[test]
 fn feedback_in_asynchronous_runs_reaches_the_centralized_optimum() {
     use slam2d::solve_centralized;
     let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 6).unwrap();
@@ -97,13 +120,13 @@ fn feedback_in_asynchronous_runs_reaches_the_centralized_optimum() {
             feedback_rounds: 8,
             merge: tight.clone(),
             faults: faults.clone(),
-            ..AsyncOptions::default()
+            ..AsyncOptions::paper()
         };
         let run = run_scenario(&scenario, &options, |_, _| {}).unwrap();
         assert!(run.outcome.converged, "settled in {}", run.outcome.settle_ticks);
         let paper = run_scenario(
             &scenario,
-            &AsyncOptions { merge: tight.clone(), faults, ..AsyncOptions::default() },
+            &AsyncOptions { merge: tight.clone(), faults, ..AsyncOptions::paper() },
             |_, _| {},
         )
         .unwrap();

@@ -97,7 +97,7 @@ fn deltas_over_gossip_give_the_same_maps_in_fewer_bytes() {
     let params =
         SimParams { robots: 3, steps: 150, landmarks: 60, ..SimParams::for_kind(ScenarioKind::City) };
     let scenario = simulate(ScenarioKind::City, &params, 3).unwrap();
-    let mut options = AsyncOptions::default();
+    let mut options = AsyncOptions::paper();
     options.local.partition.keyframes = Keyframes::Every(20);
     options.local.relinearise = Some(Relinearise { translation: 0.05, rotation: 0.005 });
     let with = run_scenario(&scenario, &options, |_, _| {}).unwrap();
@@ -314,7 +314,7 @@ fn held_segments_send_less_than_half_the_naive_bytes_on_city() {
     let diff = |run: &cfgslam_cli::team::AsyncRun| {
         slam2d::score::raw_difference(&run.finals[0].as_ref().unwrap().map.landmarks, &central.map.landmarks)
     };
-    let mut options = AsyncOptions::default();
+    let mut options = AsyncOptions::paper();
     options.local.partition.keyframes = Keyframes::Auto;
     let exact = run_scenario(&scenario, &options, |_, _| {}).unwrap();
     options.local.relinearise = Some(Relinearise::default());

@@ -44,39 +44,55 @@ pub struct RunArgs {
     out: PathBuf,
     #[command(flatten)]
     robust: RobustArgs,
-    /// Keyframes in the contributed maps: none, N or auto (as for solve).
-    #[arg(long, value_name = "none|N|auto", default_value_t = Keyframes::None)]
-    keyframes: Keyframes,
+    /// The paper's method: dense contributed maps linearised at each robot's optimum, the SQP
+    /// merge, no feedback. The flags below change either choice.
+    #[arg(long)]
+    paper: bool,
+    /// Keyframes in the contributed maps: none, N or auto (as for solve; default auto, with
+    /// --paper none).
+    #[arg(long, value_name = "none|N|auto")]
+    keyframes: Option<Keyframes>,
     /// Every robot's merges detect and release wrong inter-robot associations.
     #[arg(long)]
     reject_associations: bool,
     /// After the mission, each robot re-condenses its measurements at its newest global map
     /// and publishes that version, at most this many times and while its map still moves
-    /// by more than 1e-9 m (0: the paper's method). The team converges to the centralized
-    /// optimum.
-    #[arg(long, default_value_t = 0)]
-    feedback: usize,
-    /// Relinearise with thresholds, as METRES,RADIANS (e.g. 0.05,0.0015, the library's
-    /// default): with --keyframes, a robot keeps a segment's factor while the segment keeps
-    /// its shape within these (its rigid motion taken out), so a new version repeats most
-    /// factors of the last and travels as a delta. `never`: a segment keeps its factor while
-    /// its variables and measurements stay the same (fewest bytes; the whole map may turn
-    /// about the anchor by a fraction of its uncertainty).
-    #[arg(long, value_name = "METRES,RADIANS|never")]
-    relinearise: Option<Relinearise>,
-    /// With --keyframes, hold back the newest N segments of each robot's map: 1 sends a
-    /// segment once it is complete, 2 once the robot has moved on past it (fewer versions,
-    /// fewer bytes, later news). The last version covers everything.
-    #[arg(long, default_value_t = 0)]
-    held_segments: usize,
+    /// by more than 1e-9 m (default 10; with --paper, 0). The team converges to the
+    /// centralized optimum.
+    #[arg(long)]
+    feedback: Option<usize>,
+    /// Relinearise with thresholds, as METRES,RADIANS (default 0.05,0.0015; with --paper,
+    /// always): with keyframes, a robot keeps a segment's factor while the segment keeps its
+    /// shape within these (its rigid motion taken out), so a new version repeats most factors
+    /// of the last and travels as a delta. `never`: a segment keeps its factor while its
+    /// variables and measurements stay the same (fewest bytes; the whole map may turn about the
+    /// anchor by a fraction of its uncertainty). `always`: every version linearised anew at the
+    /// robot's optimum.
+    #[arg(long, value_name = "METRES,RADIANS|never|always", value_parser = parse_relinearise)]
+    relinearise: Option<Thresholds>,
+    /// With keyframes, hold back the newest N segments of each robot's map: 1 sends a segment
+    /// once it is complete, 2 once the robot has moved on past it (fewer versions, fewer bytes,
+    /// later news; default 2, with --paper 0). The last version covers everything.
+    #[arg(long)]
+    held_segments: Option<usize>,
     /// Send every map whole, never as a delta against an older version (the paper's way).
     #[arg(long)]
     whole_maps: bool,
-    /// Start each robot's optimiser from its previous version's optimum instead of from
-    /// dead reckoning: long runs condense about twice as fast; the maps agree with the
-    /// default's to the optimiser's stop (about 1e-7).
-    #[arg(long)]
-    warm_start: bool,
+    /// Start each robot's optimiser from its previous version's optimum instead of from dead
+    /// reckoning (default true; with --paper, false): long runs condense about twice as fast;
+    /// the maps agree with a cold start's to the optimiser's stop (about 1e-7), and feedback
+    /// rounds end at the centralized optimum either way.
+    #[arg(long, value_name = "true|false")]
+    warm_start: Option<bool>,
+}
+
+/// The choice of `--relinearise`: thresholds, or none (`always`).
+#[derive(Debug, Clone, Copy)]
+struct Thresholds(Option<Relinearise>);
+
+/// `--relinearise`: thresholds, `never`, or `always` (no thresholds).
+fn parse_relinearise(text: &str) -> Result<Thresholds, slam2d::ParseError> {
+    if text.trim() == "always" { Ok(Thresholds(None)) } else { text.parse().map(|r| Thresholds(Some(r))) }
 }
 
 /// `timeline.json`: how the run ended, and each robot's samples.
@@ -129,14 +145,28 @@ impl RunArgs {
             },
             failures: self.failures.iter().map(|f| (f.robot.clone(), f.step)).collect(),
             condense_every: self.condense_every,
-            feedback_rounds: self.feedback,
-            ..AsyncOptions::default()
+            ..if self.paper { AsyncOptions::paper() } else { AsyncOptions::default() }
         };
         options.local.factors = self.robust.factor_options()?;
-        options.local.partition.keyframes = self.keyframes;
-        options.local.relinearise = self.relinearise;
-        options.local.held_segments = self.held_segments;
-        options.local.warm_start = self.warm_start;
+        if let Some(k) = self.keyframes {
+            options.local.partition.keyframes = k;
+        }
+        if let Some(n) = self.feedback {
+            options.feedback_rounds = n;
+        }
+        if let Some(Thresholds(r)) = self.relinearise {
+            options.local.relinearise = r;
+        }
+        if let Some(n) = self.held_segments {
+            options.local.held_segments = n;
+        }
+        if let Some(w) = self.warm_start {
+            options.local.warm_start = w;
+        }
+        // Held segments need keyframes: a user who asks for dense maps gets none held.
+        if options.local.partition.keyframes == Keyframes::None && self.held_segments.is_none() {
+            options.local.held_segments = 0;
+        }
         if self.whole_maps {
             options.protocol.delta_history = 0;
         }

@@ -3,7 +3,7 @@
 use comms::ProtocolConfig;
 use comms::sim::Faults;
 use slam2d::ParseError;
-use slam2d::distributed::{LocalOptions, MergeOptions};
+use slam2d::distributed::{Keyframes, LocalOptions, MergeMethod, MergeOptions, Relinearise};
 use slam2d::{Result, Slam2dError};
 
 /// Settings of an asynchronous run.
@@ -31,7 +31,7 @@ pub struct AsyncOptions {
     pub merge: MergeOptions,
     /// Relinearisation with global feedback after the mission: each robot re-condenses its
     /// measurements at its newest global map ([`recondense`](slam2d::distributed::recondense)) and publishes the result, up to this
-    /// many times (default 0: the paper's method). Merges of re-condensed maps are one
+    /// many times (default 10; the paper's method: 0). Merges of re-condensed maps are one
     /// Gauss-Newton step from the robot's previous global map ([`merge_step`](slam2d::distributed::merge_step)).
     pub feedback_rounds: usize,
     /// A robot re-condenses only while its global map has moved by more than this (m, largest
@@ -41,7 +41,34 @@ pub struct AsyncOptions {
 }
 
 impl Default for AsyncOptions {
+    /// The pipeline of [`DistributedOptions::default`](slam2d::distributed::DistributedOptions)
+    /// on a team: sparse contributed maps (`Keyframes::Auto`) relinearised with thresholds
+    /// ([`Relinearise::default`]), two segments held back, optimisers warm-started, the merge by
+    /// substitution, and up to 10 feedback rounds after the mission: the centralized optimum at
+    /// the end. [`AsyncOptions::paper`] is the paper's method.
     fn default() -> Self {
+        let paper = AsyncOptions::paper();
+        let mut local = paper.local.clone();
+        local.partition.keyframes = Keyframes::Auto;
+        local.relinearise = Some(Relinearise::default());
+        local.held_segments = 2;
+        local.warm_start = true;
+        AsyncOptions {
+            local,
+            merge: MergeOptions {
+                method: MergeMethod::Substitution { polish_step_tol: 0.0 },
+                ..paper.merge.clone()
+            },
+            feedback_rounds: 10,
+            ..paper
+        }
+    }
+}
+
+impl AsyncOptions {
+    /// The paper's method on a team: dense contributed maps linearised at each robot's optimum,
+    /// the SQP merge, no feedback.
+    pub fn paper() -> Self {
         AsyncOptions {
             radio_range: None,
             faults: Faults::default(),
@@ -57,9 +84,7 @@ impl Default for AsyncOptions {
             feedback_tol: 1e-9,
         }
     }
-}
 
-impl AsyncOptions {
     /// Checks the settings and that they combine, before any work.
     ///
     /// # Errors
@@ -85,6 +110,9 @@ impl AsyncOptions {
                 "delays must satisfy 1 <= min <= max, got {}..={}",
                 self.faults.min_delay, self.faults.max_delay
             ));
+        }
+        if self.feedback_tol.is_nan() || self.feedback_tol < 0.0 {
+            return bad(format!("the feedback tolerance must be at least 0, got {}", self.feedback_tol));
         }
         self.local.validate()?;
         self.merge.validate()?;
