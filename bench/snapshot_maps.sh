@@ -7,11 +7,13 @@
 #   (cd OUT_DIR && sha256sum -c ../before.sha256)
 #
 # REFERENCE_DIR holds box_s1, hallway_s1, tracking_s1 and city_small (tests/data/reference in
-# this repository). Prints one sha256 line per map.
+# this repository). Prints one sha256 line per map. A binary from before `run --paper` existed
+# (its run defaulted to the paper's method) takes RUN_PAPER= (empty).
 set -euo pipefail
 ref=$1
 out=$2
 bin=${3:-target/release/cfgslam}
+paper=${RUN_PAPER---paper}
 mkdir -p "$out"
 for s in box_s1 hallway_s1 tracking_s1 city_small; do
   "$bin" solve "$ref/$s" --method centralized --out "$out/$s.centralized.g2o" >/dev/null
@@ -23,6 +25,7 @@ for s in box_s1 hallway_s1 tracking_s1 city_small; do
 done
 "$bin" solve "$ref/box_s1" --paper --reject-associations --out "$out/box_s1.reject.g2o" >/dev/null
 "$bin" solve "$ref/box_s1" --reject-associations --out "$out/box_s1.defaults-reject.g2o" >/dev/null
-"$bin" run "$ref/box_s1" --loss 0.2 --fail r1@40 --seed 3 --out "$out/box_s1.run" >/dev/null
-"$bin" run "$ref/box_s1" --loss 0.2 --fail r2@50 --keyframes auto --feedback 2 --out "$out/box_s1.run-auto" >/dev/null
+"$bin" run "$ref/box_s1" $paper --loss 0.2 --fail r1@40 --seed 3 --out "$out/box_s1.run" >/dev/null
+"$bin" run "$ref/box_s1" $paper --loss 0.2 --fail r2@50 --keyframes auto --feedback 2 --out "$out/box_s1.run-auto" >/dev/null
+"$bin" run "$ref/box_s1" --loss 0.2 --fail r1@40 --seed 3 --out "$out/box_s1.run.defaults" >/dev/null
 (cd "$out" && find . -name '*.g2o' | sort | xargs sha256sum)
