@@ -168,7 +168,7 @@ pub fn merge_by_substitution(
     polish_step_tol: f64,
 ) -> Result<MergeResult> {
     let none = BTreeSet::new();
-    Ok(solve_substituted(maps, shared, options, (&none, None), Solve::Converge, polish_step_tol)?.0)
+    Ok(solve_substituted(maps, shared, options, (&none, None), Solve::Converge, polish_step_tol, None)?.0)
 }
 
 /// [`merge_by_substitution`] with the copies in `released` not tied to their global landmark,
@@ -185,7 +185,7 @@ pub(super) fn merge_by_substitution_releasing(
     test: Option<&Marginals>,
     polish_step_tol: f64,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
-    solve_substituted(maps, shared, options, (released, test), Solve::Converge, polish_step_tol)
+    solve_substituted(maps, shared, options, (released, test), Solve::Converge, polish_step_tol, None)
 }
 
 /// [`super::merge_step`] by substitution: one full Gauss-Newton step of the substituted problem
@@ -203,7 +203,7 @@ pub(super) fn step_by_substitution(
     from: &GlobalMap,
     released: &BTreeSet<(String, u64)>,
 ) -> Result<MergeResult> {
-    Ok(solve_substituted(maps, shared, options, (released, None), Solve::StepFrom(from), 0.0)?.0)
+    Ok(solve_substituted(maps, shared, options, (released, None), Solve::StepFrom(from), 0.0, None)?.0)
 }
 
 /// The substituted problem of some maps: its graph, starting values and fixed keys, and which
@@ -310,21 +310,10 @@ impl<'a> SubstitutedProblem<'a> {
 }
 
 /// The substituted graph of `maps` with the copies in `released` on their own, solved as
-/// `solve` says (from `start` where given); with marginals, the statistic of every kept copy too.
+/// `solve` says, from `start_values` where given (a solution of these maps with fewer copies
+/// released) wherever they have the variable; with marginals, the statistic of every kept copy
+/// too.
 fn solve_substituted(
-    maps: &[ContributedMap],
-    shared: Option<&SharedFile>,
-    options: &MergeOptions,
-    (released, test): (&BTreeSet<(String, u64)>, Option<&Marginals>),
-    solve: Solve<'_>,
-    polish_step_tol: f64,
-) -> Result<(MergeResult, Vec<CopyTest>)> {
-    solve_substituted_from(maps, shared, options, (released, test), solve, polish_step_tol, None)
-}
-
-/// [`solve_substituted`], from `start_values` where given (a solution of these maps with fewer
-/// copies released), wherever they have the variable.
-fn solve_substituted_from(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
     options: &MergeOptions,
@@ -386,15 +375,7 @@ pub(super) fn merge_by_substitution_from(
     polish_step_tol: f64,
     start: &Values,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
-    solve_substituted_from(
-        maps,
-        shared,
-        options,
-        (released, test),
-        Solve::Converge,
-        polish_step_tol,
-        Some(start),
-    )
+    solve_substituted(maps, shared, options, (released, test), Solve::Converge, polish_step_tol, Some(start))
 }
 
 /// The score test of releasing each of `candidates` (robot, landmark) from the merge solved at
