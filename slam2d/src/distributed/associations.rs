@@ -167,14 +167,20 @@ pub(super) fn merge_rejecting(
                     blame.entry(robot.as_str()).or_default().0 += 1;
                 }
                 let tie = |a: f64, b: f64| (a - b).abs() <= TIE * a.abs().max(b.abs());
-                ranked.sort_by(|a, b| {
-                    if tie(a.0, b.0) {
+                ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+                // Each run of scores that tie with its first, by blame (a total order, unlike a
+                // comparison with a tolerance).
+                let mut first = 0;
+                while first < ranked.len() {
+                    let end = (first + 1..ranked.len())
+                        .find(|&i| !tie(ranked[first].0, ranked[i].0))
+                        .unwrap_or(ranked.len());
+                    ranked[first..end].sort_by(|a, b| {
                         let (x, y) = (blame[a.1.robot.as_str()], blame[b.1.robot.as_str()]);
                         y.0.cmp(&x.0).then(y.1.total_cmp(&x.1))
-                    } else {
-                        b.0.total_cmp(&a.0)
-                    }
-                });
+                    });
+                    first = end;
+                }
                 let mut best = None;
                 for (score, c) in ranked.into_iter().take(VERIFIED_CANDIDATES) {
                     if score <= threshold {
