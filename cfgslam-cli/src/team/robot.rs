@@ -124,13 +124,10 @@ impl SlamAgent<'_> {
                 && maps.iter().all(|m| g.map.bases.contains_key(&m.robot))
         });
         let merged = match step_from {
-            Some(g) => {
-                let released = g.rejected.iter().map(|c| (c.robot.clone(), c.landmark)).collect();
-                merge_step(&maps, shared, &options, &g.map, &released).map(|mut m| {
-                    m.rejected = g.rejected.clone();
-                    m
-                })
-            }
+            Some(g) => merge_step(&maps, shared, &options, &g.map, &g.released()).map(|mut m| {
+                m.rejected = g.rejected.clone();
+                m
+            }),
             None => merge(&maps, shared, &options),
         };
         if let Ok(m) = merged {
@@ -225,9 +222,7 @@ impl Agent for SlamAgent<'_> {
         let merged = self.global.as_ref()?;
         let global = &merged.map;
         // Copies of this robot's that the merge released stay where the robot has them.
-        let name = &self.own.as_ref()?.0.name;
-        let released: BTreeSet<u64> =
-            merged.rejected.iter().filter(|c| &c.robot == name).map(|c| c.landmark).collect();
+        let released = merged.released_by(&self.own.as_ref()?.0.name);
         let (known, previous) = self.own.as_mut()?;
         let version = self.version + 1;
         match recondense_releasing(known, previous, global, version, &self.options.local, &released) {

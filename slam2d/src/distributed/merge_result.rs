@@ -4,7 +4,7 @@ use crate::format::GlobalMap;
 use factorgraph::{OptimizationReport, Values};
 use nalgebra::Matrix2;
 use sqp::SqpReport;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// How a merge's solve ended: the report of the method that solved it
 /// ([`MergeMethod`](super::MergeMethod)).
@@ -90,6 +90,20 @@ pub struct MergeResult {
     /// Merges solved: 1 without rejection; with it, every trial, and a last one for the
     /// covariances.
     pub merges: usize,
+}
+
+impl MergeResult {
+    /// The copies released as wrong associations, as (robot, landmark): what a later merge
+    /// step of the same maps keeps released.
+    pub fn released(&self) -> BTreeSet<(String, u64)> {
+        self.rejected.iter().map(|c| (c.robot.clone(), c.landmark)).collect()
+    }
+
+    /// The landmarks of `robot` whose copies were released: what its re-condensation leaves
+    /// where the robot has them ([`recondense_releasing`](super::recondense_releasing)).
+    pub fn released_by(&self, robot: &str) -> BTreeSet<u64> {
+        self.rejected.iter().filter(|c| c.robot == robot).map(|c| c.landmark).collect()
+    }
 }
 
 /// How well the merged map explains one robot's copy of a landmark.

@@ -11,7 +11,7 @@ use super::parallel;
 use crate::error::Result;
 use crate::format::{GlobalMap, Scenario};
 use crate::geometry::Pose2;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 
 /// Every robot's condensation and one merge of all of them.
 #[derive(Debug, Clone)]
@@ -94,23 +94,16 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
         let (previous, at) = (&condensations, &merged.map);
         let recondensed = parallel::each(robots.len(), options.threads, |i| {
             if at.bases.contains_key(&robots[i].name) {
-                let released: BTreeSet<u64> = merged
-                    .rejected
-                    .iter()
-                    .filter(|c| c.robot == robots[i].name)
-                    .map(|c| c.landmark)
-                    .collect();
+                let released = merged.released_by(&robots[i].name);
                 recondense_releasing(&robots[i], &previous[i], at, version, &options.local, &released)
             } else {
                 Ok(previous[i].clone())
             }
         })?;
         let maps: Vec<ContributedMap> = recondensed.iter().map(|c| c.map.clone()).collect();
-        let rejected = merged.rejected.clone();
-        let released = rejected.iter().map(|c| (c.robot.clone(), c.landmark)).collect();
         let mut stepped =
-            merge_step(&maps, scenario.shared.as_ref(), &merge_options, &merged.map, &released)?;
-        stepped.rejected = rejected;
+            merge_step(&maps, scenario.shared.as_ref(), &merge_options, &merged.map, &merged.released())?;
+        stepped.rejected = merged.rejected.clone();
         // Gauss-Newton rounds contract near the optimum; a round that moves the map more than
         // the one before has reached round-off (far from the origin, 1e-9 m is below what the
         // arithmetic resolves) or diverges: the map before it stands.
