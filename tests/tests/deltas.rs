@@ -337,6 +337,36 @@ fn held_segments_send_less_than_half_the_naive_bytes_on_city() {
     assert!(d.0 < 1.25 * e.0 && d.1 < 1.25 * e.1);
 }
 
+/// Feedback rounds of the defaults keep the factors of segments that moved less than
+/// [`FEEDBACK_KEEP`](slam2d::distributed::FEEDBACK_KEEP) since the previous round: the run
+/// sends fewer bytes than relinearising every factor each round, and ends as close to the
+/// centralized optimum (within 1e-6 m of it, and of the run that relinearises everything).
+#[test]
+fn feedback_rounds_keep_the_factors_that_barely_moved() {
+    let params =
+        SimParams { robots: 3, steps: 200, landmarks: 80, ..SimParams::for_kind(ScenarioKind::City) };
+    let scenario = simulate(ScenarioKind::City, &params, 2).unwrap();
+    let central = slam2d::solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+    let kept = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
+    let mut every = AsyncOptions::default();
+    every.local.feedback_keep = None;
+    let every = run_scenario(&scenario, &every, |_, _| {}).unwrap();
+    let landmarks = |r: &cfgslam_cli::team::AsyncRun| r.finals[0].as_ref().unwrap().map.landmarks.clone();
+    let d = |a, b| slam2d::score::raw_difference(a, b).0;
+    let (dk, de, between) = (
+        d(&landmarks(&kept), &central.map.landmarks),
+        d(&landmarks(&every), &central.map.landmarks),
+        d(&landmarks(&kept), &landmarks(&every)),
+    );
+    eprintln!(
+        "city 3x200: {} bytes keeping factors, {} relinearising all; from centralized {dk:.2e} / {de:.2e} m",
+        kept.bytes_sent(),
+        every.bytes_sent()
+    );
+    assert!(kept.bytes_sent() < every.bytes_sent());
+    assert!(dk < 1e-6 && de < 1e-6 && between < 1e-6, "{dk:e} {de:e} {between:e}");
+}
+
 /// One `city` robot of 400 steps (100 landmarks, seed 2), and automatic keyframes.
 fn city_robot_400() -> (RobotFile, LocalOptions) {
     let params =

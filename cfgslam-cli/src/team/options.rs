@@ -3,7 +3,7 @@
 use comms::ProtocolConfig;
 use comms::sim::Faults;
 use slam2d::ParseError;
-use slam2d::distributed::{Keyframes, LocalOptions, MergeMethod, MergeOptions, Relinearise};
+use slam2d::distributed::{FEEDBACK_KEEP, Keyframes, LocalOptions, MergeMethod, MergeOptions, Relinearise};
 use slam2d::{Result, Slam2dError};
 
 /// Settings of an asynchronous run.
@@ -44,8 +44,9 @@ impl Default for AsyncOptions {
     /// The pipeline of [`DistributedOptions::default`](slam2d::distributed::DistributedOptions)
     /// on a team: sparse contributed maps (`Keyframes::Auto`) relinearised with thresholds
     /// ([`Relinearise::default`]), two segments held back, optimisers warm-started, the merge by
-    /// substitution, and up to 10 feedback rounds after the mission: the centralized optimum at
-    /// the end. [`AsyncOptions::paper`] is the paper's method.
+    /// substitution, and up to 10 feedback rounds after the mission, in which segments that
+    /// barely moved keep their factor ([`FEEDBACK_KEEP`]): the centralized optimum at the end.
+    /// [`AsyncOptions::paper`] is the paper's method.
     fn default() -> Self {
         let paper = AsyncOptions::paper();
         let mut local = paper.local.clone();
@@ -53,6 +54,7 @@ impl Default for AsyncOptions {
         local.relinearise = Some(Relinearise::default());
         local.held_segments = 2;
         local.warm_start = true;
+        local.feedback_keep = Some(FEEDBACK_KEEP);
         AsyncOptions {
             local,
             merge: MergeOptions {

@@ -3,6 +3,7 @@
 
 use super::condensation::Condensation;
 use super::density::{condense_at, shared_key};
+use super::kept_factors::keep_factors;
 use super::keyframes::Keyframes;
 use super::map::SharedVariable;
 use super::options::LocalOptions;
@@ -97,7 +98,7 @@ pub fn recondense_releasing(
     }
     let point =
         LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, start_point, &held)?.values;
-    let (map, bayes_net, supports) = condense_at(
+    let (mut map, bayes_net, mut supports) = condense_at(
         robot,
         &graph.linearize(&point, &fixed)?,
         &point,
@@ -107,6 +108,11 @@ pub fn recondense_releasing(
             && previous.map.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_))),
         &raw,
     )?;
+    // Segments that have barely moved since the previous round keep their factor (and travel
+    // as nothing in a delta).
+    if let Some(r) = options.feedback_keep {
+        keep_factors(&mut map, &mut supports, previous, r);
+    }
     Ok(Condensation {
         map,
         local_error: graph.error(&point)?,

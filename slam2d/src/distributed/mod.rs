@@ -74,7 +74,9 @@ pub use keyframes::{Keyframes, Partition};
 pub use map::{ContributedMap, MapFactor, SharedVariable};
 pub use merge::{merge, merge_step};
 pub use merge_result::{CopyTest, MergeReport, MergeResult};
-pub use options::{DistributedOptions, LocalOptions, MergeMethod, MergeOptions, association_threshold};
+pub use options::{
+    DistributedOptions, FEEDBACK_KEEP, LocalOptions, MergeMethod, MergeOptions, association_threshold,
+};
 pub use relinearise::Relinearise;
 pub use sighting::Sighting;
 pub use solve::{DistributedSolution, placed_trajectories, solve_distributed};

@@ -46,7 +46,21 @@ pub struct LocalOptions {
     /// start is solved too and the lower error kept
     /// ([`Condensation::retried`](super::Condensation::retried)).
     pub warm_start: bool,
+    /// In feedback rounds ([`recondense`](super::recondense)), a segment keeps its previous
+    /// factor while its linearisation point holds within these
+    /// ([`Relinearise::holds`]); `None` (the default here, and the paper's): every factor is
+    /// linearised anew each round. A factor kept at a point `ε` from the final one moves the
+    /// fixed point by about `ε²` times the measurements' curvature, and it travels again as
+    /// nothing (a delta repeats it), so late rounds, which move the map by micrometres, send
+    /// almost nothing. [`FEEDBACK_KEEP`] is what the distributed defaults use.
+    pub feedback_keep: Option<Relinearise>,
 }
+
+/// The feedback thresholds of the distributed defaults ([`LocalOptions::feedback_keep`]): 1 µm
+/// and 0.1 µrad of change of a segment's shape. On city 6 x 400 an asynchronous run ends 2.8e-8 m
+/// from the centralized map with these (1.1e-8 m relinearising every factor), sending 45% of the
+/// bytes; 1e-5 m and 1e-6 rad end 1.5e-6 m away.
+pub const FEEDBACK_KEEP: Relinearise = Relinearise { translation: 1e-6, rotation: 1e-7 };
 
 impl Default for LocalOptions {
     fn default() -> Self {
@@ -58,6 +72,7 @@ impl Default for LocalOptions {
             relinearise: None,
             held_segments: 0,
             warm_start: false,
+            feedback_keep: None,
         }
     }
 }
