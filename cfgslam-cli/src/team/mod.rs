@@ -24,4 +24,4 @@ pub use options::{AsyncOptions, RobotFailure};
 pub use robot::revealed;
 pub use run::{AsyncRun, run_scenario};
 pub use sample::Sample;
-pub use slot_map::{SlotDelta, SlotMap};
+pub use slot_map::{LinearisedAt, SlotDelta, SlotMap};

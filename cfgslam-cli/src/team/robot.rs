@@ -4,14 +4,15 @@
 
 use super::options::AsyncOptions;
 use super::sample::Sample;
-use super::slot_map::SlotMap;
+use super::slot_map::{LinearisedAt, SlotMap};
 use comms::{Agent, NodeId, Slots, Version};
 use slam2d::distributed::{
-    Condensation, ContributedMap, LocalOptions, MergeResult, condense_after, coverage, merge, merge_step,
-    recondense_releasing,
+    Condensation, ContributedMap, LocalOptions, MergeResult, SharedVariable, condense_after, coverage, merge,
+    merge_step, recondense_releasing,
 };
 use slam2d::format::{GlobalMap, RobotFile, RobotMeasurement, Scenario};
 use slam2d::score::aligned_error;
+use slam2d::{Point2, Pose2};
 use std::collections::{BTreeMap, BTreeSet};
 
 pub(crate) struct SlamAgent<'a> {
@@ -102,6 +103,37 @@ fn reveal_times(robot: &RobotFile, steps: u64) -> Vec<u64> {
         .collect()
 }
 
+/// The point the re-condensed maps in `slots` were linearised at, as a global map: each such
+/// robot's base frame from its [`SlotMap::linearised_at`], each landmark its map estimates seen
+/// through that base (from the robot of the lowest index that has it); what no re-condensed map
+/// gives, from `current`. Only maps linearised at a global map in the frame of `current` count
+/// (a robot that began its rounds before it heard of the others used its own). `None` when no
+/// map in the slots was re-condensed.
+fn linearisation_point(slots: &Slots<SlotMap>, current: &GlobalMap) -> Option<GlobalMap> {
+    let frame = current.bases.keys().next()?;
+    let mut from = current.clone();
+    let mut placed = BTreeSet::new();
+    let mut any = false;
+    for (_, _, p) in slots.payloads() {
+        let Some(LinearisedAt { frame: f, base: [x, y, theta] }) = &p.linearised_at else { continue };
+        any = true;
+        if f != frame {
+            continue;
+        }
+        let (x, y, theta) = (*x, *y, *theta);
+        let base = Pose2::new(x, y, theta);
+        from.bases.insert(p.map.robot.clone(), base);
+        for (v, e) in p.map.variables.iter().zip(&p.map.estimates) {
+            if let SharedVariable::Landmark(j) = v
+                && placed.insert(*j)
+            {
+                from.landmarks.insert(*j, base.transform_from(&Point2::new(e[0], e[1])));
+            }
+        }
+    }
+    any.then_some(from)
+}
+
 /// The part of a robot's file known by step `t`.
 fn prefix(robot: &RobotFile, times: &[u64], t: u64) -> RobotFile {
     let measurements: Vec<RobotMeasurement> =
@@ -117,14 +149,17 @@ impl SlamAgent<'_> {
         let mut options = self.options.merge.clone();
         options.shared_frame = self.names.first().cloned();
         let shared = self.scenario.shared.as_ref();
-        // Once re-condensed maps arrive, a merge is one Gauss-Newton step from the previous
-        // global map (if it places every robot in the slots); otherwise SQP to convergence.
-        let step_from = self.global.as_ref().filter(|g| {
-            slots.payloads().any(|(_, _, p)| p.relinearised)
-                && maps.iter().all(|m| g.map.bases.contains_key(&m.robot))
+        // Once re-condensed maps arrive, a merge is one Gauss-Newton step (if the map it steps
+        // from places every robot in the slots); otherwise a merge to convergence. The step starts
+        // from the point the slots' maps were linearised at (`linearised_at`), which is the same
+        // for every robot holding the same slots: their global maps agree, the next round's maps
+        // share one linearisation point, and the rounds are Gauss-Newton steps of one problem.
+        let step_from = self.global.as_ref().and_then(|g| {
+            let from = linearisation_point(slots, &g.map)?;
+            maps.iter().all(|m| from.bases.contains_key(&m.robot)).then_some((g, from))
         });
         let merged = match step_from {
-            Some(g) => merge_step(&maps, shared, &options, &g.map, &g.released()).map(|mut m| {
+            Some((g, from)) => merge_step(&maps, shared, &options, &from, &g.released()).map(|mut m| {
                 m.rejected = g.rejected.clone();
                 m
             }),
@@ -189,7 +224,7 @@ impl Agent for SlamAgent<'_> {
                 self.version = version;
                 let map = c.map.clone();
                 self.own = Some((known, c));
-                Some((version, SlotMap { origin: self.id, map, relinearised: false }))
+                Some((version, SlotMap { origin: self.id, map, linearised_at: None }))
             }
             Err(_) => {
                 self.condense_failures += 1;
@@ -223,6 +258,8 @@ impl Agent for SlamAgent<'_> {
         let global = &merged.map;
         // Copies of this robot's that the merge released stay where the robot has them.
         let released = merged.released_by(&self.own.as_ref()?.0.name);
+        let base = global.bases.get(&self.robot.name).copied();
+        let frame = global.bases.keys().next().cloned();
         let (known, previous) = self.own.as_mut()?;
         let version = self.version + 1;
         match recondense_releasing(known, previous, global, version, &self.options.local, &released) {
@@ -231,7 +268,8 @@ impl Agent for SlamAgent<'_> {
                 self.feedback = (self.feedback.0 + 1, Some(global.clone()));
                 let map = c.map.clone();
                 *previous = c;
-                Some((version, SlotMap { origin: self.id, map, relinearised: true }))
+                let at = base.zip(frame).map(|(b, frame)| LinearisedAt { frame, base: [b.x, b.y, b.theta] });
+                Some((version, SlotMap { origin: self.id, map, linearised_at: at }))
             }
             Err(_) => {
                 // Nothing to gain from retrying at the same map: stop feeding back.

@@ -12,8 +12,26 @@ pub struct SlotMap {
     pub origin: NodeId,
     /// The map.
     pub map: ContributedMap,
-    /// Re-condensed at a global map (feedback), rather than at the robot's own optimum.
-    pub relinearised: bool,
+    /// For a version re-condensed at a global map (feedback), where: `None` for one linearised
+    /// at the robot's own optimum. With the map's landmark estimates it gives the point the
+    /// version was linearised at.
+    pub linearised_at: Option<LinearisedAt>,
+}
+
+/// The global map a re-condensed version was linearised at, as far as its own map does not say.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LinearisedAt {
+    /// The robot whose frame that global map is in (the first it places, by name).
+    pub frame: String,
+    /// The robot's base frame in it, as (x, y, θ).
+    pub base: [f64; 3],
+}
+
+impl SlotMap {
+    /// Whether the version was re-condensed at a global map (feedback).
+    pub fn relinearised(&self) -> bool {
+        self.linearised_at.is_some()
+    }
 }
 
 /// A [`SlotMap`] described against an older one of the same node.
@@ -21,8 +39,8 @@ pub struct SlotMap {
 pub struct SlotDelta {
     /// The map's delta.
     pub map: MapDelta,
-    /// Whether the new map was re-condensed at a global map.
-    pub relinearised: bool,
+    /// The new map's [`SlotMap::linearised_at`].
+    pub linearised_at: Option<LinearisedAt>,
 }
 
 impl Payload for SlotMap {
@@ -38,11 +56,14 @@ impl Payload for SlotMap {
     }
 
     fn delta(&self, base: &Self) -> Option<SlotDelta> {
-        Some(SlotDelta { map: MapDelta::between(&self.map, &base.map)?, relinearised: self.relinearised })
+        Some(SlotDelta {
+            map: MapDelta::between(&self.map, &base.map)?,
+            linearised_at: self.linearised_at.clone(),
+        })
     }
 
     fn apply_delta(base: &Self, delta: &SlotDelta) -> Result<Self, CommsError> {
         let map = delta.map.apply(&base.map).map_err(|e| CommsError::DeltaMismatch(e.to_string()))?;
-        Ok(SlotMap { origin: base.origin, map, relinearised: delta.relinearised })
+        Ok(SlotMap { origin: base.origin, map, linearised_at: delta.linearised_at.clone() })
     }
 }

@@ -57,9 +57,9 @@ pub struct LocalOptions {
 }
 
 /// The feedback thresholds of the distributed defaults ([`LocalOptions::feedback_keep`]): 1 µm
-/// and 0.1 µrad of change of a segment's shape. On city 6 x 400 an asynchronous run ends 2.8e-8 m
-/// from the centralized map with these (1.1e-8 m relinearising every factor), sending 45% of the
-/// bytes; 1e-5 m and 1e-6 rad end 1.5e-6 m away.
+/// and 0.1 µrad of change of a segment's shape. On city 6 x 400 an asynchronous run ends 1.9e-7 m
+/// from the centralized map with these (1.1e-8 m relinearising every factor), sending 62% of the
+/// bytes; 1e-7 m and 1e-8 rad end 1.8e-8 m away with 70%.
 pub const FEEDBACK_KEEP: Relinearise = Relinearise { translation: 1e-6, rotation: 1e-7 };
 
 impl Default for LocalOptions {
