@@ -157,6 +157,10 @@ struct DistributedReport {
     raw_measurement_floats: usize,
     condensation_seconds: Vec<f64>,
     merge_seconds: f64,
+    /// Over all rounds, the slowest robot's condensation plus the merge: the time of a team.
+    critical_path_seconds: f64,
+    /// The first condensations and merge, then each feedback round.
+    rounds: Vec<slam2d::distributed::RoundTime>,
     excluded_robots: Vec<String>,
     feedback_rounds: usize,
     rejected_associations: Vec<Released>,
@@ -320,6 +324,8 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
                     raw_measurement_floats: d.condensations.iter().map(|c| c.raw_floats).sum(),
                     condensation_seconds: d.condensations.iter().map(|c| c.seconds).collect(),
                     merge_seconds: d.merged.seconds,
+                    critical_path_seconds: d.critical_path_seconds(),
+                    rounds: d.rounds.clone(),
                     excluded_robots: d.merged.excluded.clone(),
                     feedback_rounds: d.history.len() - 1,
                     rejected_associations: d

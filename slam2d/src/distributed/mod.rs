@@ -79,5 +79,5 @@ pub use options::{
 };
 pub use relinearise::Relinearise;
 pub use sighting::Sighting;
-pub use solve::{DistributedSolution, placed_trajectories, solve_distributed};
+pub use solve::{DistributedSolution, RoundTime, placed_trajectories, solve_distributed};
 pub use substitution::merge_by_substitution;

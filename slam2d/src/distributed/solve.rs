@@ -7,7 +7,9 @@ use super::map::ContributedMap;
 use super::merge::{merge, merge_step};
 use super::merge_result::MergeResult;
 use super::options::DistributedOptions;
+use super::options::MergeMethod;
 use super::parallel;
+use super::substitution::substituted_covariances;
 use crate::error::Result;
 use crate::format::{GlobalMap, Scenario};
 use crate::geometry::Pose2;
@@ -22,6 +24,19 @@ pub struct DistributedSolution {
     pub merged: MergeResult,
     /// The global map after the first merge and after each feedback round.
     pub history: Vec<GlobalMap>,
+    /// The first condensations and merge, then each feedback round: the time a team would
+    /// spend on it, each robot on its own machine.
+    pub rounds: Vec<RoundTime>,
+}
+
+/// One round of a distributed solve as a team would spend it: the robots condense side by side,
+/// then one merge.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct RoundTime {
+    /// Seconds of the slowest robot's condensation.
+    pub slowest_condensation: f64,
+    /// Seconds of the merge.
+    pub merge: f64,
 }
 
 impl DistributedSolution {
@@ -40,6 +55,12 @@ impl DistributedSolution {
     /// estimates, placed.
     pub fn trajectories(&self) -> BTreeMap<String, BTreeMap<u64, Pose2>> {
         placed_trajectories(&self.condensations, &self.merged.map)
+    }
+
+    /// The team's critical path: over all rounds, the slowest robot's condensation plus the
+    /// merge (s). Offline the robots share this machine's cores, so the wall time is longer.
+    pub fn critical_path_seconds(&self) -> f64 {
+        self.rounds.iter().map(|r| r.slowest_condensation + r.merge).sum()
     }
 }
 
@@ -80,8 +101,18 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     if merge_options.shared_frame.is_none() {
         merge_options.shared_frame = scenario.robots.first().map(|r| r.name.clone());
     }
+    // By substitution, the rounds before the last skip the landmarks' covariances (a dense
+    // joint inverse); the last merge kept gets them at the end.
+    let deferred =
+        matches!(merge_options.method, MergeMethod::Substitution { .. }) && options.feedback_rounds > 0;
+    let final_options = merge_options.clone();
+    if deferred {
+        merge_options.covariance_limit = 0;
+    }
     let mut merged = merge(&maps, scenario.shared.as_ref(), &merge_options)?;
     let mut history = vec![merged.map.clone()];
+    let slowest = |cs: &[Condensation]| cs.iter().map(|c| c.seconds).fold(0.0, f64::max);
+    let mut rounds = vec![RoundTime { slowest_condensation: slowest(&condensations), merge: merged.seconds }];
     let mut condensations = condensations;
     // How far the last round moved the map (none yet).
     let mut last_move: Option<f64> = None;
@@ -104,6 +135,8 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
         let mut stepped =
             merge_step(&maps, scenario.shared.as_ref(), &merge_options, &merged.map, &merged.released())?;
         stepped.rejected = merged.rejected.clone();
+        // A round is spent even when its result is not kept.
+        rounds.push(RoundTime { slowest_condensation: slowest(&recondensed), merge: stepped.seconds });
         // Gauss-Newton rounds contract near the optimum; a round that moves the map more than
         // the one before has reached round-off (far from the origin, 1e-9 m is below what the
         // arithmetic resolves) or diverges: the map before it stands.
@@ -116,5 +149,16 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
         merged = stepped;
         history.push(merged.map.clone());
     }
-    Ok(DistributedSolution { condensations, merged, history })
+    if deferred {
+        let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
+        let values = merged.report.values();
+        merged.covariances = substituted_covariances(
+            &maps,
+            scenario.shared.as_ref(),
+            &final_options,
+            &merged.released(),
+            values,
+        )?;
+    }
+    Ok(DistributedSolution { condensations, merged, history, rounds })
 }

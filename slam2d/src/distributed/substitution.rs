@@ -15,7 +15,7 @@ use factorgraph::{
     Factor, Key, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, Values,
 };
 use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// A factor of a contributed map with its frame constraints substituted:
 /// `‖R (δ) − d‖²` where a landmark column's `δ` is `T ⊕ l − s*` (the global landmark `l` seen
@@ -483,6 +483,42 @@ pub(super) fn release_drops(
         .collect())
 }
 
+/// Each landmark of `map` (the global map of `values`, `to_out` its frame) with its marginal
+/// covariance from `graph` linearised at `values`; none above the options' limit.
+fn covariances_at(
+    graph: &NonlinearFactorGraph,
+    fixed: &BTreeSet<Key>,
+    options: &MergeOptions,
+    map: &GlobalMap,
+    to_out: &Pose2,
+    values: &Values,
+) -> Result<BTreeMap<u64, Matrix2<f64>>> {
+    let landmark_keys: Vec<(u64, Key)> =
+        map.landmarks.keys().map(|j| landmark_key(*j).map(|k| (*j, k))).collect::<Result<_>>()?;
+    if landmark_keys.len() > options.covariance_limit {
+        return Ok(BTreeMap::new());
+    }
+    landmark_covariances(&graph.linearize(values, fixed)?, &landmark_keys, to_out)
+}
+
+/// The landmarks' marginal covariances of a merge by substitution of `maps` (the copies in
+/// `released` on their own) at its solution `values`: what [`super::merge_step`] computes with
+/// its step, for a solve that skipped them in the rounds before its last.
+///
+/// # Errors
+/// As [`merge_by_substitution`].
+pub(super) fn substituted_covariances(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    released: &BTreeSet<(String, u64)>,
+    values: &Values,
+) -> Result<BTreeMap<u64, Matrix2<f64>>> {
+    let problem = SubstitutedProblem::new(maps, shared, options, released)?;
+    let (map, to_out) = problem.plan.global_map(values)?;
+    covariances_at(&problem.graph, &problem.fixed, options, &map, &to_out, values)
+}
+
 /// The merge's result from the substituted problem's report.
 /// With `covariances` (the graph, its fixed keys, the options' limit), the landmarks' marginal
 /// covariances too.
@@ -494,14 +530,11 @@ fn substituted_result(
 ) -> Result<MergeResult> {
     let (robots, frames) = (&plan.robots, &plan.frames);
     let (map, to_out) = plan.global_map(&report.values)?;
-    let landmark_keys: Vec<(u64, Key)> =
-        map.landmarks.keys().map(|j| landmark_key(*j).map(|k| (*j, k))).collect::<Result<_>>()?;
     let covariances = match covariances {
-        Some((graph, fixed, options)) if landmark_keys.len() <= options.covariance_limit => {
-            let linear = graph.linearize(&report.values, fixed)?;
-            landmark_covariances(&linear, &landmark_keys, &to_out)?
+        Some((graph, fixed, options)) => {
+            covariances_at(graph, fixed, options, &map, &to_out, &report.values)?
         }
-        _ => Default::default(),
+        None => Default::default(),
     };
     Ok(MergeResult {
         map,

@@ -1,0 +1,103 @@
+#!/usr/bin/env python3
+"""The distributed defaults against `--paper` and against the centralized solve, side by side.
+
+For each city size (robots x steps, landmarks) and seed this script simulates the scenario with
+`cfgslam simulate city`, then runs, each with `--report`:
+  1. `cfgslam solve D --method centralized` (the baseline; if its error per degree of freedom
+     says it stopped in a wrong basin, also `--init incremental`, and the better of the two is
+     the reference map),
+  2. `cfgslam solve D` (the defaults),
+  3. `cfgslam solve D --paper` (only where --paper-up-to allows: the paper's dense maps take
+     minutes on long runs).
+It prints one row per run: wall time, the team's critical path (over all rounds, the slowest
+robot's condensation plus the merge), both against the centralized wall time, contributed bytes
+against raw, the largest landmark difference from the reference map, and the landmark RMSE.
+Times are of single runs on the machine it runs on.
+
+    python3 bench/pipeline.py                                  # 4x500, 8x1500, 16x2000, seed 1
+    python3 bench/pipeline.py --sizes 4x500x200 --seeds 1 2 3  # ROBOTSxSTEPSxLANDMARKS
+"""
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BIN = os.path.join(ROOT, "target", "release", "cfgslam")
+
+
+def cfgslam(*args):
+    subprocess.run([BIN, *args], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def read_map(path):
+    landmarks = {}
+    with open(path) as f:
+        for line in f:
+            t = line.split()
+            if t and t[0] == "VERTEX_XY":
+                landmarks[int(t[1])] = (float(t[2]), float(t[3]))
+    return landmarks
+
+
+def largest_difference(a, b):
+    common = set(a) & set(b)
+    if not common:
+        return math.inf
+    return max(math.dist(a[k], b[k]) for k in common)
+
+
+def solve(scenario, out, name, *flags):
+    m, r = os.path.join(out, name + ".g2o"), os.path.join(out, name + ".json")
+    cfgslam("solve", scenario, *flags, "--out", m, "--report", r)
+    with open(r) as f:
+        return read_map(m), json.load(f)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sizes", nargs="+", default=["4x500x200", "8x1500x1200", "16x2000x2000"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[1])
+    p.add_argument("--paper-up-to", type=int, default=4000, help="robots x steps up to which --paper runs")
+    a = p.parse_args()
+    if not os.path.exists(BIN):
+        sys.exit(f"{BIN} is missing: run `cargo build --release` first")
+    print("| city | seed | run | wall time | x centralized | critical path | x centralized | bytes / raw | from reference | landmark RMSE |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for size in a.sizes:
+        robots, steps, landmarks = (int(x) for x in size.split("x"))
+        for seed in a.seeds:
+            with tempfile.TemporaryDirectory() as out:
+                scenario = os.path.join(out, "city")
+                cfgslam("simulate", "city", "--robots", str(robots), "--steps", str(steps),
+                        "--landmarks", str(landmarks), "--seed", str(seed), "--out", scenario)
+                rows = []
+                central, c = solve(scenario, out, "central", "--method", "centralized")
+                baseline = c["solve_seconds"]
+                rows.append(("centralized", central, c))
+                reference = central
+                if c.get("error_per_dof", 1.0) > 2.0:
+                    inc, ci = solve(scenario, out, "incremental", "--method", "centralized", "--init", "incremental")
+                    rows.append(("centralized --init incremental", inc, ci))
+                    if ci["final_error"] < c["final_error"]:
+                        reference = inc
+                rows.append(("defaults",) + solve(scenario, out, "defaults"))
+                if robots * steps <= a.paper_up_to:
+                    rows.append(("--paper",) + solve(scenario, out, "paper", "--paper"))
+                for name, m, r in rows:
+                    wall = r["solve_seconds"]
+                    cp = r.get("critical_path_seconds")
+                    cp_text = f"{cp:.2f} s | {cp / baseline:.2f}" if cp is not None else " | "
+                    sent = r.get("contributed_map_bytes")
+                    bytes_text = f"{sent / r['raw_measurement_bytes']:.2f}" if sent is not None else ""
+                    d = largest_difference(m, reference)
+                    rmse = r.get("landmark_rmse")
+                    print(f"| {robots} x {steps}, {landmarks} | {seed} | {name} | {wall:.2f} s | {wall / baseline:.2f} | "
+                          f"{cp_text} | {bytes_text} | {d:.1e} m | {rmse * 1e3:.1f} mm |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
