@@ -16,6 +16,12 @@ macro_rules! say {
     }};
 }
 
+/// The solvers allocate many small blocks (a factor's Jacobians, elimination fronts); mimalloc
+/// serves them faster than the system allocator (city 16 x 2000: the distributed solve spent a
+/// quarter of its time in glibc's malloc and free).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 mod commands;
 mod figure;
 mod svg;
