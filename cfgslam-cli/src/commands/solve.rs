@@ -161,6 +161,8 @@ struct DistributedReport {
     critical_path_seconds: f64,
     /// The first condensations and merge, then each feedback round.
     rounds: Vec<slam2d::distributed::RoundTime>,
+    /// How far each kept feedback round moved the map (m).
+    feedback_moves: Vec<f64>,
     excluded_robots: Vec<String>,
     feedback_rounds: usize,
     rejected_associations: Vec<Released>,
@@ -326,6 +328,7 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
                     merge_seconds: d.merged.seconds,
                     critical_path_seconds: d.critical_path_seconds(),
                     rounds: d.rounds.clone(),
+                    feedback_moves: d.history.windows(2).map(|w| w[1].largest_change(&w[0])).collect(),
                     excluded_robots: d.merged.excluded.clone(),
                     feedback_rounds: d.history.len() - 1,
                     rejected_associations: d

@@ -75,7 +75,8 @@ pub use map::{ContributedMap, MapFactor, SharedVariable};
 pub use merge::{merge, merge_step};
 pub use merge_result::{CopyTest, MergeReport, MergeResult};
 pub use options::{
-    DistributedOptions, FEEDBACK_KEEP, LocalOptions, MergeMethod, MergeOptions, association_threshold,
+    COARSE_FIRST_MERGE, DistributedOptions, FEEDBACK_KEEP, LocalOptions, MergeMethod, MergeOptions,
+    association_threshold,
 };
 pub use relinearise::Relinearise;
 pub use sighting::Sighting;

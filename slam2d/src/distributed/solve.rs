@@ -7,7 +7,7 @@ use super::map::ContributedMap;
 use super::merge::{merge, merge_step};
 use super::merge_result::MergeResult;
 use super::options::DistributedOptions;
-use super::options::MergeMethod;
+use super::options::{COARSE_FIRST_MERGE, MergeMethod, MergeOptions};
 use super::parallel;
 use super::substitution::substituted_covariances;
 use crate::error::Result;
@@ -109,7 +109,16 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     if deferred {
         merge_options.covariance_limit = 0;
     }
-    let mut merged = merge(&maps, scenario.shared.as_ref(), &merge_options)?;
+    // The rounds take the first merge the rest of the way: it need not converge tightly.
+    let first_options = if deferred && merge_options.reject_associations.is_none() {
+        MergeOptions {
+            relative_tol: merge_options.relative_tol.max(COARSE_FIRST_MERGE),
+            ..merge_options.clone()
+        }
+    } else {
+        merge_options.clone()
+    };
+    let mut merged = merge(&maps, scenario.shared.as_ref(), &first_options)?;
     let mut history = vec![merged.map.clone()];
     let slowest = |cs: &[Condensation]| cs.iter().map(|c| c.seconds).fold(0.0, f64::max);
     let mut rounds = vec![RoundTime { slowest_condensation: slowest(&condensations), merge: merged.seconds }];

@@ -328,7 +328,8 @@ fn solve_substituted(
         problem.start_from(v);
     }
     let SubstitutedProblem { plan, graph, mut values, fixed, .. } = problem;
-    let lm = LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky);
+    let lm = LmParams { relative_error_tol: options.relative_tol, ..LmParams::tight() }
+        .with_linear_solver(LinearSolverKind::SparseCholesky);
     if let Solve::StepFrom(from) = solve {
         plan.insert_start(&mut values, from)?;
         let step = LmParams {
