@@ -161,7 +161,7 @@ pub struct MergeOptions {
 
 /// The relative tolerance of the first merge of a distributed solve with feedback rounds
 /// ([`MergeOptions::relative_tol`]): on city 16 x 2000 it stops after 5 iterations instead of
-/// 12, and the rounds end at the same map (to 1e-12 m) after as many rounds.
+/// 12, and the rounds end 1.6e-11 m from the same map after as many rounds.
 pub const COARSE_FIRST_MERGE: f64 = 1e-5;
 
 impl Default for MergeOptions {
