@@ -129,6 +129,8 @@ struct RobotTimeline<'a> {
     final_landmark_rmse: Option<f64>,
     stats: &'a Stats,
     timeline: &'a [Sample],
+    /// Each condensation and merge: (tick, seconds).
+    work: &'a [(u64, f64)],
 }
 
 impl RunArgs {
@@ -236,6 +238,7 @@ pub fn exec(args: RunArgs) -> Result<(), CliError> {
             final_landmark_rmse: rmse,
             stats,
             timeline: &run.timelines[i],
+            work: &run.work[i],
         });
     }
     say!(
@@ -251,6 +254,15 @@ pub fn exec(args: RunArgs) -> Result<(), CliError> {
         run.outcome.nodes.iter().map(|(s, _)| s.deltas_sent).sum::<u64>(),
         run.naive_bytes,
         started.elapsed().as_secs_f64()
+    );
+    // How each robot's work grows with the mission: the last quarter against the first.
+    let quarter = (run.steps / 4).max(1);
+    let (first, last): (f64, f64) = (0..run.robots.len())
+        .map(|i| (run.work_between(i, 0, quarter), run.work_between(i, run.steps - quarter, run.steps)))
+        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
+    let after: f64 = (0..run.robots.len()).map(|i| run.work_between(i, run.steps, u64::MAX)).sum();
+    say!(
+        "robots' work: {first:.2} s in the first quarter of the mission, {last:.2} s in the last, {after:.2} s after it (feedback)"
     );
     if run.retries > 0 {
         say!(

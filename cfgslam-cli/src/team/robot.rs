@@ -38,6 +38,8 @@ pub(crate) struct SlamAgent<'a> {
     version: u64,
     /// Feedback rounds done, and the global map the latest one was linearised at.
     feedback: (usize, Option<GlobalMap>),
+    /// Each condensation and merge: (tick, seconds).
+    pub(super) work: Vec<(u64, f64)>,
 }
 
 impl<'a> SlamAgent<'a> {
@@ -70,6 +72,7 @@ impl<'a> SlamAgent<'a> {
             own: None,
             version: 0,
             feedback: (0, None),
+            work: Vec::new(),
         }
     }
 }
@@ -145,6 +148,7 @@ fn prefix(robot: &RobotFile, times: &[u64], t: u64) -> RobotFile {
 
 impl SlamAgent<'_> {
     fn merge_now(&mut self, tick: u64, slots: &Slots<SlotMap>) {
+        let started = std::time::Instant::now();
         let maps: Vec<ContributedMap> = slots.payloads().map(|(_, _, p)| p.map.clone()).collect();
         let mut options = self.options.merge.clone();
         options.shared_frame = self.names.first().cloned();
@@ -165,6 +169,7 @@ impl SlamAgent<'_> {
             }),
             None => merge(&maps, shared, &options),
         };
+        self.work.push((tick, started.elapsed().as_secs_f64()));
         if let Ok(m) = merged {
             let rmse = self
                 .scenario
@@ -213,7 +218,9 @@ impl Agent for SlamAgent<'_> {
         if coverage(&known, local, previous).is_ok_and(|n| n == self.published) {
             return None;
         }
+        let started = std::time::Instant::now();
         let condensed = condense_after(&known, version, local, previous);
+        self.work.push((t, started.elapsed().as_secs_f64()));
         if let Ok(c) = &condensed {
             self.retries += usize::from(c.retried);
         }
@@ -262,7 +269,11 @@ impl Agent for SlamAgent<'_> {
         let frame = global.bases.keys().next().cloned();
         let (known, previous) = self.own.as_mut()?;
         let version = self.version + 1;
-        match recondense_releasing(known, previous, global, version, &self.options.local, &released) {
+        let started = std::time::Instant::now();
+        let recondensed =
+            recondense_releasing(known, previous, global, version, &self.options.local, &released);
+        self.work.push((t, started.elapsed().as_secs_f64()));
+        match recondensed {
             Ok(c) => {
                 self.version = version;
                 self.feedback = (self.feedback.0 + 1, Some(global.clone()));

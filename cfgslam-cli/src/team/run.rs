@@ -22,6 +22,8 @@ pub struct AsyncRun {
     pub timelines: Vec<Vec<Sample>>,
     /// Per robot: its final global map.
     pub finals: Vec<Option<MergeResult>>,
+    /// Per robot: each condensation and merge it did, as (tick, seconds).
+    pub work: Vec<Vec<(u64, f64)>>,
     /// Largest landmark difference between any surviving robot's final map and the first
     /// survivor's (0 when they agree exactly).
     pub disagreement: f64,
@@ -36,6 +38,11 @@ pub struct AsyncRun {
 }
 
 impl AsyncRun {
+    /// Robot `i`'s seconds of work (condensations and merges) in mission steps `[from, to)`.
+    pub fn work_between(&self, i: usize, from: u64, to: u64) -> f64 {
+        self.work[i].iter().filter(|(t, _)| (from..to).contains(t)).map(|(_, s)| s).sum()
+    }
+
     /// Bytes sent by all robots.
     pub fn bytes_sent(&self) -> u64 {
         self.outcome.nodes.iter().map(|(s, _)| s.bytes_sent).sum()
@@ -107,6 +114,7 @@ pub fn run_scenario(
     }
     let finals: Vec<Option<MergeResult>> = agents.iter().map(|a| a.global.clone()).collect();
     let timelines: Vec<Vec<Sample>> = agents.iter().map(|a| a.timeline.clone()).collect();
+    let work: Vec<Vec<(u64, f64)>> = agents.iter().map(|a| a.work.clone()).collect();
     let condense_failures = agents.iter().map(|a| a.condense_failures).sum();
     let retries = agents.iter().map(|a| a.retries).sum();
     drop(agents);
@@ -132,6 +140,7 @@ pub fn run_scenario(
         outcome,
         timelines,
         finals,
+        work,
         disagreement,
         naive_bytes,
         condense_failures,
