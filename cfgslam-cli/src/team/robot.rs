@@ -123,8 +123,7 @@ fn linearisation_point(slots: &Slots<SlotMap>, current: &GlobalMap) -> Option<Gl
         if f != frame {
             continue;
         }
-        let (x, y, theta) = (*x, *y, *theta);
-        let base = Pose2::new(x, y, theta);
+        let base = Pose2::new(*x, *y, *theta);
         from.bases.insert(p.map.robot.clone(), base);
         for (v, e) in p.map.variables.iter().zip(&p.map.estimates) {
             if let SharedVariable::Landmark(j) = v
@@ -264,7 +263,7 @@ impl Agent for SlamAgent<'_> {
         let merged = self.global.as_ref()?;
         let global = &merged.map;
         // Copies of this robot's that the merge released stay where the robot has them.
-        let released = merged.released_by(&self.own.as_ref()?.0.name);
+        let released = merged.released_by(&self.robot.name);
         let base = global.bases.get(&self.robot.name).copied();
         let frame = global.bases.keys().next().cloned();
         let (known, previous) = self.own.as_mut()?;
