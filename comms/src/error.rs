@@ -20,4 +20,10 @@ pub enum CommsError {
     /// A delta does not fit the version it was made against (or the payload has no deltas).
     #[error("delta does not apply: {0}")]
     DeltaMismatch(String),
+    /// A key or a roster is malformed or inconsistent.
+    #[error("key: {0}")]
+    Key(String),
+    /// A transport's settings are invalid, or its session could not be opened.
+    #[error("transport: {0}")]
+    Config(String),
 }

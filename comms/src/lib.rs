@@ -67,21 +67,29 @@
 #![warn(missing_docs)]
 
 mod agent;
+#[cfg(feature = "signing")]
+mod ed25519;
 mod error;
 mod ids;
 mod node;
 mod payload;
+mod seal;
 #[cfg(feature = "sim")]
 pub mod sim;
 mod slots;
 mod transport;
 mod wire;
+#[cfg(feature = "zenoh")]
+pub mod zenoh;
 
 pub use agent::{Agent, drive};
+#[cfg(feature = "signing")]
+pub use ed25519::{Ed25519Seals, PublicKey, SecretKey};
 pub use error::CommsError;
 pub use ids::{NodeId, Version};
 pub use node::{Node, ProtocolConfig, Stats};
 pub use payload::Payload;
+pub use seal::Authenticator;
 pub use slots::Slots;
 pub use transport::{Transport, step_node};
 pub use wire::{Body, Entry, Message, PROTOCOL_VERSION, Rejection, decode, encode};

@@ -1,9 +1,14 @@
 //! One node's protocol state machine (sans IO): announce, transfer, request.
 
+use crate::seal::Sealer;
 use crate::wire::{Body, Entry, Message, Rejection, decode, encode};
-use crate::{NodeId, Payload, Slots, Version};
+use crate::{Authenticator, NodeId, Payload, Slots, Version};
 use serde::Serialize;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::sync::Arc;
+
+/// Rejections kept for [`Node::take_rejections`] before the oldest are dropped.
+const REJECTIONS_KEPT: usize = 64;
 
 /// Counters of one node.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
@@ -34,6 +39,19 @@ pub struct Stats {
     pub deltas_applied: u64,
     /// Deltas whose base this node no longer held (answered with a [`Message::Request`]).
     pub deltas_without_base: u64,
+    /// Rejected: the payload's seal did not pass ([`Node::with_authenticator`]).
+    pub rejected_seal: u64,
+}
+
+impl Stats {
+    /// Every rejected message or payload, whatever the reason.
+    pub fn rejected(&self) -> u64 {
+        self.rejected_oversized
+            + self.rejected_malformed
+            + self.rejected_protocol
+            + self.rejected_inconsistent
+            + self.rejected_seal
+    }
 }
 
 /// Protocol settings.
@@ -62,8 +80,14 @@ pub struct Node<P> {
     config: ProtocolConfig,
     /// Per neighbour in contact: the tick of our last announcement to it.
     last_announce: BTreeMap<NodeId, u64>,
-    /// Per origin: the versions a slot held before its current one, newest last.
-    history: BTreeMap<NodeId, Vec<(Version, P)>>,
+    /// Per origin: the versions a slot held before its current one, newest last, with seals.
+    history: BTreeMap<NodeId, Vec<(Version, P, Vec<u8>)>>,
+    /// Per origin: the seal of the version its slot holds.
+    seals: BTreeMap<NodeId, Vec<u8>>,
+    /// Per neighbour: the slot versions of its last announcement.
+    heard: BTreeMap<NodeId, Vec<(NodeId, Version)>>,
+    sealer: Option<Sealer>,
+    rejections: VecDeque<(NodeId, String)>,
     stats: Stats,
 }
 
@@ -76,8 +100,38 @@ impl<P: Payload> Node<P> {
             config,
             last_announce: BTreeMap::new(),
             history: BTreeMap::new(),
+            seals: BTreeMap::new(),
+            heard: BTreeMap::new(),
+            sealer: None,
+            rejections: VecDeque::new(),
             stats: Stats::default(),
         }
+    }
+
+    /// The node seals its own payloads with `authenticator` and accepts only payloads whose
+    /// seals pass it (whole, rebuilt from a delta, or relayed); others are rejected, counted in
+    /// [`Stats::rejected_seal`] and never change a slot.
+    #[must_use]
+    pub fn with_authenticator(mut self, authenticator: Arc<dyn Authenticator>) -> Self {
+        self.sealer = Some(Sealer(authenticator));
+        self
+    }
+
+    /// Whether `peer`'s last announcement listed exactly the versions this node holds.
+    pub fn agrees_with(&self, peer: NodeId) -> bool {
+        self.heard.get(&peer).is_some_and(|v| *v == self.slots.versions())
+    }
+
+    /// The rejections since the last call (at most the latest 64): the sender and why.
+    pub fn take_rejections(&mut self) -> Vec<(NodeId, String)> {
+        self.rejections.drain(..).collect()
+    }
+
+    fn reject(&mut self, from: NodeId, why: String) {
+        if self.rejections.len() == REJECTIONS_KEPT {
+            self.rejections.pop_front();
+        }
+        self.rejections.push_back((from, why));
     }
 
     /// This node's id.
@@ -97,19 +151,29 @@ impl<P: Payload> Node<P> {
 
     /// The local module publishes a new version of this node's own payload.
     pub fn publish(&mut self, version: Version, payload: P) -> bool {
+        let seal = match &self.sealer {
+            Some(s) => postcard::to_allocvec(&payload)
+                .map_or_else(|_| Vec::new(), |b| s.0.seal(self.id, version, &b)),
+            None => Vec::new(),
+        };
         let old = self.current(self.id);
         let changed = self.slots.set_own(version, payload);
-        self.remember(self.id, changed, old);
+        self.remember(self.id, changed, old, seal);
         changed
     }
 
-    fn current(&self, origin: NodeId) -> Option<(Version, P)> {
-        self.slots.entry(origin).cloned()
+    fn current(&self, origin: NodeId) -> Option<(Version, P, Vec<u8>)> {
+        let (v, p) = self.slots.entry(origin)?.clone();
+        Some((v, p, self.seals.get(&origin).cloned().unwrap_or_default()))
     }
 
-    /// After a slot changed, keeps the version it replaced.
-    fn remember(&mut self, origin: NodeId, changed: bool, old: Option<(Version, P)>) {
-        if !changed || self.config.delta_history == 0 {
+    /// After a slot changed to a version sealed with `seal`, keeps the version it replaced.
+    fn remember(&mut self, origin: NodeId, changed: bool, old: Option<(Version, P, Vec<u8>)>, seal: Vec<u8>) {
+        if !changed {
+            return;
+        }
+        self.seals.insert(origin, seal);
+        if self.config.delta_history == 0 {
             return;
         }
         if let Some(old) = old {
@@ -124,15 +188,31 @@ impl<P: Payload> Node<P> {
     fn held(&self, origin: NodeId, version: Version) -> Option<&P> {
         match self.slots.entry(origin) {
             Some((v, p)) if *v == version => Some(p),
-            _ => self.history.get(&origin)?.iter().find(|(v, _)| *v == version).map(|(_, p)| p),
+            _ => self.history.get(&origin)?.iter().find(|(v, ..)| *v == version).map(|(_, p, _)| p),
         }
     }
 
-    /// A slot received whole or rebuilt: offered to the slots.
-    fn accept(&mut self, origin: NodeId, version: Version, payload: P) -> bool {
+    /// The seal of the version `origin`'s slot holds.
+    fn seal_of(&self, origin: NodeId) -> Vec<u8> {
+        self.seals.get(&origin).cloned().unwrap_or_default()
+    }
+
+    /// A slot received whole or rebuilt, newer than the one held: its seal checked, then
+    /// offered to the slots.
+    fn accept(&mut self, from: NodeId, origin: NodeId, version: Version, payload: P, seal: Vec<u8>) -> bool {
+        if let Some(s) = &self.sealer {
+            let checked = postcard::to_allocvec(&payload)
+                .map_err(|e| e.to_string())
+                .and_then(|b| s.0.verify(origin, version, &b, &seal));
+            if let Err(why) = checked {
+                self.stats.rejected_seal += 1;
+                self.reject(from, format!("map of node {origin} version {version}: {why}"));
+                return false;
+            }
+        }
         let old = self.current(origin);
         let changed = self.slots.offer_received(origin, version, payload);
-        self.remember(origin, changed, old);
+        self.remember(origin, changed, old, seal);
         if changed {
             self.stats.slots_updated += 1;
         } else {
@@ -153,6 +233,7 @@ impl<P: Payload> Node<P> {
     /// messages to send.
     pub fn tick(&mut self, now: u64, neighbours: &BTreeSet<NodeId>) -> Vec<(NodeId, Vec<u8>)> {
         self.last_announce.retain(|n, _| neighbours.contains(n));
+        self.heard.retain(|n, _| neighbours.contains(n));
         let mut out = Vec::new();
         for &n in neighbours {
             if n == self.id {
@@ -186,16 +267,19 @@ impl<P: Payload> Node<P> {
                     Rejection::WrongProtocol(_) => self.stats.rejected_protocol += 1,
                     Rejection::Inconsistent(_) => self.stats.rejected_inconsistent += 1,
                 }
+                self.reject(from, r.to_string());
                 return (out, false);
             }
         };
         match message {
             Message::Announce { slots, .. } => {
+                self.heard.insert(from, slots.clone());
                 let theirs: BTreeMap<NodeId, Version> = slots.into_iter().collect();
                 let mut maps = Vec::new();
                 for (origin, version, p) in self.slots.payloads() {
+                    let seal = self.seal_of(origin);
                     let Some(their) = theirs.get(&origin).copied() else {
-                        maps.push(Entry { origin, version, body: Body::Full(p.clone()) });
+                        maps.push(Entry { origin, version, body: Body::Full(p.clone()), seal });
                         continue;
                     };
                     if version <= their {
@@ -208,7 +292,7 @@ impl<P: Payload> Node<P> {
                         }
                         None => Body::Full(p.clone()),
                     };
-                    maps.push(Entry { origin, version, body });
+                    maps.push(Entry { origin, version, body, seal });
                 }
                 if !maps.is_empty() {
                     let m = Message::Transfer { sender: self.id, maps };
@@ -222,15 +306,16 @@ impl<P: Payload> Node<P> {
                 for e in maps {
                     if e.origin == self.id {
                         self.stats.rejected_inconsistent += 1;
+                        self.reject(from, format!("a map of this node's own slot, version {}", e.version));
+                        continue;
+                    }
+                    if self.slots.version(e.origin).is_some_and(|v| v >= e.version) {
+                        self.stats.stale_payloads += 1;
                         continue;
                     }
                     let payload = match e.body {
                         Body::Full(p) => p,
                         Body::Delta { base, delta } => {
-                            if self.slots.version(e.origin).is_some_and(|v| v >= e.version) {
-                                self.stats.stale_payloads += 1;
-                                continue;
-                            }
                             let Some(base_payload) = self.held(e.origin, base) else {
                                 self.stats.deltas_without_base += 1;
                                 missing.push(e.origin);
@@ -243,14 +328,15 @@ impl<P: Payload> Node<P> {
                                     self.stats.deltas_applied += 1;
                                     p
                                 }
-                                Err(_) => {
+                                Err(why) => {
                                     self.stats.rejected_inconsistent += 1;
+                                    self.reject(from, format!("delta of node {}: {why}", e.origin));
                                     continue;
                                 }
                             }
                         }
                     };
-                    changed |= self.accept(e.origin, e.version, payload);
+                    changed |= self.accept(from, e.origin, e.version, payload, e.seal);
                 }
                 if !missing.is_empty() {
                     let m = Message::Request { sender: self.id, origins: missing };
@@ -263,7 +349,8 @@ impl<P: Payload> Node<P> {
                     .iter()
                     .filter_map(|o| {
                         let (version, p) = self.slots.entry(*o)?;
-                        Some(Entry { origin: *o, version: *version, body: Body::Full(p.clone()) })
+                        let body = Body::Full(p.clone());
+                        Some(Entry { origin: *o, version: *version, body, seal: self.seal_of(*o) })
                     })
                     .collect();
                 if !maps.is_empty() {
@@ -314,7 +401,7 @@ mod tests {
         node.publish(1, Blob(vec![0]));
         let good = encode(&Message::Transfer {
             sender: 2,
-            maps: vec![Entry { origin: 2, version: 1, body: Body::Full(Blob(vec![7])) }],
+            maps: vec![Entry { origin: 2, version: 1, body: Body::Full(Blob(vec![7])), seal: vec![] }],
         })
         .unwrap();
         // Truncated.
@@ -332,7 +419,7 @@ mod tests {
         // An attempt to overwrite the receiver's own slot.
         let own = encode(&Message::Transfer {
             sender: 2,
-            maps: vec![Entry { origin: 1, version: 99, body: Body::Full(Blob(vec![])) }],
+            maps: vec![Entry { origin: 1, version: 99, body: Body::Full(Blob(vec![])), seal: vec![] }],
         })
         .unwrap();
         assert!(!node.receive(2, &own).1);

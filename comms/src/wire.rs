@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
 
 /// The wire format's version; a message with another is rejected.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// A slot's content on the wire: whole, or as a delta against an older version.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -32,6 +32,9 @@ pub struct Entry<P: Payload> {
     pub version: Version,
     /// The payload, whole or as a delta.
     pub body: Body<P>,
+    /// The origin's seal over (origin, version, payload) ([`Authenticator`](crate::Authenticator));
+    /// empty when the origin seals nothing.
+    pub seal: Vec<u8>,
 }
 
 /// A protocol message.

@@ -112,7 +112,12 @@ fn a_receiver_without_the_base_asks_for_the_whole_payload() {
     b.publish(3, Log { origin: 2, items: vec![1, 2, 3] });
     let delta = encode(&Message::<Log>::Transfer {
         sender: 2,
-        maps: vec![Entry { origin: 2, version: 3, body: Body::Delta { base: 2, delta: (2, vec![3]) } }],
+        maps: vec![Entry {
+            origin: 2,
+            version: 3,
+            body: Body::Delta { base: 2, delta: (2, vec![3]) },
+            seal: vec![],
+        }],
     })
     .unwrap();
     let (reply, changed) = a.receive(2, &delta);
@@ -126,7 +131,12 @@ fn a_receiver_without_the_base_asks_for_the_whole_payload() {
     // A delta that does not fit its base is rejected and changes nothing.
     let bad = encode(&Message::<Log>::Transfer {
         sender: 2,
-        maps: vec![Entry { origin: 2, version: 4, body: Body::Delta { base: 3, delta: (7, vec![4]) } }],
+        maps: vec![Entry {
+            origin: 2,
+            version: 4,
+            body: Body::Delta { base: 3, delta: (7, vec![4]) },
+            seal: vec![],
+        }],
     })
     .unwrap();
     assert!(!a.receive(2, &bad).1);
@@ -134,7 +144,12 @@ fn a_receiver_without_the_base_asks_for_the_whole_payload() {
     // Nor can a delta claim a base newer than itself.
     let backwards = encode(&Message::<Log>::Transfer {
         sender: 2,
-        maps: vec![Entry { origin: 2, version: 3, body: Body::Delta { base: 3, delta: (3, vec![]) } }],
+        maps: vec![Entry {
+            origin: 2,
+            version: 3,
+            body: Body::Delta { base: 3, delta: (3, vec![]) },
+            seal: vec![],
+        }],
     })
     .unwrap();
     assert!(!a.receive(2, &backwards).1);

@@ -33,7 +33,7 @@ fn maps_travel_packed_and_arrive_equal() {
         let payload = SlotMap { origin: 0, map: c.map.clone(), linearised_at: None };
         let message = Message::Transfer {
             sender: 0,
-            maps: vec![Entry { origin: 0, version: 1, body: Body::Full(payload.clone()) }],
+            maps: vec![Entry { origin: 0, version: 1, body: Body::Full(payload.clone()), seal: vec![] }],
         };
         let bytes = encode(&message).unwrap();
         let back: Message<SlotMap> = decode(&bytes, 0, 1 << 30).unwrap();
@@ -132,9 +132,11 @@ fn corrupted_transfers_never_panic() {
         delta: delta.expect("the second version is a delta of the first"),
     });
     for body in bodies {
-        let bytes =
-            encode(&Message::Transfer { sender: 0, maps: vec![Entry { origin: 0, version: 9, body }] })
-                .unwrap();
+        let bytes = encode(&Message::Transfer {
+            sender: 0,
+            maps: vec![Entry { origin: 0, version: 9, body, seal: vec![] }],
+        })
+        .unwrap();
         let mut rejected = 0;
         for i in 0..bytes.len() {
             for flip in [0x01u8, 0x80, 0xff] {
