@@ -63,6 +63,22 @@ enum Command {
         after_help = "Examples:\n  cfgslam run /tmp/box --out /tmp/box-run\n  cfgslam run /tmp/city --radio-range 30 --loss 0.3 --fail r1@200 --seed 7 --out /tmp/city-run"
     )]
     Run(commands::run::RunArgs),
+    /// One robot of a team as one process, gossiping over zenoh: replays its robot file (or
+    /// reads its measurements live on standard input), publishes sealed maps, merges what it
+    /// holds, writes its map and status.
+    #[command(
+        after_help = "Examples:\n  cfgslam robot --team team.toml --name r1 --key r1.key --input /tmp/box/robot_r1.g2o --connect r0 --out /tmp/r1 --linger 2\n  my-driver | cfgslam robot --team team.toml --name r1 --key r1.key --stdin --connect tcp/10.0.0.5:7447 --out /tmp/r1"
+    )]
+    Robot(commands::robot::RobotArgs),
+    /// Every robot of a scenario as its own `cfgslam robot` process on loopback (keys, team file
+    /// and, with --tls, certificates made for the run), then one table of how they ended.
+    #[command(
+        after_help = "Examples:\n  cfgslam team /tmp/box --out /tmp/box-team\n  cfgslam team /tmp/city --topology chain --tls --out /tmp/city-team -- --paper"
+    )]
+    Team(commands::team::TeamArgs),
+    /// A robot's ed25519 key for sealing its maps; prints the public key for the team file.
+    #[command(after_help = "Example:\n  cfgslam keygen --out r0.key")]
+    Keygen(commands::keygen::KeygenArgs),
     /// Convert a real data set into a scenario directory (docs/FORMAT.md).
     #[command(subcommand)]
     Import(commands::import::ImportCommand),
@@ -107,6 +123,9 @@ fn main() -> ExitCode {
                 Command::Simulate(args) => commands::simulate::exec(args),
                 Command::Solve(args) => commands::solve::exec(args),
                 Command::Run(args) => commands::run::exec(args),
+                Command::Robot(args) => commands::robot::exec(args),
+                Command::Team(args) => commands::team::exec(args),
+                Command::Keygen(args) => commands::keygen::exec(args),
                 Command::Import(command) => commands::import::exec(command),
                 Command::Score(args) => commands::score::exec(args),
                 Command::Plot(args) => commands::plot::exec(args),

@@ -3,7 +3,7 @@
 use crate::seal::Sealer;
 use crate::wire::{Body, Entry, Message, Rejection, decode, encode};
 use crate::{Authenticator, NodeId, Payload, Slots, Version};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::Arc;
 
@@ -11,7 +11,7 @@ use std::sync::Arc;
 const REJECTIONS_KEPT: usize = 64;
 
 /// Counters of one node.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Stats {
     /// Messages sent.
     pub messages_sent: u64,
@@ -41,6 +41,9 @@ pub struct Stats {
     pub deltas_without_base: u64,
     /// Rejected: the payload's seal did not pass ([`Node::with_authenticator`]).
     pub rejected_seal: u64,
+    /// Payloads of this node's own slot offered back to it (a restarted node hears of its
+    /// previous run's versions); never applied: its own slot is written only by itself.
+    pub own_echoes: u64,
 }
 
 impl Stats {
@@ -305,8 +308,7 @@ impl<P: Payload> Node<P> {
                 let mut missing = Vec::new();
                 for e in maps {
                     if e.origin == self.id {
-                        self.stats.rejected_inconsistent += 1;
-                        self.reject(from, format!("a map of this node's own slot, version {}", e.version));
+                        self.stats.own_echoes += 1;
                         continue;
                     }
                     if self.slots.version(e.origin).is_some_and(|v| v >= e.version) {
@@ -428,7 +430,7 @@ mod tests {
         assert!(!node.receive(2, &dup).1);
         let st = node.stats();
         assert_eq!((st.rejected_malformed, st.rejected_oversized, st.rejected_protocol), (2, 1, 1));
-        assert_eq!(st.rejected_inconsistent, 3);
+        assert_eq!((st.rejected_inconsistent, st.own_echoes), (2, 1));
         assert_eq!(node.slots().versions(), vec![(1, 1)], "no slot changed");
         // The good one is accepted.
         assert!(node.receive(2, &good).1);

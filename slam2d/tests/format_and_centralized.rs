@@ -2,7 +2,9 @@
 //! simulated paper scenarios.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
-use slam2d::format::{format_map, parse_map, parse_robot_file, parse_shared_file};
+use slam2d::format::{
+    RobotStream, format_map, format_robot_file, parse_map, parse_robot_file, parse_shared_file,
+};
 use slam2d::score::aligned_error;
 use slam2d::{
     CentralizedOptions, Scenario, ScenarioKind, SimParams, Slam2dError, simulate, solve_centralized,
@@ -76,6 +78,41 @@ fn every_bad_robot_line_is_an_error_naming_file_and_line() {
     let ok = parse_robot_file(Path::new("robot_a.g2o"), "a", &format!("# c\n\n{head}VERTEX_SE2 3 0 0 0\n"))
         .unwrap();
     assert_eq!(ok.fix, 0);
+}
+
+#[test]
+fn a_robot_stream_reads_a_file_line_by_line_and_refuses_each_bad_line() {
+    // Line by line, a robot file (its vertices first, as FORMAT.md writes them) is the file.
+    let s = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 3).unwrap();
+    for r in &s.robots {
+        let text = format_robot_file(r, "stream");
+        let mut stream = RobotStream::new(Path::new("<stdin>"), &r.name);
+        for line in text.lines() {
+            stream.push(line).unwrap();
+        }
+        assert_eq!(stream.file(), &parse_robot_file(Path::new("f"), &r.name, &text).unwrap());
+    }
+    // A bad line is refused with its number and leaves the stream as it was.
+    let cases = [
+        ("EDGE_SE2 0 9 1 0 0 100 0 0 100 0 100", "pose 9 has no VERTEX_SE2 yet"),
+        ("BR 1 0 0.1 5 0.1 0.1", "both a pose and a landmark"),
+        ("VERTEX_SE2 1 0 0 0", "duplicate VERTEX_SE2"),
+        ("BR 1 7 0.1 -5 0.1 0.1", "range must be > 0"),
+        ("FIX 4", "pose 4 has no VERTEX_SE2 yet"),
+        ("BOGUS", "unknown tag"),
+    ];
+    for (line, what) in cases {
+        let mut stream = RobotStream::new(Path::new("<stdin>"), "a");
+        for head in ["# a comment", "VERTEX_SE2 0 0 0 0", "VERTEX_SE2 1 1 0 0"] {
+            stream.push(head).unwrap();
+        }
+        let before = stream.file().clone();
+        let msg = stream.push(line).unwrap_err().to_string();
+        assert!(msg.contains("<stdin>:4") && msg.contains(what), "{line:?} -> {msg}");
+        assert_eq!(stream.file(), &before);
+        stream.push("EDGE_SE2 0 1 1 0 0 100 0 0 100 0 100").unwrap();
+        assert_eq!(stream.file().measurements.len(), 1);
+    }
 }
 
 #[test]

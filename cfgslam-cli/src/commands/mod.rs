@@ -3,11 +3,15 @@
 
 pub mod demo;
 pub mod import;
+pub mod keygen;
+pub mod pipeline;
 pub mod plot;
+pub mod robot;
 pub mod run;
 pub mod score;
 pub mod simulate;
 pub mod solve;
+pub mod team;
 
 use clap::{Args, ValueEnum};
 use slam2d::Slam2dError;

@@ -22,6 +22,7 @@ mod slot_map;
 
 pub use options::{AsyncOptions, RobotFailure};
 pub use robot::revealed;
+pub(crate) use robot::{Feed, SlamAgent, reveal_times};
 pub use run::{AsyncRun, run_scenario};
 pub use sample::Sample;
 pub use slot_map::{LinearisedAt, SlotDelta, SlotMap};

@@ -10,20 +10,21 @@ use slam2d::distributed::{
     Condensation, ContributedMap, LocalOptions, MergeResult, SharedVariable, condense_after, coverage, merge,
     merge_step, recondense_releasing,
 };
-use slam2d::format::{GlobalMap, RobotFile, RobotMeasurement, Scenario};
+use slam2d::format::{GlobalMap, RobotFile, RobotMeasurement, RobotStream, Scenario, SharedFile};
 use slam2d::score::aligned_error;
 use slam2d::{Point2, Pose2};
 use std::collections::{BTreeMap, BTreeSet};
 
 pub(crate) struct SlamAgent<'a> {
     id: NodeId,
-    robot: &'a RobotFile,
+    feed: Feed<'a>,
     names: &'a [String],
-    /// Mission step at which each measurement is revealed.
-    times: Vec<u64>,
-    steps: u64,
     options: &'a AsyncOptions,
-    scenario: &'a Scenario,
+    shared: Option<&'a SharedFile>,
+    truth: Option<&'a BTreeMap<u64, Point2>>,
+    /// Added to every version this robot publishes (a robot process's epoch, so a restarted
+    /// robot's versions are newer than its last run's).
+    version_base: u64,
     published: usize,
     last_merge: Option<u64>,
     pending: bool,
@@ -36,10 +37,33 @@ pub(crate) struct SlamAgent<'a> {
     own: Option<(RobotFile, Condensation)>,
     /// The latest published version.
     version: u64,
-    /// Feedback rounds done, and the global map the latest one was linearised at.
+    /// Feedback rounds done (since the last new measurements of another robot), and the global
+    /// map the latest one was linearised at.
     feedback: (usize, Option<GlobalMap>),
+    /// Per other robot: the version of its latest map that was not re-condensed.
+    fresh: BTreeMap<NodeId, Version>,
     /// Each condensation and merge: (tick, seconds).
     pub(super) work: Vec<(u64, f64)>,
+}
+
+/// Where a robot's measurements come from.
+pub(crate) enum Feed<'a> {
+    /// A whole robot file, each measurement revealed at its mission step (`times`) of a
+    /// mission of `steps` steps.
+    Replay { robot: &'a RobotFile, times: Vec<u64>, steps: u64 },
+    /// Measurements as they arrive (a robot's driver on standard input): `ended` once the input
+    /// closed, `done` once the version covering all of it was made; a version is due when
+    /// `condense_every` poses arrived since the last.
+    Live { stream: RobotStream, ended: bool, done: bool, poses_at_last: usize },
+}
+
+impl Feed<'_> {
+    fn robot(&self) -> &RobotFile {
+        match self {
+            Feed::Replay { robot, .. } => robot,
+            Feed::Live { stream, .. } => stream.file(),
+        }
+    }
 }
 
 impl<'a> SlamAgent<'a> {
@@ -53,14 +77,30 @@ impl<'a> SlamAgent<'a> {
         options: &'a AsyncOptions,
     ) -> Self {
         let robot = &scenario.robots[id as usize];
+        let feed = Feed::Replay { robot, times: reveal_times(robot, steps), steps };
+        let mut agent = SlamAgent::with_feed(id, feed, names, options, scenario.shared.as_ref(), 0);
+        agent.truth = scenario.truth_landmarks.as_ref();
+        agent
+    }
+
+    /// Robot `id` of a team whose robot names are `names` (in node order), fed by `feed`, its
+    /// versions counted from `version_base`.
+    pub(crate) fn with_feed(
+        id: NodeId,
+        feed: Feed<'a>,
+        names: &'a [String],
+        options: &'a AsyncOptions,
+        shared: Option<&'a SharedFile>,
+        version_base: u64,
+    ) -> Self {
         SlamAgent {
             id,
-            robot,
+            feed,
             names,
-            times: reveal_times(robot, steps),
-            steps,
             options,
-            scenario,
+            shared,
+            truth: None,
+            version_base,
             published: 0,
             last_merge: None,
             pending: false,
@@ -72,8 +112,43 @@ impl<'a> SlamAgent<'a> {
             own: None,
             version: 0,
             feedback: (0, None),
+            fresh: BTreeMap::new(),
             work: Vec::new(),
         }
+    }
+
+    /// The live feed, to add the lines that arrived (`None` for a replay).
+    pub(crate) fn live_input(&mut self) -> Option<&mut RobotStream> {
+        match &mut self.feed {
+            Feed::Live { stream, .. } => Some(stream),
+            Feed::Replay { .. } => None,
+        }
+    }
+
+    /// The live input closed: the next step makes the version that covers all of it.
+    pub(crate) fn end_input(&mut self) {
+        if let Feed::Live { ended, .. } = &mut self.feed {
+            *ended = true;
+        }
+    }
+
+    /// Whether the mission is over at tick `t`: a replay's steps are done, or the live input
+    /// closed and its last version was made.
+    pub(crate) fn mission_over(&self, t: u64) -> bool {
+        match &self.feed {
+            Feed::Replay { steps, .. } => t >= *steps,
+            Feed::Live { done, .. } => *done,
+        }
+    }
+
+    /// The latest global map.
+    pub(crate) fn global(&self) -> Option<&MergeResult> {
+        self.global.as_ref()
+    }
+
+    /// The latest published version and the feedback rounds done.
+    pub(crate) fn progress(&self) -> (u64, usize) {
+        (self.version, self.feedback.0)
     }
 }
 
@@ -85,7 +160,7 @@ pub fn revealed(robot: &RobotFile, steps: u64, t: u64) -> RobotFile {
 
 /// When each measurement of a robot is revealed: the rank of its latest pose for a robot that
 /// moves; for a stationary robot (one pose), its position in the file spread over the mission.
-fn reveal_times(robot: &RobotFile, steps: u64) -> Vec<u64> {
+pub(crate) fn reveal_times(robot: &RobotFile, steps: u64) -> Vec<u64> {
     let rank: BTreeMap<u64, u64> = robot.poses.keys().enumerate().map(|(i, id)| (*id, i as u64)).collect();
     let n = robot.measurements.len().max(1) as u64;
     robot
@@ -151,7 +226,7 @@ impl SlamAgent<'_> {
         let maps: Vec<ContributedMap> = slots.payloads().map(|(_, _, p)| p.map.clone()).collect();
         let mut options = self.options.merge.clone();
         options.shared_frame = self.names.first().cloned();
-        let shared = self.scenario.shared.as_ref();
+        let shared = self.shared;
         // Once re-condensed maps arrive, a merge is one Gauss-Newton step (if the map it steps
         // from places every robot in the slots); otherwise a merge to convergence. The step starts
         // from the point the slots' maps were linearised at (`linearised_at`), which is the same
@@ -170,12 +245,7 @@ impl SlamAgent<'_> {
         };
         self.work.push((tick, started.elapsed().as_secs_f64()));
         if let Ok(m) = merged {
-            let rmse = self
-                .scenario
-                .truth_landmarks
-                .as_ref()
-                .and_then(|t| aligned_error(&m.map.landmarks, t))
-                .map(|s| s.rmse);
+            let rmse = self.truth.and_then(|t| aligned_error(&m.map.landmarks, t)).map(|s| s.rmse);
             self.timeline.push(Sample {
                 tick,
                 slots: slots.versions().iter().map(|(o, v)| (self.names[*o as usize].clone(), *v)).collect(),
@@ -195,18 +265,35 @@ impl Agent for SlamAgent<'_> {
     type Payload = SlotMap;
 
     fn step(&mut self, t: u64) -> Option<(Version, SlotMap)> {
-        let due = (t + 1).is_multiple_of(self.options.condense_every.max(1)) || t + 1 == self.steps;
-        if !due {
-            return None;
-        }
-        let known = prefix(self.robot, &self.times, t);
+        // What is known at `t`, and whether it is the last of the mission.
+        let (known, last) = match &mut self.feed {
+            Feed::Replay { robot, times, steps } => {
+                let last = t + 1 == *steps;
+                if !((t + 1).is_multiple_of(self.options.condense_every.max(1)) || last) {
+                    return None;
+                }
+                (prefix(robot, times, t), last)
+            }
+            Feed::Live { stream, ended, done, poses_at_last } => {
+                let robot = stream.file();
+                let grown = robot.poses.len() >= *poses_at_last + self.options.condense_every.max(1) as usize;
+                if *done || !(grown || *ended) || robot.poses.is_empty() {
+                    return None;
+                }
+                *poses_at_last = robot.poses.len();
+                *done = *ended;
+                let used: BTreeSet<u64> = std::iter::once(robot.fix)
+                    .chain(robot.measurements.iter().flat_map(|m| m.poses()))
+                    .collect();
+                (robot.with_measurements(&used, robot.measurements.clone()), *ended)
+            }
+        };
         if known.measurements.len() == self.published || known.landmark_ids().len() < 2 {
             return None;
         }
-        let version = t + 1;
+        let version = self.version_base + t + 1;
         let previous = self.own.as_ref().map(|(_, c)| c);
         // The last version covers everything, the open segment included.
-        let last = t + 1 == self.steps;
         let local = if last && self.options.local.held_segments > 0 {
             &LocalOptions { held_segments: 0, ..self.options.local.clone() }
         } else {
@@ -241,6 +328,14 @@ impl Agent for SlamAgent<'_> {
 
     fn on_slots(&mut self, t: u64, slots: &Slots<SlotMap>) {
         self.pending = true;
+        // New measurements from another robot (a version not re-condensed at a global map, e.g.
+        // from a robot that restarted, or that was out of range) give the rounds a new problem:
+        // the cap on rounds counts from there.
+        for (origin, version, p) in slots.payloads() {
+            if origin != self.id && !p.relinearised() && self.fresh.insert(origin, version) != Some(version) {
+                self.feedback.0 = 0;
+            }
+        }
         if self.last_merge.is_none_or(|l| t >= l.saturating_add(self.options.merge_every)) {
             self.merge_now(t, slots);
         }
@@ -263,8 +358,9 @@ impl Agent for SlamAgent<'_> {
         let merged = self.global.as_ref()?;
         let global = &merged.map;
         // Copies of this robot's that the merge released stay where the robot has them.
-        let released = merged.released_by(&self.robot.name);
-        let base = global.bases.get(&self.robot.name).copied();
+        let name = &self.feed.robot().name;
+        let released = merged.released_by(name);
+        let base = global.bases.get(name).copied();
         let frame = global.bases.keys().next().cloned();
         let (known, previous) = self.own.as_mut()?;
         let version = self.version + 1;
@@ -306,7 +402,7 @@ impl SlamAgent<'_> {
             return false;
         }
         let Some(global) = self.global.as_ref().map(|g| &g.map) else { return false };
-        if !global.bases.contains_key(&self.robot.name) {
+        if !global.bases.contains_key(&self.feed.robot().name) {
             return false;
         }
         match &self.feedback.1 {

@@ -98,6 +98,12 @@ impl ZenohConfig {
         if self.lease_ms < 100 || self.queue_messages == 0 {
             return bad("the lease is at least 100 ms and queues hold at least one message".into());
         }
+        if self.retry_init_ms == 0 || self.retry_max_ms < self.retry_init_ms {
+            return bad(format!(
+                "retries from {} ms to {} ms: the first is > 0 and the last no smaller",
+                self.retry_init_ms, self.retry_max_ms
+            ));
+        }
         Ok(())
     }
 

@@ -1,10 +1,10 @@
 //! What the transport counted: bytes and messages each way, and everything it had to drop.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// The transport's counters, as [`ZenohTransport::stats`](super::ZenohTransport::stats) reports them.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct TransportStats {
     /// Protocol messages handed to zenoh whole (all their frames put).
     pub messages_sent: u64,

@@ -17,7 +17,7 @@ mod shared;
 
 pub use map::{GlobalMap, format_map, parse_map, read_map, write_map};
 pub use robot::{
-    RobotFile, RobotMeasurement, format_robot_file, format_robot_measurement, parse_robot_file,
+    RobotFile, RobotMeasurement, RobotStream, format_robot_file, format_robot_measurement, parse_robot_file,
     valid_robot_name,
 };
 pub use scenario::Scenario;

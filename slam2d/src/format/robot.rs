@@ -1,6 +1,6 @@
 //! A robot's file `robot_<NAME>.g2o`: its poses, its `FIX` pose and its measurements, in its frame.
 
-use super::lines::{Parser, fmt_info2, fmt_info3};
+use super::lines::{Line, Parser, fmt_info2, fmt_info3};
 use crate::error::{Result, Slam2dError};
 use crate::geometry::{Point2, Pose2};
 use nalgebra::{Matrix2, Matrix3};
@@ -170,6 +170,88 @@ pub fn valid_robot_name(name: &str) -> bool {
         && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
+/// One line of a robot file, parsed.
+enum RobotLine {
+    Pose(u64, Pose2),
+    Landmark(u64, Point2),
+    Fix(u64),
+    Measurement(RobotMeasurement),
+}
+
+impl RobotLine {
+    /// The pose ids the line refers to (each must have a `VERTEX_SE2`).
+    fn pose_refs(&self) -> Vec<u64> {
+        match self {
+            RobotLine::Fix(id) => vec![*id],
+            RobotLine::Measurement(m) => m.poses().collect(),
+            _ => vec![],
+        }
+    }
+
+    /// The landmark id the line refers to (it must not be a pose's).
+    fn landmark_ref(&self) -> Option<u64> {
+        match self {
+            RobotLine::Landmark(id, _) => Some(*id),
+            RobotLine::Measurement(m) => m.landmark(),
+            _ => None,
+        }
+    }
+}
+
+fn parse_robot_line(p: &Parser<'_>, l: &Line<'_>) -> Result<RobotLine> {
+    Ok(match l.fields[0] {
+        "VERTEX_SE2" => {
+            p.arity(l, 4, "id x y theta")?;
+            RobotLine::Pose(p.id(l, 1)?, Pose2::new(p.num(l, 2)?, p.num(l, 3)?, p.num(l, 4)?))
+        }
+        "VERTEX_XY" => {
+            p.arity(l, 3, "id x y")?;
+            RobotLine::Landmark(p.id(l, 1)?, Point2::new(p.num(l, 2)?, p.num(l, 3)?))
+        }
+        "FIX" => {
+            p.arity(l, 1, "id")?;
+            RobotLine::Fix(p.id(l, 1)?)
+        }
+        "EDGE_SE2" => {
+            p.arity(l, 11, "i j dx dy dtheta I11 I12 I13 I22 I23 I33")?;
+            let (i, j) = (p.id(l, 1)?, p.id(l, 2)?);
+            let z = Pose2::new(p.num(l, 3)?, p.num(l, 4)?, p.num(l, 5)?);
+            RobotLine::Measurement(RobotMeasurement::Between { i, j, z, information: p.info3(l, 6)? })
+        }
+        "EDGE_SE2_XY" => {
+            p.arity(l, 7, "i l dx dy I11 I12 I22")?;
+            let (i, lm) = (p.id(l, 1)?, p.id(l, 2)?);
+            let z = Point2::new(p.num(l, 3)?, p.num(l, 4)?);
+            RobotLine::Measurement(RobotMeasurement::PointInPose { i, l: lm, z, information: p.info2(l, 5)? })
+        }
+        "BR" => {
+            p.arity(l, 6, "i l bearing range bearing_sigma range_sigma")?;
+            let (i, lm) = (p.id(l, 1)?, p.id(l, 2)?);
+            let (bearing, range) = (p.num(l, 3)?, p.num(l, 4)?);
+            if range <= 0.0 {
+                return Err(p.err(l.number, format!("range must be > 0, found {range}")));
+            }
+            let bearing_sigma = p.sigma(l, 5, "bearing")?;
+            let range_sigma = p.sigma(l, 6, "range")?;
+            RobotLine::Measurement(RobotMeasurement::BearingRange {
+                i,
+                l: lm,
+                bearing,
+                range,
+                bearing_sigma,
+                range_sigma,
+            })
+        }
+        "EDGE_PRIOR_SE2" => {
+            p.arity(l, 10, "i x y theta I11 I12 I13 I22 I23 I33")?;
+            let i = p.id(l, 1)?;
+            let z = Pose2::new(p.num(l, 2)?, p.num(l, 3)?, p.num(l, 4)?);
+            RobotLine::Measurement(RobotMeasurement::PosePrior { i, z, information: p.info3(l, 5)? })
+        }
+        other => return Err(p.err(l.number, format!("unknown tag {other:?} in a robot file"))),
+    })
+}
+
 /// Parses one robot file.
 ///
 /// # Errors
@@ -178,86 +260,32 @@ pub fn parse_robot_file(path: &Path, name: &str, text: &str) -> Result<RobotFile
     let p = Parser { path };
     let mut poses = BTreeMap::new();
     let mut landmarks = BTreeMap::new();
-    let mut fix: Option<(u64, usize)> = None;
+    let mut fix: Option<u64> = None;
     let mut measurements = Vec::new();
     // (pose id, line) references and (landmark id, line) references, checked after the pass.
     let mut pose_refs: Vec<(u64, usize)> = Vec::new();
     let mut landmark_refs: Vec<(u64, usize)> = Vec::new();
     for l in p.lines(text) {
-        match l.fields[0] {
-            "VERTEX_SE2" => {
-                p.arity(&l, 4, "id x y theta")?;
-                let id = p.id(&l, 1)?;
-                let pose = Pose2::new(p.num(&l, 2)?, p.num(&l, 3)?, p.num(&l, 4)?);
+        let parsed = parse_robot_line(&p, &l)?;
+        pose_refs.extend(parsed.pose_refs().into_iter().map(|i| (i, l.number)));
+        landmark_refs.extend(parsed.landmark_ref().map(|j| (j, l.number)));
+        match parsed {
+            RobotLine::Pose(id, pose) => {
                 if poses.insert(id, pose).is_some() {
                     return Err(p.err(l.number, format!("duplicate VERTEX_SE2 {id}")));
                 }
             }
-            "VERTEX_XY" => {
-                p.arity(&l, 3, "id x y")?;
-                let id = p.id(&l, 1)?;
-                if landmarks.insert(id, Point2::new(p.num(&l, 2)?, p.num(&l, 3)?)).is_some() {
+            RobotLine::Landmark(id, point) => {
+                if landmarks.insert(id, point).is_some() {
                     return Err(p.err(l.number, format!("duplicate VERTEX_XY {id}")));
                 }
-                landmark_refs.push((id, l.number));
             }
-            "FIX" => {
-                p.arity(&l, 1, "id")?;
-                let id = p.id(&l, 1)?;
-                if fix.is_some() {
+            RobotLine::Fix(id) => {
+                if fix.replace(id).is_some() {
                     return Err(p.err(l.number, "a second FIX line (one pose defines the local frame)"));
                 }
-                fix = Some((id, l.number));
-                pose_refs.push((id, l.number));
             }
-            "EDGE_SE2" => {
-                p.arity(&l, 11, "i j dx dy dtheta I11 I12 I13 I22 I23 I33")?;
-                let (i, j) = (p.id(&l, 1)?, p.id(&l, 2)?);
-                let z = Pose2::new(p.num(&l, 3)?, p.num(&l, 4)?, p.num(&l, 5)?);
-                let information = p.info3(&l, 6)?;
-                pose_refs.extend([(i, l.number), (j, l.number)]);
-                measurements.push(RobotMeasurement::Between { i, j, z, information });
-            }
-            "EDGE_SE2_XY" => {
-                p.arity(&l, 7, "i l dx dy I11 I12 I22")?;
-                let (i, lm) = (p.id(&l, 1)?, p.id(&l, 2)?);
-                let z = Point2::new(p.num(&l, 3)?, p.num(&l, 4)?);
-                let information = p.info2(&l, 5)?;
-                pose_refs.push((i, l.number));
-                landmark_refs.push((lm, l.number));
-                measurements.push(RobotMeasurement::PointInPose { i, l: lm, z, information });
-            }
-            "BR" => {
-                p.arity(&l, 6, "i l bearing range bearing_sigma range_sigma")?;
-                let (i, lm) = (p.id(&l, 1)?, p.id(&l, 2)?);
-                let (bearing, range) = (p.num(&l, 3)?, p.num(&l, 4)?);
-                if range <= 0.0 {
-                    return Err(p.err(l.number, format!("range must be > 0, found {range}")));
-                }
-                let bearing_sigma = p.sigma(&l, 5, "bearing")?;
-                let range_sigma = p.sigma(&l, 6, "range")?;
-                pose_refs.push((i, l.number));
-                landmark_refs.push((lm, l.number));
-                measurements.push(RobotMeasurement::BearingRange {
-                    i,
-                    l: lm,
-                    bearing,
-                    range,
-                    bearing_sigma,
-                    range_sigma,
-                });
-            }
-            "EDGE_PRIOR_SE2" => {
-                p.arity(&l, 10, "i x y theta I11 I12 I13 I22 I23 I33")?;
-                let i = p.id(&l, 1)?;
-                let z = Pose2::new(p.num(&l, 2)?, p.num(&l, 3)?, p.num(&l, 4)?);
-                let information = p.info3(&l, 5)?;
-                pose_refs.push((i, l.number));
-                measurements.push(RobotMeasurement::PosePrior { i, z, information });
-            }
-            other => {
-                return Err(p.err(l.number, format!("unknown tag {other:?} in a robot file")));
-            }
+            RobotLine::Measurement(m) => measurements.push(m),
         }
     }
     if poses.is_empty() {
@@ -276,11 +304,93 @@ pub fn parse_robot_file(path: &Path, name: &str, text: &str) -> Result<RobotFile
             return Err(p.err(line, format!("id {id} is both a pose and a landmark in this file")));
         }
     }
-    let fix = match fix {
-        Some((id, _)) => id,
-        None => *poses.keys().next().unwrap_or(&0),
-    };
+    let fix = fix.unwrap_or_else(|| *poses.keys().next().unwrap_or(&0));
     Ok(RobotFile { name: name.to_string(), poses, landmarks, fix, measurements })
+}
+
+/// A robot file read line by line as its lines arrive (a robot's driver writing FORMAT.md lines
+/// to the robot process's standard input). Each line is checked when it arrives, against the
+/// lines before it: a pose must be given (`VERTEX_SE2`) before a line refers to it, and its
+/// frame is the `FIX` pose, or else the first pose given. A bad line is refused with its
+/// number and leaves the file as it was.
+#[derive(Debug, Clone)]
+pub struct RobotStream {
+    path: std::path::PathBuf,
+    file: RobotFile,
+    fixed: bool,
+    lines: usize,
+}
+
+impl RobotStream {
+    /// An empty stream of robot `name`; errors name `path` (e.g. `<stdin>`).
+    pub fn new(path: &Path, name: &str) -> Self {
+        let file = RobotFile {
+            name: name.to_string(),
+            poses: BTreeMap::new(),
+            landmarks: BTreeMap::new(),
+            fix: 0,
+            measurements: Vec::new(),
+        };
+        RobotStream { path: path.to_path_buf(), file, fixed: false, lines: 0 }
+    }
+
+    /// Takes the next line (blank lines and `#` comments are skipped).
+    ///
+    /// # Errors
+    /// [`Slam2dError::Format`] naming the line: malformed, a pose not yet given, a duplicate
+    /// vertex, a second `FIX`, or an id that is both a pose and a landmark.
+    pub fn push(&mut self, line: &str) -> Result<()> {
+        self.lines += 1;
+        let p = Parser { path: &self.path };
+        let Some(mut l) = p.lines(line).into_iter().next() else { return Ok(()) };
+        l.number = self.lines;
+        let parsed = parse_robot_line(&p, &l)?;
+        for i in parsed.pose_refs() {
+            if !self.file.poses.contains_key(&i) {
+                return Err(p.err(l.number, format!("pose {i} has no VERTEX_SE2 yet")));
+            }
+        }
+        if let Some(j) = parsed.landmark_ref()
+            && self.file.poses.contains_key(&j)
+        {
+            return Err(p.err(l.number, format!("id {j} is both a pose and a landmark")));
+        }
+        let f = &mut self.file;
+        match parsed {
+            RobotLine::Pose(id, pose) => {
+                if f.landmarks.contains_key(&id) || f.measurements.iter().any(|m| m.landmark() == Some(id)) {
+                    return Err(p.err(l.number, format!("id {id} is both a pose and a landmark")));
+                }
+                if f.poses.contains_key(&id) {
+                    return Err(p.err(l.number, format!("duplicate VERTEX_SE2 {id}")));
+                }
+                f.poses.insert(id, pose);
+                if f.poses.len() == 1 && !self.fixed {
+                    f.fix = id;
+                }
+            }
+            RobotLine::Landmark(id, point) => {
+                if f.landmarks.contains_key(&id) {
+                    return Err(p.err(l.number, format!("duplicate VERTEX_XY {id}")));
+                }
+                f.landmarks.insert(id, point);
+            }
+            RobotLine::Fix(id) => {
+                if self.fixed {
+                    return Err(p.err(l.number, "a second FIX line (one pose defines the local frame)"));
+                }
+                self.fixed = true;
+                f.fix = id;
+            }
+            RobotLine::Measurement(m) => f.measurements.push(m),
+        }
+        Ok(())
+    }
+
+    /// The robot file so far.
+    pub fn file(&self) -> &RobotFile {
+        &self.file
+    }
 }
 
 /// Appends one robot-file measurement line, with pose ids mapped by `pose_id` (the identity for

@@ -1,0 +1,174 @@
+//! `cfgslam robot`: one robot of a team as one process, over zenoh ([`cfgslam_cli::process`]).
+
+use super::CliError;
+use super::pipeline::PipelineArgs;
+use cfgslam_cli::process::{Input, RobotConfig, TeamFile, read_secret_key, run_robot};
+use clap::Args;
+use comms::zenoh::TlsFiles;
+use slam2d::format::{parse_robot_file, parse_shared_file};
+use std::io::BufRead as _;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+/// Arguments of `cfgslam robot`.
+#[derive(Args)]
+pub struct RobotArgs {
+    /// The team file (the roster: names, ids, endpoints, public keys).
+    #[arg(long)]
+    team: PathBuf,
+    /// This robot's name in the team file.
+    #[arg(long)]
+    name: String,
+    /// This robot's secret key file (`cfgslam keygen`).
+    #[arg(long)]
+    key: PathBuf,
+    /// Replay this robot file (robot_NAME.g2o) at --rate steps per second.
+    #[arg(long, conflicts_with = "stdin", required_unless_present = "stdin")]
+    input: Option<PathBuf>,
+    /// Read measurements live from standard input as FORMAT.md lines (a pose's VERTEX_SE2
+    /// before any line that refers to it); the mission ends when the input closes.
+    #[arg(long)]
+    stdin: bool,
+    /// Mission steps per second of a replay.
+    #[arg(long, default_value_t = 50.0)]
+    rate: f64,
+    /// The team's shared.g2o, if it has one.
+    #[arg(long)]
+    shared: Option<PathBuf>,
+    /// A peer to connect to: a robot name of the team file (its endpoints) or an endpoint
+    /// (repeatable; peers that connect to this robot need not be listed).
+    #[arg(long = "connect", value_name = "NAME|ENDPOINT")]
+    connect: Vec<String>,
+    /// Output directory: map_NAME.g2o, status_NAME.json, epoch_NAME.
+    #[arg(long)]
+    out: PathBuf,
+    /// Write the map and status every this many seconds (and on exit).
+    #[arg(long, default_value_t = 1.0)]
+    write_every: f64,
+    /// Exit once the mission is over and every neighbour has announced the same slots (every
+    /// robot's) for this many seconds (default: run until SIGINT/SIGTERM).
+    #[arg(long)]
+    linger: Option<f64>,
+    /// Exit after this many seconds in any case.
+    #[arg(long)]
+    deadline: Option<f64>,
+    /// The team CA's certificate (mutual TLS; endpoints are then tls/…).
+    #[arg(long, requires_all = ["tls_cert", "tls_key"])]
+    tls_ca: Option<PathBuf>,
+    /// This robot's certificate, signed by the team CA.
+    #[arg(long, requires = "tls_ca")]
+    tls_cert: Option<PathBuf>,
+    /// This robot's certificate's private key.
+    #[arg(long, requires = "tls_ca")]
+    tls_key: Option<PathBuf>,
+    /// A link silent for this many milliseconds is dropped.
+    #[arg(long, default_value_t = 3000)]
+    lease_ms: u64,
+    /// Reconnection attempts after INIT milliseconds at first, backing off to MAX.
+    #[arg(long, value_name = "INIT,MAX", default_value = "250,2000", value_parser = parse_retry)]
+    retry_ms: (u64, u64),
+    #[command(flatten)]
+    pipeline: PipelineArgs,
+}
+
+/// `--retry-ms INIT,MAX`.
+fn parse_retry(text: &str) -> Result<(u64, u64), String> {
+    let parse =
+        |t: &str| t.trim().parse::<u64>().map_err(|_| format!("{t:?} is not a count of milliseconds"));
+    match text.split_once(',') {
+        Some((a, b)) => Ok((parse(a)?, parse(b)?)),
+        None => Err(format!("{text:?}: give INIT,MAX milliseconds, e.g. 250,2000")),
+    }
+}
+
+fn seconds(what: &str, s: f64) -> Result<Duration, CliError> {
+    Duration::try_from_secs_f64(s).map_err(|_| CliError::Input(format!("--{what} {s}: seconds must be >= 0")))
+}
+
+/// Runs the robot until it is done or signalled.
+pub fn exec(args: RobotArgs) -> Result<(), CliError> {
+    let options = args.pipeline.options()?;
+    let team = TeamFile::load(&args.team).map_err(CliError::Input)?;
+    let key = read_secret_key(&args.key).map_err(CliError::Input)?;
+    let mut connect = Vec::new();
+    for c in &args.connect {
+        match team.member(c) {
+            Ok(m) => connect.extend(m.endpoints.iter().cloned()),
+            Err(_) if c.contains('/') => connect.push(c.clone()),
+            Err(e) => return Err(CliError::Input(format!("--connect {c}: {e}, and not an endpoint"))),
+        }
+    }
+    let input = match &args.input {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| CliError::Input(format!("{}: {e}", path.display())))?;
+            Input::Replay { robot: parse_robot_file(path, &args.name, &text)?, rate: args.rate }
+        }
+        None => {
+            let (tx, rx) = std::sync::mpsc::channel();
+            std::thread::spawn(move || {
+                for line in std::io::stdin().lock().lines() {
+                    let Ok(line) = line else { break };
+                    if tx.send(Some(line)).is_err() {
+                        return;
+                    }
+                }
+                let _ = tx.send(None);
+            });
+            Input::Lines(rx)
+        }
+    };
+    let shared = match &args.shared {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| CliError::Input(format!("{}: {e}", path.display())))?;
+            Some(parse_shared_file(path, &text)?)
+        }
+        None => None,
+    };
+    let tls = match (&args.tls_ca, &args.tls_cert, &args.tls_key) {
+        (Some(ca), Some(certificate), Some(private_key)) => Some(TlsFiles {
+            ca: ca.clone(),
+            certificate: certificate.clone(),
+            private_key: private_key.clone(),
+        }),
+        _ => None,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone())
+            .map_err(|e| CliError::Input(format!("cannot handle signal {signal}: {e}")))?;
+    }
+    let config = RobotConfig {
+        team,
+        name: args.name.clone(),
+        key,
+        input,
+        shared,
+        connect,
+        tls,
+        lease_ms: args.lease_ms,
+        retry_ms: args.retry_ms,
+        out: args.out.clone(),
+        write_every: seconds("write-every", args.write_every)?,
+        linger: args.linger.map(|s| seconds("linger", s)).transpose()?,
+        deadline: args.deadline.map(|s| seconds("deadline", s)).transpose()?,
+        tick: Duration::from_millis(20),
+        options,
+    };
+    let status = run_robot(config, &stop, |line| eprintln!("{line}")).map_err(CliError::Input)?;
+    eprintln!(
+        "{}: {:?} after {:.1} s: {} slots, {} landmarks, sent {} B, received {} B, {} rejected",
+        status.name,
+        status.exit,
+        status.seconds,
+        status.slots.len(),
+        status.landmarks,
+        status.protocol.bytes_sent,
+        status.protocol.bytes_received,
+        status.rejected
+    );
+    Ok(())
+}
