@@ -91,6 +91,10 @@ pub struct Node<P> {
     heard: BTreeMap<NodeId, Vec<(NodeId, Version)>>,
     sealer: Option<Sealer>,
     rejections: VecDeque<(NodeId, String)>,
+    /// Per (peer, origin): the version last sent to the peer, and the tick it was sent at.
+    sent: BTreeMap<(NodeId, NodeId), (Version, u64)>,
+    /// The tick of the latest [`Node::tick`].
+    now: u64,
     stats: Stats,
 }
 
@@ -107,6 +111,8 @@ impl<P: Payload> Node<P> {
             heard: BTreeMap::new(),
             sealer: None,
             rejections: VecDeque::new(),
+            sent: BTreeMap::new(),
+            now: 0,
             stats: Stats::default(),
         }
     }
@@ -235,6 +241,7 @@ impl<P: Payload> Node<P> {
     /// Time passes: announces to neighbours met for the first time or due again. Returns the
     /// messages to send.
     pub fn tick(&mut self, now: u64, neighbours: &BTreeSet<NodeId>) -> Vec<(NodeId, Vec<u8>)> {
+        self.now = now;
         self.last_announce.retain(|n, _| neighbours.contains(n));
         self.heard.retain(|n, _| neighbours.contains(n));
         let mut out = Vec::new();
@@ -248,7 +255,11 @@ impl<P: Payload> Node<P> {
             };
             if due {
                 self.last_announce.insert(n, now);
-                let m = Message::Announce { sender: self.id, slots: self.slots.versions() };
+                let m = Message::Announce {
+                    sender: self.id,
+                    slots: self.slots.versions(),
+                    neighbours: neighbours.iter().copied().filter(|&m| m != self.id).collect(),
+                };
                 self.out(n, &m, &mut out);
             }
         }
@@ -275,11 +286,23 @@ impl<P: Payload> Node<P> {
             }
         };
         match message {
-            Message::Announce { slots, .. } => {
+            Message::Announce { slots, neighbours, .. } => {
                 self.heard.insert(from, slots.clone());
                 let theirs: BTreeMap<NodeId, Version> = slots.into_iter().collect();
+                let direct: BTreeSet<NodeId> = neighbours.into_iter().collect();
                 let mut maps = Vec::new();
                 for (origin, version, p) in self.slots.payloads() {
+                    // Direct first: an origin in range of the asker answers it itself.
+                    if origin != self.id && direct.contains(&origin) {
+                        continue;
+                    }
+                    // Sent to this peer within the last announce period: its announcement
+                    // crossed the transfer (a busy peer answers a backlog of announcements).
+                    if self.sent.get(&(from, origin)).is_some_and(|&(v, at)| {
+                        v == version && self.now < at.saturating_add(self.config.announce_period)
+                    }) {
+                        continue;
+                    }
                     let seal = self.seal_of(origin);
                     let Some(their) = theirs.get(&origin).copied() else {
                         maps.push(Entry { origin, version, body: Body::Full(p.clone()), seal });
@@ -296,6 +319,9 @@ impl<P: Payload> Node<P> {
                         None => Body::Full(p.clone()),
                     };
                     maps.push(Entry { origin, version, body, seal });
+                }
+                for e in &maps {
+                    self.sent.insert((from, e.origin), (e.version, self.now));
                 }
                 if !maps.is_empty() {
                     let m = Message::Transfer { sender: self.id, maps };
@@ -426,7 +452,9 @@ mod tests {
         .unwrap();
         assert!(!node.receive(2, &own).1);
         // Duplicate origins.
-        let dup = encode(&Message::Announce::<Blob> { sender: 2, slots: vec![(5, 1), (5, 2)] }).unwrap();
+        let dup =
+            encode(&Message::Announce::<Blob> { sender: 2, slots: vec![(5, 1), (5, 2)], neighbours: vec![] })
+                .unwrap();
         assert!(!node.receive(2, &dup).1);
         let st = node.stats();
         assert_eq!((st.rejected_malformed, st.rejected_oversized, st.rejected_protocol), (2, 1, 1));
@@ -454,5 +482,20 @@ mod tests {
         let ann = b.tick(10, &[1].into());
         let (reply, _) = a.receive(2, &ann[0].1);
         assert!(reply.is_empty());
+    }
+
+    #[test]
+    fn a_backlog_of_announcements_is_answered_once_per_announce_period() {
+        let mut a: Node<Blob> = Node::new(1, ProtocolConfig::default());
+        a.publish(5, Blob(vec![1]));
+        let mut b: Node<Blob> = Node::new(2, ProtocolConfig::default());
+        let ann = b.tick(0, &[1].into());
+        a.tick(0, &[2].into());
+        // Two announcements arrive before the first answer did: one transfer.
+        assert_eq!(a.receive(2, &ann[0].1).0.len(), 1);
+        assert!(a.receive(2, &ann[0].1).0.is_empty());
+        // An announce period later, b still lacks it (the transfer was lost): sent again.
+        a.tick(ProtocolConfig::default().announce_period, &[2].into());
+        assert_eq!(a.receive(2, &ann[0].1).0.len(), 1);
     }
 }

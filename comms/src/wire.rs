@@ -47,6 +47,9 @@ pub enum Message<P: Payload> {
         sender: NodeId,
         /// (origin, version) per slot.
         slots: Vec<(NodeId, Version)>,
+        /// The sender's neighbours now: their own maps reach it directly, so others need not
+        /// relay them.
+        neighbours: Vec<NodeId>,
     },
     /// "Here is everything I hold that is newer than what you announced."
     Transfer {
@@ -118,7 +121,7 @@ pub fn decode<P: Payload>(bytes: &[u8], from: NodeId, max_bytes: usize) -> Resul
     }
     let mut seen = BTreeSet::new();
     match &env.message {
-        Message::Announce { sender, slots } => {
+        Message::Announce { sender, slots, .. } => {
             if *sender != from {
                 return Err(Rejection::Inconsistent(format!("announce from {from} claims sender {sender}")));
             }
