@@ -40,8 +40,11 @@ pub(crate) struct SlamAgent<'a> {
     /// Feedback rounds done (since the last new measurements of another robot), and the global
     /// map the latest one was linearised at.
     feedback: (usize, Option<GlobalMap>),
-    /// Per other robot: the version of its latest map that was not re-condensed.
+    /// Per robot (this one included): the version of its latest map that was not re-condensed.
     fresh: BTreeMap<NodeId, Version>,
+    /// Per other robot in the slots: the round of its map and the measurements it stands on
+    /// ([`LinearisedAt::round`]; round 0 for a map not re-condensed).
+    rounds: BTreeMap<NodeId, (u32, Vec<(NodeId, Version)>)>,
     /// Each condensation and merge: (tick, seconds).
     pub(super) work: Vec<(u64, f64)>,
 }
@@ -113,6 +116,7 @@ impl<'a> SlamAgent<'a> {
             version: 0,
             feedback: (0, None),
             fresh: BTreeMap::new(),
+            rounds: BTreeMap::new(),
             work: Vec::new(),
         }
     }
@@ -193,7 +197,7 @@ fn linearisation_point(slots: &Slots<SlotMap>, current: &GlobalMap) -> Option<Gl
     let mut placed = BTreeSet::new();
     let mut any = false;
     for (_, _, p) in slots.payloads() {
-        let Some(LinearisedAt { frame: f, base: [x, y, theta] }) = &p.linearised_at else { continue };
+        let Some(LinearisedAt { frame: f, base: [x, y, theta], .. }) = &p.linearised_at else { continue };
         any = true;
         if f != frame {
             continue;
@@ -315,6 +319,7 @@ impl Agent for SlamAgent<'_> {
             Ok(c) => {
                 self.published = c.covered;
                 self.version = version;
+                self.fresh.insert(self.id, version);
                 let map = c.map.clone();
                 self.own = Some((known, c));
                 Some((version, SlotMap { origin: self.id, map, linearised_at: None }))
@@ -331,10 +336,24 @@ impl Agent for SlamAgent<'_> {
         // New measurements from another robot (a version not re-condensed at a global map, e.g.
         // from a robot that restarted, or that was out of range) give the rounds a new problem:
         // the cap on rounds counts from there.
+        // What the maps stand on, also as they tell it (a robot may hear of another's newest
+        // measurements only through a map re-condensed on them).
         for (origin, version, p) in slots.payloads() {
-            if origin != self.id && !p.relinearised() && self.fresh.insert(origin, version) != Some(version) {
-                self.feedback.0 = 0;
+            if origin == self.id {
+                continue;
             }
+            let told = match &p.linearised_at {
+                None => vec![(origin, version)],
+                Some(l) => l.fresh.clone(),
+            };
+            for (o, v) in told {
+                if o != self.id && self.fresh.get(&o).is_none_or(|&known| v > known) {
+                    self.fresh.insert(o, v);
+                    self.feedback.0 = 0;
+                }
+            }
+            let round = p.linearised_at.as_ref().map_or((0, vec![]), |l| (l.round, l.fresh.clone()));
+            self.rounds.insert(origin, round);
         }
         if self.last_merge.is_none_or(|l| t >= l.saturating_add(self.options.merge_every)) {
             self.merge_now(t, slots);
@@ -374,7 +393,14 @@ impl Agent for SlamAgent<'_> {
                 self.feedback = (self.feedback.0 + 1, Some(global.clone()));
                 let map = c.map.clone();
                 *previous = c;
-                let at = base.zip(frame).map(|(b, frame)| LinearisedAt { frame, base: [b.x, b.y, b.theta] });
+                let round = self.feedback.0 as u32;
+                let fresh: Vec<(NodeId, Version)> = self.fresh.iter().map(|(o, v)| (*o, *v)).collect();
+                let at = base.zip(frame).map(|(b, frame)| LinearisedAt {
+                    frame,
+                    base: [b.x, b.y, b.theta],
+                    round,
+                    fresh,
+                });
                 Some((version, SlotMap { origin: self.id, map, linearised_at: at }))
             }
             Err(_) => {
@@ -403,6 +429,12 @@ impl SlamAgent<'_> {
         }
         let Some(global) = self.global.as_ref().map(|g| &g.map) else { return false };
         if !global.bases.contains_key(&self.feed.robot().name) {
+            return false;
+        }
+        // In step: round k + 1 waits for every other robot's round k on the same measurements.
+        let k = self.feedback.0 as u32;
+        let fresh: Vec<(NodeId, Version)> = self.fresh.iter().map(|(o, v)| (*o, *v)).collect();
+        if k > 0 && !self.rounds.values().all(|(r, f)| *r >= k && *f == fresh) {
             return false;
         }
         match &self.feedback.1 {

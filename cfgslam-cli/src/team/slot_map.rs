@@ -25,6 +25,14 @@ pub struct LinearisedAt {
     pub frame: String,
     /// The robot's base frame in it, as (x, y, θ).
     pub base: [f64; 3],
+    /// Which feedback round of the robot this version is (1, 2, …, counted since the
+    /// measurements it stands on last changed): a robot starts round k + 1 once every other
+    /// robot's map is of round k or later on the same measurements, so the team's rounds stay in
+    /// step as Gauss-Newton steps of one problem.
+    pub round: u32,
+    /// The measurements the round stands on: every robot's latest version not re-condensed, as
+    /// (node, version), as far as the robot knew.
+    pub fresh: Vec<(comms::NodeId, comms::Version)>,
 }
 
 impl SlotMap {

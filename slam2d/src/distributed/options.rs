@@ -56,11 +56,13 @@ pub struct LocalOptions {
     pub feedback_keep: Option<Relinearise>,
 }
 
-/// The feedback thresholds of the distributed defaults ([`LocalOptions::feedback_keep`]): 1 µm
-/// and 0.1 µrad of change of a segment's shape. On city 6 x 400 an asynchronous run ends 1.9e-7 m
-/// from the centralized map with these (1.1e-8 m relinearising every factor), sending 62% of the
-/// bytes; 1e-7 m and 1e-8 rad end 1.8e-8 m away with 70%.
-pub const FEEDBACK_KEEP: Relinearise = Relinearise { translation: 1e-6, rotation: 1e-7 };
+/// The feedback thresholds of the distributed defaults ([`LocalOptions::feedback_keep`]): 0.1 µm
+/// and 0.01 µrad of change of a segment's shape. A kept factor's linearisation point is off by up
+/// to these, which moves the end point by about a tenth of them: on city 6 x 400 an asynchronous
+/// run ends 1.8e-8 m from the centralized map with these, sending 70% of the bytes of
+/// relinearising every factor (1.1e-8 m); 1 µm and 0.1 µrad send 62% and end 1.9e-7 m away, and
+/// 1.3e-6 m on city 8 x 500 with a process per robot.
+pub const FEEDBACK_KEEP: Relinearise = Relinearise { translation: 1e-7, rotation: 1e-8 };
 
 impl Default for LocalOptions {
     fn default() -> Self {
