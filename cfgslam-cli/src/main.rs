@@ -69,7 +69,7 @@ enum Command {
     #[command(
         after_help = "Examples:\n  cfgslam robot --team team.toml --name r1 --key r1.key --input /tmp/box/robot_r1.g2o --connect r0 --out /tmp/r1 --linger 2\n  my-driver | cfgslam robot --team team.toml --name r1 --key r1.key --stdin --connect tcp/10.0.0.5:7447 --out /tmp/r1"
     )]
-    Robot(commands::robot::RobotArgs),
+    Robot(Box<commands::robot::RobotArgs>),
     /// Every robot of a scenario as its own `cfgslam robot` process on loopback (keys, team file
     /// and, with --tls, certificates made for the run), then one table of how they ended.
     #[command(
@@ -123,7 +123,7 @@ fn main() -> ExitCode {
                 Command::Simulate(args) => commands::simulate::exec(args),
                 Command::Solve(args) => commands::solve::exec(args),
                 Command::Run(args) => commands::run::exec(args),
-                Command::Robot(args) => commands::robot::exec(args),
+                Command::Robot(args) => commands::robot::exec(*args),
                 Command::Team(args) => commands::team::exec(args),
                 Command::Keygen(args) => commands::keygen::exec(args),
                 Command::Import(command) => commands::import::exec(command),

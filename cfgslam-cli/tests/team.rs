@@ -268,3 +268,63 @@ fn outsiders_cannot_connect_and_forged_maps_are_rejected() {
     assert_eq!(n0.slots().version(2), None, "the forgery changed a slot");
     assert_eq!(n0.take_rejections().len(), 1);
 }
+
+#[test]
+fn a_signalled_robot_writes_its_map_and_status_and_exits_cleanly() {
+    let dir = tmp("signal");
+    let s = scenario(&dir.join("scenario"), &["hallway", "--seed", "3"]);
+    team(&dir, &s);
+    let mut c = Command::new(env!("CARGO_BIN_EXE_cfgslam"));
+    c.arg("robot").arg("--team").arg(dir.join("team.toml")).args(["--name", "r0", "--rate", "200"]);
+    c.arg("--key").arg(dir.join("r0.key")).arg("--input").arg(dir.join("scenario/robot_r0.g2o"));
+    let mut r0 = c.arg("--out").arg(dir.join("out")).stderr(Stdio::null()).spawn().unwrap();
+    // Alone, it condenses and merges its own map, then waits for a team that never comes.
+    let started = Instant::now();
+    while !dir.join("out/map_r0.g2o").exists() {
+        assert!(started.elapsed() < Duration::from_secs(30), "no map written");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let killed = Command::new("kill").args(["-TERM", &r0.id().to_string()]).status().unwrap();
+    assert!(killed.success());
+    assert!(r0.wait().unwrap().success());
+    let st = status(&dir, "r0");
+    assert_eq!((st.exit, st.mission, st.slots.len()), (Some(Exit::Signal), false, 1));
+    assert!(!map(&dir, "r0").landmarks.is_empty());
+}
+
+#[test]
+fn bad_team_files_and_keys_are_one_line_errors() {
+    let dir = tmp("errors");
+    let s = scenario(&dir.join("scenario"), &["hallway", "--seed", "3"]);
+    team(&dir, &s);
+    let robot = |team: &Path, key: &Path| {
+        let out = Command::new(env!("CARGO_BIN_EXE_cfgslam"))
+            .arg("robot")
+            .arg("--team")
+            .arg(team)
+            .args(["--name", "r0", "--key"])
+            .arg(key)
+            .arg("--input")
+            .arg(dir.join("scenario/robot_r0.g2o"))
+            .arg("--out")
+            .arg(dir.join("out"))
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1));
+        String::from_utf8_lossy(&out.stderr).trim().to_string()
+    };
+    let wrong = robot(&dir.join("team.toml"), &dir.join("r1.key"));
+    assert!(wrong.contains("not the public half"), "{wrong}");
+    let text = std::fs::read_to_string(dir.join("team.toml")).unwrap();
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, text.replacen("id = 1", "id = 0", 1)).unwrap();
+    let dup = robot(&bad, &dir.join("r0.key"));
+    assert!(dup.contains("bad.toml") && dup.contains("share id 0"), "{dup}");
+    std::fs::write(&bad, "team = \"x\"\n[[robot]\n").unwrap();
+    let syntax = robot(&bad, &dir.join("r0.key"));
+    assert!(syntax.contains("bad.toml") && syntax.contains("line 2"), "{syntax}");
+    std::fs::write(dir.join("short.key"), "abc\n").unwrap();
+    let key = robot(&dir.join("team.toml"), &dir.join("short.key"));
+    assert!(key.contains("short.key") && key.contains("64 hex digits"), "{key}");
+}

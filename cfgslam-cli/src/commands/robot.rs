@@ -66,6 +66,9 @@ pub struct RobotArgs {
     /// A link silent for this many milliseconds is dropped.
     #[arg(long, default_value_t = 3000)]
     lease_ms: u64,
+    /// Announce this robot's slots to each neighbour about every this many milliseconds.
+    #[arg(long, default_value_t = 200)]
+    announce_ms: u64,
     /// Reconnection attempts after INIT milliseconds at first, backing off to MAX.
     #[arg(long, value_name = "INIT,MAX", default_value = "250,2000", value_parser = parse_retry)]
     retry_ms: (u64, u64),
@@ -156,6 +159,7 @@ pub fn exec(args: RobotArgs) -> Result<(), CliError> {
         linger: args.linger.map(|s| seconds("linger", s)).transpose()?,
         deadline: args.deadline.map(|s| seconds("deadline", s)).transpose()?,
         tick: Duration::from_millis(20),
+        announce_every: Duration::from_millis(args.announce_ms),
         options,
     };
     let status = run_robot(config, &stop, |line| eprintln!("{line}")).map_err(CliError::Input)?;

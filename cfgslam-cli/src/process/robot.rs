@@ -58,6 +58,9 @@ pub struct RobotConfig {
     pub deadline: Option<Duration>,
     /// Tick period for live input (a replay ticks once per mission step).
     pub tick: Duration,
+    /// A robot announces its slots to each neighbour about this often (in ticks of its clock,
+    /// at least the pipeline's `protocol.announce_period`).
+    pub announce_every: Duration,
     /// The pipeline.
     pub options: AsyncOptions,
 }
@@ -88,7 +91,6 @@ pub fn run_robot(
     zenoh.tls = config.tls.clone();
     zenoh.max_message_bytes = config.options.protocol.max_message_bytes;
     let mut transport = ZenohTransport::open(&zenoh).map_err(|e| e.to_string())?;
-    let mut node = Node::new(id, config.options.protocol.clone()).with_authenticator(Arc::new(seals));
 
     let (replay, period, mut lines) = match config.input {
         Input::Replay { robot, rate } => {
@@ -99,6 +101,10 @@ pub fn run_robot(
         }
         Input::Lines(rx) => (None, config.tick, Some(rx)),
     };
+    let mut protocol = config.options.protocol.clone();
+    let ticks = (config.announce_every.as_secs_f64() / period.as_secs_f64()).ceil() as u64;
+    protocol.announce_period = protocol.announce_period.max(ticks);
+    let mut node = Node::new(id, protocol).with_authenticator(Arc::new(seals));
     let feed = match &replay {
         Some(robot) => {
             let steps = (robot.poses.len() as u64).max(2);

@@ -46,7 +46,7 @@ pub struct ZenohConfig {
 
 impl ZenohConfig {
     /// Robot `id` of `team`, listening on `listen`, connecting to `connect`; a 3 s lease,
-    /// retries from 0.25 s to 2 s, 64 MiB messages in 1 MiB frames, 8 messages queued per peer,
+    /// retries from 0.25 s to 2 s, 64 MiB messages in 1 MiB frames, 32 messages queued per peer,
     /// no TLS.
     pub fn new(team: &str, id: NodeId, listen: Vec<String>, connect: Vec<String>) -> Self {
         ZenohConfig {
@@ -59,7 +59,7 @@ impl ZenohConfig {
             retry_max_ms: 2000,
             max_message_bytes: 64 << 20,
             frame_bytes: 1 << 20,
-            queue_messages: 8,
+            queue_messages: 32,
             tls: None,
         }
     }
