@@ -164,9 +164,9 @@ pub fn exec(args: RobotArgs) -> Result<(), CliError> {
     };
     let status = run_robot(config, &stop, |line| eprintln!("{line}")).map_err(CliError::Input)?;
     eprintln!(
-        "{}: {:?} after {:.1} s: {} slots, {} landmarks, sent {} B, received {} B, {} rejected",
+        "{}: {} after {:.1} s: {} slots, {} landmarks, sent {} B, received {} B, {} rejected",
         status.name,
-        status.exit,
+        status.exit.map_or_else(|| "stopped".to_string(), |e| e.to_string()),
         status.seconds,
         status.slots.len(),
         status.landmarks,

@@ -87,11 +87,7 @@ pub fn exec(args: TeamArgs) -> Result<(), CliError> {
     let mut worst = 0.0f64;
     let mut agreed = true;
     for r in &robots {
-        let exit = r
-            .status
-            .as_ref()
-            .and_then(|s| s.exit)
-            .map_or("-".to_string(), |e| format!("{e:?}").to_lowercase());
+        let exit = r.status.as_ref().and_then(|s| s.exit).map_or("-".to_string(), |e| e.to_string());
         agreed &= r.status.as_ref().and_then(|s| s.exit) == Some(cfgslam_cli::process::Exit::Agreed);
         let diff = match (&r.map, &offline) {
             (Some(m), Some(o)) => {

@@ -83,15 +83,6 @@ pub fn run_robot(
     let names = config.team.names();
     config.options.validate().map_err(|e| e.to_string())?;
     let seals = Ed25519Seals::new(id, config.key.clone(), config.team.roster()).map_err(|e| e.to_string())?;
-    std::fs::create_dir_all(&config.out).map_err(|e| format!("{}: {e}", config.out.display()))?;
-    let epoch = next_epoch(&config.out.join(format!("epoch_{}", config.name)))?;
-    let mut zenoh = ZenohConfig::new(&config.team.team, id, member.endpoints.clone(), config.connect.clone());
-    zenoh.lease_ms = config.lease_ms;
-    (zenoh.retry_init_ms, zenoh.retry_max_ms) = config.retry_ms;
-    zenoh.tls = config.tls.clone();
-    zenoh.max_message_bytes = config.options.protocol.max_message_bytes;
-    let mut transport = ZenohTransport::open(&zenoh).map_err(|e| e.to_string())?;
-
     let (replay, period, mut lines) = match config.input {
         Input::Replay { robot, rate } => {
             if !(rate.is_finite() && rate > 0.0) {
@@ -101,6 +92,16 @@ pub fn run_robot(
         }
         Input::Lines(rx) => (None, config.tick, Some(rx)),
     };
+    std::fs::create_dir_all(&config.out).map_err(|e| format!("{}: {e}", config.out.display()))?;
+    let mut zenoh = ZenohConfig::new(&config.team.team, id, member.endpoints.clone(), config.connect.clone());
+    zenoh.lease_ms = config.lease_ms;
+    (zenoh.retry_init_ms, zenoh.retry_max_ms) = config.retry_ms;
+    zenoh.tls = config.tls.clone();
+    zenoh.max_message_bytes = config.options.protocol.max_message_bytes;
+    zenoh.validate().map_err(|e| e.to_string())?;
+    let epoch = next_epoch(&config.out.join(format!("epoch_{}", config.name)))?;
+    let mut transport = ZenohTransport::open(&zenoh).map_err(|e| e.to_string())?;
+
     let mut protocol = config.options.protocol.clone();
     let ticks = (config.announce_every.as_secs_f64() / period.as_secs_f64()).ceil() as u64;
     protocol.announce_period = protocol.announce_period.max(ticks);

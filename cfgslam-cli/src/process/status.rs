@@ -19,6 +19,16 @@ pub enum Exit {
     Signal,
 }
 
+impl std::fmt::Display for Exit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Exit::Agreed => "agreed",
+            Exit::Deadline => "deadline",
+            Exit::Signal => "signal",
+        })
+    }
+}
+
 /// A robot process's status.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RobotStatus {
