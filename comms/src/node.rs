@@ -93,6 +93,9 @@ pub struct Node<P> {
     rejections: VecDeque<(NodeId, String)>,
     /// Per (peer, origin): the version last sent to the peer, and the tick it was sent at.
     sent: BTreeMap<(NodeId, NodeId), (Version, u64)>,
+    /// Per (peer, origin in the peer's range): the newer version the peer lacks, and the tick it
+    /// was first seen lacking it (the origin gets a head start to deliver it itself).
+    lacking: BTreeMap<(NodeId, NodeId), (Version, u64)>,
     /// The tick of the latest [`Node::tick`].
     now: u64,
     stats: Stats,
@@ -112,6 +115,7 @@ impl<P: Payload> Node<P> {
             sealer: None,
             rejections: VecDeque::new(),
             sent: BTreeMap::new(),
+            lacking: BTreeMap::new(),
             now: 0,
             stats: Stats::default(),
         }
@@ -291,10 +295,21 @@ impl<P: Payload> Node<P> {
                 let theirs: BTreeMap<NodeId, Version> = slots.into_iter().collect();
                 let direct: BTreeSet<NodeId> = neighbours.into_iter().collect();
                 let mut maps = Vec::new();
+                let grace = 2 * self.config.announce_period;
                 for (origin, version, p) in self.slots.payloads() {
-                    // Direct first: an origin in range of the asker answers it itself.
-                    if origin != self.id && direct.contains(&origin) {
-                        continue;
+                    // Direct first: an origin in range of the asker gets a head start to answer
+                    // it itself; if the asker still lacks the version after that (a contact too
+                    // short for a transfer, a lost message), it is relayed.
+                    let their = theirs.get(&origin).copied();
+                    if origin != self.id && direct.contains(&origin) && their.is_none_or(|v| v < version) {
+                        let (v, since) = *self.lacking.entry((from, origin)).or_insert((version, self.now));
+                        if v != version {
+                            self.lacking.insert((from, origin), (version, self.now));
+                            continue;
+                        }
+                        if self.now < since.saturating_add(grace) {
+                            continue;
+                        }
                     }
                     // Sent to this peer within the last announce period: its announcement
                     // crossed the transfer (a busy peer answers a backlog of announcements).
@@ -304,7 +319,7 @@ impl<P: Payload> Node<P> {
                         continue;
                     }
                     let seal = self.seal_of(origin);
-                    let Some(their) = theirs.get(&origin).copied() else {
+                    let Some(their) = their else {
                         maps.push(Entry { origin, version, body: Body::Full(p.clone()), seal });
                         continue;
                     };

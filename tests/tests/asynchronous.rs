@@ -151,3 +151,62 @@ fn feedback_in_asynchronous_runs_reaches_the_centralized_optimum() {
         assert!(run.disagreement < 1e-6, "{}", run.disagreement);
     }
 }
+
+/// The merge of a given set of slots is bit-identical whatever the order in which the maps
+/// arrived (older versions, duplicates and stale copies interleaved): slots hold the newest map
+/// per robot, in robot order, and the merge reads them in that order.
+mod arrival_order {
+    use cfgslam_cli::team::{SlotMap, revealed};
+    use comms::{NodeId, Slots};
+    use proptest::prelude::*;
+    use slam2d::distributed::{ContributedMap, LocalOptions, MergeOptions, condense, merge};
+    use slam2d::{ScenarioKind, SimParams, simulate};
+    use std::sync::OnceLock;
+
+    /// Box seed 6: every robot's maps at mission steps 40 and 80 (versions 41 and 81).
+    fn versions() -> &'static Vec<(NodeId, u64, ContributedMap)> {
+        static MAPS: OnceLock<Vec<(NodeId, u64, ContributedMap)>> = OnceLock::new();
+        MAPS.get_or_init(|| {
+            let s = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 6).unwrap();
+            let mut out = Vec::new();
+            for (i, r) in s.robots.iter().enumerate() {
+                for t in [39, 79] {
+                    let known = revealed(r, 80, t);
+                    let c = condense(&known, t + 1, &LocalOptions::default()).unwrap();
+                    out.push((i as NodeId, t + 1, c.map));
+                }
+            }
+            out
+        })
+    }
+
+    fn merged_bits(order: &[usize]) -> Vec<u64> {
+        // The slots of an observer (node 9) that received the maps in `order`.
+        let mut slots: Slots<SlotMap> = Slots::new(9);
+        for &k in order {
+            let (origin, version, map) = &versions()[k];
+            slots.offer_received(
+                *origin,
+                *version,
+                SlotMap { origin: *origin, map: map.clone(), linearised_at: None },
+            );
+        }
+        let maps: Vec<ContributedMap> = slots.payloads().map(|(_, _, p)| p.map.clone()).collect();
+        let m =
+            merge(&maps, None, &MergeOptions { shared_frame: Some("r0".into()), ..MergeOptions::default() })
+                .unwrap();
+        m.map.landmarks.values().flat_map(|p| [p.x.to_bits(), p.y.to_bits()]).collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 12, ..ProptestConfig::default() })]
+
+        #[test]
+        fn the_merge_does_not_depend_on_arrival_order(
+            order in Just((0..8).chain(0..8).collect::<Vec<usize>>()).prop_shuffle()
+        ) {
+            let canonical: Vec<usize> = (0..8).collect();
+            prop_assert_eq!(merged_bits(&order), merged_bits(&canonical));
+        }
+    }
+}
