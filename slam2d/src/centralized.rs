@@ -273,6 +273,7 @@ pub fn export_global_graph(scenario: &Scenario, path: &std::path::Path) -> Resul
         }
     }
     s.push_str(&edges);
-    std::fs::write(path, s).map_err(|source| Slam2dError::Io { path: path.to_path_buf(), source })?;
+    crate::format::write_atomic(path, &s)
+        .map_err(|source| Slam2dError::Io { path: path.to_path_buf(), source })?;
     Ok(count)
 }

@@ -642,7 +642,7 @@ pub fn write_wrong_associations(dir: &std::path::Path, wrong: &[WrongAssociation
         s.push_str(&format!("WRONG_ASSOCIATION {} {} {}\n", w.robot, w.written, w.truth));
     }
     let path = dir.join(WRONG_ASSOCIATIONS_FILE);
-    std::fs::write(&path, s).map_err(|source| Slam2dError::Io { path, source })
+    crate::format::write_atomic(&path, &s).map_err(|source| Slam2dError::Io { path, source })
 }
 
 /// Reads [`WRONG_ASSOCIATIONS_FILE`] from `dir`, `None` if there is none.

@@ -36,7 +36,7 @@ impl From<Slam2dError> for CliError {
 
 /// Writes `text` to `path`, naming the file on failure.
 pub fn write_file(path: &Path, text: &str) -> Result<(), CliError> {
-    std::fs::write(path, text).map_err(|e| CliError::Input(format!("{}: {e}", path.display())))
+    slam2d::format::write_atomic(path, text).map_err(|e| CliError::Input(format!("{}: {e}", path.display())))
 }
 
 /// `value` as pretty JSON.

@@ -20,19 +20,31 @@ pub fn new_secret_key() -> Result<SecretKey, String> {
     Ok(SecretKey::from_seed(seed))
 }
 
-/// Writes a secret key as 64 hex digits (readable by its owner only, on Unix).
+/// Writes a secret key as 64 hex digits, readable by its owner only (on Unix, from the moment
+/// the file exists), replacing any older key file whole.
 ///
 /// # Errors
 /// The I/O error, naming the file.
 pub fn write_secret_key(path: &Path, key: &SecretKey) -> Result<(), String> {
+    write_private(path, &format!("{}\n", key.to_hex()))
+}
+
+/// Writes `text` to `path` readable by its owner only (on Unix, from the moment the file
+/// exists), atomically.
+fn write_private(path: &Path, text: &str) -> Result<(), String> {
+    use std::io::Write as _;
     let io = |e: std::io::Error| format!("{}: {e}", path.display());
-    std::fs::write(path, format!("{}\n", key.to_hex())).map_err(io)?;
+    let tmp = path.with_extension(format!("tmp.{}", std::process::id()));
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create(true).truncate(true);
     #[cfg(unix)]
     {
-        use std::os::unix::fs::PermissionsExt as _;
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).map_err(io)?;
+        use std::os::unix::fs::OpenOptionsExt as _;
+        options.mode(0o600);
     }
-    Ok(())
+    let mut f = options.open(&tmp).map_err(io)?;
+    f.write_all(text.as_bytes()).and_then(|()| f.sync_all()).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
 }
 
 /// Reads a secret key written by [`write_secret_key`].
@@ -63,7 +75,7 @@ pub fn make_tls(dir: &Path, team: &str, names: &[String], hosts: &[String]) -> R
     let pki = |e: rcgen::Error| format!("certificate: {e}");
     let write = |name: &str, text: &str| -> Result<PathBuf, String> {
         let p = dir.join(name);
-        std::fs::write(&p, text).map_err(|e| format!("{}: {e}", p.display()))?;
+        slam2d::format::write_atomic(&p, text).map_err(|e| format!("{}: {e}", p.display()))?;
         Ok(p)
     };
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
@@ -75,7 +87,7 @@ pub fn make_tls(dir: &Path, team: &str, names: &[String], hosts: &[String]) -> R
         vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign, KeyUsagePurpose::DigitalSignature];
     let ca_pem = ca.self_signed(&ca_key).map_err(pki)?.pem();
     let ca_path = write("ca.pem", &ca_pem)?;
-    write("ca.key", &ca_key.serialize_pem())?;
+    write_private(&dir.join("ca.key"), &ca_key.serialize_pem())?;
     let issuer = Issuer::new(ca, ca_key);
     let mut robots = BTreeMap::new();
     for name in names {
@@ -93,7 +105,8 @@ pub fn make_tls(dir: &Path, team: &str, names: &[String], hosts: &[String]) -> R
             vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
         let cert = p.signed_by(&key, &issuer).map_err(pki)?;
         let certificate = write(&format!("{name}.pem"), &cert.pem())?;
-        let private_key = write(&format!("{name}.key"), &key.serialize_pem())?;
+        let private_key = dir.join(format!("{name}.key"));
+        write_private(&private_key, &key.serialize_pem())?;
         robots.insert(name.clone(), TlsFiles { ca: ca_path.clone(), certificate, private_key });
     }
     Ok(TlsMaterial { ca: ca_path, robots })

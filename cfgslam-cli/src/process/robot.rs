@@ -6,7 +6,7 @@ use super::team_file::TeamFile;
 use crate::team::{AsyncOptions, Feed, SlamAgent, reveal_times};
 use comms::zenoh::{TlsFiles, ZenohConfig, ZenohTransport};
 use comms::{Agent, Ed25519Seals, Node, NodeId, SecretKey, Transport, drive};
-use slam2d::format::{RobotFile, RobotStream, SharedFile, write_map};
+use slam2d::format::{RobotFile, RobotStream, SharedFile, write_atomic, write_map};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -207,25 +207,18 @@ fn next_epoch(path: &Path) -> Result<u64, String> {
     if epoch >= 1 << 31 {
         return Err(format!("{}: epoch {epoch} is out of range", path.display()));
     }
-    std::fs::write(path, format!("{epoch}\n")).map_err(|e| format!("{}: {e}", path.display()))?;
+    write_atomic(path, &format!("{epoch}\n")).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(epoch)
 }
 
-/// Writes the global map (if any) and the status, each through a temporary file so a reader
-/// never sees half of one.
+/// Writes the global map (if any) and the status, each atomically ([`write_atomic`]), so a
+/// reader never sees half of one.
 fn write_outputs(out: &Path, name: &str, agent: &SlamAgent<'_>, status: &RobotStatus) -> Result<(), String> {
-    let replace = |file: &str, text: &str| -> Result<(), String> {
-        let path = out.join(file);
-        let tmp = out.join(format!(".{file}.tmp"));
-        std::fs::write(&tmp, text).map_err(|e| format!("{}: {e}", tmp.display()))?;
-        std::fs::rename(&tmp, &path).map_err(|e| format!("{}: {e}", path.display()))
-    };
     if let Some(m) = agent.global() {
-        let tmp = out.join(format!(".map_{name}.g2o.tmp"));
-        write_map(&tmp, &m.map, &format!("cfgslam robot {name}: global map")).map_err(|e| e.to_string())?;
-        let path = out.join(format!("map_{name}.g2o"));
-        std::fs::rename(&tmp, &path).map_err(|e| format!("{}: {e}", path.display()))?;
+        write_map(&out.join(format!("map_{name}.g2o")), &m.map, &format!("cfgslam robot {name}: global map"))
+            .map_err(|e| e.to_string())?;
     }
     let json = serde_json::to_string_pretty(status).map_err(|e| e.to_string())?;
-    replace(&format!("status_{name}.json"), &json)
+    let path = out.join(format!("status_{name}.json"));
+    write_atomic(&path, &json).map_err(|e| format!("{}: {e}", path.display()))
 }

@@ -62,7 +62,7 @@ impl TeamFile {
         let text = toml::to_string_pretty(self).map_err(|e| e.to_string())?;
         let text =
             format!("# cfgslam team file: every robot process of the team reads the same one.\n{text}");
-        std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+        slam2d::format::write_atomic(path, &text).map_err(|e| format!("{}: {e}", path.display()))
     }
 
     /// Checks the roster.

@@ -100,7 +100,7 @@ pub(super) fn read_text(path: &Path) -> Result<String> {
 }
 
 pub(super) fn write_text(path: &Path, text: &str) -> Result<()> {
-    std::fs::write(path, text).map_err(|source| Slam2dError::Io { path: path.to_path_buf(), source })
+    super::write_atomic(path, text).map_err(|source| Slam2dError::Io { path: path.to_path_buf(), source })
 }
 
 pub(super) fn parse_points(path: &Path, text: &str) -> Result<BTreeMap<u64, Point2>> {

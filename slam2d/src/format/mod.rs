@@ -9,12 +9,14 @@
 //! ([`SharedFile`]), `map` ([`GlobalMap`], [`read_map`], [`write_map`]), `scenario`
 //! ([`Scenario`]).
 
+mod atomic;
 mod lines;
 mod map;
 mod robot;
 mod scenario;
 mod shared;
 
+pub use atomic::write_atomic;
 pub use map::{GlobalMap, format_map, parse_map, read_map, write_map};
 pub use robot::{
     RobotFile, RobotMeasurement, RobotStream, format_robot_file, format_robot_measurement, parse_robot_file,
