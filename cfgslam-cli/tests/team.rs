@@ -328,3 +328,51 @@ fn bad_team_files_and_keys_are_one_line_errors() {
     let key = robot(&dir.join("team.toml"), &dir.join("short.key"));
     assert!(key.contains("short.key") && key.contains("64 hex digits"), "{key}");
 }
+
+#[test]
+fn a_robot_killed_twenty_times_loses_nothing() {
+    let dir = tmp("kills");
+    let s = scenario(
+        &dir.join("scenario"),
+        &["city", "--robots", "3", "--steps", "80", "--landmarks", "60", "--seed", "4"],
+    );
+    team(&dir, &s);
+    let r0 = robot(&dir, "r0", &[], false);
+    let r2 = robot(&dir, "r2", &["r1"], false);
+    let mut r1 = robot(&dir, "r1", &["r0"], false);
+    // SIGKILL r1 at pseudo-random moments (60-360 ms apart) through the mission and the
+    // feedback rounds; between kills, every map on disk parses and r1's version as r0 holds
+    // it never goes back.
+    let mut seen = 0;
+    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+    for _ in 0..20 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        std::thread::sleep(Duration::from_millis(60 + x % 300));
+        r1.kill().unwrap();
+        r1.wait().unwrap();
+        for name in ["r0", "r1", "r2"] {
+            let path = dir.join("out").join(format!("map_{name}.g2o"));
+            if path.exists() {
+                read_map(&path).unwrap_or_else(|e| panic!("a damaged map file: {e}"));
+            }
+        }
+        if let Ok(text) = std::fs::read_to_string(dir.join("out/status_r0.json")) {
+            let st: RobotStatus = serde_json::from_str(&text).unwrap();
+            if let Some((_, v)) = st.slots.iter().find(|(n, _)| n == "r1") {
+                assert!(*v >= seen, "r0 went from r1's version {seen} to {v}");
+                seen = *v;
+            }
+        }
+        r1 = robot(&dir, "r1", &["r0"], false);
+    }
+    wait_all(vec![("r0".into(), r0), ("r1".into(), r1), ("r2".into(), r2)], Duration::from_secs(120));
+    assert_eq!(status(&dir, "r1").epoch, 20);
+    for name in ["r0", "r1", "r2"] {
+        let st = status(&dir, name);
+        assert_eq!((st.exit, st.rejected), (Some(Exit::Agreed), 0), "{name}");
+        let d = from_offline(&map(&dir, name), &s);
+        assert!(d < 1e-9, "{name}'s map is {d:.2e} m from the offline solve");
+    }
+}

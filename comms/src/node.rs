@@ -130,6 +130,34 @@ impl<P: Payload> Node<P> {
         self
     }
 
+    /// Every slot with its version and seal, to keep on disk ([`Node::restore`] takes them back).
+    pub fn sealed_slots(&self) -> Vec<(NodeId, Version, P, Vec<u8>)> {
+        self.slots.payloads().map(|(o, v, p)| (o, v, p.clone(), self.seal_of(o))).collect()
+    }
+
+    /// Takes back a slot kept by [`Node::sealed_slots`] (a restarted node resuming): checked
+    /// like a received payload (its seal, with an authenticator), this node's own slot included.
+    /// Returns whether the slot changed.
+    pub fn restore(&mut self, origin: NodeId, version: Version, payload: P, seal: Vec<u8>) -> bool {
+        if origin != self.id {
+            return self.accept(self.id, origin, version, payload, seal);
+        }
+        if let Some(s) = &self.sealer {
+            let checked = postcard::to_allocvec(&payload)
+                .map_err(|e| e.to_string())
+                .and_then(|b| s.0.verify(origin, version, &b, &seal));
+            if let Err(why) = checked {
+                self.stats.rejected_seal += 1;
+                self.reject(self.id, format!("kept map of this node, version {version}: {why}"));
+                return false;
+            }
+        }
+        let old = self.current(origin);
+        let changed = self.slots.set_own(version, payload);
+        self.remember(origin, changed, old, seal);
+        changed
+    }
+
     /// Whether `peer`'s last announcement listed exactly the versions this node holds.
     pub fn agrees_with(&self, peer: NodeId) -> bool {
         self.heard.get(&peer).is_some_and(|v| *v == self.slots.versions())

@@ -122,6 +122,17 @@ pub fn launch_team(
     let scenario = Scenario::load(dir).map_err(|e| e.to_string())?;
     let names: Vec<String> = scenario.robots.iter().map(|r| r.name.clone()).collect();
     let links = links(&options.topology, &names)?;
+    // A new team: no robot resumes a state an earlier launch in `out` left.
+    for name in &names {
+        for stale in [format!("state_{name}.bin"), format!("input_{name}.g2o")] {
+            match std::fs::remove_file(out.join(&stale)) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(format!("{}: {e}", out.join(stale).display()));
+                }
+                _ => {}
+            }
+        }
+    }
     let keys_dir = out.join("keys");
     std::fs::create_dir_all(&keys_dir).map_err(|e| format!("{}: {e}", keys_dir.display()))?;
     let ports = match options.base_port {

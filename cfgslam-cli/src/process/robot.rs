@@ -3,9 +3,9 @@
 
 use super::status::{Exit, RobotStatus};
 use super::team_file::TeamFile;
-use crate::team::{AsyncOptions, Feed, SlamAgent, reveal_times};
+use crate::team::{AsyncOptions, Feed, SlamAgent, SlotMap, reveal_times};
 use comms::zenoh::{TlsFiles, ZenohConfig, ZenohTransport};
-use comms::{Agent, Ed25519Seals, Node, NodeId, SecretKey, Transport, drive};
+use comms::{Agent, Ed25519Seals, Node, NodeId, SecretKey, Transport, Version, drive};
 use slam2d::format::{RobotFile, RobotStream, SharedFile, write_atomic, write_map};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -120,10 +120,29 @@ pub fn run_robot(
     };
     let base = epoch << 32;
     let mut agent = SlamAgent::with_feed(id, feed, &names, &config.options, config.shared.as_ref(), base);
+    // Resume: the slots kept by the last run (checked like received maps), its mission step, and
+    // the live input it had read.
+    let kept = RobotState::load(&config.out, &config.name)?;
+    let mut tick: u64 = 0;
+    if let Some(state) = kept {
+        let restored =
+            state.slots.into_iter().filter(|(o, v, p, s)| node.restore(*o, *v, p.clone(), s.clone())).count();
+        // A replay resumes at the step it had reached, at the latest at its last one (so the
+        // robot condenses again and can go on with feedback rounds).
+        tick = match &replay {
+            Some(robot) => state.tick.min((robot.poses.len() as u64).max(2) - 1),
+            None => state.tick,
+        };
+        log(&format!("{}: resumed at tick {tick} with {restored} slots (epoch {epoch})", config.name));
+    }
+    let mission_start = tick;
+    let mut input_log = match &lines {
+        Some(_) => Some(InputLog::open(&config.out, &config.name, agent.live_input(), &mut log)?),
+        None => None,
+    };
     let mut status = RobotStatus::new(&config.name, id, epoch);
     let mut quiet_since: Option<Instant> = None;
     let mut last_write = Instant::now();
-    let mut tick: u64 = 0;
     let exit = loop {
         if stop.load(Ordering::Relaxed) {
             break Exit::Signal;
@@ -135,6 +154,9 @@ pub fn run_robot(
             loop {
                 match rx.try_recv() {
                     Ok(Some(line)) => {
+                        if let Some(input) = &mut input_log {
+                            input.push(&line)?;
+                        }
                         if let Some(stream) = agent.live_input()
                             && let Err(e) = stream.push(&line)
                         {
@@ -170,6 +192,10 @@ pub fn run_robot(
         if last_write.elapsed() >= config.write_every {
             status.update(&agent, &node, &transport, &names, tick, mission, started);
             write_outputs(&config.out, &config.name, &agent, &status)?;
+            RobotState::save(&config.out, &config.name, tick, &node)?;
+            if let Some(input) = &mut input_log {
+                input.sync()?;
+            }
             last_write = Instant::now();
         }
         if let (Some(linger), Some(since)) = (config.linger, quiet_since)
@@ -178,7 +204,7 @@ pub fn run_robot(
             break Exit::Agreed;
         }
         tick += 1;
-        let due = started + period.mul_f64(tick as f64);
+        let due = started + period.mul_f64((tick - mission_start) as f64);
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
@@ -188,6 +214,10 @@ pub fn run_robot(
     status.update(&agent, &node, &transport, &names, tick, mission, started);
     status.exit = Some(exit);
     write_outputs(&config.out, &config.name, &agent, &status)?;
+    RobotState::save(&config.out, &config.name, tick, &node)?;
+    if let Some(input) = &mut input_log {
+        input.sync()?;
+    }
     transport.close();
     Ok(status)
 }
@@ -207,7 +237,7 @@ fn next_epoch(path: &Path) -> Result<u64, String> {
     if epoch >= 1 << 31 {
         return Err(format!("{}: epoch {epoch} is out of range", path.display()));
     }
-    write_atomic(path, &format!("{epoch}\n")).map_err(|e| format!("{}: {e}", path.display()))?;
+    write_atomic(path, format!("{epoch}\n")).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(epoch)
 }
 
@@ -221,4 +251,88 @@ fn write_outputs(out: &Path, name: &str, agent: &SlamAgent<'_>, status: &RobotSt
     let json = serde_json::to_string_pretty(status).map_err(|e| e.to_string())?;
     let path = out.join(format!("status_{name}.json"));
     write_atomic(&path, &json).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// What a robot keeps on disk to resume after a crash: its mission step and its slots (with
+/// their seals), in `state_NAME.bin` (postcard), written atomically.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct RobotState {
+    tick: u64,
+    slots: Vec<(NodeId, Version, SlotMap, Vec<u8>)>,
+}
+
+impl RobotState {
+    fn path(out: &Path, name: &str) -> PathBuf {
+        out.join(format!("state_{name}.bin"))
+    }
+
+    fn load(out: &Path, name: &str) -> Result<Option<RobotState>, String> {
+        let path = Self::path(out, name);
+        match std::fs::read(&path) {
+            Ok(bytes) => postcard::from_bytes(&bytes).map(Some).map_err(|e| {
+                format!("{}: {e} (a damaged state file; remove it to start over)", path.display())
+            }),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(format!("{}: {e}", path.display())),
+        }
+    }
+
+    fn save(out: &Path, name: &str, tick: u64, node: &Node<SlotMap>) -> Result<(), String> {
+        let path = Self::path(out, name);
+        let state = RobotState { tick, slots: node.sealed_slots() };
+        let bytes = postcard::to_allocvec(&state).map_err(|e| e.to_string())?;
+        write_atomic(&path, bytes).map_err(|e| format!("{}: {e}", path.display()))
+    }
+}
+
+/// The live input read so far, appended to `input_NAME.g2o` (synced with every state write), and
+/// read back into the stream on a restart.
+struct InputLog {
+    path: PathBuf,
+    file: std::io::BufWriter<std::fs::File>,
+}
+
+impl InputLog {
+    /// Opens the log, first replaying what an earlier run read into `stream`. A last line
+    /// without its newline (cut by a crash) is dropped.
+    fn open(
+        out: &Path,
+        name: &str,
+        stream: Option<&mut RobotStream>,
+        log: &mut impl FnMut(&str),
+    ) -> Result<Self, String> {
+        let path = out.join(format!("input_{name}.g2o"));
+        let io = |e: std::io::Error| format!("{}: {e}", path.display());
+        let mut kept = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(io(e)),
+        };
+        if !kept.is_empty() && !kept.ends_with('\n') {
+            kept.truncate(kept.rfind('\n').map_or(0, |i| i + 1));
+        }
+        if let Some(stream) = stream
+            && !kept.is_empty()
+        {
+            let n = kept.lines().filter(|l| stream.push(l).is_ok()).count();
+            log(&format!("{name}: resumed {n} input lines from {}", path.display()));
+        }
+        // Rewrite it whole (without a cut last line), then append.
+        write_atomic(&path, &kept).map_err(io)?;
+        let file = std::fs::OpenOptions::new().append(true).open(&path).map_err(io)?;
+        Ok(InputLog { path, file: std::io::BufWriter::new(file) })
+    }
+
+    fn push(&mut self, line: &str) -> Result<(), String> {
+        use std::io::Write as _;
+        writeln!(self.file, "{line}").map_err(|e| format!("{}: {e}", self.path.display()))
+    }
+
+    fn sync(&mut self) -> Result<(), String> {
+        use std::io::Write as _;
+        self.file
+            .flush()
+            .and_then(|()| self.file.get_ref().sync_data())
+            .map_err(|e| format!("{}: {e}", self.path.display()))
+    }
 }

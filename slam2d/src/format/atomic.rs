@@ -4,13 +4,13 @@
 use std::io::Write as _;
 use std::path::Path;
 
-/// Writes `text` to `path` atomically: to a temporary file beside it, flushed to disk (fsync),
+/// Writes `contents` to `path` atomically: to a temporary file beside it, flushed to disk (fsync),
 /// then renamed over `path`, and the directory synced, so after a crash `path` holds either the
 /// old or the new contents, whole.
 ///
 /// # Errors
 /// The I/O error (the temporary file is removed).
-pub fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
+pub fn write_atomic(path: &Path, contents: impl AsRef<[u8]>) -> std::io::Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -19,7 +19,7 @@ pub fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
     let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
     let written = (|| {
         let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(text.as_bytes())?;
+        f.write_all(contents.as_ref())?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)
     })();
