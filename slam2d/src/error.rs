@@ -49,6 +49,17 @@ pub enum Slam2dError {
     /// There is nothing to merge.
     #[error("no contributed maps to merge")]
     NoMaps,
+    /// The same robot's data given twice (the same measurements under two names): merged, it
+    /// would be counted twice and the map would claim twice the certainty it has.
+    #[error("{first} and {second}: {what}; the merge would count the same data twice")]
+    DoubleCounted {
+        /// The first robot.
+        first: String,
+        /// The second robot.
+        second: String,
+        /// What they share.
+        what: String,
+    },
     /// More robots than the keys of a graph can label (255).
     #[error("at most 255 robots are supported, got {count}")]
     TooManyRobots {

@@ -58,3 +58,4 @@ pub fn reference_centralized(scenario: &slam2d::Scenario) -> slam2d::Result<slam
 #[doc = include_str!("../../README.md")]
 #[cfg(doctest)]
 pub struct ReadmeDoctests;
+pub mod fuzzing;

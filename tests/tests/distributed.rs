@@ -379,3 +379,21 @@ fn the_defaults_reach_the_centralized_optimum_far_from_the_origin() {
     );
     assert!(gap < 1e-6, "{gap:e}");
 }
+
+/// The same robot file given twice under two names is refused, naming both robots: merged, its
+/// measurements would count twice.
+#[test]
+fn a_robot_given_twice_is_refused() {
+    let mut s = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 1).unwrap();
+    let mut twin = s.robots[1].clone();
+    twin.name = "r9".into();
+    s.robots.push(twin);
+    for options in [slam2d::DistributedOptions::default(), slam2d::DistributedOptions::paper()] {
+        let e = slam2d::solve_distributed(&s, &options).unwrap_err();
+        assert!(
+            matches!(&e, slam2d::Slam2dError::DoubleCounted { first, second, .. } if first == "r1" && second == "r9"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("the same measurements under two names"), "{e}");
+    }
+}

@@ -6,6 +6,7 @@ mod combinations;
 mod deltas;
 mod distributed;
 mod feedback;
+mod fuzz_regressions;
 mod mrclam;
 mod reference;
 mod robust;

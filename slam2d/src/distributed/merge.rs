@@ -6,9 +6,7 @@ use super::map::ContributedMap;
 use super::merge_result::MergeResult;
 use super::options::{MergeMethod, MergeOptions};
 use super::substitution::{merge_by_substitution, step_by_substitution};
-use crate::error::Result;
-#[cfg(doc)]
-use crate::error::Slam2dError;
+use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, SharedFile};
 use std::collections::BTreeSet;
 use std::time::Instant;
@@ -25,6 +23,7 @@ pub fn merge(
     options: &MergeOptions,
 ) -> Result<MergeResult> {
     options.validate()?;
+    refuse_double_counting(maps)?;
     let start = Instant::now();
     if let Some(threshold) = options.reject_associations {
         return merge_rejecting(maps, shared, options, threshold, start);
@@ -64,6 +63,7 @@ pub fn merge_step(
     released: &BTreeSet<(String, u64)>,
 ) -> Result<MergeResult> {
     options.validate()?;
+    refuse_double_counting(maps)?;
     if let MergeMethod::Substitution { .. } = options.method {
         return step_by_substitution(maps, shared, options, from, released);
     }
@@ -72,4 +72,28 @@ pub fn merge_step(
         merge_releasing(maps, shared, options, released, None, true, Solve::StepFrom(from))?;
     result.seconds = start.elapsed().as_secs_f64();
     Ok(result)
+}
+
+/// Refuses two robots' maps that carry the same measurements (equal apart from the robot's name
+/// and version: the same robot file given twice under two names). Versions of one robot are not
+/// double counting: the merge takes the newest.
+fn refuse_double_counting(maps: &[ContributedMap]) -> Result<()> {
+    for (i, a) in maps.iter().enumerate() {
+        for b in &maps[i + 1..] {
+            let same = a.robot != b.robot
+                && !a.factors.is_empty()
+                && a.variables == b.variables
+                && a.estimates == b.estimates
+                && a.factors == b.factors
+                && a.sightings == b.sightings;
+            if same {
+                return Err(Slam2dError::DoubleCounted {
+                    first: a.robot.clone(),
+                    second: b.robot.clone(),
+                    what: "the same measurements under two names".into(),
+                });
+            }
+        }
+    }
+    Ok(())
 }
