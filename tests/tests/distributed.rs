@@ -360,16 +360,7 @@ fn the_defaults_reach_the_centralized_optimum() {
 /// the base frames' rotations (3.4e-5 m after one round, diverging after more).
 #[test]
 fn the_defaults_reach_the_centralized_optimum_far_from_the_origin() {
-    let mut scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 1).unwrap();
-    let out = slam2d::Pose2::new(1e6, -2e6, 0.0);
-    for robot in &mut scenario.robots {
-        for pose in robot.poses.values_mut() {
-            *pose = out.compose(pose);
-        }
-        for point in robot.landmarks.values_mut() {
-            *point = out.transform_from(point);
-        }
-    }
+    let scenario = moved(slam2d::Pose2::new(1e6, -2e6, 0.0));
     let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
     let defaults = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
     let gap = raw_difference(&defaults.merged.map.landmarks, &central.map.landmarks).0;
@@ -378,6 +369,37 @@ fn the_defaults_reach_the_centralized_optimum_far_from_the_origin() {
         defaults.history.len() - 1
     );
     assert!(gap < 1e-6, "{gap:e}");
+}
+
+/// Box seed 1 with every robot's frame moved by `out` (poses and landmark estimates).
+fn moved(out: slam2d::Pose2) -> slam2d::Scenario {
+    let mut scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 1).unwrap();
+    for robot in &mut scenario.robots {
+        for pose in robot.poses.values_mut() {
+            *pose = out.compose(pose);
+        }
+        for point in robot.landmarks.values_mut() {
+            *point = out.transform_from(point);
+        }
+    }
+    scenario
+}
+
+/// Headings at and about ±π (every frame turned by π, just under it, and just over -π, so poses
+/// straddle the wrap-around): the defaults and the paper's method end where the centralized
+/// solve does.
+#[test]
+fn headings_about_plus_minus_pi_change_nothing() {
+    use std::f64::consts::PI;
+    for turn in [PI, PI - 1e-9, -PI + 1e-9] {
+        let scenario = moved(slam2d::Pose2::new(3.0, -1.0, turn));
+        let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+        let defaults = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
+        let paper = solve_distributed(&scenario, &DistributedOptions::paper()).unwrap();
+        let gap = |m: &slam2d::GlobalMap| raw_difference(&m.landmarks, &central.map.landmarks).0;
+        assert!(gap(&defaults.merged.map) < 1e-6, "turned {turn}: {:e}", gap(&defaults.merged.map));
+        assert!(gap(&paper.merged.map) < 0.05, "turned {turn}: {:e}", gap(&paper.merged.map));
+    }
 }
 
 /// The same robot file given twice under two names is refused, naming both robots: merged, its
