@@ -627,3 +627,38 @@ fn solver_failures_exit_2() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("left out of the global map") && err.contains("r1"), "{err}");
 }
+
+/// A robot sharing one landmark with the others, or none, is left out with a warning that
+/// names it and what it shares; the others' map is still made.
+#[test]
+fn a_robot_sharing_fewer_than_two_landmarks_is_named() {
+    use slam2d::format::RobotMeasurement;
+    for keep in [0usize, 1] {
+        let dir = tmp(&format!("isolated-{keep}"));
+        let mut sc = slam2d::simulate(
+            slam2d::ScenarioKind::City,
+            &slam2d::SimParams {
+                robots: 3,
+                steps: 120,
+                landmarks: 60,
+                ..slam2d::SimParams::for_kind(slam2d::ScenarioKind::City)
+            },
+            3,
+        )
+        .unwrap();
+        let others: std::collections::BTreeSet<u64> =
+            sc.robots[..2].iter().flat_map(|r| r.landmark_ids()).collect();
+        let r2 = &mut sc.robots[2];
+        let shared: Vec<u64> = r2.landmark_ids().intersection(&others).copied().take(keep).collect();
+        r2.measurements.retain(|m: &RobotMeasurement| {
+            m.landmark().is_none_or(|j| !others.contains(&j) || shared.contains(&j))
+        });
+        r2.landmarks.retain(|j, _| !others.contains(j) || shared.contains(j));
+        sc.write(&dir, "isolated").unwrap();
+        let out = cfgslam(&["solve", s(&dir), "--out", s(&dir.join("map.g2o"))]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{err}");
+        let what = if keep == 0 { "no landmark".to_string() } else { format!("only landmark {}", shared[0]) };
+        assert!(err.contains("robot r2 is left out") && err.contains(&what), "{err}");
+    }
+}

@@ -280,10 +280,26 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
         }
         Method::Distributed => {
             let d = solve_distributed(&scenario, &options)?;
-            if !d.merged.excluded.is_empty() {
+            for robot in &d.merged.excluded {
+                let ids = |keep: &dyn Fn(&str) -> bool| -> std::collections::BTreeSet<u64> {
+                    d.condensations
+                        .iter()
+                        .filter(|c| keep(&c.map.robot))
+                        .flat_map(|c| c.map.landmark_ids())
+                        .collect()
+                };
+                let shared: Vec<u64> = ids(&|r| r == robot.as_str())
+                    .intersection(&ids(&|r| r != robot.as_str()))
+                    .copied()
+                    .collect();
+                let what = match shared.as_slice() {
+                    [] => "no landmark".to_string(),
+                    [j] => format!("only landmark {j} (its rotation against the others is unobservable)"),
+                    more => format!("landmarks {more:?}, not enough of them in the placed robots"),
+                };
                 eprintln!(
-                    "warning: left out of the global map, sharing fewer than two landmarks with the rest: {}",
-                    d.merged.excluded.join(", ")
+                    "warning: robot {robot} is left out of the global map: it shares {what} with the other robots; \
+                     a robot is placed by two landmarks it shares"
                 );
             }
             for c in &d.condensations {
