@@ -142,15 +142,8 @@ impl<P: Payload> Node<P> {
         if origin != self.id {
             return self.accept(self.id, origin, version, payload, seal);
         }
-        if let Some(s) = &self.sealer {
-            let checked = postcard::to_allocvec(&payload)
-                .map_err(|e| e.to_string())
-                .and_then(|b| s.0.verify(origin, version, &b, &seal));
-            if let Err(why) = checked {
-                self.stats.rejected_seal += 1;
-                self.reject(self.id, format!("kept map of this node, version {version}: {why}"));
-                return false;
-            }
+        if !self.seal_passes(self.id, origin, version, &payload, &seal) {
+            return false;
         }
         let old = self.current(origin);
         let changed = self.slots.set_own(version, payload);
@@ -238,18 +231,35 @@ impl<P: Payload> Node<P> {
         self.seals.get(&origin).cloned().unwrap_or_default()
     }
 
+    /// Whether `origin`'s `payload` at `version` carries a seal that passes (always, without an
+    /// authenticator); a failure, from `from`, is counted and logged.
+    fn seal_passes(
+        &mut self,
+        from: NodeId,
+        origin: NodeId,
+        version: Version,
+        payload: &P,
+        seal: &[u8],
+    ) -> bool {
+        let Some(s) = &self.sealer else { return true };
+        let checked = postcard::to_allocvec(payload)
+            .map_err(|e| e.to_string())
+            .and_then(|b| s.0.verify(origin, version, &b, seal));
+        match checked {
+            Ok(()) => true,
+            Err(why) => {
+                self.stats.rejected_seal += 1;
+                self.reject(from, format!("map of node {origin} version {version}: {why}"));
+                false
+            }
+        }
+    }
+
     /// A slot received whole or rebuilt, newer than the one held: its seal checked, then
     /// offered to the slots.
     fn accept(&mut self, from: NodeId, origin: NodeId, version: Version, payload: P, seal: Vec<u8>) -> bool {
-        if let Some(s) = &self.sealer {
-            let checked = postcard::to_allocvec(&payload)
-                .map_err(|e| e.to_string())
-                .and_then(|b| s.0.verify(origin, version, &b, &seal));
-            if let Err(why) = checked {
-                self.stats.rejected_seal += 1;
-                self.reject(from, format!("map of node {origin} version {version}: {why}"));
-                return false;
-            }
+        if !self.seal_passes(from, origin, version, &payload, &seal) {
+            return false;
         }
         let old = self.current(origin);
         let changed = self.slots.offer_received(origin, version, payload);
