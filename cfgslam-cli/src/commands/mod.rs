@@ -34,6 +34,17 @@ impl From<Slam2dError> for CliError {
     }
 }
 
+/// Reads a text file given on the command line.
+pub fn read_file(path: &Path) -> Result<String, CliError> {
+    std::fs::read_to_string(path).map_err(|e| CliError::Input(format!("{}: {e}", path.display())))
+}
+
+/// The duration of `--FLAG SECONDS`.
+pub fn seconds(flag: &str, s: f64) -> Result<std::time::Duration, CliError> {
+    std::time::Duration::try_from_secs_f64(s)
+        .map_err(|_| CliError::Input(format!("--{flag} {s}: seconds must be >= 0")))
+}
+
 /// Writes `text` to `path`, naming the file on failure.
 pub fn write_file(path: &Path, text: &str) -> Result<(), CliError> {
     slam2d::format::write_atomic(path, text).map_err(|e| CliError::Input(format!("{}: {e}", path.display())))

@@ -1,7 +1,7 @@
 //! `cfgslam robot`: one robot of a team as one process, over zenoh ([`cfgslam_cli::process`]).
 
-use super::CliError;
 use super::pipeline::PipelineArgs;
+use super::{CliError, read_file, seconds};
 use cfgslam_cli::process::{Input, RobotConfig, TeamFile, read_secret_key, run_robot};
 use clap::Args;
 use comms::zenoh::TlsFiles;
@@ -86,10 +86,6 @@ fn parse_retry(text: &str) -> Result<(u64, u64), String> {
     }
 }
 
-fn seconds(what: &str, s: f64) -> Result<Duration, CliError> {
-    Duration::try_from_secs_f64(s).map_err(|_| CliError::Input(format!("--{what} {s}: seconds must be >= 0")))
-}
-
 /// Runs the robot until it is done or signalled.
 pub fn exec(args: RobotArgs) -> Result<(), CliError> {
     let options = args.pipeline.options()?;
@@ -105,8 +101,7 @@ pub fn exec(args: RobotArgs) -> Result<(), CliError> {
     }
     let input = match &args.input {
         Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| CliError::Input(format!("{}: {e}", path.display())))?;
+            let text = read_file(path)?;
             Input::Replay { robot: parse_robot_file(path, &args.name, &text)?, rate: args.rate }
         }
         None => {
@@ -125,8 +120,7 @@ pub fn exec(args: RobotArgs) -> Result<(), CliError> {
     };
     let shared = match &args.shared {
         Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| CliError::Input(format!("{}: {e}", path.display())))?;
+            let text = read_file(path)?;
             Some(parse_shared_file(path, &text)?)
         }
         None => None,

@@ -1,13 +1,13 @@
 //! `cfgslam team`: every robot of a scenario as its own `cfgslam robot` process on loopback
 //! ([`cfgslam_cli::process::launch_team`]), then one table of how they ended.
 
-use super::CliError;
+use super::{CliError, seconds};
 use cfgslam_cli::process::{LaunchOptions, Topology, launch_team};
 use clap::Args;
 use slam2d::score::raw_difference;
 use slam2d::{DistributedOptions, Scenario, solve_distributed};
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// Arguments of `cfgslam team`.
 #[derive(Args)]
@@ -45,10 +45,6 @@ pub struct TeamArgs {
 
 /// Launches the team and prints the table.
 pub fn exec(args: TeamArgs) -> Result<(), CliError> {
-    let secs = |what: &str, s: f64| {
-        Duration::try_from_secs_f64(s)
-            .map_err(|_| CliError::Input(format!("--{what} {s}: seconds must be >= 0")))
-    };
     let exe =
         std::env::current_exe().map_err(|e| CliError::Input(format!("cannot find this binary: {e}")))?;
     let options = LaunchOptions {
@@ -56,8 +52,8 @@ pub fn exec(args: TeamArgs) -> Result<(), CliError> {
         topology: args.topology.clone(),
         tls: args.tls,
         rate: args.rate,
-        linger: secs("linger", args.linger)?,
-        deadline: secs("deadline", args.deadline)?,
+        linger: seconds("linger", args.linger)?,
+        deadline: seconds("deadline", args.deadline)?,
         base_port: args.base_port,
         robot_args: args.robot_args.clone(),
     };

@@ -5,12 +5,14 @@
 //! `team_file` ([`TeamFile`]: the roster every process shares), `keys` (ed25519 keys, a team
 //! CA and robot certificates), `robot` ([`run_robot`]: one robot's loop, the same
 //! [`comms::Node`] and agent as the simulated run over a [`comms::zenoh::ZenohTransport`]),
-//! `status` ([`RobotStatus`]: what a robot reports), `launcher` ([`launch_team`]: every robot of
+//! `state` (what a robot keeps to resume after a crash), `status` ([`RobotStatus`]: what a robot
+//! reports), `launcher` ([`launch_team`]: every robot of
 //! a scenario as its own process on loopback).
 
 mod keys;
 mod launcher;
 mod robot;
+mod state;
 mod status;
 mod team_file;
 

@@ -394,7 +394,7 @@ impl Agent for SlamAgent<'_> {
                 let map = c.map.clone();
                 *previous = c;
                 let round = self.feedback.0 as u32;
-                let fresh: Vec<(NodeId, Version)> = self.fresh.iter().map(|(o, v)| (*o, *v)).collect();
+                let fresh: Vec<(NodeId, Version)> = self.fresh_versions().collect();
                 let at = base.zip(frame).map(|(b, frame)| LinearisedAt {
                     frame,
                     base: [b.x, b.y, b.theta],
@@ -433,13 +433,20 @@ impl SlamAgent<'_> {
         }
         // In step: round k + 1 waits for every other robot's round k on the same measurements.
         let k = self.feedback.0 as u32;
-        let fresh: Vec<(NodeId, Version)> = self.fresh.iter().map(|(o, v)| (*o, *v)).collect();
-        if k > 0 && !self.rounds.values().all(|(r, f)| *r >= k && *f == fresh) {
+        if k > 0 && !self.rounds.values().all(|(r, f)| *r >= k && f.iter().copied().eq(self.fresh_versions()))
+        {
             return false;
         }
         match &self.feedback.1 {
             None => true,
             Some(at) => global.largest_change(at) > self.options.feedback_tol,
         }
+    }
+}
+
+impl SlamAgent<'_> {
+    /// Every robot's latest version not re-condensed, as far as this robot knows.
+    fn fresh_versions(&self) -> impl Iterator<Item = (NodeId, Version)> + '_ {
+        self.fresh.iter().map(|(o, v)| (*o, *v))
     }
 }
