@@ -12,7 +12,7 @@ cd "$(dirname "$0")"
 SECONDS_EACH=${1:-600}
 shift || true
 TARGETS=("$@")
-[ ${#TARGETS[@]} -gt 0 ] || TARGETS=(robot_file map_file shared_file node_receive mrclam)
+[ ${#TARGETS[@]} -gt 0 ] || TARGETS=(robot_file map_file shared_file node_receive mrclam victoria_park dlr)
 WORK=${FUZZ_WORK:-/tmp/cfgslam-fuzz}
 mkdir -p "$WORK"
 cargo +nightly fuzz build -O

@@ -19,7 +19,7 @@
 //! factors), [`format`](mod@format) (scenario and map files, `docs/FORMAT.md`), [`graph`] (keys and factors
 //! from files, the fit of a solve), [`sim`] (the paper's scenarios, wrong associations),
 //! [`score`] (RMSE, base frames, association scores), [`incremental`] (windowed
-//! initialisation), [`mrclam`] (the UTIAS data sets), [`centralized`], [`distributed`] (the
+//! initialisation), [`import`] (MRCLAM, Victoria Park, DLR), [`centralized`], [`distributed`] (the
 //! local and global modules), [`delta`] (a map as what changed since an older version).
 //!
 //! # Example
@@ -50,8 +50,8 @@ pub mod factors;
 pub mod format;
 pub mod geometry;
 pub mod graph;
+pub mod import;
 pub mod incremental;
-pub mod mrclam;
 pub mod score;
 pub mod sim;
 

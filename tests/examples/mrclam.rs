@@ -7,13 +7,13 @@
 //! cargo run --release -p tests --example mrclam -- DATA   # DATA holds mrclam1, mrclam6, mrclam7; about 5 minutes
 //! ```
 //!
-//! Conversion: `slam2d::mrclam::MrclamOptions::default()` (the defaults of `cfgslam import mrclam`).
+//! Conversion: `slam2d::import::mrclam::MrclamOptions::default()` (the defaults of `cfgslam import mrclam`).
 
 use slam2d::centralized::{CentralizedOptions, solve_centralized};
 use slam2d::distributed::{DistributedOptions, solve_distributed};
 use slam2d::graph::FactorOptions;
+use slam2d::import::mrclam::{MrclamOptions, import_mrclam};
 use slam2d::incremental::{IncrementalOptions, Initialisation};
-use slam2d::mrclam::{MrclamOptions, import_mrclam};
 use slam2d::score::{aligned_error, initialise_base_frames};
 use slam2d::{GlobalMap, Scenario};
 use std::time::Instant;

@@ -8,7 +8,8 @@ use std::path::Path;
 use std::sync::Arc;
 
 /// The fuzz targets, by name.
-pub const TARGETS: [&str; 5] = ["robot_file", "map_file", "shared_file", "node_receive", "mrclam"];
+pub const TARGETS: [&str; 7] =
+    ["robot_file", "map_file", "shared_file", "node_receive", "mrclam", "victoria_park", "dlr"];
 
 /// Runs target `name` on `data`.
 ///
@@ -21,6 +22,8 @@ pub fn run(name: &str, data: &[u8]) {
         "shared_file" => shared_file(data),
         "node_receive" => node_receive(data),
         "mrclam" => mrclam(data),
+        "victoria_park" => victoria_park(data),
+        "dlr" => dlr(data),
         other => panic!("no fuzz target {other}"),
     }
 }
@@ -85,5 +88,45 @@ pub fn mrclam(data: &[u8]) {
             return;
         }
     }
-    let _ = slam2d::mrclam::import_mrclam(&dir, &slam2d::mrclam::MrclamOptions::default());
+    let _ = slam2d::import::mrclam::import_mrclam(&dir, &slam2d::import::mrclam::MrclamOptions::default());
+}
+
+/// Cuts a chain read from fuzzed input into one to three robots (each cut checked or refused).
+fn split_some(chain: &slam2d::import::Chain) {
+    for k in 1..=3 {
+        if let Ok(split) = chain.split(k, "seg") {
+            let _ = split.robots.iter().map(|r| r.initial_landmarks().len()).sum::<usize>();
+        }
+    }
+}
+
+/// A `victoria_park.txt`, read both ways (GTSAM's bearing-range and Cartesian), then cut.
+pub fn victoria_park(data: &[u8]) {
+    let text = String::from_utf8_lossy(data);
+    for cartesian in [false, true] {
+        let options = slam2d::import::VictoriaParkOptions { cartesian };
+        if let Ok(chain) = slam2d::import::parse_victoria_park(Path::new("victoria_park.txt"), &text, options)
+        {
+            split_some(&chain);
+        }
+    }
+}
+
+/// A DLR `.circles` file and its `truth.txt`, the input cut at the first `\0` byte; the
+/// reference attached, then the chain cut.
+pub fn dlr(data: &[u8]) {
+    let mut parts = data.splitn(2, |b| *b == 0);
+    let circles = String::from_utf8_lossy(parts.next().unwrap_or_default());
+    let truth = String::from_utf8_lossy(parts.next().unwrap_or_default());
+    let options = slam2d::import::DlrOptions::default();
+    let Ok(chain) = slam2d::import::parse_dlr(Path::new("map.circles.txt"), &circles, &options) else {
+        return;
+    };
+    let chain = match slam2d::import::parse_dlr_reference(Path::new("truth.txt"), &truth) {
+        Ok(reference) => {
+            slam2d::import::with_reference(chain.clone(), Path::new("truth.txt"), reference).unwrap_or(chain)
+        }
+        Err(_) => chain,
+    };
+    split_some(&chain);
 }

@@ -2,7 +2,7 @@
 //! traps and errors.
 
 use slam2d::RobotMeasurement;
-use slam2d::mrclam::{MrclamOptions, import_mrclam};
+use slam2d::import::mrclam::{MrclamOptions, import_mrclam};
 use std::path::Path;
 use tests::data_dir;
 

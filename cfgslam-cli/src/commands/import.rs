@@ -1,9 +1,15 @@
 //! `cfgslam import`: real data sets converted into scenario directories (docs/FORMAT.md).
 
 use super::CliError;
+use super::read_file;
 use clap::{Args, Subcommand};
-use slam2d::mrclam::{MrclamOptions, TruthSwap, import_mrclam};
-use std::path::PathBuf;
+use slam2d::import::mrclam::{MrclamOptions, TruthSwap, import_mrclam};
+use slam2d::import::{
+    Chain, DLR_MISASSOCIATED, DlrOptions, VictoriaParkOptions, parse_dlr, parse_dlr_reference,
+    parse_victoria_park, with_reference,
+};
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
 
 /// The data sets `cfgslam import` reads.
 #[derive(Subcommand)]
@@ -16,6 +22,63 @@ pub enum ImportCommand {
         after_help = "Examples:\n  cfgslam import mrclam DATA/mrclam6 --out /tmp/mrclam6\n  cfgslam import mrclam DATA/mrclam1 --fix-truth-swap 11,17 --out /tmp/mrclam1"
     )]
     Mrclam(MrclamArgs),
+    /// Victoria Park (the iSAM/GTSAM `victoria_park.txt`), one vehicle cut into K robots: each
+    /// segment of consecutive poses re-based at its first pose, the odometry between segments
+    /// dropped, landmark ids global. Sightings read as GTSAM's load2D reads them (bearing-range,
+    /// sigma_b = sqrt(c/10), sigma_r = sqrt(c)) unless --cartesian.
+    #[command(
+        name = "victoria-park",
+        after_help = "Examples:\n  cfgslam import victoria-park DATA/victoria_park/victoria_park.txt --robots 4 --out /tmp/vp4\n  cfgslam solve /tmp/vp4 --out vp4.g2o"
+    )]
+    VictoriaPark(VictoriaParkArgs),
+    /// The DLR Spatial Cognition data set (its `.circles` file), one vehicle cut into K robots as
+    /// for victoria-park; sightings as points with their covariances; the data set's reference
+    /// trajectory (an estimate, not measured truth) written as truth_<NAME>.g2o.
+    #[command(
+        after_help = "Examples:\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --robots 4 --out /tmp/dlr4\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --drop-misassociated --out /tmp/dlr1"
+    )]
+    Dlr(DlrArgs),
+}
+
+/// Arguments of `cfgslam import victoria-park`.
+#[derive(Args)]
+pub struct VictoriaParkArgs {
+    /// The `victoria_park.txt` file (ODOMETRY and LANDMARK lines).
+    file: PathBuf,
+    /// Output scenario directory (created).
+    #[arg(long)]
+    out: PathBuf,
+    /// Robots: consecutive segments of (nearly) equal pose counts.
+    #[arg(long, default_value_t = 1)]
+    robots: usize,
+    /// Sightings as points with the file's covariance (EDGE_SE2_XY), not GTSAM's bearing-range
+    /// reading.
+    #[arg(long)]
+    cartesian: bool,
+}
+
+/// Arguments of `cfgslam import dlr`.
+#[derive(Args)]
+pub struct DlrArgs {
+    /// The `.circles` file (STEP and LANDMARK_C lines).
+    file: PathBuf,
+    /// Output scenario directory (created).
+    #[arg(long)]
+    out: PathBuf,
+    /// Robots: consecutive segments of (nearly) equal pose counts.
+    #[arg(long, default_value_t = 1)]
+    robots: usize,
+    /// The reference trajectory (`[x, y, theta, ...]` per pose); default: truth.txt beside FILE,
+    /// if present.
+    #[arg(long)]
+    reference: Option<PathBuf>,
+    /// Drop the sightings of these landmark ids (comma-separated).
+    #[arg(long, value_delimiter = ',', value_name = "ID,..")]
+    drop_landmarks: Vec<u64>,
+    /// Drop the eight ids the data set's README lists with association errors
+    /// (179, 331, 191, 310, 22, 27, 186, 217).
+    #[arg(long)]
+    drop_misassociated: bool,
 }
 
 /// Arguments of `cfgslam import mrclam`.
@@ -63,7 +126,83 @@ pub struct MrclamArgs {
 pub fn exec(command: ImportCommand) -> Result<(), CliError> {
     match command {
         ImportCommand::Mrclam(args) => mrclam(args),
+        ImportCommand::VictoriaPark(args) => victoria_park(args),
+        ImportCommand::Dlr(args) => dlr(args),
     }
+}
+
+fn victoria_park(args: VictoriaParkArgs) -> Result<(), CliError> {
+    let text = read_file(&args.file)?;
+    let chain = parse_victoria_park(&args.file, &text, VictoriaParkOptions { cartesian: args.cartesian })?;
+    let reading = if args.cartesian {
+        "sightings as points with the file's covariance"
+    } else {
+        "sightings as bearing-range, sigma_b = sqrt(c/10), sigma_r = sqrt(c) (GTSAM's load2D)"
+    };
+    let header = format!(
+        "cfgslam import victoria-park {} --robots {}: {reading}; segments re-based at their first pose, \
+         the odometry between them dropped",
+        args.file.display(),
+        args.robots
+    );
+    write_split(&chain, args.robots, &args.out, &header)
+}
+
+fn dlr(args: DlrArgs) -> Result<(), CliError> {
+    let text = read_file(&args.file)?;
+    let mut drop: BTreeSet<u64> = args.drop_landmarks.iter().copied().collect();
+    if args.drop_misassociated {
+        drop.extend(DLR_MISASSOCIATED);
+    }
+    let mut chain = parse_dlr(&args.file, &text, &DlrOptions { drop_landmarks: drop.clone() })?;
+    let beside = args.file.with_file_name("truth.txt");
+    let reference = args.reference.clone().or_else(|| beside.exists().then_some(beside));
+    if let Some(path) = &reference {
+        let poses = parse_dlr_reference(path, &read_file(path)?)?;
+        chain = with_reference(chain, path, poses)?;
+        say!("reference trajectory {} (the data set's own estimate, not measured truth)", path.display());
+    }
+    let header = format!(
+        "cfgslam import dlr {} --robots {}: sightings as points with their covariances{}{}",
+        args.file.display(),
+        args.robots,
+        if drop.is_empty() { String::new() } else { format!(", landmarks {drop:?} dropped") },
+        if reference.is_some() {
+            "; truth_<NAME>.g2o is the data set's reference estimate, not measured truth"
+        } else {
+            ""
+        }
+    );
+    write_split(&chain, args.robots, &args.out, &header)
+}
+
+/// Cuts `chain` into `robots` robots, writes the scenario and prints what each got.
+fn write_split(chain: &Chain, robots: usize, out: &Path, header: &str) -> Result<(), CliError> {
+    let split = chain.split(robots, "seg")?;
+    say!("{:<8} {:>7} {:>9} {:>10} {:>8}", "robot", "poses", "sightings", "landmarks", "shared");
+    for r in &split.robots {
+        let mine = r.landmark_ids();
+        let shared = split
+            .robots
+            .iter()
+            .filter(|o| o.name != r.name)
+            .flat_map(|o| o.landmark_ids())
+            .filter(|l| mine.contains(l))
+            .collect::<BTreeSet<u64>>()
+            .len();
+        let sightings = r.measurements.iter().filter(|m| m.landmark().is_some()).count();
+        say!("{:<8} {:>7} {:>9} {:>10} {:>8}", r.name, r.poses.len(), sightings, mine.len(), shared);
+    }
+    say!("(shared: landmarks this robot sees that another robot sees too)");
+    split.into_scenario().write(out, header)?;
+    say!(
+        "wrote {} robots ({} poses, {} landmarks) to {}",
+        robots,
+        chain.len(),
+        chain.landmarks().len(),
+        out.display()
+    );
+    Ok(())
 }
 
 fn mrclam(args: MrclamArgs) -> Result<(), CliError> {

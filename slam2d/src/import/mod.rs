@@ -1,0 +1,14 @@
+//! Real data sets converted into scenarios (docs/FORMAT.md).
+//!
+//! - [`mrclam`]: the UTIAS multi-robot data sets, one robot file per robot.
+//! - [`victoria_park`] and [`dlr`]: single-vehicle data sets, read into a [`Chain`] and cut into
+//!   consecutive segments, one robot each ([`Chain::split`]), to be merged as a team.
+
+pub mod chain;
+pub mod dlr;
+pub mod mrclam;
+pub mod victoria_park;
+
+pub use chain::{Chain, Segment, Split, Step};
+pub use dlr::{DLR_MISASSOCIATED, DlrOptions, parse_dlr, parse_dlr_reference, with_reference};
+pub use victoria_park::{VictoriaParkOptions, parse_victoria_park};
