@@ -290,6 +290,129 @@ fn import_mrclam_excerpt_then_solve() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a MRCLAM folder"));
 }
 
+/// Victoria Park and DLR excerpts cut into robots, solved by the team and centrally: the report
+/// gives the centralized objective at the team's solution, --trajectories writes the poses, and
+/// bad input is refused with its file and line, or the robot that cannot be placed.
+#[test]
+fn import_single_vehicle_data_sets_then_solve() {
+    let dir = tmp("datasets");
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/data");
+    let vp = data.join("victoria_park_excerpt/victoria_park.txt");
+    let scen = dir.join("vp2");
+    let out = cfgslam(&["import", "victoria-park", s(&vp), "--robots", "2", "--out", s(&scen)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("wrote 2 robots (929 poses, 52 landmarks)"), "{stdout}");
+    let file = std::fs::read_to_string(scen.join("robot_seg2.g2o")).unwrap();
+    assert!(file.contains("GTSAM's load2D") && file.contains("\nBR "), "{file}");
+    let (central, team) = (dir.join("central.json"), dir.join("team.json"));
+    let out = cfgslam(&[
+        "solve",
+        s(&scen),
+        "--method",
+        "centralized",
+        "--max-iterations",
+        "300",
+        "--out",
+        s(&dir.join("c.g2o")),
+        "--report",
+        s(&central),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let poses = dir.join("poses");
+    let out = cfgslam(&[
+        "solve",
+        s(&scen),
+        "--out",
+        s(&dir.join("d.g2o")),
+        "--report",
+        s(&team),
+        "--trajectories",
+        s(&poses),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (c, t) = (
+        read_json(&central)["final_error"].as_f64().unwrap(),
+        read_json(&team)["centralized_error"].as_f64().unwrap(),
+    );
+    assert!((t / c - 1.0).abs() < 1e-6, "team {t}, centralized {c}");
+    let seg2 = std::fs::read_to_string(poses.join("trajectory_seg2.g2o")).unwrap();
+    assert_eq!(seg2.lines().filter(|l| l.starts_with("VERTEX_SE2 ")).count(), 465);
+    let out = cfgslam(&["solve", s(&scen), "--max-iterations", "0", "--out", s(&dir.join("d.g2o"))]);
+    assert_one_line_error(&out, 1, "--max-iterations must be at least 1");
+
+    let dlr = data.join("dlr_excerpt/map.circles.txt");
+    let scen = dir.join("dlr3");
+    let out =
+        cfgslam(&["import", "dlr", s(&dlr), "--robots", "3", "--drop-misassociated", "--out", s(&scen)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("the data set's own estimate, not measured truth"), "{stdout}");
+    assert!(scen.join("truth_seg1.g2o").exists());
+    let file = std::fs::read_to_string(scen.join("robot_seg1.g2o")).unwrap();
+    assert!(file.contains("landmarks {22, 27, 179, 186, 191, 217, 310, 331} dropped"), "{file}");
+
+    let bad = dir.join("bad.txt");
+    std::fs::write(&bad, "ODOMETRY 0 1 1 0 0 1 0 0 1 0 1\nLANDMARK 1 9 1 1 1 0 2\n").unwrap();
+    let out = cfgslam(&["import", "victoria-park", s(&bad), "--out", s(&dir.join("x"))]);
+    assert_one_line_error(&out, 1, "bad.txt:2: covariance (1 0 2) is not isotropic");
+    let out = cfgslam(&["import", "dlr", s(&dlr), "--robots", "40", "--out", s(&dir.join("x"))]);
+    assert_one_line_error(&out, 1, "at least two are needed to place its map: use fewer robots");
+}
+
+/// Two shared landmarks that coincide place a robot no better than one: the warning says so.
+#[test]
+fn a_robot_sharing_coincident_landmarks_is_named() {
+    use slam2d::format::RobotMeasurement;
+    let dir = tmp("coincident");
+    let mut sc = slam2d::simulate(
+        slam2d::ScenarioKind::Box,
+        &slam2d::SimParams::for_kind(slam2d::ScenarioKind::Box),
+        1,
+    )
+    .unwrap();
+    let last = sc.robots.len() - 1;
+    let others: std::collections::BTreeSet<u64> =
+        sc.robots[..last].iter().flat_map(|r| r.landmark_ids()).collect();
+    let a = *sc.robots[last].landmark_ids().intersection(&others).next().unwrap();
+    let r = &mut sc.robots[last];
+    r.measurements.retain(|m: &RobotMeasurement| m.landmark().is_none_or(|j| !others.contains(&j) || j == a));
+    r.landmarks.retain(|j, _| !others.contains(j) || *j == a);
+    for r in &mut sc.robots {
+        let twins: Vec<RobotMeasurement> = r
+            .measurements
+            .iter()
+            .filter_map(|m| match m {
+                RobotMeasurement::BearingRange { i, l, bearing, range, bearing_sigma, range_sigma }
+                    if *l == a =>
+                {
+                    Some(RobotMeasurement::BearingRange {
+                        i: *i,
+                        l: 9_000,
+                        bearing: *bearing,
+                        range: *range,
+                        bearing_sigma: *bearing_sigma,
+                        range_sigma: *range_sigma,
+                    })
+                }
+                _ => None,
+            })
+            .collect();
+        r.measurements.extend(twins);
+    }
+    sc.write(&dir, "coincident").unwrap();
+    for method in ["distributed", "centralized"] {
+        let out = cfgslam(&["solve", s(&dir), "--method", method, "--out", s(&dir.join("map.g2o"))]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{err}");
+        let want = format!(
+            "robot {} is left out of the global map: it shares only landmarks [{a}, 9000], which coincide",
+            sc.robots[last].name
+        );
+        assert!(err.contains(&want), "{method}: {err}");
+    }
+}
+
 #[test]
 fn wrong_associations_are_injected_then_released() {
     let dir = tmp("outliers");

@@ -12,14 +12,15 @@ use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, RobotFile, Scenario};
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{
-    FactorOptions, Fit, PriorFrame, initialise_shared_points, insert_poses, landmark_key, optimize_graph,
-    pose_key, robot_factors, robot_label, shared_factors,
+    FactorOptions, Fit, PriorFrame, initialise_shared_points, insert_poses, landmark_covariances,
+    landmark_key, optimize_graph, pose_key, robot_factors, robot_label, shared_factors,
 };
 use crate::incremental::Initialisation;
 use crate::score::initialise_base_frames;
 use factorgraph::{
     GaussNewton, LinearSolverKind, LmParams, NonlinearFactorGraph, OptimizationReport, Values, VectorValues,
 };
+use nalgebra::Matrix2;
 use std::collections::{BTreeMap, BTreeSet};
 
 /// Options of the centralized solve.
@@ -37,6 +38,9 @@ pub struct CentralizedOptions {
     /// How each robot's estimate is initialised before the base frames are placed (default:
     /// from the file).
     pub init: Initialisation,
+    /// Compute each landmark's marginal covariance (skipped above this many landmarks, as the
+    /// joint covariance is dense; default 600, as the merge's).
+    pub covariance_limit: usize,
 }
 
 impl Default for CentralizedOptions {
@@ -47,6 +51,7 @@ impl Default for CentralizedOptions {
             polish_step_tol: 0.0,
             factors: FactorOptions::default(),
             init: Initialisation::default(),
+            covariance_limit: 600,
         }
     }
 }
@@ -56,6 +61,9 @@ impl Default for CentralizedOptions {
 pub struct CentralizedSolution {
     /// Landmarks and base frames in the anchor's frame.
     pub map: GlobalMap,
+    /// Each landmark's marginal covariance in the anchor's frame (empty above
+    /// [`CentralizedOptions::covariance_limit`]).
+    pub covariances: BTreeMap<u64, Matrix2<f64>>,
     /// Every placed robot's trajectory in the anchor's frame.
     pub trajectories: BTreeMap<String, BTreeMap<u64, Pose2>>,
     /// The optimiser's report (values in the default anchor's frame).
@@ -184,9 +192,16 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
             map.landmarks.insert(*id, to_out.transform_from(p));
         }
     }
+    let mut covariances = BTreeMap::new();
+    if map.landmarks.len() <= options.covariance_limit {
+        let keys: Vec<(u64, factorgraph::Key)> =
+            map.landmarks.keys().map(|j| Ok((*j, landmark_key(*j)?))).collect::<Result<_>>()?;
+        covariances = landmark_covariances(&linear, &keys, &to_out)?;
+    }
     let unplaced = frames.unplaced().into_iter().map(|r| scenario.robots[r].name.clone()).collect();
     Ok(CentralizedSolution {
         map,
+        covariances,
         trajectories,
         report,
         unplaced,
@@ -195,6 +210,71 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
         optimize_seconds,
         fit,
     })
+}
+
+/// The centralized objective (the error [`solve_centralized`] minimises) at a solution given
+/// as every robot's trajectory and the landmarks, both in any one frame: how far a distributed
+/// solution is from the centralized optimum, in the units of [`CentralizedSolution::report`]'s
+/// final error.
+///
+/// # Errors
+/// [`Slam2dError::InvalidParameter`] if a robot's trajectory lacks one of its poses or a landmark some
+/// measurement sees is missing.
+pub fn centralized_error(
+    scenario: &Scenario,
+    factors: &FactorOptions,
+    trajectories: &BTreeMap<String, BTreeMap<u64, Pose2>>,
+    landmarks: &BTreeMap<u64, Point2>,
+) -> Result<f64> {
+    // Pose priors of the first robot are in its local frame, the others' relative to their FIX.
+    let first = &scenario.robots[0];
+    let to_first = {
+        match trajectories.get(&first.name).and_then(|t| t.get(&first.fix)) {
+            Some(x) => first.poses[&first.fix].compose(&x.inverse()),
+            None => {
+                return Err(Slam2dError::InvalidParameter(format!(
+                    "the solution has no trajectory of robot {}",
+                    first.name
+                )));
+            }
+        }
+    };
+    let mut graph = NonlinearFactorGraph::new();
+    let mut values = Values::new();
+    for (r, robot) in scenario.robots.iter().enumerate() {
+        let label = robot_label(r)?;
+        let prior_frame = if r == 0 { PriorFrame::Local } else { PriorFrame::RelativeToFix };
+        for f in robot_factors(robot, label, prior_frame, factors)? {
+            graph.add_boxed(f);
+        }
+        let trajectory = trajectories.get(&robot.name);
+        for id in robot.poses.keys() {
+            let Some(x) = trajectory.and_then(|t| t.get(id)) else {
+                return Err(Slam2dError::InvalidParameter(format!(
+                    "the solution has no pose {id} of robot {}",
+                    robot.name
+                )));
+            };
+            values.insert(pose_key(label, *id)?, to_first.compose(x));
+        }
+    }
+    if let Some(shared) = &scenario.shared {
+        for f in shared_factors(shared)? {
+            graph.add_boxed(f);
+        }
+    }
+    for k in graph.keys() {
+        if k.chr() == 'l' {
+            let Some(p) = landmarks.get(&k.index()) else {
+                return Err(Slam2dError::InvalidParameter(format!(
+                    "the solution has no landmark {}",
+                    k.index()
+                )));
+            };
+            values.insert(k, to_first.transform_from(p));
+        }
+    }
+    Ok(graph.error(&values)?)
 }
 
 /// The id of robot `r`'s pose `i` in an exported global graph: `(r + 1) · 10⁷ + i`.

@@ -10,10 +10,10 @@ use crate::factors::{BearingRange, Between, PointDisplacement, PointInPose, Poin
 use crate::format::{RobotFile, RobotMeasurement, SharedFile, SharedMeasurement};
 use crate::geometry::{Point2, Pose2};
 use factorgraph::{
-    Factor, GncParams, Key, LevenbergMarquardt, LmParams, NoiseModel, NonlinearFactorGraph,
-    OptimizationReport, RobustKernel, Values, optimize_gnc,
+    Factor, GaussianFactorGraph, GncParams, Key, LevenbergMarquardt, LmParams, NoiseModel,
+    NonlinearFactorGraph, OptimizationReport, RobustKernel, Values, marginal_covariance, optimize_gnc,
 };
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, Matrix2};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// Landmark `j`'s key.
@@ -333,4 +333,30 @@ impl Fit {
         let scale = self.normalised().max(1.0);
         2.0 * (next.error - self.error) <= scale * (added + 8.0 * (2.0 * added).sqrt() + 16.0)
     }
+}
+
+/// Each landmark's marginal covariance from a linearisation at the solution (`linear`, in the
+/// solve's frame), turned into the output frame by `to_out`.
+///
+/// # Errors
+/// A singular linearisation (a landmark the maps do not determine).
+pub fn landmark_covariances(
+    linear: &GaussianFactorGraph,
+    landmark_keys: &[(u64, Key)],
+    to_out: &Pose2,
+) -> Result<BTreeMap<u64, Matrix2<f64>>> {
+    let keys: Vec<Key> = landmark_keys.iter().map(|(_, k)| *k).collect();
+    let joint = marginal_covariance(linear, &keys)?;
+    let rot = to_out.rotation();
+    let mut covariances = BTreeMap::new();
+    for (i, (j, _)) in landmark_keys.iter().enumerate() {
+        let c = Matrix2::new(
+            joint[(2 * i, 2 * i)],
+            joint[(2 * i, 2 * i + 1)],
+            joint[(2 * i + 1, 2 * i)],
+            joint[(2 * i + 1, 2 * i + 1)],
+        );
+        covariances.insert(*j, rot * c * rot.transpose());
+    }
+    Ok(covariances)
 }

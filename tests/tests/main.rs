@@ -3,6 +3,8 @@
 
 mod asynchronous;
 mod combinations;
+mod datasets;
+mod degenerate;
 mod deltas;
 mod distributed;
 mod feedback;

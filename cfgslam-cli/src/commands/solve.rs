@@ -6,7 +6,7 @@ use crate::figure::{LabeledMap, figure_for};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 use slam2d::distributed::{Keyframes, MergeMethod, association_threshold};
-use slam2d::format::write_map;
+use slam2d::format::write_map_with_covariances;
 use slam2d::graph::FactorOptions;
 use slam2d::incremental::Initialisation;
 use slam2d::score::{AssociationScore, landmark_rmse};
@@ -45,6 +45,11 @@ pub struct SolveArgs {
     /// An SVG picture to write.
     #[arg(long)]
     svg: Option<PathBuf>,
+    /// A directory (created) to write each robot's trajectory to, as trajectory_<NAME>.g2o
+    /// (VERTEX_SE2 lines in the map's frame; of a distributed solve, the last linearisation
+    /// point).
+    #[arg(long)]
+    trajectories: Option<PathBuf>,
     /// Also write the centralized graph (global frame, initial values, anchor FIX) as one g2o
     /// file for another solver (e.g. bench/compare_gtsam.py).
     #[arg(long)]
@@ -69,6 +74,10 @@ pub struct SolveArgs {
     /// --paper, 0). Each round is one Gauss-Newton step of the centralized problem.
     #[arg(long)]
     feedback: Option<usize>,
+    /// Levenberg-Marquardt iterations at most, of the centralized solve and of each robot's own
+    /// solve (default 100, as GTSAM's). Long drifting trajectories (Victoria Park) need more.
+    #[arg(long)]
+    max_iterations: Option<usize>,
 }
 
 /// Which method solves the scenario.
@@ -168,6 +177,11 @@ struct DistributedReport {
     rejected_associations: Vec<Released>,
     merges: usize,
     keyframes: String,
+    /// The centralized objective at this solution (each robot's last linearisation point and
+    /// the merged landmarks): against the centralized solve's final_error, how near the
+    /// centralized optimum the team ended. Absent when a robot was left out of the merge.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    centralized_error: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     association_precision: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -177,6 +191,9 @@ struct DistributedReport {
 impl SolveArgs {
     /// Refuses flags that do not apply to the chosen method, before any work.
     fn check(&self) -> Result<(), CliError> {
+        if self.max_iterations == Some(0) {
+            return Err(CliError::Input("--max-iterations must be at least 1".into()));
+        }
         if self.method == Method::Centralized {
             let distributed_only = [
                 ("--paper", self.paper),
@@ -205,6 +222,9 @@ impl SolveArgs {
         }
         options.local.factors = factors;
         options.local.init = init.clone();
+        if let Some(n) = self.max_iterations {
+            options.local.lm.max_iterations = n;
+        }
         options.merge.anchor = self.anchor.clone();
         if self.reject_associations {
             options.merge.reject_associations = Some(association_threshold(1e-6));
@@ -245,16 +265,20 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
     let start = Instant::now();
     let (map, covariances, trajectories, mut report) = match args.method {
         Method::Centralized => {
-            let s = solve_centralized(
-                &scenario,
-                &CentralizedOptions {
-                    anchor: args.anchor.clone(),
-                    factors,
-                    init: init.clone(),
-                    ..Default::default()
-                },
-            )?;
+            let mut central = CentralizedOptions {
+                anchor: args.anchor.clone(),
+                factors,
+                init: init.clone(),
+                ..Default::default()
+            };
+            if let Some(n) = args.max_iterations {
+                central.lm.max_iterations = n;
+            }
+            let s = solve_centralized(&scenario, &central)?;
             warn_wrong_basin("the centralized solve", &s.fit, &factors, &init);
+            for robot in &s.unplaced {
+                warn_left_out(&scenario, robot)?;
+            }
             let report = SolveReport {
                 method: "centralized",
                 backend: "levenberg-marquardt (sparse cholesky)",
@@ -276,31 +300,12 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
                 landmarks: 0,
                 landmark_rmse: None,
             };
-            (s.map, BTreeMap::new(), s.trajectories, report)
+            (s.map, s.covariances, s.trajectories, report)
         }
         Method::Distributed => {
             let d = solve_distributed(&scenario, &options)?;
             for robot in &d.merged.excluded {
-                let ids = |keep: &dyn Fn(&str) -> bool| -> std::collections::BTreeSet<u64> {
-                    d.condensations
-                        .iter()
-                        .filter(|c| keep(&c.map.robot))
-                        .flat_map(|c| c.map.landmark_ids())
-                        .collect()
-                };
-                let shared: Vec<u64> = ids(&|r| r == robot.as_str())
-                    .intersection(&ids(&|r| r != robot.as_str()))
-                    .copied()
-                    .collect();
-                let what = match shared.as_slice() {
-                    [] => "no landmark".to_string(),
-                    [j] => format!("only landmark {j} (its rotation against the others is unobservable)"),
-                    more => format!("landmarks {more:?}, not enough of them in the placed robots"),
-                };
-                eprintln!(
-                    "warning: robot {robot} is left out of the global map: it shares {what} with the other robots; \
-                     a robot is placed by two landmarks it shares"
-                );
+                warn_left_out(&scenario, robot)?;
             }
             for c in &d.condensations {
                 warn_wrong_basin(&format!("robot {}'s local solve", c.map.robot), &c.fit, &factors, &init);
@@ -360,6 +365,7 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
                         .collect(),
                     merges: d.merged.merges,
                     keyframes: options.local.partition.keyframes.to_string(),
+                    centralized_error: None,
                     association_precision: score.map(|s| s.precision()),
                     association_recall: score.map(|s| s.recall()),
                 }),
@@ -373,8 +379,19 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
     };
     let seconds = start.elapsed().as_secs_f64();
     let method = report.method;
-    write_map(&args.out, &map, &format!("cfgslam solve {} --method {method}", args.dir.display()))?;
+    write_map_with_covariances(
+        &args.out,
+        &map,
+        &covariances,
+        &format!("cfgslam solve {} --method {method}", args.dir.display()),
+    )?;
     report.solve_seconds = seconds;
+    if let Some(d) = report.distributed.as_mut()
+        && d.excluded_robots.is_empty()
+    {
+        d.centralized_error =
+            Some(slam2d::centralized::centralized_error(&scenario, &factors, &trajectories, &map.landmarks)?);
+    }
     report.landmarks = map.landmarks.len();
     report.landmark_rmse = landmark_rmse(&map, &scenario);
     say!(
@@ -387,6 +404,13 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
     if let Some(p) = &args.report {
         write_file(p, &to_json(&report)?)?;
     }
+    if let Some(dir) = &args.trajectories {
+        write_trajectories(
+            dir,
+            &trajectories,
+            &format!("cfgslam solve {} --method {method}", args.dir.display()),
+        )?;
+    }
     if let Some(p) = &args.svg {
         let fig = figure_for(
             &scenario,
@@ -395,5 +419,50 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
         );
         write_file(p, &fig.render())?;
     }
+    Ok(())
+}
+
+/// Writes `trajectory_<NAME>.g2o` per robot into `dir`.
+fn write_trajectories(
+    dir: &std::path::Path,
+    trajectories: &BTreeMap<String, BTreeMap<u64, slam2d::Pose2>>,
+    header: &str,
+) -> Result<(), CliError> {
+    use std::fmt::Write as _;
+    std::fs::create_dir_all(dir).map_err(|e| CliError::Input(format!("{}: {e}", dir.display())))?;
+    for (name, poses) in trajectories {
+        let mut text = format!("# {header}\n# trajectory of robot {name}, map frame\n");
+        for (id, p) in poses {
+            let _ = writeln!(text, "VERTEX_SE2 {id} {} {} {}", p.x, p.y, p.theta);
+        }
+        write_file(&dir.join(format!("trajectory_{name}.g2o")), &text)?;
+    }
+    Ok(())
+}
+
+/// Warns that `robot` is left out of the global map, naming what it shares with the others.
+fn warn_left_out(scenario: &Scenario, robot: &str) -> Result<(), CliError> {
+    let own = scenario.robot(robot)?;
+    let others: std::collections::BTreeSet<u64> =
+        scenario.robots.iter().filter(|r| r.name != robot).flat_map(|r| r.landmark_ids()).collect();
+    let shared: Vec<u64> = own.landmark_ids().intersection(&others).copied().collect();
+    let at = own.initial_landmarks();
+    let coincide = shared.windows(2).all(|w| match (at.get(&w[0]), at.get(&w[1])) {
+        (Some(a), Some(b)) => (a - b).norm() <= 1e-9 * (1.0 + a.norm()),
+        _ => false,
+    });
+    let what = match shared.as_slice() {
+        [] => "no landmark".to_string(),
+        [j] => format!("only landmark {j} (its rotation against the others is unobservable)"),
+        more if coincide => format!(
+            "only landmarks {more:?}, which coincide in its map (as one landmark, its rotation against the \
+             others is unobservable)"
+        ),
+        more => format!("landmarks {more:?}, not enough of them in the placed robots"),
+    };
+    eprintln!(
+        "warning: robot {robot} is left out of the global map: it shares {what} with the other robots; a robot \
+         is placed by two distinct landmarks it shares"
+    );
     Ok(())
 }

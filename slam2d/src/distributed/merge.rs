@@ -23,7 +23,9 @@ pub fn merge(
     options: &MergeOptions,
 ) -> Result<MergeResult> {
     options.validate()?;
-    refuse_double_counting(maps)?;
+    if !options.allow_double_counting {
+        refuse_double_counting(maps)?;
+    }
     let start = Instant::now();
     if let Some(threshold) = options.reject_associations {
         return merge_rejecting(maps, shared, options, threshold, start);
@@ -63,7 +65,9 @@ pub fn merge_step(
     released: &BTreeSet<(String, u64)>,
 ) -> Result<MergeResult> {
     options.validate()?;
-    refuse_double_counting(maps)?;
+    if !options.allow_double_counting {
+        refuse_double_counting(maps)?;
+    }
     if let MergeMethod::Substitution { .. } = options.method {
         return step_by_substitution(maps, shared, options, from, released);
     }

@@ -159,6 +159,10 @@ pub struct MergeOptions {
     /// solve with feedback rounds merges first at [`COARSE_FIRST_MERGE`]: the rounds, Gauss-Newton
     /// steps, take the map the rest of the way.
     pub relative_tol: f64,
+    /// Merge maps that carry the same measurements under two names instead of refusing them
+    /// ([`Slam2dError::DoubleCounted`](crate::Slam2dError::DoubleCounted)), counting that data
+    /// twice: only for measuring what double counting does to the covariances (default false).
+    pub allow_double_counting: bool,
 }
 
 /// The relative tolerance of the first merge of a distributed solve with feedback rounds
@@ -176,6 +180,7 @@ impl Default for MergeOptions {
             covariance_limit: 600,
             reject_associations: None,
             relative_tol: LmParams::tight().relative_error_tol,
+            allow_double_counting: false,
         }
     }
 }

@@ -9,8 +9,7 @@ use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
 use crate::graph::{initialise_shared_points, landmark_key, shared_factors};
 use crate::score::{BaseFrames, initialise_base_frames, initialise_base_frames_robust};
-use factorgraph::{Factor, GaussianFactorGraph, Key, Values, marginal_covariance};
-use nalgebra::Matrix2;
+use factorgraph::{Factor, Key, Values};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// What both formulations of the global module share: the newest map per robot, the anchors,
@@ -235,32 +234,6 @@ impl<'a> MergePlan<'a> {
         }
         Ok(tests)
     }
-}
-
-/// Each landmark's marginal covariance from the merge's linearisation at its solution (`linear`,
-/// in the solve anchor's frame), turned into the output frame by `to_out`.
-///
-/// # Errors
-/// A singular linearisation (a landmark the maps do not determine).
-pub(super) fn landmark_covariances(
-    linear: &GaussianFactorGraph,
-    landmark_keys: &[(u64, Key)],
-    to_out: &Pose2,
-) -> Result<BTreeMap<u64, Matrix2<f64>>> {
-    let keys: Vec<Key> = landmark_keys.iter().map(|(_, k)| *k).collect();
-    let joint = marginal_covariance(linear, &keys)?;
-    let rot = to_out.rotation();
-    let mut covariances = BTreeMap::new();
-    for (i, (j, _)) in landmark_keys.iter().enumerate() {
-        let c = Matrix2::new(
-            joint[(2 * i, 2 * i)],
-            joint[(2 * i, 2 * i + 1)],
-            joint[(2 * i + 1, 2 * i)],
-            joint[(2 * i + 1, 2 * i + 1)],
-        );
-        covariances.insert(*j, rot * c * rot.transpose());
-    }
-    Ok(covariances)
 }
 
 pub(super) fn base_key(label: u8) -> Key {

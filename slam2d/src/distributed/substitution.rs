@@ -6,10 +6,11 @@ use super::global_graph::origin_key;
 use super::map::{ContributedMap, SharedVariable};
 use super::merge_result::{CopyTest, Marginals, MergeReport, MergeResult};
 use super::options::MergeOptions;
-use super::plan::{MergePlan, landmark_covariances};
+use super::plan::MergePlan;
 use crate::error::Result;
 use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
+use crate::graph::landmark_covariances;
 use crate::graph::landmark_key;
 use factorgraph::{
     Factor, Key, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, Values,

@@ -17,7 +17,10 @@ mod scenario;
 mod shared;
 
 pub use atomic::write_atomic;
-pub use map::{GlobalMap, format_map, parse_map, read_map, write_map};
+pub use map::{
+    GlobalMap, format_map, format_map_with_covariances, parse_map, parse_map_covariances, read_map,
+    write_map, write_map_with_covariances,
+};
 pub use robot::{
     RobotFile, RobotMeasurement, RobotStream, format_robot_file, format_robot_measurement, parse_robot_file,
     valid_robot_name,
