@@ -286,6 +286,10 @@ impl<P: Payload> Node<P> {
         self.now = now;
         self.last_announce.retain(|n, _| neighbours.contains(n));
         self.heard.retain(|n, _| neighbours.contains(n));
+        // A transfer to a peer that went out of contact may not have arrived: once the peer is
+        // back, its announcements are answered at once. (Held, the dedupe below could miss every
+        // contact of a link that comes and goes in step with the announce period.)
+        self.sent.retain(|(n, _), _| neighbours.contains(n));
         let mut out = Vec::new();
         for &n in neighbours {
             if n == self.id {
@@ -549,6 +553,23 @@ mod tests {
         assert!(a.receive(2, &ann[0].1).0.is_empty());
         // An announce period later, b still lacks it (the transfer was lost): sent again.
         a.tick(ProtocolConfig::default().announce_period, &[2].into());
+        assert_eq!(a.receive(2, &ann[0].1).0.len(), 1);
+    }
+
+    /// A transfer answered as the link went down may be lost: once the peer is back in contact,
+    /// its next announcement is answered whatever the announce period (a link that comes and
+    /// goes in step with the period would otherwise never carry the map; found by
+    /// `comms/tests/properties.rs`).
+    #[test]
+    fn a_peer_back_in_contact_is_answered_at_once() {
+        let mut a: Node<Blob> = Node::new(1, ProtocolConfig::default());
+        a.publish(5, Blob(vec![1]));
+        let mut b: Node<Blob> = Node::new(2, ProtocolConfig::default());
+        let ann = b.tick(0, &[1].into());
+        a.tick(0, &[2].into());
+        assert_eq!(a.receive(2, &ann[0].1).0.len(), 1);
+        a.tick(1, &BTreeSet::new());
+        a.tick(2, &[2].into());
         assert_eq!(a.receive(2, &ann[0].1).0.len(), 1);
     }
 }

@@ -153,8 +153,21 @@ fn connects_survivors(s: &Scenario) -> bool {
     }
 }
 
+/// 1024 cases from a fixed seed, so that a clean checkout always runs the same ones; set
+/// `PROPTEST_RNG_SEED` (and `PROPTEST_CASES`) to explore others. Failures found are kept in
+/// `properties.proptest-regressions` and replayed first.
+fn config() -> ProptestConfig {
+    let from_env = ProptestConfig::default();
+    let explore = std::env::var_os("PROPTEST_RNG_SEED").is_some();
+    ProptestConfig {
+        cases: if std::env::var_os("PROPTEST_CASES").is_some() { from_env.cases } else { 1024 },
+        rng_seed: if explore { from_env.rng_seed } else { proptest::test_runner::RngSeed::Fixed(20_261_218) },
+        ..from_env
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+    #![proptest_config(config())]
 
     #[test]
     fn gossip_keeps_its_promises(s in scenario()) {
