@@ -12,15 +12,15 @@ use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, RobotFile, Scenario};
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{
-    FactorOptions, Fit, PriorFrame, initialise_shared_points, insert_poses, landmark_covariances,
-    landmark_key, optimize_graph, pose_key, robot_factors, robot_label, shared_factors,
+    FactorOptions, Fit, PriorFrame, SolutionCovariances, adjoint, initialise_shared_points, insert_poses,
+    landmark_key, optimize_graph, pose_key, robot_factors, robot_label, shared_factors, solution_covariances,
 };
 use crate::incremental::Initialisation;
 use crate::score::initialise_base_frames;
 use factorgraph::{
     GaussNewton, LinearSolverKind, LmParams, NonlinearFactorGraph, OptimizationReport, Values, VectorValues,
 };
-use nalgebra::Matrix2;
+use nalgebra::{Matrix2, Matrix3};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// Options of the centralized solve.
@@ -64,6 +64,9 @@ pub struct CentralizedSolution {
     /// Each landmark's marginal covariance in the anchor's frame (empty above
     /// [`CentralizedOptions::covariance_limit`]).
     pub covariances: BTreeMap<u64, Matrix2<f64>>,
+    /// Each base frame's marginal covariance but the first robot's (held fixed), in the base's
+    /// own coordinates ([`SolutionCovariances::bases`]); computed with the landmarks'.
+    pub base_covariances: BTreeMap<String, Matrix3<f64>>,
     /// Every placed robot's trajectory in the anchor's frame.
     pub trajectories: BTreeMap<String, BTreeMap<u64, Pose2>>,
     /// The optimiser's report (values in the default anchor's frame).
@@ -192,16 +195,26 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
             map.landmarks.insert(*id, to_out.transform_from(p));
         }
     }
-    let mut covariances = BTreeMap::new();
+    let mut covariances = SolutionCovariances::default();
     if map.landmarks.len() <= options.covariance_limit {
         let keys: Vec<(u64, factorgraph::Key)> =
             map.landmarks.keys().map(|j| Ok((*j, landmark_key(*j)?))).collect::<Result<_>>()?;
-        covariances = landmark_covariances(&linear, &keys, &to_out)?;
+        // A base B = X ∘ P⁻¹ (X the FIX pose's variable, P its value in the robot's file).
+        let mut bases = Vec::new();
+        for &r in &frames.order {
+            let robot = &scenario.robots[r];
+            let key = pose_key(robot_label(r)?, robot.fix)?;
+            if !fixed.contains(&key) && report.values.get::<Pose2>(key).is_ok() {
+                bases.push((robot.name.clone(), key, adjoint(&robot.poses[&robot.fix])));
+            }
+        }
+        covariances = solution_covariances(&linear, &keys, &bases, &to_out)?;
     }
     let unplaced = frames.unplaced().into_iter().map(|r| scenario.robots[r].name.clone()).collect();
     Ok(CentralizedSolution {
         map,
-        covariances,
+        covariances: covariances.landmarks,
+        base_covariances: covariances.bases,
         trajectories,
         report,
         unplaced,

@@ -13,7 +13,7 @@ use factorgraph::{
     Factor, GaussianFactorGraph, GncParams, Key, LevenbergMarquardt, LmParams, NoiseModel,
     NonlinearFactorGraph, OptimizationReport, RobustKernel, Values, marginal_covariance, optimize_gnc,
 };
-use nalgebra::{DMatrix, Matrix2};
+use nalgebra::{DMatrix, Matrix2, Matrix3};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// Landmark `j`'s key.
@@ -335,28 +335,47 @@ impl Fit {
     }
 }
 
-/// Each landmark's marginal covariance from a linearisation at the solution (`linear`, in the
-/// solve's frame), turned into the output frame by `to_out`.
+/// Marginal covariances at a solution.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SolutionCovariances {
+    /// Each landmark's 2x2 covariance, in the output frame.
+    pub landmarks: BTreeMap<u64, Matrix2<f64>>,
+    /// Each base frame's 3x3 covariance (x, y, θ) in the base frame's own coordinates: a base
+    /// `B` perturbed is `B ∘ (dx, dy, dθ)`, as a pose is retracted.
+    pub bases: BTreeMap<String, Matrix3<f64>>,
+}
+
+/// The adjoint of `t`: for a small motion `δ`, `t ∘ δ ∘ t⁻¹ ≈ Ad_t δ` (x, y, θ order).
+pub fn adjoint(t: &Pose2) -> Matrix3<f64> {
+    let r = t.rotation();
+    Matrix3::new(r[(0, 0)], r[(0, 1)], t.y, r[(1, 0)], r[(1, 1)], -t.x, 0.0, 0.0, 1.0)
+}
+
+/// Marginal covariances from a linearisation at the solution (`linear`, in the solve's frame),
+/// in one joint marginal: the landmarks' turned into the output frame by `to_out`, and each
+/// base frame's from its variable's through `jacobian` (the base's body perturbation per unit
+/// of the variable's tangent).
 ///
 /// # Errors
-/// A singular linearisation (a landmark the maps do not determine).
-pub fn landmark_covariances(
+/// A singular linearisation (a landmark or base frame the data do not determine).
+pub fn solution_covariances(
     linear: &GaussianFactorGraph,
     landmark_keys: &[(u64, Key)],
+    base_keys: &[(String, Key, Matrix3<f64>)],
     to_out: &Pose2,
-) -> Result<BTreeMap<u64, Matrix2<f64>>> {
-    let keys: Vec<Key> = landmark_keys.iter().map(|(_, k)| *k).collect();
+) -> Result<SolutionCovariances> {
+    let keys: Vec<Key> = landmark_keys.iter().map(|(_, k)| *k).chain(base_keys.iter().map(|b| b.1)).collect();
     let joint = marginal_covariance(linear, &keys)?;
     let rot = to_out.rotation();
-    let mut covariances = BTreeMap::new();
+    let mut out = SolutionCovariances::default();
     for (i, (j, _)) in landmark_keys.iter().enumerate() {
-        let c = Matrix2::new(
-            joint[(2 * i, 2 * i)],
-            joint[(2 * i, 2 * i + 1)],
-            joint[(2 * i + 1, 2 * i)],
-            joint[(2 * i + 1, 2 * i + 1)],
-        );
-        covariances.insert(*j, rot * c * rot.transpose());
+        let c = Matrix2::from_fn(|a, b| joint[(2 * i + a, 2 * i + b)]);
+        out.landmarks.insert(*j, rot * c * rot.transpose());
     }
-    Ok(covariances)
+    let offset = 2 * landmark_keys.len();
+    for (i, (name, _, jacobian)) in base_keys.iter().enumerate() {
+        let c = Matrix3::from_fn(|a, b| joint[(offset + 3 * i + a, offset + 3 * i + b)]);
+        out.bases.insert(name.clone(), jacobian * c * jacobian.transpose());
+    }
+    Ok(out)
 }

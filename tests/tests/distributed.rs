@@ -418,4 +418,20 @@ fn a_robot_given_twice_is_refused() {
         );
         assert!(e.to_string().contains("the same measurements under two names"), "{e}");
     }
+    // Let through for measurement only, it counts r1's data twice: no landmark's variance grows,
+    // and those r1 sees shrink (box: by 0.6% on average; the anchor's frame, placed by the
+    // others' data too, holds most of a landmark's variance there).
+    let mut options = slam2d::DistributedOptions::default();
+    options.merge.allow_double_counting = true;
+    let twice = slam2d::solve_distributed(&s, &options).unwrap();
+    s.robots.pop();
+    let once = slam2d::solve_distributed(&s, &slam2d::DistributedOptions::default()).unwrap();
+    let ratios: Vec<f64> = s.robots[1]
+        .landmark_ids()
+        .iter()
+        .map(|j| twice.merged.covariances[j].trace() / once.merged.covariances[j].trace())
+        .collect();
+    assert!(ratios.iter().all(|r| *r < 1.0 + 1e-9), "{ratios:?}");
+    let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+    assert!(mean < 0.999, "r1's landmarks: mean variance ratio {mean}");
 }

@@ -3,6 +3,7 @@
 
 mod asynchronous;
 mod combinations;
+mod covariances;
 mod datasets;
 mod degenerate;
 mod deltas;

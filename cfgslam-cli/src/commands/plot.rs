@@ -1,10 +1,10 @@
 //! `cfgslam plot`: the truth, maps from files and optionally a solution computed now, as an SVG.
 
 use super::solve::Method;
-use super::{CliError, write_file};
+use super::{CliError, read_file, write_file};
 use crate::figure::{LabeledMap, figure_for};
 use clap::Args;
-use slam2d::format::read_map;
+use slam2d::format::{parse_map, parse_map_covariances};
 use slam2d::{CentralizedOptions, DistributedOptions, Scenario, solve_centralized, solve_distributed};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -14,7 +14,8 @@ use std::path::PathBuf;
 pub struct PlotArgs {
     /// Scenario directory.
     dir: PathBuf,
-    /// Maps to draw (aligned onto the truth when it is present).
+    /// Maps to draw (aligned onto the truth when it is present), with the 95% ellipses of their
+    /// `# covariance` lines.
     maps: Vec<PathBuf>,
     /// Also solve the scenario with this method and draw its paths, base frames and ellipses.
     #[arg(long, value_enum)]
@@ -47,19 +48,20 @@ pub fn exec(args: PlotArgs) -> Result<(), CliError> {
         Some(Method::Centralized) => {
             let c = solve_centralized(&scenario, &CentralizedOptions::default())?;
             loaded.push(LabeledMap {
-                label: "centralized (solved now)".into(),
+                label: "centralized (solved now), 95% ellipses".into(),
                 map: c.map,
-                covariances: BTreeMap::new(),
+                covariances: c.covariances,
                 trajectories: c.trajectories,
             });
         }
         None => {}
     }
     for m in maps {
+        let text = read_file(m)?;
         loaded.push(LabeledMap {
             label: m.file_stem().map_or_else(|| m.display().to_string(), |f| f.to_string_lossy().to_string()),
-            map: read_map(m)?,
-            covariances: BTreeMap::new(),
+            map: parse_map(m, &text)?,
+            covariances: parse_map_covariances(m, &text)?,
             trajectories: BTreeMap::new(),
         });
     }

@@ -10,12 +10,12 @@ use super::sighting::Sighting;
 use crate::error::Result;
 use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2};
-use crate::graph::landmark_covariances;
 use crate::graph::landmark_key;
+use crate::graph::{SolutionCovariances, solution_covariances};
 use factorgraph::{Factor, GaussianFactorGraph, JacobianFactor, Key, LinearizedFactor, Values};
 use faer::Mat;
 use sqp::{ConstrainedFactorGraph, Sqp};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 
 /// How [`merge_releasing`] solves its problem.
 #[derive(Clone, Copy)]
@@ -80,7 +80,7 @@ pub(super) fn merge_releasing(
     let (map, to_out) = plan.global_map(&report.values)?;
     let landmark_keys: Vec<(u64, Key)> =
         map.landmarks.keys().map(|j| landmark_key(*j).map(|k| (*j, k))).collect::<Result<_>>()?;
-    let mut covariances = BTreeMap::new();
+    let mut covariances = SolutionCovariances::default();
     if with_covariances && landmark_keys.len() <= options.covariance_limit {
         let mut linear = GaussianFactorGraph::new();
         for f in problem.soft.linearize(&report.values, &problem.fixed)?.into_factors() {
@@ -101,7 +101,8 @@ pub(super) fn merge_releasing(
                 vec![true; value.len()],
             )?);
         }
-        covariances = landmark_covariances(&linear, &landmark_keys, &to_out)?;
+        let base_keys = plan.base_keys(&report.values, &problem.fixed)?;
+        covariances = solution_covariances(&linear, &landmark_keys, &base_keys, &to_out)?;
     }
     let tests = match test {
         Some(all) => plan.copy_tests(&report.values, all, released)?,
@@ -109,7 +110,8 @@ pub(super) fn merge_releasing(
     };
     let result = MergeResult {
         map,
-        covariances,
+        covariances: covariances.landmarks,
+        base_covariances: covariances.bases,
         merged: frames.order.iter().map(|&r| (robots[r].robot.clone(), robots[r].version)).collect(),
         excluded: frames.unplaced().into_iter().map(|r| robots[r].robot.clone()).collect(),
         used_shared: plan.use_shared,

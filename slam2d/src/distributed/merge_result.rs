@@ -2,7 +2,7 @@
 
 use crate::format::GlobalMap;
 use factorgraph::{OptimizationReport, Values};
-use nalgebra::Matrix2;
+use nalgebra::{Matrix2, Matrix3};
 use sqp::SqpReport;
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -74,6 +74,10 @@ pub struct MergeResult {
     pub map: GlobalMap,
     /// Marginal covariance of each landmark (empty above [`MergeOptions::covariance_limit`](super::MergeOptions::covariance_limit)).
     pub covariances: BTreeMap<u64, Matrix2<f64>>,
+    /// Marginal covariance of each base frame but the solve's anchor, in the base's own
+    /// coordinates ([`SolutionCovariances::bases`](crate::graph::SolutionCovariances::bases));
+    /// computed with [`MergeResult::covariances`].
+    pub base_covariances: BTreeMap<String, Matrix3<f64>>,
     /// The maps merged: (robot, version).
     pub merged: Vec<(String, u64)>,
     /// Robots left out because they share fewer than two landmarks with the rest.

@@ -10,6 +10,7 @@ use crate::geometry::{Point2, Pose2, frame_transform};
 use crate::graph::{initialise_shared_points, landmark_key, shared_factors};
 use crate::score::{BaseFrames, initialise_base_frames, initialise_base_frames_robust};
 use factorgraph::{Factor, Key, Values};
+use nalgebra::Matrix3;
 use std::collections::{BTreeMap, BTreeSet};
 
 /// What both formulations of the global module share: the newest map per robot, the anchors,
@@ -202,6 +203,26 @@ impl<'a> MergePlan<'a> {
             }
         }
         Ok((map, to_out))
+    }
+
+    /// The base-frame variables of the placed robots that are not held fixed, with the Jacobian
+    /// of each base (`B = T⁻¹`) by its variable `T`: `-Ad_T`, for [`solution_covariances`](crate::graph::solution_covariances).
+    pub(super) fn base_keys(
+        &self,
+        values: &Values,
+        fixed: &BTreeSet<Key>,
+    ) -> Result<Vec<(String, Key, Matrix3<f64>)>> {
+        let mut out = Vec::new();
+        for &r in &self.frames.order {
+            let key = base_key(Self::label(r)?);
+            if fixed.contains(&key) {
+                continue;
+            }
+            if let Ok(t) = values.get::<Pose2>(key) {
+                out.push((self.robots[r].robot.clone(), key, -crate::graph::adjoint(t)));
+            }
+        }
+        Ok(out)
     }
 
     /// How well the solution `values` explains every kept copy (robot, landmark), against each

@@ -161,13 +161,15 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     if deferred {
         let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
         let values = merged.report.values();
-        merged.covariances = substituted_covariances(
+        let covariances = substituted_covariances(
             &maps,
             scenario.shared.as_ref(),
             &final_options,
             &merged.released(),
             values,
         )?;
+        merged.covariances = covariances.landmarks;
+        merged.base_covariances = covariances.bases;
     }
     Ok(DistributedSolution { condensations, merged, history, rounds })
 }

@@ -10,13 +10,13 @@ use super::plan::MergePlan;
 use crate::error::Result;
 use crate::format::{GlobalMap, SharedFile};
 use crate::geometry::{Point2, Pose2, frame_transform};
-use crate::graph::landmark_covariances;
 use crate::graph::landmark_key;
+use crate::graph::{SolutionCovariances, solution_covariances};
 use factorgraph::{
     Factor, Key, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, Values,
 };
 use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 
 /// A factor of a contributed map with its frame constraints substituted:
 /// `‖R (δ) − d‖²` where a landmark column's `δ` is `T ⊕ l − s*` (the global landmark `l` seen
@@ -488,19 +488,21 @@ pub(super) fn release_drops(
 /// Each landmark of `map` (the global map of `values`, `to_out` its frame) with its marginal
 /// covariance from `graph` linearised at `values`; none above the options' limit.
 fn covariances_at(
+    plan: &MergePlan<'_>,
     graph: &NonlinearFactorGraph,
     fixed: &BTreeSet<Key>,
     options: &MergeOptions,
     map: &GlobalMap,
     to_out: &Pose2,
     values: &Values,
-) -> Result<BTreeMap<u64, Matrix2<f64>>> {
+) -> Result<SolutionCovariances> {
     let landmark_keys: Vec<(u64, Key)> =
         map.landmarks.keys().map(|j| landmark_key(*j).map(|k| (*j, k))).collect::<Result<_>>()?;
     if landmark_keys.len() > options.covariance_limit {
-        return Ok(BTreeMap::new());
+        return Ok(SolutionCovariances::default());
     }
-    landmark_covariances(&graph.linearize(values, fixed)?, &landmark_keys, to_out)
+    let base_keys = plan.base_keys(values, fixed)?;
+    solution_covariances(&graph.linearize(values, fixed)?, &landmark_keys, &base_keys, to_out)
 }
 
 /// The landmarks' marginal covariances of a merge by substitution of `maps` (the copies in
@@ -515,10 +517,10 @@ pub(super) fn substituted_covariances(
     options: &MergeOptions,
     released: &BTreeSet<(String, u64)>,
     values: &Values,
-) -> Result<BTreeMap<u64, Matrix2<f64>>> {
+) -> Result<SolutionCovariances> {
     let problem = SubstitutedProblem::new(maps, shared, options, released)?;
     let (map, to_out) = problem.plan.global_map(values)?;
-    covariances_at(&problem.graph, &problem.fixed, options, &map, &to_out, values)
+    covariances_at(&problem.plan, &problem.graph, &problem.fixed, options, &map, &to_out, values)
 }
 
 /// The merge's result from the substituted problem's report.
@@ -534,13 +536,14 @@ fn substituted_result(
     let (map, to_out) = plan.global_map(&report.values)?;
     let covariances = match covariances {
         Some((graph, fixed, options)) => {
-            covariances_at(graph, fixed, options, &map, &to_out, &report.values)?
+            covariances_at(plan, graph, fixed, options, &map, &to_out, &report.values)?
         }
         None => Default::default(),
     };
     Ok(MergeResult {
         map,
-        covariances,
+        covariances: covariances.landmarks,
+        base_covariances: covariances.bases,
         merged: frames.order.iter().map(|&r| (robots[r].robot.clone(), robots[r].version)).collect(),
         excluded: frames.unplaced().into_iter().map(|r| robots[r].robot.clone()).collect(),
         used_shared: plan.use_shared,
