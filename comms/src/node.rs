@@ -541,19 +541,25 @@ mod tests {
         assert!(reply.is_empty());
     }
 
-    #[test]
-    fn a_backlog_of_announcements_is_answered_once_per_announce_period() {
+    /// Node 1 holding its map v5 in contact with node 2 at tick 0, and node 2's announcement.
+    fn holder_and_announcement() -> (Node<Blob>, Vec<u8>) {
         let mut a: Node<Blob> = Node::new(1, ProtocolConfig::default());
         a.publish(5, Blob(vec![1]));
         let mut b: Node<Blob> = Node::new(2, ProtocolConfig::default());
-        let ann = b.tick(0, &[1].into());
+        let ann = b.tick(0, &[1].into()).remove(0).1;
         a.tick(0, &[2].into());
+        (a, ann)
+    }
+
+    #[test]
+    fn a_backlog_of_announcements_is_answered_once_per_announce_period() {
+        let (mut a, ann) = holder_and_announcement();
         // Two announcements arrive before the first answer did: one transfer.
-        assert_eq!(a.receive(2, &ann[0].1).0.len(), 1);
-        assert!(a.receive(2, &ann[0].1).0.is_empty());
+        assert_eq!(a.receive(2, &ann).0.len(), 1);
+        assert!(a.receive(2, &ann).0.is_empty());
         // An announce period later, b still lacks it (the transfer was lost): sent again.
         a.tick(ProtocolConfig::default().announce_period, &[2].into());
-        assert_eq!(a.receive(2, &ann[0].1).0.len(), 1);
+        assert_eq!(a.receive(2, &ann).0.len(), 1);
     }
 
     /// A transfer answered as the link went down may be lost: once the peer is back in contact,
@@ -562,14 +568,10 @@ mod tests {
     /// `comms/tests/properties.rs`).
     #[test]
     fn a_peer_back_in_contact_is_answered_at_once() {
-        let mut a: Node<Blob> = Node::new(1, ProtocolConfig::default());
-        a.publish(5, Blob(vec![1]));
-        let mut b: Node<Blob> = Node::new(2, ProtocolConfig::default());
-        let ann = b.tick(0, &[1].into());
-        a.tick(0, &[2].into());
-        assert_eq!(a.receive(2, &ann[0].1).0.len(), 1);
+        let (mut a, ann) = holder_and_announcement();
+        assert_eq!(a.receive(2, &ann).0.len(), 1);
         a.tick(1, &BTreeSet::new());
         a.tick(2, &[2].into());
-        assert_eq!(a.receive(2, &ann[0].1).0.len(), 1);
+        assert_eq!(a.receive(2, &ann).0.len(), 1);
     }
 }

@@ -40,10 +40,10 @@ pub enum ImportCommand {
     Dlr(DlrArgs),
 }
 
-/// Arguments of `cfgslam import victoria-park`.
+/// The input file, the output directory and the cut of the single-vehicle importers.
 #[derive(Args)]
-pub struct VictoriaParkArgs {
-    /// The `victoria_park.txt` file (ODOMETRY and LANDMARK lines).
+pub struct CutArgs {
+    /// The data file (victoria-park: ODOMETRY and LANDMARK lines; dlr: STEP and LANDMARK_C).
     file: PathBuf,
     /// Output scenario directory (created).
     #[arg(long)]
@@ -51,6 +51,13 @@ pub struct VictoriaParkArgs {
     /// Robots: consecutive segments of (nearly) equal pose counts.
     #[arg(long, default_value_t = 1)]
     robots: usize,
+}
+
+/// Arguments of `cfgslam import victoria-park`.
+#[derive(Args)]
+pub struct VictoriaParkArgs {
+    #[command(flatten)]
+    cut: CutArgs,
     /// Sightings as points with the file's covariance (EDGE_SE2_XY), not GTSAM's bearing-range
     /// reading.
     #[arg(long)]
@@ -60,14 +67,8 @@ pub struct VictoriaParkArgs {
 /// Arguments of `cfgslam import dlr`.
 #[derive(Args)]
 pub struct DlrArgs {
-    /// The `.circles` file (STEP and LANDMARK_C lines).
-    file: PathBuf,
-    /// Output scenario directory (created).
-    #[arg(long)]
-    out: PathBuf,
-    /// Robots: consecutive segments of (nearly) equal pose counts.
-    #[arg(long, default_value_t = 1)]
-    robots: usize,
+    #[command(flatten)]
+    cut: CutArgs,
     /// The reference trajectory (`[x, y, theta, ...]` per pose); default: truth.txt beside FILE,
     /// if present.
     #[arg(long)]
@@ -132,8 +133,9 @@ pub fn exec(command: ImportCommand) -> Result<(), CliError> {
 }
 
 fn victoria_park(args: VictoriaParkArgs) -> Result<(), CliError> {
-    let text = read_file(&args.file)?;
-    let chain = parse_victoria_park(&args.file, &text, VictoriaParkOptions { cartesian: args.cartesian })?;
+    let cut = &args.cut;
+    let text = read_file(&cut.file)?;
+    let chain = parse_victoria_park(&cut.file, &text, VictoriaParkOptions { cartesian: args.cartesian })?;
     let reading = if args.cartesian {
         "sightings as points with the file's covariance"
     } else {
@@ -142,20 +144,21 @@ fn victoria_park(args: VictoriaParkArgs) -> Result<(), CliError> {
     let header = format!(
         "cfgslam import victoria-park {} --robots {}: {reading}; segments re-based at their first pose, \
          the odometry between them dropped",
-        args.file.display(),
-        args.robots
+        cut.file.display(),
+        cut.robots
     );
-    write_split(&chain, args.robots, &args.out, &header)
+    write_split(&chain, cut.robots, &cut.out, &header)
 }
 
 fn dlr(args: DlrArgs) -> Result<(), CliError> {
-    let text = read_file(&args.file)?;
+    let cut = &args.cut;
+    let text = read_file(&cut.file)?;
     let mut drop: BTreeSet<u64> = args.drop_landmarks.iter().copied().collect();
     if args.drop_misassociated {
         drop.extend(DLR_MISASSOCIATED);
     }
-    let mut chain = parse_dlr(&args.file, &text, &DlrOptions { drop_landmarks: drop.clone() })?;
-    let beside = args.file.with_file_name("truth.txt");
+    let mut chain = parse_dlr(&cut.file, &text, &DlrOptions { drop_landmarks: drop.clone() })?;
+    let beside = cut.file.with_file_name("truth.txt");
     let reference = args.reference.clone().or_else(|| beside.exists().then_some(beside));
     if let Some(path) = &reference {
         let poses = parse_dlr_reference(path, &read_file(path)?)?;
@@ -164,8 +167,8 @@ fn dlr(args: DlrArgs) -> Result<(), CliError> {
     }
     let header = format!(
         "cfgslam import dlr {} --robots {}: sightings as points with their covariances{}{}",
-        args.file.display(),
-        args.robots,
+        cut.file.display(),
+        cut.robots,
         if drop.is_empty() { String::new() } else { format!(", landmarks {drop:?} dropped") },
         if reference.is_some() {
             "; truth_<NAME>.g2o is the data set's reference estimate, not measured truth"
@@ -173,7 +176,7 @@ fn dlr(args: DlrArgs) -> Result<(), CliError> {
             ""
         }
     );
-    write_split(&chain, args.robots, &args.out, &header)
+    write_split(&chain, cut.robots, &cut.out, &header)
 }
 
 /// Cuts `chain` into `robots` robots, writes the scenario and prints what each got.

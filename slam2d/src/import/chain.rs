@@ -6,7 +6,7 @@ use crate::format::{RobotFile, RobotMeasurement, Scenario};
 use crate::geometry::Pose2;
 use nalgebra::Matrix3;
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// One odometry step: pose `k + 1` seen from pose `k`.
 #[derive(Debug, Clone, PartialEq)]
@@ -181,6 +181,64 @@ fn check_shared(
         }
     }
     Ok(())
+}
+
+/// The records of a single-vehicle data file: for each line that is not blank or a `#` comment,
+/// its 1-based number, its tag (one of `kinds`, each with its count of fields after the tag) and
+/// its fields after the tag.
+///
+/// # Errors
+/// [`Slam2dError::Format`] naming the line: an unknown tag, a wrong field count.
+pub(crate) fn records<'t>(
+    path: &Path,
+    text: &'t str,
+    kinds: &[(&str, usize)],
+) -> Result<Vec<(usize, &'t str, Vec<&'t str>)>> {
+    let mut out = Vec::new();
+    for (n, raw) in text.lines().enumerate() {
+        let line = n + 1;
+        let fields: Vec<&str> = raw.split_whitespace().collect();
+        let Some((&tag, rest)) = fields.split_first() else { continue };
+        if tag.starts_with('#') {
+            continue;
+        }
+        let Some(&(_, count)) = kinds.iter().find(|(k, _)| *k == tag) else {
+            let names: Vec<&str> = kinds.iter().map(|k| k.0).collect();
+            return Err(format_error(
+                path,
+                line,
+                format!("unknown record {tag:?} (expected {})", names.join(" or ")),
+            ));
+        };
+        if rest.len() != count {
+            return Err(format_error(
+                path,
+                line,
+                format!("{tag} takes {count} fields, found {}", rest.len()),
+            ));
+        }
+        out.push((line, tag, rest.to_vec()));
+    }
+    Ok(out)
+}
+
+/// `fields` as finite numbers.
+///
+/// # Errors
+/// [`Slam2dError::Format`] naming the line and the first field that is not a finite number.
+pub(crate) fn numbers(path: &Path, line: usize, fields: &[&str]) -> Result<Vec<f64>> {
+    fields
+        .iter()
+        .map(|f| match f.parse::<f64>() {
+            Ok(x) if x.is_finite() => Ok(x),
+            _ => Err(format_error(path, line, format!("{f:?} is not a finite number"))),
+        })
+        .collect()
+}
+
+/// A [`Slam2dError::Format`] of `path` at `line`.
+pub(crate) fn format_error(path: &Path, line: usize, message: String) -> Slam2dError {
+    Slam2dError::Format { path: path.to_path_buf(), line, message }
 }
 
 /// The information matrix of covariance `c`, if `c` is symmetric positive definite.

@@ -11,7 +11,7 @@
 //! `truth.txt` is the data set's own least-squares estimate of the trajectory (not an independent
 //! measurement); only its first three numbers per line are read.
 
-use super::chain::{Chain, Step, information2, information3};
+use super::chain::{Chain, Step, format_error, information2, information3, numbers, records};
 use crate::error::{Result, Slam2dError};
 use crate::format::RobotMeasurement;
 use crate::geometry::{Point2, Pose2};
@@ -41,51 +41,27 @@ const POSE_ID_OFFSET: u64 = 100_000;
 /// landmark id that is not a non-negative integer, a covariance that is not positive definite.
 /// [`Slam2dError::Scenario`] for a file without `STEP` records.
 pub fn parse_dlr(path: &Path, text: &str, options: &DlrOptions) -> Result<Chain> {
-    let error =
-        |line: usize, message: String| Slam2dError::Format { path: path.to_path_buf(), line, message };
+    let error = |line: usize, message: String| format_error(path, line, message);
     let mut steps = Vec::new();
     // (pose index, landmark, point, information)
     let mut seen: Vec<(usize, u64, Point2, Matrix2<f64>)> = Vec::new();
-    for (n, raw) in text.lines().enumerate() {
-        let line = n + 1;
-        let fields: Vec<&str> = raw.split_whitespace().collect();
-        let Some(&tag) = fields.first() else { continue };
-        if tag.starts_with('#') {
-            continue;
-        }
-        let expected = match tag {
-            "STEP" => 10,
-            "LANDMARK_C" => 8,
-            _ => return Err(error(line, format!("unknown record {tag:?} (expected STEP or LANDMARK_C)"))),
-        };
-        if fields.len() != expected {
-            return Err(error(
-                line,
-                format!("{tag} takes {} fields, found {}", expected - 1, fields.len() - 1),
-            ));
-        }
-        let mut v = [0.0; 9];
-        let numeric = if tag == "STEP" { 9 } else { 6 };
-        for (x, f) in v.iter_mut().zip(&fields[1..=numeric]) {
-            *x = match f.parse::<f64>() {
-                Ok(x) if x.is_finite() => x,
-                _ => return Err(error(line, format!("{f:?} is not a finite number"))),
-            };
-        }
+    for (line, tag, fields) in records(path, text, &[("STEP", 9), ("LANDMARK_C", 7)])? {
+        let v = numbers(path, line, &fields[..if tag == "STEP" { 9 } else { 6 }])?;
         if tag == "STEP" {
-            let [dx, dy, dt, cxx, cxy, cyy, cxt, cyt, ctt] = v;
+            let (dx, dy, dt) = (v[0], v[1], v[2]);
+            let (cxx, cxy, cyy, cxt, cyt, ctt) = (v[3], v[4], v[5], v[6], v[7], v[8]);
             let c = Matrix3::new(cxx, cxy, cxt, cxy, cyy, cyt, cxt, cyt, ctt);
             let information = information3(c)
                 .ok_or_else(|| error(line, "the step covariance is not positive definite".into()))?;
             steps.push(Step { z: Pose2::new(dx, dy, dt), information });
         } else {
-            let id = fields[7].parse::<u64>().map_err(|_| {
-                error(line, format!("landmark id {:?} is not a non-negative integer", fields[7]))
+            let id = fields[6].parse::<u64>().map_err(|_| {
+                error(line, format!("landmark id {:?} is not a non-negative integer", fields[6]))
             })?;
             if options.drop_landmarks.contains(&id) {
                 continue;
             }
-            let [px, py, _quality, cxx, cxy, cyy, ..] = v;
+            let (px, py, cxx, cxy, cyy) = (v[0], v[1], v[3], v[4], v[5]);
             let information = information2(Matrix2::new(cxx, cxy, cxy, cyy))
                 .ok_or_else(|| error(line, "the sighting covariance is not positive definite".into()))?;
             seen.push((steps.len(), id, Point2::new(px, py), information));

@@ -8,7 +8,7 @@
 //! at 10 m). [`VictoriaParkOptions::cartesian`] keeps the point and its covariance instead.
 //! Poses and landmarks share one numbering in the file and never collide; the ids are kept.
 
-use super::chain::{Chain, Step, information2, information3};
+use super::chain::{Chain, Step, format_error, information2, information3, numbers, records};
 use crate::error::{Result, Slam2dError};
 use crate::format::RobotMeasurement;
 use crate::geometry::{Point2, Pose2};
@@ -36,44 +36,20 @@ const ISOTROPIC_TOLERANCE: f64 = 1e-4;
 /// definite (or, for the bearing-range reading, not isotropic), a landmark id that is also a
 /// pose id. [`Slam2dError::Scenario`] for a file without odometry.
 pub fn parse_victoria_park(path: &Path, text: &str, options: VictoriaParkOptions) -> Result<Chain> {
-    let error =
-        |line: usize, message: String| Slam2dError::Format { path: path.to_path_buf(), line, message };
+    let error = |line: usize, message: String| format_error(path, line, message);
     let mut pose_index: BTreeMap<u64, usize> = BTreeMap::new();
     let mut pose_ids: Vec<u64> = Vec::new();
     let mut steps = Vec::new();
     let mut sightings = Vec::new();
     let mut landmark_line: BTreeMap<u64, usize> = BTreeMap::new();
-    for (n, raw) in text.lines().enumerate() {
-        let line = n + 1;
-        let fields: Vec<&str> = raw.split_whitespace().collect();
-        let Some(&tag) = fields.first() else { continue };
-        if tag.starts_with('#') {
-            continue;
-        }
-        let expected = match tag {
-            "ODOMETRY" => 12,
-            "LANDMARK" => 8,
-            _ => return Err(error(line, format!("unknown record {tag:?} (expected ODOMETRY or LANDMARK)"))),
-        };
-        if fields.len() != expected {
-            return Err(error(
-                line,
-                format!("{tag} takes {} fields, found {}", expected - 1, fields.len() - 1),
-            ));
-        }
+    for (line, tag, fields) in records(path, text, &[("ODOMETRY", 11), ("LANDMARK", 7)])? {
         let id = |k: usize, what: &str| -> Result<u64> {
             fields[k]
                 .parse::<u64>()
                 .map_err(|_| error(line, format!("{what} {:?} is not a non-negative integer", fields[k])))
         };
-        let mut values = [0.0; 11];
-        for (v, f) in values.iter_mut().zip(&fields[3..]) {
-            *v = match f.parse::<f64>() {
-                Ok(x) if x.is_finite() => x,
-                _ => return Err(error(line, format!("{f:?} is not a finite number"))),
-            };
-        }
-        let (i, j) = (id(1, "pose")?, id(2, if tag == "ODOMETRY" { "pose" } else { "landmark" })?);
+        let values = numbers(path, line, &fields[2..])?;
+        let (i, j) = (id(0, "pose")?, id(1, if tag == "ODOMETRY" { "pose" } else { "landmark" })?);
         if tag == "ODOMETRY" {
             if pose_ids.is_empty() {
                 pose_index.insert(i, 0);
@@ -86,10 +62,9 @@ pub fn parse_victoria_park(path: &Path, text: &str, options: VictoriaParkOptions
             if pose_index.contains_key(&j) {
                 return Err(error(line, format!("odometry reaches pose {j} a second time")));
             }
-            let [dx, dy, dt, c11, c12, c13, c22, c23, c33] = [
-                values[0], values[1], values[2], values[3], values[4], values[5], values[6], values[7],
-                values[8],
-            ];
+            let (dx, dy, dt) = (values[0], values[1], values[2]);
+            let (c11, c12, c13, c22, c23, c33) =
+                (values[3], values[4], values[5], values[6], values[7], values[8]);
             let c = Matrix3::new(c11, c12, c13, c12, c22, c23, c13, c23, c33);
             let information = information3(c)
                 .ok_or_else(|| error(line, "the odometry covariance is not positive definite".into()))?;
@@ -103,7 +78,7 @@ pub fn parse_victoria_park(path: &Path, text: &str, options: VictoriaParkOptions
                     format!("sighting from pose {i}, which no odometry has reached yet"),
                 ));
             };
-            let [dx, dy, c11, c12, c22] = [values[0], values[1], values[2], values[3], values[4]];
+            let (dx, dy, c11, c12, c22) = (values[0], values[1], values[2], values[3], values[4]);
             let c = Matrix2::new(c11, c12, c12, c22);
             let m = if options.cartesian {
                 let information = information2(c)
