@@ -184,7 +184,12 @@ fn run_writes_maps_and_a_timeline() {
     assert!(robots.iter().filter(|r| r["alive"] == true).all(merged));
     assert_eq!(robots[1]["alive"], false, "r1 failed at step 40");
     for r in ["r0", "r2", "r3"] {
-        assert!(out_dir.join(format!("map_{r}.g2o")).exists());
+        // Each final map carries its landmarks' covariances.
+        let path = out_dir.join(format!("map_{r}.g2o"));
+        let text = std::fs::read_to_string(&path).unwrap();
+        let map = slam2d::format::parse_map(&path, &text).unwrap();
+        let covariances = slam2d::format::parse_map_covariances(&path, &text).unwrap();
+        assert_eq!(covariances.len(), map.landmarks.len(), "{r}");
     }
     assert_run_refuses(&scen, "--fail", "nobody@3", &out_dir, "nobody");
     assert_run_refuses(&scen, "--fail", "r1", &out_dir, "NAME@STEP");

@@ -8,7 +8,7 @@ use clap::Args;
 use comms::{NodeId, Stats, Version};
 use serde::Serialize;
 use slam2d::Scenario;
-use slam2d::format::write_map;
+use slam2d::format::write_map_with_covariances;
 use slam2d::score::aligned_error;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -139,9 +139,10 @@ pub fn exec(args: RunArgs) -> Result<(), CliError> {
         let rmse =
             run.finals[i].as_ref().and_then(|m| aligned_error(&m.map.landmarks, &truth)).map(|s| s.rmse);
         if let Some(m) = &run.finals[i] {
-            write_map(
+            write_map_with_covariances(
                 &out.join(format!("map_{name}.g2o")),
                 &m.map,
+                &m.covariances,
                 &format!("cfgslam run {}: global map of robot {name}", dir.display()),
             )?;
         }

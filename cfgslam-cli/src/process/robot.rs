@@ -7,7 +7,7 @@ use super::team_file::TeamFile;
 use crate::team::{AsyncOptions, Feed, SlamAgent, reveal_times};
 use comms::zenoh::{TlsFiles, ZenohConfig, ZenohTransport};
 use comms::{Agent, Ed25519Seals, Node, NodeId, SecretKey, Transport, drive};
-use slam2d::format::{RobotFile, RobotStream, SharedFile, write_atomic, write_map};
+use slam2d::format::{RobotFile, RobotStream, SharedFile, write_atomic, write_map_with_covariances};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -246,8 +246,13 @@ fn next_epoch(path: &Path) -> Result<u64, String> {
 /// reader never sees half of one.
 fn write_outputs(out: &Path, name: &str, agent: &SlamAgent<'_>, status: &RobotStatus) -> Result<(), String> {
     if let Some(m) = agent.global() {
-        write_map(&out.join(format!("map_{name}.g2o")), &m.map, &format!("cfgslam robot {name}: global map"))
-            .map_err(|e| e.to_string())?;
+        write_map_with_covariances(
+            &out.join(format!("map_{name}.g2o")),
+            &m.map,
+            &m.covariances,
+            &format!("cfgslam robot {name}: global map"),
+        )
+        .map_err(|e| e.to_string())?;
     }
     let json = serde_json::to_string_pretty(status).map_err(|e| e.to_string())?;
     let path = out.join(format!("status_{name}.json"));

@@ -7,8 +7,8 @@ use super::sample::Sample;
 use super::slot_map::{LinearisedAt, SlotMap};
 use comms::{Agent, NodeId, Slots, Version};
 use slam2d::distributed::{
-    Condensation, ContributedMap, LocalOptions, MergeResult, SharedVariable, condense_after, coverage, merge,
-    merge_step, recondense_releasing,
+    Condensation, ContributedMap, LocalOptions, MergeOptions, MergeResult, SharedVariable, condense_after,
+    coverage, merge, merge_covariances, merge_step, recondense_releasing,
 };
 use slam2d::format::{GlobalMap, RobotFile, RobotMeasurement, RobotStream, Scenario, SharedFile};
 use slam2d::score::aligned_error;
@@ -364,6 +364,18 @@ impl Agent for SlamAgent<'_> {
         if self.pending || self.global.is_none() {
             let tick = self.timeline.last().map_or(0, |s| s.tick) + 1;
             self.merge_now(tick, slots);
+        }
+        // The merges of a mission skip the marginals; the final map gets them once.
+        let maps: Vec<ContributedMap> = slots.payloads().map(|(_, _, p)| p.map.clone()).collect();
+        let mut options = self.options.merge.clone();
+        options.shared_frame = self.names.first().cloned();
+        options.covariance_limit = MergeOptions::default().covariance_limit;
+        if let Some(g) = self.global.as_mut()
+            && g.covariances.is_empty()
+            && let Ok(c) = merge_covariances(&maps, self.shared, &options, g)
+        {
+            g.covariances = c.landmarks;
+            g.base_covariances = c.bases;
         }
     }
 

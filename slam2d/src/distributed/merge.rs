@@ -5,9 +5,10 @@ use super::global_graph::{Solve, merge_releasing};
 use super::map::ContributedMap;
 use super::merge_result::MergeResult;
 use super::options::{MergeMethod, MergeOptions};
-use super::substitution::{merge_by_substitution, step_by_substitution};
+use super::substitution::{merge_by_substitution, step_by_substitution, substituted_covariances};
 use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, SharedFile};
+use crate::graph::SolutionCovariances;
 use std::collections::BTreeSet;
 use std::time::Instant;
 
@@ -76,6 +77,22 @@ pub fn merge_step(
         merge_releasing(maps, shared, options, released, None, true, Solve::StepFrom(from))?;
     result.seconds = start.elapsed().as_secs_f64();
     Ok(result)
+}
+
+/// The landmark and base-frame marginals of `merged`, a merge of `maps` made without them (a
+/// team's merges skip them, [`MergeOptions::covariance_limit`] 0), at its solution: what the
+/// merge would have computed with `options`' limit. The map is left as it is.
+///
+/// # Errors
+/// As [`merge`]; a singular linearisation.
+pub fn merge_covariances(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    merged: &MergeResult,
+) -> Result<SolutionCovariances> {
+    options.validate()?;
+    substituted_covariances(maps, shared, options, &merged.released(), merged.report.values())
 }
 
 /// Refuses two robots' maps that carry the same measurements (equal apart from the robot's name

@@ -72,7 +72,7 @@ pub use global_graph::{map_factors, origin_key};
 pub use held::coverage;
 pub use keyframes::{Keyframes, Partition};
 pub use map::{ContributedMap, MapFactor, SharedVariable};
-pub use merge::{merge, merge_step};
+pub use merge::{merge, merge_covariances, merge_step};
 pub use merge_result::{CopyTest, MergeReport, MergeResult};
 pub use options::{
     COARSE_FIRST_MERGE, DistributedOptions, FEEDBACK_KEEP, LocalOptions, MergeMethod, MergeOptions,
