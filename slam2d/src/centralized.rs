@@ -9,7 +9,7 @@
 //! result is expressed in: the optimum is the same up to that rigid transform.
 
 use crate::error::{Result, Slam2dError};
-use crate::format::{GlobalMap, RobotFile, Scenario};
+use crate::format::{GlobalMap, RobotFile, Scenario, SharedFile};
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{
     FactorOptions, Fit, PriorFrame, SolutionCovariances, adjoint, initialise_shared_points, insert_poses,
@@ -99,21 +99,8 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
         scenario.robots.iter().map(|r| options.init.apply(r)).collect::<Result<_>>()?;
     let local: Vec<BTreeMap<u64, Point2>> = robots.iter().map(|r| r.initial_landmarks()).collect();
     let frames = initialise_base_frames(&local, 0);
-    let build = |factors: &FactorOptions| -> Result<NonlinearFactorGraph> {
-        let mut graph = NonlinearFactorGraph::new();
-        for &r in &frames.order {
-            let prior_frame = if r == 0 { PriorFrame::Local } else { PriorFrame::RelativeToFix };
-            for f in robot_factors(&robots[r], robot_label(r)?, prior_frame, factors)? {
-                graph.add_boxed(f);
-            }
-        }
-        if let Some(shared) = &scenario.shared {
-            for f in shared_factors(shared)? {
-                graph.add_boxed(f);
-            }
-        }
-        Ok(graph)
-    };
+    let build =
+        |factors: &FactorOptions| global_graph(&robots, &frames.order, scenario.shared.as_ref(), factors);
     let mut values = Values::new();
     let mut fixed = BTreeSet::new();
     for &r in &frames.order {
@@ -239,27 +226,19 @@ pub fn centralized_error(
     trajectories: &BTreeMap<String, BTreeMap<u64, Pose2>>,
     landmarks: &BTreeMap<u64, Point2>,
 ) -> Result<f64> {
-    // Pose priors of the first robot are in its local frame, the others' relative to their FIX.
     let first = &scenario.robots[0];
-    let to_first = {
-        match trajectories.get(&first.name).and_then(|t| t.get(&first.fix)) {
-            Some(x) => first.poses[&first.fix].compose(&x.inverse()),
-            None => {
-                return Err(Slam2dError::InvalidParameter(format!(
-                    "the solution has no trajectory of robot {}",
-                    first.name
-                )));
-            }
-        }
+    let Some(x) = trajectories.get(&first.name).and_then(|t| t.get(&first.fix)) else {
+        return Err(Slam2dError::InvalidParameter(format!(
+            "the solution has no trajectory of robot {}",
+            first.name
+        )));
     };
-    let mut graph = NonlinearFactorGraph::new();
+    // Into the first robot's frame, where global_graph puts its pose priors.
+    let to_first = first.poses[&first.fix].compose(&x.inverse());
+    let all: Vec<usize> = (0..scenario.robots.len()).collect();
+    let graph = global_graph(&scenario.robots, &all, scenario.shared.as_ref(), factors)?;
     let mut values = Values::new();
     for (r, robot) in scenario.robots.iter().enumerate() {
-        let label = robot_label(r)?;
-        let prior_frame = if r == 0 { PriorFrame::Local } else { PriorFrame::RelativeToFix };
-        for f in robot_factors(robot, label, prior_frame, factors)? {
-            graph.add_boxed(f);
-        }
         let trajectory = trajectories.get(&robot.name);
         for id in robot.poses.keys() {
             let Some(x) = trajectory.and_then(|t| t.get(id)) else {
@@ -268,12 +247,7 @@ pub fn centralized_error(
                     robot.name
                 )));
             };
-            values.insert(pose_key(label, *id)?, to_first.compose(x));
-        }
-    }
-    if let Some(shared) = &scenario.shared {
-        for f in shared_factors(shared)? {
-            graph.add_boxed(f);
+            values.insert(pose_key(robot_label(r)?, *id)?, to_first.compose(x));
         }
     }
     for k in graph.keys() {
@@ -288,6 +262,30 @@ pub fn centralized_error(
         }
     }
     Ok(graph.error(&values)?)
+}
+
+/// The centralized graph of robots `order` (indices into `robots`, robot 0 the frame of the
+/// global graph: its pose priors are in its local frame, the others' relative to their FIX) and
+/// the shared factors.
+fn global_graph(
+    robots: &[RobotFile],
+    order: &[usize],
+    shared: Option<&SharedFile>,
+    factors: &FactorOptions,
+) -> Result<NonlinearFactorGraph> {
+    let mut graph = NonlinearFactorGraph::new();
+    for &r in order {
+        let prior_frame = if r == 0 { PriorFrame::Local } else { PriorFrame::RelativeToFix };
+        for f in robot_factors(&robots[r], robot_label(r)?, prior_frame, factors)? {
+            graph.add_boxed(f);
+        }
+    }
+    if let Some(shared) = shared {
+        for f in shared_factors(shared)? {
+            graph.add_boxed(f);
+        }
+    }
+    Ok(graph)
 }
 
 /// The id of robot `r`'s pose `i` in an exported global graph: `(r + 1) · 10⁷ + i`.
