@@ -33,7 +33,7 @@ pub enum ImportCommand {
     VictoriaPark(VictoriaParkArgs),
     /// The DLR Spatial Cognition data set (its `.circles` file), one vehicle cut into K robots as
     /// for victoria-park; sightings as points with their covariances; the data set's reference
-    /// trajectory (an estimate, not measured truth) written as truth_<NAME>.g2o.
+    /// trajectory (an estimate, not measured truth) written as `truth_<NAME>.g2o`.
     #[command(
         after_help = "Examples:\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --robots 4 --out /tmp/dlr4\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --drop-misassociated --out /tmp/dlr1"
     )]

@@ -45,7 +45,7 @@ pub struct SolveArgs {
     /// An SVG picture to write.
     #[arg(long)]
     svg: Option<PathBuf>,
-    /// A directory (created) to write each robot's trajectory to, as trajectory_<NAME>.g2o
+    /// A directory (created) to write each robot's trajectory to, as `trajectory_<NAME>.g2o`
     /// (VERTEX_SE2 lines in the map's frame; of a distributed solve, the last linearisation
     /// point).
     #[arg(long)]
