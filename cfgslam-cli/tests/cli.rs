@@ -341,10 +341,11 @@ fn import_single_vehicle_data_sets_then_solve() {
         read_json(&team)["centralized_error"].as_f64().unwrap(),
     );
     assert!((t / c - 1.0).abs() < 1e-6, "team {t}, centralized {c}");
-    for map in ["c.g2o", "d.g2o"] {
+    // The team's map carries its covariances; the centralized baseline's does not.
+    for (map, lines) in [("d.g2o", 52), ("c.g2o", 0)] {
         let text = std::fs::read_to_string(dir.join(map)).unwrap();
         let covariances = slam2d::format::parse_map_covariances(&dir.join(map), &text).unwrap();
-        assert_eq!(covariances.len(), 52, "{map}: a covariance line per landmark");
+        assert_eq!(covariances.len(), lines, "{map}");
     }
     let seg2 = std::fs::read_to_string(poses.join("trajectory_seg2.g2o")).unwrap();
     assert_eq!(seg2.lines().filter(|l| l.starts_with("VERTEX_SE2 ")).count(), 465);

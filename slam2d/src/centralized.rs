@@ -38,8 +38,10 @@ pub struct CentralizedOptions {
     /// How each robot's estimate is initialised before the base frames are placed (default:
     /// from the file).
     pub init: Initialisation,
-    /// Compute each landmark's marginal covariance (skipped above this many landmarks, as the
-    /// joint covariance is dense; default 600, as the merge's).
+    /// Compute each landmark's and base frame's marginal covariance when the map has at most
+    /// this many landmarks (the joint covariance is dense; default 0: none, so that the
+    /// centralized solve, the baseline of every comparison, costs what it did; the merges' limit
+    /// is 600).
     pub covariance_limit: usize,
 }
 
@@ -51,7 +53,7 @@ impl Default for CentralizedOptions {
             polish_step_tol: 0.0,
             factors: FactorOptions::default(),
             init: Initialisation::default(),
-            covariance_limit: 600,
+            covariance_limit: 0,
         }
     }
 }
@@ -183,7 +185,7 @@ pub fn solve_centralized(scenario: &Scenario, options: &CentralizedOptions) -> R
         }
     }
     let mut covariances = SolutionCovariances::default();
-    if map.landmarks.len() <= options.covariance_limit {
+    if !map.landmarks.is_empty() && map.landmarks.len() <= options.covariance_limit {
         let keys: Vec<(u64, factorgraph::Key)> =
             map.landmarks.keys().map(|j| Ok((*j, landmark_key(*j)?))).collect::<Result<_>>()?;
         // A base B = X ∘ P⁻¹ (X the FIX pose's variable, P its value in the robot's file).

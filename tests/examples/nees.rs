@@ -95,7 +95,9 @@ fn main() {
         let mut running: Vec<Vec<f64>> = vec![Vec::new(); METHODS.len()];
         for seed in 1..=seeds {
             let scenario = simulate(kind, &params, seed).unwrap();
-            let c = solve_centralized(&scenario, &CentralizedOptions::default()).unwrap();
+            let with_covariances =
+                CentralizedOptions { covariance_limit: 600, ..CentralizedOptions::default() };
+            let c = solve_centralized(&scenario, &with_covariances).unwrap();
             let p = solve_distributed(&scenario, &DistributedOptions::paper()).unwrap();
             let d = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
             let mut options = DistributedOptions::default();

@@ -12,7 +12,8 @@ fn relative(a: &nalgebra::DMatrix<f64>, b: &nalgebra::DMatrix<f64>) -> f64 {
 fn the_defaults_marginals_are_the_centralized_ones() {
     for (kind, seed) in [(ScenarioKind::Box, 3), (ScenarioKind::Hallway, 4)] {
         let scenario = simulate(kind, &SimParams::for_kind(kind), seed).unwrap();
-        let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+        let options = slam2d::CentralizedOptions { covariance_limit: 600, ..tests::tight_centralized() };
+        let central = solve_centralized(&scenario, &options).unwrap();
         let team = solve_distributed(&scenario, &DistributedOptions::default()).unwrap();
         assert_eq!(team.merged.covariances.len(), central.covariances.len(), "{kind:?}");
         assert_eq!(central.base_covariances.len(), scenario.robots.len() - 1, "{kind:?}");

@@ -46,7 +46,10 @@ pub fn exec(args: PlotArgs) -> Result<(), CliError> {
             });
         }
         Some(Method::Centralized) => {
-            let c = solve_centralized(&scenario, &CentralizedOptions::default())?;
+            let c = solve_centralized(
+                &scenario,
+                &CentralizedOptions { covariance_limit: 600, ..Default::default() },
+            )?;
             loaded.push(LabeledMap {
                 label: "centralized (solved now), 95% ellipses".into(),
                 map: c.map,
