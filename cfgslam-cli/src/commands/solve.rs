@@ -428,13 +428,10 @@ fn write_trajectories(
     trajectories: &BTreeMap<String, BTreeMap<u64, slam2d::Pose2>>,
     header: &str,
 ) -> Result<(), CliError> {
-    use std::fmt::Write as _;
     std::fs::create_dir_all(dir).map_err(|e| CliError::Input(format!("{}: {e}", dir.display())))?;
     for (name, poses) in trajectories {
-        let mut text = format!("# {header}\n# trajectory of robot {name}, map frame\n");
-        for (id, p) in poses {
-            let _ = writeln!(text, "VERTEX_SE2 {id} {} {} {}", p.x, p.y, p.theta);
-        }
+        let text =
+            slam2d::format::format_poses(poses, &format!("{header}\ntrajectory of robot {name}, map frame"));
         write_file(&dir.join(format!("trajectory_{name}.g2o")), &text)?;
     }
     Ok(())

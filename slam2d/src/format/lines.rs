@@ -119,6 +119,19 @@ pub(super) fn parse_points(path: &Path, text: &str) -> Result<BTreeMap<u64, Poin
     Ok(out)
 }
 
+/// A file of poses (truth, trajectories): each line of `header` as a `#` comment, then a
+/// `VERTEX_SE2 id x y theta` line per pose.
+pub fn format_poses(poses: &BTreeMap<u64, Pose2>, header: &str) -> String {
+    let mut s = String::new();
+    for h in header.lines() {
+        let _ = writeln!(s, "# {h}");
+    }
+    for (id, p) in poses {
+        let _ = writeln!(s, "VERTEX_SE2 {id} {} {} {}", p.x, p.y, p.theta);
+    }
+    s
+}
+
 pub(super) fn parse_poses(path: &Path, text: &str) -> Result<BTreeMap<u64, Pose2>> {
     let p = Parser { path };
     let mut out = BTreeMap::new();

@@ -17,6 +17,7 @@ mod scenario;
 mod shared;
 
 pub use atomic::write_atomic;
+pub use lines::format_poses;
 pub use map::{
     GlobalMap, format_map, format_map_with_covariances, parse_map, parse_map_covariances, read_map,
     write_map, write_map_with_covariances,

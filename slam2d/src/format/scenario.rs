@@ -1,13 +1,12 @@
 //! A scenario directory: every robot's file, `shared.g2o` and the truth.
 
-use super::lines::{parse_points, parse_poses, read_text, write_text};
+use super::lines::{format_poses, parse_points, parse_poses, read_text, write_text};
 use super::map::{GlobalMap, format_map};
 use super::robot::{RobotFile, format_robot_file, parse_robot_file, valid_robot_name};
 use super::shared::{SharedFile, format_shared_file, parse_shared_file, reachable_points};
 use crate::error::{Result, Slam2dError};
 use crate::geometry::{Point2, Pose2};
 use std::collections::{BTreeMap, BTreeSet};
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// A scenario directory.
@@ -141,11 +140,8 @@ impl Scenario {
             )?;
         }
         for (name, poses) in &self.truth_poses {
-            let mut s = format!("# {header}\n# truth of robot {name}, world frame\n");
-            for (id, p) in poses {
-                let _ = writeln!(s, "VERTEX_SE2 {id} {} {} {}", p.x, p.y, p.theta);
-            }
-            write_text(&dir.join(format!("truth_{name}.g2o")), &s)?;
+            let text = format_poses(poses, &format!("{header}\ntruth of robot {name}, world frame"));
+            write_text(&dir.join(format!("truth_{name}.g2o")), &text)?;
         }
         Ok(())
     }
