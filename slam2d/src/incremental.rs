@@ -120,6 +120,7 @@ pub fn incremental_estimate(robot: &RobotFile, options: &IncrementalOptions) -> 
         landmarks: BTreeMap::new(),
         fix: ids[0],
         measurements: Vec::new(),
+        times: BTreeMap::new(),
     };
     let mut end = 0;
     while end < ids.len() {

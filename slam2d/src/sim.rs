@@ -415,6 +415,7 @@ pub fn simulate(kind: ScenarioKind, params: &SimParams, seed: u64) -> Result<Sce
             landmarks: BTreeMap::new(),
             fix: POSE_ID_BASE,
             measurements: vec![],
+            times: BTreeMap::new(),
         };
         let mut estimate = Pose2::identity();
         let mut truth = BTreeMap::new();

@@ -67,6 +67,10 @@ fn every_bad_robot_line_is_an_error_naming_file_and_line() {
         ("FIX 0\nFIX 1\n", "robot_a.g2o:4", "second FIX"),
         ("FIX 4\n", "robot_a.g2o:3", "pose 4 has no VERTEX_SE2"),
         ("EDGE_SE2 -1 1 1 0 0 100 0 0 100 0 100\n", "robot_a.g2o:3", "non-negative integer"),
+        ("# time 9 1.5\n", "robot_a.g2o:3", "time of pose 9, which has no VERTEX_SE2"),
+        ("# time 1 1.5\n# time 1 2.5\n", "robot_a.g2o:4", "a second time of pose 1"),
+        ("# time 1\n", "robot_a.g2o:3", "time takes 2 fields"),
+        ("# time 1 nan\n", "robot_a.g2o:3", "not finite"),
     ];
     for (line, place, what) in cases {
         let msg = robot_error(&format!("{head}{line}"));
@@ -78,6 +82,14 @@ fn every_bad_robot_line_is_an_error_naming_file_and_line() {
     let ok = parse_robot_file(Path::new("robot_a.g2o"), "a", &format!("# c\n\n{head}VERTEX_SE2 3 0 0 0\n"))
         .unwrap();
     assert_eq!(ok.fix, 0);
+    assert!(ok.times.is_empty());
+    // Time lines are comments to a plain g2o reader, and round-trip.
+    let timed =
+        parse_robot_file(Path::new("robot_a.g2o"), "a", &format!("{head}# time 0 0.25\n# time 1 1.5\n"))
+            .unwrap();
+    assert_eq!(timed.times, [(0, 0.25), (1, 1.5)].into_iter().collect());
+    let text = format_robot_file(&timed, "timed");
+    assert_eq!(parse_robot_file(Path::new("robot_a.g2o"), "a", &text).unwrap(), timed);
 }
 
 #[test]
@@ -100,6 +112,8 @@ fn a_robot_stream_reads_a_file_line_by_line_and_refuses_each_bad_line() {
         ("BR 1 7 0.1 -5 0.1 0.1", "range must be > 0"),
         ("FIX 4", "pose 4 has no VERTEX_SE2 yet"),
         ("BOGUS", "unknown tag"),
+        ("# time 4 1.0", "time of pose 4, which has no VERTEX_SE2 yet"),
+        ("# time x 1.0", "non-negative integer"),
     ];
     for (line, what) in cases {
         let mut stream = RobotStream::new(Path::new("<stdin>"), "a");
@@ -113,6 +127,37 @@ fn a_robot_stream_reads_a_file_line_by_line_and_refuses_each_bad_line() {
         stream.push("EDGE_SE2 0 1 1 0 0 100 0 0 100 0 100").unwrap();
         assert_eq!(stream.file().measurements.len(), 1);
     }
+}
+
+#[test]
+fn timed_lines_reveal_each_pose_at_its_time_with_the_measurements_it_completes() {
+    let text = "VERTEX_SE2 0 0 0 0\n# time 0 0\nVERTEX_SE2 1 1 0 0\n# time 1 2.5\nVERTEX_SE2 2 2 0 0\n# time 2 1\n\
+                VERTEX_XY 7 3 3\nEDGE_SE2 0 1 1 0 0 100 0 0 100 0 100\nEDGE_SE2 0 2 2 0 0 100 0 0 100 0 100\n\
+                BR 2 7 0.5 3 0.1 0.1\n";
+    let r = parse_robot_file(Path::new("robot_a.g2o"), "a", text).unwrap();
+    let lines = slam2d::format::timed_lines(&r).unwrap();
+    let at = |prefix: &str| lines.iter().find(|(_, l)| l.starts_with(prefix)).map(|(t, _)| *t).unwrap();
+    // Pose 2 (at 1 s) comes before pose 1 (at 2.5 s); an edge is known once both its poses are.
+    assert_eq!((at("VERTEX_XY 7"), at("VERTEX_SE2 2"), at("VERTEX_SE2 1")), (0.0, 1.0, 2.5));
+    assert_eq!((at("EDGE_SE2 0 2"), at("BR 2 7"), at("EDGE_SE2 0 1")), (1.0, 1.0, 2.5));
+    assert!(lines.windows(2).all(|w| w[0].0 <= w[1].0));
+    let mut stream = RobotStream::new(Path::new("<replay>"), "a");
+    for (_, line) in &lines {
+        stream.push(line).unwrap();
+    }
+    let mut back = stream.file().clone();
+    assert_eq!(
+        (&back.poses, &back.times, &back.landmarks, back.fix),
+        (&r.poses, &r.times, &r.landmarks, r.fix)
+    );
+    back.measurements.sort_by_key(|m| format!("{m:?}"));
+    let mut want = r.measurements.clone();
+    want.sort_by_key(|m| format!("{m:?}"));
+    assert_eq!(back.measurements, want);
+    // A pose without a time is named.
+    let mut untimed = r.clone();
+    untimed.times.remove(&1);
+    assert_eq!(slam2d::format::timed_lines(&untimed), Err(1));
 }
 
 #[test]

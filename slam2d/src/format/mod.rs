@@ -24,7 +24,7 @@ pub use map::{
 };
 pub use robot::{
     RobotFile, RobotMeasurement, RobotStream, format_robot_file, format_robot_measurement, parse_robot_file,
-    valid_robot_name,
+    timed_lines, valid_robot_name,
 };
 pub use scenario::Scenario;
 pub use shared::{

@@ -103,6 +103,9 @@ pub struct RobotFile {
     pub fix: u64,
     /// The measurements in file order.
     pub measurements: Vec<RobotMeasurement>,
+    /// When each pose was taken (seconds, `# time ID SECONDS` lines), on one clock shared by
+    /// the scenario's robots; empty for a file without time lines.
+    pub times: BTreeMap<u64, f64>,
 }
 
 impl RobotFile {
@@ -160,6 +163,7 @@ impl RobotFile {
                 .collect(),
             fix: self.fix,
             measurements,
+            times: self.times.iter().filter(|(k, _)| poses.contains(k)).map(|(k, v)| (*k, *v)).collect(),
         }
     }
 }
@@ -252,6 +256,17 @@ fn parse_robot_line(p: &Parser<'_>, l: &Line<'_>) -> Result<RobotLine> {
     })
 }
 
+/// A `# time ID SECONDS` comment (when pose `ID` was taken), parsed; `None` for any other line.
+fn parse_time_line(p: &Parser<'_>, number: usize, raw: &str) -> Result<Option<(u64, f64)>> {
+    let fields: Vec<&str> = raw.split_whitespace().collect();
+    if fields.first() != Some(&"#") || fields.get(1) != Some(&"time") {
+        return Ok(None);
+    }
+    let l = Line { number, fields: fields[1..].to_vec() };
+    p.arity(&l, 2, "ID SECONDS: when pose ID was taken")?;
+    Ok(Some((p.id(&l, 1)?, p.num(&l, 2)?)))
+}
+
 /// Parses one robot file.
 ///
 /// # Errors
@@ -304,8 +319,19 @@ pub fn parse_robot_file(path: &Path, name: &str, text: &str) -> Result<RobotFile
             return Err(p.err(line, format!("id {id} is both a pose and a landmark in this file")));
         }
     }
+    let mut times = BTreeMap::new();
+    for (i, raw) in text.lines().enumerate() {
+        if let Some((id, t)) = parse_time_line(&p, i + 1, raw)? {
+            if !poses.contains_key(&id) {
+                return Err(p.err(i + 1, format!("time of pose {id}, which has no VERTEX_SE2")));
+            }
+            if times.insert(id, t).is_some() {
+                return Err(p.err(i + 1, format!("a second time of pose {id}")));
+            }
+        }
+    }
     let fix = fix.unwrap_or_else(|| *poses.keys().next().unwrap_or(&0));
-    Ok(RobotFile { name: name.to_string(), poses, landmarks, fix, measurements })
+    Ok(RobotFile { name: name.to_string(), poses, landmarks, fix, measurements, times })
 }
 
 /// A robot file read line by line as its lines arrive (a robot's driver writing FORMAT.md lines
@@ -330,6 +356,7 @@ impl RobotStream {
             landmarks: BTreeMap::new(),
             fix: 0,
             measurements: Vec::new(),
+            times: BTreeMap::new(),
         };
         RobotStream { path: path.to_path_buf(), file, fixed: false, lines: 0 }
     }
@@ -342,6 +369,16 @@ impl RobotStream {
     pub fn push(&mut self, line: &str) -> Result<()> {
         self.lines += 1;
         let p = Parser { path: &self.path };
+        if let Some((id, t)) = parse_time_line(&p, self.lines, line)? {
+            if !self.file.poses.contains_key(&id) {
+                return Err(p.err(self.lines, format!("time of pose {id}, which has no VERTEX_SE2 yet")));
+            }
+            if self.file.times.contains_key(&id) {
+                return Err(p.err(self.lines, format!("a second time of pose {id}")));
+            }
+            self.file.times.insert(id, t);
+            return Ok(());
+        }
         let Some(mut l) = p.lines(line).into_iter().next() else { return Ok(()) };
         l.number = self.lines;
         let parsed = parse_robot_line(&p, &l)?;
@@ -416,6 +453,47 @@ pub fn format_robot_measurement(s: &mut String, m: &RobotMeasurement, pose_id: i
     s.push('\n');
 }
 
+/// The lines of `r` as its driver would write them live, each with the time it is known at:
+/// the landmarks' `VERTEX_XY` lines at the first pose's time, then per pose in time order (ties
+/// by id) its `VERTEX_SE2`, `# time` and `FIX` lines, then the measurements it completes (whose
+/// latest pose it is), in file order. Pushed into a [`RobotStream`] in this order, they make `r`
+/// with its measurements grouped by pose.
+///
+/// # Errors
+/// The id of a pose without a time.
+pub fn timed_lines(r: &RobotFile) -> std::result::Result<Vec<(f64, String)>, u64> {
+    let mut order: Vec<(f64, u64)> = Vec::with_capacity(r.poses.len());
+    for id in r.poses.keys() {
+        order.push((*r.times.get(id).ok_or(*id)?, *id));
+    }
+    order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let rank: BTreeMap<u64, usize> = order.iter().enumerate().map(|(k, (_, id))| (*id, k)).collect();
+    let mut completes: Vec<Vec<&RobotMeasurement>> = vec![Vec::new(); order.len()];
+    for m in &r.measurements {
+        if let Some(k) = m.poses().filter_map(|i| rank.get(&i).copied()).max() {
+            completes[k].push(m);
+        }
+    }
+    let first = order.first().map_or(0.0, |o| o.0);
+    let mut out: Vec<(f64, String)> =
+        r.landmarks.iter().map(|(j, p)| (first, format!("VERTEX_XY {j} {} {}", p.x, p.y))).collect();
+    for ((t, id), measurements) in order.iter().zip(completes) {
+        let p = r.poses[id];
+        out.push((*t, format!("VERTEX_SE2 {id} {} {} {}", p.x, p.y, p.theta)));
+        out.push((*t, format!("# time {id} {t}")));
+        if *id == r.fix {
+            out.push((*t, format!("FIX {id}")));
+        }
+        for m in measurements {
+            let mut line = String::new();
+            format_robot_measurement(&mut line, m, |i| i);
+            line.pop();
+            out.push((*t, line));
+        }
+    }
+    Ok(out)
+}
+
 /// A robot file's text.
 pub fn format_robot_file(r: &RobotFile, header: &str) -> String {
     let mut s = String::new();
@@ -424,6 +502,9 @@ pub fn format_robot_file(r: &RobotFile, header: &str) -> String {
     }
     for (id, p) in &r.poses {
         let _ = writeln!(s, "VERTEX_SE2 {id} {} {} {}", p.x, p.y, p.theta);
+        if let Some(t) = r.times.get(id) {
+            let _ = writeln!(s, "# time {id} {t}");
+        }
     }
     for (id, p) in &r.landmarks {
         let _ = writeln!(s, "VERTEX_XY {id} {} {}", p.x, p.y);

@@ -132,6 +132,7 @@ impl Chain {
                 landmarks: BTreeMap::new(),
                 fix: self.pose_ids[seg.start],
                 measurements,
+                times: BTreeMap::new(),
             });
         }
         Ok(Split { robots, reference })

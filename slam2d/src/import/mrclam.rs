@@ -519,6 +519,12 @@ pub fn import_mrclam(dir: &Path, options: &MrclamOptions) -> Result<MrclamImport
             landmarks: BTreeMap::new(),
             fix: id_of(0),
             measurements: Vec::new(),
+            // Seconds from the earliest odometry record of all robots, to the microsecond.
+            times: times
+                .iter()
+                .enumerate()
+                .map(|(i, t)| (id_of(i), ((t - start) * 1e6).round() / 1e6))
+                .collect(),
         };
         let mut pose = Pose2::identity();
         robot.poses.insert(id_of(0), pose);
