@@ -60,15 +60,15 @@ fn victoria_park_excerpt_reads_every_record() {
 fn victoria_park_excerpt_in_two_robots_merges_to_the_centralized_optimum() {
     let scenario =
         victoria_park_excerpt(VictoriaParkOptions::default()).split(2, "seg").unwrap().into_scenario();
-    // The feedback rounds converge only linearly here (each shrinks the step by about half), so
-    // after the default 10 rounds the maps agree to 1e-4 m and the objective, quadratic near its
-    // optimum, to 1e-9 relative; 40 rounds reach 1e-6 m.
-    let (worst, ratio) = team_against_centralized(&scenario, &DistributedOptions::default());
-    assert!(worst < 1e-4, "landmarks differ by {worst:e} m");
+    // The feedback rounds converge only linearly here (each shrinks the step by about half):
+    // 10 rounds leave the maps 1e-4 m apart (the objective, quadratic near its optimum, agrees
+    // to 1e-9 relative); the default cap of 50 is enough for 1e-6 m.
+    let ten = DistributedOptions { feedback_rounds: 10, ..DistributedOptions::default() };
+    let (worst, ratio) = team_against_centralized(&scenario, &ten);
+    assert!(worst < 1e-4, "after 10 rounds, landmarks differ by {worst:e} m");
     assert!((ratio - 1.0).abs() < 1e-9, "objective at the team's solution / centralized = {ratio}");
-    let forty = DistributedOptions { feedback_rounds: 40, ..DistributedOptions::default() };
-    let (worst, _) = team_against_centralized(&scenario, &forty);
-    assert!(worst < 1e-6, "after 40 rounds, landmarks differ by {worst:e} m");
+    let (worst, _) = team_against_centralized(&scenario, &DistributedOptions::default());
+    assert!(worst < 1e-6, "landmarks differ by {worst:e} m");
 }
 
 #[test]

@@ -195,7 +195,8 @@ fn keyframes(c: &Condensation) -> Vec<u64> {
 }
 
 /// With held segments a version covers exactly the measurements up to a keyframe (the last
-/// but `held - 1`), its keyframes stay in every later version, and the last covers everything.
+/// but `held - 1`), its keyframes stay in every later version, and the last covers everything;
+/// a dense version (before segments pay) covers everything known.
 #[test]
 fn held_segments_send_complete_segments_only() {
     for held in [1, 2] {
@@ -204,7 +205,13 @@ fn held_segments_send_complete_segments_only() {
         for (i, (known, c)) in vs.iter().enumerate() {
             let last = i + 1 == vs.len();
             let ks = keyframes(c);
-            let end = *ks.iter().max().expect("a version has keyframes");
+            let Some(&end) = ks.iter().max() else {
+                // Before segments pay, the automatic choice keeps the map dense: such a version
+                // covers everything known, and comes before any version with segments.
+                assert_eq!(c.covered, known.measurements.len(), "dense version {i}");
+                assert!(vs[..i].iter().all(|(_, p)| keyframes(p).is_empty()), "version {i}");
+                continue;
+            };
             let covered = known.measurements.iter().filter(|m| m.poses().all(|p| p <= end)).count();
             if last {
                 assert_eq!(c.covered, known.measurements.len());

@@ -71,7 +71,7 @@ pub fn condense_after(
     let mut solved = solve_local(&first, options)?;
     let mut initialised = first;
     let mut retried = false;
-    if let (Some(p), Some(other)) = (previous, other)
+    if let (Some(p), Some(other), true) = (previous, other, options.retry)
         && !p.fit.admits(&solved.fit)
     {
         retried = true;

@@ -31,6 +31,12 @@ pub(super) fn pose_variables(map: &ContributedMap) -> Vec<u64> {
     ids
 }
 
+/// While [`Keyframes::Auto`] keeps a robot's map dense, a version holding back segments covers
+/// everything once the measurements added since the last version are at least this many times
+/// the dense map's size: the team hears of the robot, and the dense versions cost at most a
+/// quarter of the raw data.
+const DENSE_GROWTH: f64 = 4.0;
+
 /// The keyframes of a condensation of `robot` holding back segments
 /// ([`LocalOptions::held_segments`] > 0) after `previous`, and the last keyframe its map covers
 /// (`None`: none yet). They depend on the structure of the data only, not on its values.
@@ -43,20 +49,36 @@ fn closed_keyframes(
     // The keyframes published before stay; those of the segments held back are cut anew with
     // what the robot knows now, but a version never ends before the one it follows.
     let mut keyframes = kept_keyframes(robot, previous);
-    let published = keyframes.last().copied();
+    // Where the previous version ended: the last pose it covered (its last keyframe, or, for a
+    // dense map, its last pose).
+    let published = previous.and_then(|p| {
+        robot.poses.keys().rev().find(|id| pose_key(0, **id).is_ok_and(|k| p.point.contains(k))).copied()
+    });
+    let mut dense_pays = false;
     match options.partition.keyframes {
         // Refused by validate with held segments: no keyframes to cut.
         Keyframes::None | Keyframes::Every(0) => {}
         Keyframes::Every(n) => keyframes = Keyframes::ids(robot, n),
         Keyframes::Auto => {
-            keyframes.extend(Keyframes::smallest(robot, 1000, keyframes.iter().max().copied()).0)
+            let (cut, _, dense) = Keyframes::smallest(robot, 1000, keyframes.iter().max().copied());
+            let sent = previous.filter(|p| p.covered > 0).map_or(0, |p| p.raw_floats);
+            let added = robot.raw_floats().saturating_sub(sent) as f64;
+            dense_pays = keyframes.is_empty() && cut.is_empty() && added >= DENSE_GROWTH * dense;
+            keyframes.extend(cut);
         }
     }
     keyframes.sort_unstable();
     keyframes.dedup();
     keyframes.retain(|id| *id != robot.fix);
-    let last = keyframes.len().checked_sub(options.held_segments).map(|i| keyframes[i]).max(published);
-    Ok((keyframes, last))
+    // Where the automatic choice keeps the map dense (it is smaller so: few landmarks, as in
+    // MRCLAM's room, or a short trajectory) there are no segments to hold back, and a dense map
+    // covering everything goes out once the data grew enough since the last one.
+    let last = if dense_pays {
+        robot.poses.keys().next_back().copied()
+    } else {
+        keyframes.len().checked_sub(options.held_segments).map(|i| keyframes[i])
+    };
+    Ok((keyframes, last.max(published)))
 }
 
 /// Whether a map that covers the poses up to keyframe `last` covers `m` (all its poses are at

@@ -34,7 +34,8 @@ pub struct LocalOptions {
     /// landmarks are then as well known as they will be), and so on. The map is linearised at
     /// the optimum of all the robot's data. The keyframes the previous version published stay;
     /// those of the segments held back are cut anew, but a version never covers less than the
-    /// one before.
+    /// one before. Where [`Keyframes::Auto`] keeps the map dense (it is smaller so), there are
+    /// no segments and nothing is held back.
     pub held_segments: usize,
     /// Start the optimiser from the previous condensation's optimum
     /// ([`condense_after`](super::condense_after)), the new part of the trajectory hung off it by
@@ -44,8 +45,14 @@ pub struct LocalOptions {
     /// optimiser's stop. Either way, when the previous condensation's
     /// [`Fit`](crate::graph::Fit) does not admit the optimum reached (a wrong basin), the other
     /// start is solved too and the lower error kept
-    /// ([`Condensation::retried`](super::Condensation::retried)).
+    /// ([`Condensation::retried`](super::Condensation::retried)), unless
+    /// [`LocalOptions::retry`] is off.
     pub warm_start: bool,
+    /// Solve the other start too when the previous condensation's fit does not admit the
+    /// optimum reached (default true). Off, a condensation is solved from its one start, as the
+    /// offline solve is: an asynchronous run makes its last version so, because which start wins
+    /// depends on the versions before it, and those on the run's timing.
+    pub retry: bool,
     /// In feedback rounds ([`recondense`](super::recondense)), a segment keeps its previous
     /// factor while its linearisation point holds within these
     /// ([`Relinearise::holds`]); `None` (the default here, and the paper's): every factor is
@@ -74,6 +81,7 @@ impl Default for LocalOptions {
             relinearise: None,
             held_segments: 0,
             warm_start: false,
+            retry: true,
             feedback_keep: None,
         }
     }
@@ -238,7 +246,9 @@ pub struct DistributedOptions {
     /// The global module.
     pub merge: MergeOptions,
     /// Rounds of relinearisation with global feedback ([`recondense`](super::recondense)) after
-    /// the first merge, at most (default 10; the paper's method: 0).
+    /// the first merge, at most (default 50; the paper's method: 0). Most problems stop well before
+    /// the cap by [`DistributedOptions::feedback_tol`]; large residuals under a robust kernel or
+    /// long bearing-range chains converge only linearly (MRCLAM with Cauchy: 42 rounds).
     pub feedback_rounds: usize,
     /// A round is taken only while the global map has moved by more than this (m, the largest
     /// change of a landmark or a base frame's origin, [`GlobalMap::largest_change`]) since the map
@@ -259,7 +269,7 @@ impl Default for DistributedOptions {
                 method: MergeMethod::Substitution { polish_step_tol: 0.0 },
                 ..MergeOptions::default()
             },
-            feedback_rounds: 10,
+            feedback_rounds: 50,
             ..DistributedOptions::paper()
         }
     }
