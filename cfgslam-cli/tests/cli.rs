@@ -148,6 +148,12 @@ fn error_paths_exit_1_with_one_line() {
     // Score without truth.
     let out = cfgslam(&["score", s(&scen), s(&dir.join("none.g2o"))]);
     assert_eq!(out.status.code(), Some(1));
+    // A replay by the data's times needs every pose's time, and a positive speed.
+    let team = dir.join("team");
+    let out = cfgslam(&["team", s(&good), "--out", s(&team), "--speed", "10"]);
+    assert_one_line_error(&out, 1, "robot_r0.g2o: pose 1000000 has no `# time 1000000 SECONDS` line");
+    let out = cfgslam(&["team", s(&good), "--out", s(&team), "--speed", "0"]);
+    assert_one_line_error(&out, 1, "--speed 0: data seconds per second must be > 0");
 }
 
 #[test]
@@ -261,6 +267,8 @@ fn import_mrclam_excerpt_then_solve() {
     assert!(
         header.starts_with("# cfgslam import mrclam") && header.contains("range sigma max(0.04 r, 0.1 m)")
     );
+    // Each pose with its time, from the data set's first odometry record.
+    assert!(header.contains("VERTEX_SE2 1000 0 0 0\n# time 1000 "), "{}", &header[..400]);
     let map = dir.join("map.g2o");
     let out =
         cfgslam(&["solve", s(&scen), "--method", "centralized", "--robust", "cauchy", "--out", s(&map)]);

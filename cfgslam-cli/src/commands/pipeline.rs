@@ -27,7 +27,7 @@ pub struct PipelineArgs {
     reject_associations: bool,
     /// After the mission, each robot re-condenses its measurements at its newest global map
     /// and publishes that version, at most this many times and while its map still moves
-    /// by more than 1e-9 m (default 10; with --paper, 0). The team converges to the
+    /// by more than 1e-9 m (default 50; with --paper, 0). The team converges to the
     /// centralized optimum.
     #[arg(long)]
     feedback: Option<usize>,

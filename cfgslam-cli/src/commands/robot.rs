@@ -5,12 +5,12 @@ use super::{CliError, read_file, seconds};
 use cfgslam_cli::process::{Input, RobotConfig, TeamFile, read_secret_key, run_robot};
 use clap::Args;
 use comms::zenoh::TlsFiles;
-use slam2d::format::{parse_robot_file, parse_shared_file};
+use slam2d::format::{parse_robot_file, parse_shared_file, timed_lines};
 use std::io::BufRead as _;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::time::Duration;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 /// Arguments of `cfgslam robot`.
 #[derive(Args)]
@@ -34,6 +34,14 @@ pub struct RobotArgs {
     /// Mission steps per second of a replay.
     #[arg(long, default_value_t = 50.0)]
     rate: f64,
+    /// Replay by the data's own times (the file's `# time` lines) at this many data seconds per
+    /// second (1: real time), instead of --rate steps per second.
+    #[arg(long, requires = "input", conflicts_with = "rate")]
+    speed: Option<f64>,
+    /// With --speed: the wall time (Unix seconds) at which the data clock reads 0 (default: when
+    /// the robot starts). Robots given one value stay in step, and a restarted robot catches up.
+    #[arg(long, requires = "speed", value_name = "UNIX_SECONDS")]
+    clock_start: Option<f64>,
     /// The team's shared.g2o, if it has one.
     #[arg(long)]
     shared: Option<PathBuf>,
@@ -102,7 +110,29 @@ pub fn exec(args: RobotArgs) -> Result<(), CliError> {
     let input = match &args.input {
         Some(path) => {
             let text = read_file(path)?;
-            Input::Replay { robot: parse_robot_file(path, &args.name, &text)?, rate: args.rate }
+            let robot = parse_robot_file(path, &args.name, &text)?;
+            match args.speed {
+                None => Input::Replay { robot, rate: args.rate },
+                Some(speed) => {
+                    if let Err(id) = timed_lines(&robot) {
+                        return Err(CliError::Input(format!(
+                            "{}: pose {id} has no `# time {id} SECONDS` line; --speed replays by the \
+                             data's own times (cfgslam import mrclam writes them), --rate one pose per step",
+                            path.display()
+                        )));
+                    }
+                    let start = match args.clock_start {
+                        None => SystemTime::now(),
+                        Some(s) if s.is_finite() && s >= 0.0 => UNIX_EPOCH + Duration::from_secs_f64(s),
+                        Some(s) => {
+                            return Err(CliError::Input(format!(
+                                "--clock-start {s}: a wall time in Unix seconds is >= 0"
+                            )));
+                        }
+                    };
+                    Input::Timed { robot, speed, start }
+                }
+            }
         }
         None => {
             let (tx, rx) = std::sync::mpsc::channel();

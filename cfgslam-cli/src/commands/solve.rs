@@ -70,7 +70,7 @@ pub struct SolveArgs {
     #[arg(long, value_name = "none|N|auto")]
     keyframes: Option<Keyframes>,
     /// At most this many rounds of relinearisation with global feedback after the first merge
-    /// (distributed only), while a round moves the map by more than 1e-9 m (default 10; with
+    /// (distributed only), while a round moves the map by more than 1e-9 m (default 50; with
     /// --paper, 0). Each round is one Gauss-Newton step of the centralized problem.
     #[arg(long)]
     feedback: Option<usize>,

@@ -1,11 +1,12 @@
 //! `cfgslam team`: every robot of a scenario as its own `cfgslam robot` process on loopback
 //! ([`cfgslam_cli::process::launch_team`]), then one table of how they ended.
 
+use super::pipeline::PipelineArgs;
 use super::{CliError, seconds};
-use cfgslam_cli::process::{LaunchOptions, Topology, launch_team};
-use clap::Args;
+use cfgslam_cli::process::{LaunchOptions, Pace, Topology, launch_team};
+use clap::{Args, Parser};
 use slam2d::score::raw_difference;
-use slam2d::{DistributedOptions, Scenario, solve_distributed};
+use slam2d::{Scenario, solve_distributed};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -26,6 +27,10 @@ pub struct TeamArgs {
     /// Mission steps per second of each robot's replay.
     #[arg(long, default_value_t = 50.0)]
     rate: f64,
+    /// Replay by the data's own times (the robot files' `# time` lines) at this many data
+    /// seconds per second (1: real time), on one clock for the team, instead of --rate.
+    #[arg(long, conflicts_with = "rate")]
+    speed: Option<f64>,
     /// A robot exits once the team agreed for this many seconds.
     #[arg(long, default_value_t = 2.0)]
     linger: f64,
@@ -43,6 +48,14 @@ pub struct TeamArgs {
     robot_args: Vec<String>,
 }
 
+/// The robots' flags after `--`, read as the pipeline's.
+#[derive(Parser)]
+#[command(no_binary_name = true)]
+struct RobotPipeline {
+    #[command(flatten)]
+    pipeline: PipelineArgs,
+}
+
 /// Launches the team and prints the table.
 pub fn exec(args: TeamArgs) -> Result<(), CliError> {
     let exe =
@@ -51,21 +64,42 @@ pub fn exec(args: TeamArgs) -> Result<(), CliError> {
         exe,
         topology: args.topology.clone(),
         tls: args.tls,
-        rate: args.rate,
+        pace: match args.speed {
+            Some(speed) if speed.is_finite() && speed > 0.0 => Pace::Time(speed),
+            Some(speed) => {
+                return Err(CliError::Input(format!("--speed {speed}: data seconds per second must be > 0")));
+            }
+            None => Pace::Steps(args.rate),
+        },
         linger: seconds("linger", args.linger)?,
         deadline: seconds("deadline", args.deadline)?,
         base_port: args.base_port,
         robot_args: args.robot_args.clone(),
     };
+    // The offline solve of the robots' pipeline (their flags after `--`), to compare with.
+    let pipeline = if args.no_compare {
+        None
+    } else {
+        match RobotPipeline::try_parse_from(&args.robot_args) {
+            Ok(p) => Some(p.pipeline.options()?.offline()),
+            Err(_) => {
+                eprintln!(
+                    "note: the flags after -- are not all the pipeline's: no offline solve to compare with"
+                );
+                None
+            }
+        }
+    };
     let started = Instant::now();
     let robots =
         launch_team(&args.dir, &args.out, &options, |line| eprintln!("{line}")).map_err(CliError::Input)?;
     let wall = started.elapsed().as_secs_f64();
-    let offline = if args.no_compare || !args.robot_args.is_empty() {
-        None
-    } else {
-        let scenario = Scenario::load(&args.dir)?;
-        Some(solve_distributed(&scenario, &DistributedOptions::default())?.merged.map)
+    let offline = match &pipeline {
+        None => None,
+        Some(options) => {
+            let scenario = Scenario::load(&args.dir)?;
+            Some(solve_distributed(&scenario, options)?.merged.map)
+        }
     };
     say!(
         "{:<8} {:>6} {:>6} {:>9} {:>12} {:>12} {:>12} {:>9} {:>8} {:>12}",

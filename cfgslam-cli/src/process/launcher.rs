@@ -5,10 +5,10 @@ use super::keys::{make_tls, new_secret_key, write_secret_key};
 use super::status::RobotStatus;
 use super::team_file::{TeamFile, TeamMember};
 use slam2d::Scenario;
-use slam2d::format::{GlobalMap, read_map};
+use slam2d::format::{GlobalMap, read_map, timed_lines};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Which robots link to which.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -44,6 +44,16 @@ impl std::str::FromStr for Topology {
     }
 }
 
+/// How the robots of a launched team replay their files.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pace {
+    /// This many mission steps (poses) per second.
+    Steps(f64),
+    /// By the data's own times (the files' `# time` lines), this many data seconds per second,
+    /// on one data clock for the whole team.
+    Time(f64),
+}
+
 /// How to launch a team.
 #[derive(Debug, Clone)]
 pub struct LaunchOptions {
@@ -53,8 +63,8 @@ pub struct LaunchOptions {
     pub topology: Topology,
     /// Mutual TLS with a team CA made for the run.
     pub tls: bool,
-    /// Mission steps per second of each robot's replay.
-    pub rate: f64,
+    /// How each robot replays its file.
+    pub pace: Pace,
     /// A robot exits once the team agreed for this long.
     pub linger: Duration,
     /// Every robot is stopped after this long.
@@ -122,6 +132,16 @@ pub fn launch_team(
     let scenario = Scenario::load(dir).map_err(|e| e.to_string())?;
     let names: Vec<String> = scenario.robots.iter().map(|r| r.name.clone()).collect();
     let links = links(&options.topology, &names)?;
+    if let Pace::Time(_) = options.pace {
+        for r in &scenario.robots {
+            if let Err(id) = timed_lines(r) {
+                return Err(format!(
+                    "{}: pose {id} has no `# time {id} SECONDS` line; a replay by time needs every pose's",
+                    dir.join(format!("robot_{}.g2o", r.name)).display()
+                ));
+            }
+        }
+    }
     // A new team: no robot resumes a state an earlier launch in `out` left.
     for name in &names {
         for stale in [format!("state_{name}.bin"), format!("input_{name}.g2o")] {
@@ -167,6 +187,11 @@ pub fn launch_team(
     };
     let shared = dir.join("shared.g2o");
     let started = Instant::now();
+    // The data clock of a replay by time reads 0 a second from now, when every robot is up.
+    let clock_start = (SystemTime::now() + Duration::from_secs(1))
+        .duration_since(UNIX_EPOCH)
+        .map_err(|e| format!("the system clock is before 1970: {e}"))?
+        .as_secs_f64();
     let mut children: Vec<(String, Child)> = Vec::new();
     for (i, name) in names.iter().enumerate() {
         let mut c = Command::new(&options.exe);
@@ -178,11 +203,16 @@ pub fn launch_team(
             .arg(keys_dir.join(format!("{name}.key")))
             .arg("--input")
             .arg(dir.join(format!("robot_{name}.g2o")))
-            .args(["--rate", &options.rate.to_string()])
             .arg("--out")
             .arg(out)
             .args(["--linger", &options.linger.as_secs_f64().to_string()])
             .args(["--deadline", &options.deadline.as_secs_f64().to_string()]);
+        match options.pace {
+            Pace::Steps(rate) => c.args(["--rate", &rate.to_string()]),
+            Pace::Time(speed) => {
+                c.args(["--speed", &speed.to_string(), "--clock-start", &clock_start.to_string()])
+            }
+        };
         if shared.is_file() {
             c.arg("--shared").arg(&shared);
         }

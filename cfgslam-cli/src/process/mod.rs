@@ -17,7 +17,7 @@ mod status;
 mod team_file;
 
 pub use keys::{TlsMaterial, make_tls, new_secret_key, read_secret_key, write_secret_key};
-pub use launcher::{LaunchOptions, LaunchedRobot, Topology, launch_team};
+pub use launcher::{LaunchOptions, LaunchedRobot, Pace, Topology, launch_team};
 pub use robot::{Input, RobotConfig, run_robot};
 pub use status::{Exit, RobotStatus};
 pub use team_file::{TeamFile, TeamMember};

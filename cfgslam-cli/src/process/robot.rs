@@ -7,12 +7,14 @@ use super::team_file::TeamFile;
 use crate::team::{AsyncOptions, Feed, SlamAgent, reveal_times};
 use comms::zenoh::{TlsFiles, ZenohConfig, ZenohTransport};
 use comms::{Agent, Ed25519Seals, Node, NodeId, SecretKey, Transport, drive};
-use slam2d::format::{RobotFile, RobotStream, SharedFile, write_atomic, write_map_with_covariances};
+use slam2d::format::{
+    RobotFile, RobotStream, SharedFile, timed_lines, write_atomic, write_map_with_covariances,
+};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, TryRecvError};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 /// Where a robot process's measurements come from.
 pub enum Input {
@@ -23,8 +25,50 @@ pub enum Input {
         /// Mission steps per second.
         rate: f64,
     },
+    /// Its robot file replayed by the data's own times (its `# time` lines, every pose's): each
+    /// pose and the measurements it completes are revealed when the data clock reaches the
+    /// pose's time ([`timed_lines`]). The data clock reads 0 at `start` and runs `speed` times
+    /// as fast as the wall clock, so robots given one `start` stay in step, and a restarted
+    /// robot catches up at once with what the data clock has passed.
+    Timed {
+        /// The robot file.
+        robot: RobotFile,
+        /// Data seconds per wall second.
+        speed: f64,
+        /// When the data clock reads 0.
+        start: SystemTime,
+    },
     /// FORMAT.md lines as they arrive (`None` when the input closed), e.g. from standard input.
     Lines(Receiver<Option<String>>),
+}
+
+/// A timed replay under way: the lines with their times, the next one due, and the clock.
+struct TimedReplay {
+    lines: Vec<(f64, String)>,
+    next: usize,
+    speed: f64,
+    start: SystemTime,
+    /// The input was closed (every line revealed).
+    closed: bool,
+}
+
+impl TimedReplay {
+    /// The lines the data clock has reached since the last call.
+    fn due(&mut self) -> &[(f64, String)] {
+        let now = match SystemTime::now().duration_since(self.start) {
+            Ok(d) => d.as_secs_f64() * self.speed,
+            Err(_) => f64::NEG_INFINITY,
+        };
+        let from = self.next;
+        while self.next < self.lines.len() && self.lines[self.next].0 <= now {
+            self.next += 1;
+        }
+        &self.lines[from..self.next]
+    }
+
+    fn over(&self) -> bool {
+        self.next == self.lines.len()
+    }
 }
 
 /// What a robot process needs.
@@ -84,12 +128,23 @@ pub fn run_robot(
     let names = config.team.names();
     config.options.validate().map_err(|e| e.to_string())?;
     let seals = Ed25519Seals::new(id, config.key.clone(), config.team.roster()).map_err(|e| e.to_string())?;
+    let mut timed = None;
     let (replay, period, mut lines) = match config.input {
         Input::Replay { robot, rate } => {
             if !(rate.is_finite() && rate > 0.0) {
                 return Err(format!("replay rate {rate}: steps per second must be > 0"));
             }
             (Some(robot), Duration::from_secs_f64(1.0 / rate), None)
+        }
+        Input::Timed { robot, speed, start } => {
+            if !(speed.is_finite() && speed > 0.0) {
+                return Err(format!("replay speed {speed}: data seconds per second must be > 0"));
+            }
+            let lines = timed_lines(&robot).map_err(|id| {
+                format!("robot {}: pose {id} has no time (a `# time {id} SECONDS` line)", robot.name)
+            })?;
+            timed = Some(TimedReplay { lines, next: 0, speed, start, closed: false });
+            (None, config.tick, None)
         }
         Input::Lines(rx) => (None, config.tick, Some(rx)),
     };
@@ -113,7 +168,10 @@ pub fn run_robot(
             Feed::Replay { robot, times: reveal_times(robot, steps), steps }
         }
         None => Feed::Live {
-            stream: RobotStream::new(Path::new("<stdin>"), &config.name),
+            stream: RobotStream::new(
+                Path::new(if timed.is_some() { "<replay>" } else { "<stdin>" }),
+                &config.name,
+            ),
             ended: false,
             done: false,
             poses_at_last: 0,
@@ -174,6 +232,21 @@ pub fn run_robot(
                 }
             }
         }
+        if let Some(replay) = &mut timed {
+            for (t, line) in replay.due() {
+                status.data_seconds = Some(*t);
+                if let Some(stream) = agent.live_input()
+                    && let Err(e) = stream.push(line)
+                {
+                    status.input_errors += 1;
+                    log(&format!("{}: line refused: {e}", config.name));
+                }
+            }
+            if replay.over() && !replay.closed {
+                replay.closed = true;
+                agent.end_input();
+            }
+        }
         let mission = !agent.mission_over(tick);
         drive(&mut agent, &mut node, &mut transport, tick, mission);
         for (from, why) in node.take_rejections() {
@@ -191,6 +264,7 @@ pub fn run_robot(
             && neighbours.iter().all(|n| node.agrees_with(*n));
         quiet_since = if agreed { quiet_since.or(Some(Instant::now())) } else { None };
         if last_write.elapsed() >= config.write_every {
+            agent.add_covariances(node.slots());
             status.update(&agent, &node, &transport, &names, tick, mission, started);
             write_outputs(&config.out, &config.name, &agent, &status)?;
             RobotState::save(&config.out, &config.name, tick, &node)?;

@@ -44,6 +44,12 @@ pub struct RobotStatus {
     pub seconds: f64,
     /// Whether its mission is still going.
     pub mission: bool,
+    /// When its mission ended (seconds since the process started; `None` while it goes on).
+    #[serde(default)]
+    pub mission_seconds: Option<f64>,
+    /// A replay by the data's own times: the time of the latest pose revealed (data seconds).
+    #[serde(default)]
+    pub data_seconds: Option<f64>,
     /// The latest version it published, and its feedback rounds.
     pub version: Version,
     /// Feedback rounds done.
@@ -60,6 +66,10 @@ pub struct RobotStatus {
     pub rejected_seal: u64,
     /// Input lines refused (live input).
     pub input_errors: u64,
+    /// Condensations solved from the other start too (warm and cold), because the first one's
+    /// optimum did not fit the data (a wrong basin suspected); the lower error was kept.
+    #[serde(default)]
+    pub retries: usize,
     /// The protocol's counters (its bytes are the messages' own).
     pub protocol: Stats,
     /// The transport's counters (frame bytes handed to and received from zenoh).
@@ -86,6 +96,8 @@ impl RobotStatus {
             tick: 0,
             seconds: 0.0,
             mission: true,
+            mission_seconds: None,
+            data_seconds: None,
             version: 0,
             feedback_rounds: 0,
             slots: vec![],
@@ -94,6 +106,7 @@ impl RobotStatus {
             rejected: 0,
             rejected_seal: 0,
             input_errors: 0,
+            retries: 0,
             protocol: Stats::default(),
             transport: TransportStats::default(),
             peak_rss_kib: None,
@@ -115,7 +128,11 @@ impl RobotStatus {
         self.tick = tick;
         self.seconds = started.elapsed().as_secs_f64();
         self.mission = mission;
+        if !mission && self.mission_seconds.is_none() {
+            self.mission_seconds = Some(self.seconds);
+        }
         (self.version, self.feedback_rounds) = agent.progress();
+        self.retries = agent.retries();
         self.slots = node.slots().versions().into_iter().map(|(o, v)| (name(o), v)).collect();
         self.neighbours = transport.neighbours().into_iter().map(name).collect();
         self.landmarks = agent.global().map_or(0, |g| g.map.landmarks.len());

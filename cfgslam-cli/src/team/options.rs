@@ -3,7 +3,9 @@
 use comms::ProtocolConfig;
 use comms::sim::Faults;
 use slam2d::ParseError;
-use slam2d::distributed::{FEEDBACK_KEEP, Keyframes, LocalOptions, MergeMethod, MergeOptions, Relinearise};
+use slam2d::distributed::{
+    DistributedOptions, FEEDBACK_KEEP, Keyframes, LocalOptions, MergeMethod, MergeOptions, Relinearise,
+};
 use slam2d::{Result, Slam2dError};
 
 /// Settings of an asynchronous run.
@@ -31,7 +33,7 @@ pub struct AsyncOptions {
     pub merge: MergeOptions,
     /// Relinearisation with global feedback after the mission: each robot re-condenses its
     /// measurements at its newest global map ([`recondense`](slam2d::distributed::recondense)) and publishes the result, up to this
-    /// many times (default 10; the paper's method: 0). Merges of re-condensed maps are one
+    /// many times (default 50; the paper's method: 0). Merges of re-condensed maps are one
     /// Gauss-Newton step from the robot's previous global map ([`merge_step`](slam2d::distributed::merge_step)).
     pub feedback_rounds: usize,
     /// A robot re-condenses only while its global map has moved by more than this (m, largest
@@ -44,7 +46,7 @@ impl Default for AsyncOptions {
     /// The pipeline of [`DistributedOptions::default`](slam2d::distributed::DistributedOptions)
     /// on a team: sparse contributed maps (`Keyframes::Auto`) relinearised with thresholds
     /// ([`Relinearise::default`]), two segments held back, optimisers warm-started, the merge by
-    /// substitution, and up to 10 feedback rounds after the mission, in which segments that
+    /// substitution, and up to 50 feedback rounds after the mission, in which segments that
     /// barely moved keep their factor ([`FEEDBACK_KEEP`]): the centralized optimum at the end.
     /// [`AsyncOptions::paper`] is the paper's method.
     fn default() -> Self {
@@ -61,7 +63,7 @@ impl Default for AsyncOptions {
                 method: MergeMethod::Substitution { polish_step_tol: 0.0 },
                 ..paper.merge.clone()
             },
-            feedback_rounds: 10,
+            feedback_rounds: 50,
             ..paper
         }
     }
@@ -84,6 +86,28 @@ impl AsyncOptions {
             merge: MergeOptions { covariance_limit: 0, ..MergeOptions::default() },
             feedback_rounds: 0,
             feedback_tol: 1e-9,
+        }
+    }
+
+    /// The offline solve ([`solve_distributed`](slam2d::solve_distributed)) of the same
+    /// pipeline: its robots' local solves, kernels and contributed maps, its merge and its
+    /// feedback rounds. What only a run has (versions while the data grows, thresholds for
+    /// repeating factors, warm starts) is left at the offline defaults: a run's last maps cover
+    /// all the data, and feedback rounds end both at the same map.
+    pub fn offline(&self) -> DistributedOptions {
+        let defaults = DistributedOptions::default();
+        DistributedOptions {
+            local: LocalOptions {
+                lm: self.local.lm.clone(),
+                partition: self.local.partition,
+                factors: self.local.factors,
+                init: self.local.init.clone(),
+                ..defaults.local.clone()
+            },
+            merge: MergeOptions { covariance_limit: defaults.merge.covariance_limit, ..self.merge.clone() },
+            feedback_rounds: self.feedback_rounds,
+            feedback_tol: self.feedback_tol,
+            ..defaults
         }
     }
 
@@ -139,5 +163,16 @@ impl std::str::FromStr for RobotFailure {
         let (robot, step) = text.split_once('@').ok_or_else(|| bad("no @"))?;
         let step = step.parse().map_err(|_| bad("STEP must be a non-negative integer"))?;
         Ok(RobotFailure { robot: robot.to_string(), step })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_and_its_offline_solve_share_the_pipeline() {
+        assert_eq!(AsyncOptions::default().offline(), DistributedOptions::default());
+        assert_eq!(AsyncOptions::paper().offline(), DistributedOptions::paper());
     }
 }

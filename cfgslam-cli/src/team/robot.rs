@@ -154,6 +154,11 @@ impl<'a> SlamAgent<'a> {
     pub(crate) fn progress(&self) -> (u64, usize) {
         (self.version, self.feedback.0)
     }
+
+    /// Condensations solved from both starts ([`Condensation::retried`]).
+    pub(crate) fn retries(&self) -> usize {
+        self.retries
+    }
 }
 
 /// The part of `robot`'s data it knows at mission step `t` of a mission of `steps` steps: what
@@ -292,20 +297,23 @@ impl Agent for SlamAgent<'_> {
                 (robot.with_measurements(&used, robot.measurements.clone()), *ended)
             }
         };
-        if known.measurements.len() == self.published || known.landmark_ids().len() < 2 {
+        if (known.measurements.len() == self.published && !last) || known.landmark_ids().len() < 2 {
             return None;
         }
         let version = self.version_base + t + 1;
         let previous = self.own.as_ref().map(|(_, c)| c);
-        // The last version covers everything, the open segment included.
-        let local = if last && self.options.local.held_segments > 0 {
-            &LocalOptions { held_segments: 0, ..self.options.local.clone() }
+        // The last version covers everything, the open segment included, and is solved from the
+        // robot's initial estimate alone, as the offline solve is: a robust objective may have
+        // several minima, and a start from an earlier version's optimum (or the retry from it)
+        // could end in another one, depending on which versions the run's timing made.
+        let local = if last {
+            &LocalOptions { held_segments: 0, warm_start: false, retry: false, ..self.options.local.clone() }
         } else {
             &self.options.local
         };
         // Holding back segments, a version repeats the last one until a segment closes; that is
         // known from the data's structure alone, before any optimisation.
-        if coverage(&known, local, previous).is_ok_and(|n| n == self.published) {
+        if !last && coverage(&known, local, previous).is_ok_and(|n| n == self.published) {
             return None;
         }
         let started = std::time::Instant::now();
@@ -315,7 +323,7 @@ impl Agent for SlamAgent<'_> {
             self.retries += usize::from(c.retried);
         }
         match condensed {
-            Ok(c) if c.covered == self.published => None,
+            Ok(c) if c.covered == self.published && !last => None,
             Ok(c) => {
                 self.published = c.covered;
                 self.version = version;
@@ -366,17 +374,7 @@ impl Agent for SlamAgent<'_> {
             self.merge_now(tick, slots);
         }
         // The merges of a mission skip the marginals; the final map gets them once.
-        let maps: Vec<ContributedMap> = slots.payloads().map(|(_, _, p)| p.map.clone()).collect();
-        let mut options = self.options.merge.clone();
-        options.shared_frame = self.names.first().cloned();
-        options.covariance_limit = MergeOptions::default().covariance_limit;
-        if let Some(g) = self.global.as_mut()
-            && g.covariances.is_empty()
-            && let Ok(c) = merge_covariances(&maps, self.shared, &options, g)
-        {
-            g.covariances = c.landmarks;
-            g.base_covariances = c.bases;
-        }
+        self.add_covariances(slots);
     }
 
     fn idle(&mut self, t: u64, slots: &Slots<SlotMap>) -> Option<(Version, SlotMap)> {
@@ -457,6 +455,25 @@ impl SlamAgent<'_> {
 }
 
 impl SlamAgent<'_> {
+    /// Gives the latest global map its marginal covariances, if it has none yet (the merges of a
+    /// mission skip them) and no merge is pending: at the end, and whenever a robot process
+    /// writes its map.
+    pub(crate) fn add_covariances(&mut self, slots: &Slots<SlotMap>) {
+        // A pending merge would replace the map: its covariances wait for it.
+        let Some(g) = self.global.as_mut().filter(|_| !self.pending) else { return };
+        if !g.covariances.is_empty() {
+            return;
+        }
+        let maps: Vec<ContributedMap> = slots.payloads().map(|(_, _, p)| p.map.clone()).collect();
+        let mut options = self.options.merge.clone();
+        options.shared_frame = self.names.first().cloned();
+        options.covariance_limit = MergeOptions::default().covariance_limit;
+        if let Ok(c) = merge_covariances(&maps, self.shared, &options, g) {
+            g.covariances = c.landmarks;
+            g.base_covariances = c.bases;
+        }
+    }
+
     /// Every robot's latest version not re-condensed, as far as this robot knows.
     fn fresh_versions(&self) -> impl Iterator<Item = (NodeId, Version)> + '_ {
         self.fresh.iter().map(|(o, v)| (*o, *v))
