@@ -62,6 +62,12 @@ fn team_at(speed: f64) {
     let mut pipeline = AsyncOptions::default();
     pipeline.local.factors.robust = Some(RobustKernel::Cauchy { k: 1.0 });
     let offline = solve_distributed(&scenario, &pipeline.offline()).unwrap().merged.map;
+    // Robot1's data ends about 148 data seconds before the others': it must stay for their last
+    // versions (at 10x and slower that is longer than the linger time).
+    let missions_over = robots
+        .iter()
+        .filter_map(|r| r.status.as_ref().and_then(|s| s.mission_seconds))
+        .fold(0.0_f64, f64::max);
     let mut worst = 0.0_f64;
     for r in &robots {
         let st = r.status.as_ref().unwrap_or_else(|| panic!("{}: no status", r.name));
@@ -76,6 +82,12 @@ fn team_at(speed: f64) {
         assert_eq!(st.data_seconds, Some(own_last), "{}", r.name);
         let ended = st.mission_seconds.unwrap();
         assert!(ended >= own_last / speed, "{}'s mission ended after {ended:.1} s, before its data", r.name);
+        assert!(
+            st.seconds >= missions_over,
+            "{} left after {:.1} s, before the last mission ended ({missions_over:.1} s)",
+            r.name,
+            st.seconds
+        );
         let map = r.map.as_ref().unwrap();
         let d = raw_difference(&map.landmarks, &offline.landmarks).0;
         assert_eq!(map.landmarks.len(), 15, "{}", r.name);

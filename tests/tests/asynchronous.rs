@@ -188,7 +188,7 @@ mod arrival_order {
             slots.offer_received(
                 *origin,
                 *version,
-                SlotMap { origin: *origin, map: map.clone(), linearised_at: None },
+                SlotMap { origin: *origin, map: map.clone(), linearised_at: None, complete: false },
             );
         }
         let maps: Vec<ContributedMap> = slots.payloads().map(|(_, _, p)| p.map.clone()).collect();

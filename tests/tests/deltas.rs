@@ -30,7 +30,7 @@ fn versions(relinearise: Option<Relinearise>) -> Vec<Condensation> {
 #[test]
 fn maps_travel_packed_and_arrive_equal() {
     for c in versions(None) {
-        let payload = SlotMap { origin: 0, map: c.map.clone(), linearised_at: None };
+        let payload = SlotMap { origin: 0, map: c.map.clone(), linearised_at: None, complete: false };
         let message = Message::Transfer {
             sender: 0,
             maps: vec![Entry { origin: 0, version: 1, body: Body::Full(payload.clone()), seal: vec![] }],
@@ -123,10 +123,14 @@ fn deltas_over_gossip_give_the_same_maps_in_fewer_bytes() {
 fn corrupted_transfers_never_panic() {
     let vs = versions(Some(Relinearise { translation: 0.05, rotation: 0.005 }));
     let (old, new) = (&vs[0].map, &vs[1].map);
-    let delta =
-        MapDelta::between(new, old).map(|map| cfgslam_cli::team::SlotDelta { map, linearised_at: None });
-    let base = SlotMap { origin: 0, map: old.clone(), linearised_at: None };
-    let mut bodies = vec![Body::Full(SlotMap { origin: 0, map: new.clone(), linearised_at: None })];
+    let delta = MapDelta::between(new, old).map(|map| cfgslam_cli::team::SlotDelta {
+        map,
+        linearised_at: None,
+        complete: false,
+    });
+    let base = SlotMap { origin: 0, map: old.clone(), linearised_at: None, complete: false };
+    let mut bodies =
+        vec![Body::Full(SlotMap { origin: 0, map: new.clone(), linearised_at: None, complete: false })];
     bodies.push(Body::Delta {
         base: old.version,
         delta: delta.expect("the second version is a delta of the first"),

@@ -50,14 +50,14 @@ fn write_node_receive_seeds() {
     let out = fuzz_dir().join("corpus/node_receive");
     std::fs::create_dir_all(&out).unwrap();
     let write = |name: &str, bytes: &[u8]| std::fs::write(out.join(name), bytes).unwrap();
-    sender.publish(20, SlotMap { origin: 1, map: map(19), linearised_at: None });
+    sender.publish(20, SlotMap { origin: 1, map: map(19), linearised_at: None, complete: false });
     let announce = sender.tick(0, &[0].into());
     write("announce", &announce[0].1);
     let empty =
         encode(&Message::<SlotMap>::Announce { sender: 0, slots: vec![], neighbours: vec![] }).unwrap();
     let (whole, _) = sender.receive(0, &empty);
     write("transfer_whole", &whole[0].1);
-    sender.publish(40, SlotMap { origin: 1, map: map(39), linearised_at: None });
+    sender.publish(40, SlotMap { origin: 1, map: map(39), linearised_at: None, complete: false });
     let held = encode(&Message::<SlotMap>::Announce { sender: 0, slots: vec![(1, 20)], neighbours: vec![] })
         .unwrap();
     sender.tick(10, &[0].into());

@@ -255,12 +255,15 @@ pub fn run_robot(
         }
         // Agreement starts with at least one neighbour in range (a robot alone knows nothing of
         // the others), and survives the neighbours leaving (they may have agreed and exited).
+        // It waits for every robot's last version: a robot whose data ends first stays for the
+        // others' (and the feedback rounds on them), or the team would end on different maps.
         let neighbours = transport.neighbours();
         let in_touch = names.len() == 1 || !neighbours.is_empty() || quiet_since.is_some();
         let agreed = !mission
             && agent.settled()
             && in_touch
             && (0..names.len() as NodeId).all(|o| node.slots().version(o).is_some())
+            && node.slots().payloads().all(|(_, _, p)| p.complete)
             && neighbours.iter().all(|n| node.agrees_with(*n));
         quiet_since = if agreed { quiet_since.or(Some(Instant::now())) } else { None };
         if last_write.elapsed() >= config.write_every {

@@ -11,7 +11,8 @@ use std::time::Instant;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Exit {
-    /// Its mission was over and the team agreed for the linger time.
+    /// Every robot's mission was over (it held every robot's last version) and the team agreed
+    /// for the linger time.
     Agreed,
     /// Its deadline passed.
     Deadline,

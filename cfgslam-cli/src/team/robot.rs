@@ -37,6 +37,8 @@ pub(crate) struct SlamAgent<'a> {
     own: Option<(RobotFile, Condensation)>,
     /// The latest published version.
     version: u64,
+    /// Whether the last version of the mission was published ([`SlotMap::complete`]).
+    complete: bool,
     /// Feedback rounds done (since the last new measurements of another robot), and the global
     /// map the latest one was linearised at.
     feedback: (usize, Option<GlobalMap>),
@@ -114,6 +116,7 @@ impl<'a> SlamAgent<'a> {
             bytes: (0, 0),
             own: None,
             version: 0,
+            complete: false,
             feedback: (0, None),
             fresh: BTreeMap::new(),
             rounds: BTreeMap::new(),
@@ -327,10 +330,11 @@ impl Agent for SlamAgent<'_> {
             Ok(c) => {
                 self.published = c.covered;
                 self.version = version;
+                self.complete = last;
                 self.fresh.insert(self.id, version);
                 let map = c.map.clone();
                 self.own = Some((known, c));
-                Some((version, SlotMap { origin: self.id, map, linearised_at: None }))
+                Some((version, SlotMap { origin: self.id, map, linearised_at: None, complete: last }))
             }
             Err(_) => {
                 self.condense_failures += 1;
@@ -411,7 +415,7 @@ impl Agent for SlamAgent<'_> {
                     round,
                     fresh,
                 });
-                Some((version, SlotMap { origin: self.id, map, linearised_at: at }))
+                Some((version, SlotMap { origin: self.id, map, linearised_at: at, complete: self.complete }))
             }
             Err(_) => {
                 // Nothing to gain from retrying at the same map: stop feeding back.

@@ -16,6 +16,11 @@ pub struct SlotMap {
     /// at the robot's own optimum. With the map's landmark estimates it gives the point the
     /// version was linearised at.
     pub linearised_at: Option<LinearisedAt>,
+    /// The robot's mission is over: this version stands on all its measurements (its last
+    /// condensation, and the feedback rounds after it). A robot process waits for every robot's
+    /// to end agreeing ([`crate::process`]).
+    #[serde(default)]
+    pub complete: bool,
 }
 
 /// The global map a re-condensed version was linearised at, as far as its own map does not say.
@@ -49,6 +54,9 @@ pub struct SlotDelta {
     pub map: MapDelta,
     /// The new map's [`SlotMap::linearised_at`].
     pub linearised_at: Option<LinearisedAt>,
+    /// The new map's [`SlotMap::complete`].
+    #[serde(default)]
+    pub complete: bool,
 }
 
 impl Payload for SlotMap {
@@ -67,11 +75,17 @@ impl Payload for SlotMap {
         Some(SlotDelta {
             map: MapDelta::between(&self.map, &base.map)?,
             linearised_at: self.linearised_at.clone(),
+            complete: self.complete,
         })
     }
 
     fn apply_delta(base: &Self, delta: &SlotDelta) -> Result<Self, CommsError> {
         let map = delta.map.apply(&base.map).map_err(|e| CommsError::DeltaMismatch(e.to_string()))?;
-        Ok(SlotMap { origin: base.origin, map, linearised_at: delta.linearised_at.clone() })
+        Ok(SlotMap {
+            origin: base.origin,
+            map,
+            linearised_at: delta.linearised_at.clone(),
+            complete: delta.complete,
+        })
     }
 }
