@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Victoria Park and DLR cut into K robots: the team's map against the centralized optima.
 
-    python3 bench/datasets.py [--data ../shared/data] [--robots 1 2 4 8] [--sets vp vp-cartesian dlr dlr-clean]
+    python3 bench/datasets.py [--data ../shared/data] [--robots 1 2 4 8] [--sets vp vp-cartesian dlr dlr-clean dlr-reject]
 
 For each data set and K this script runs `cfgslam import ... --robots K`, then
   1. `cfgslam solve D --method centralized` from the files' dead reckoning,
@@ -17,7 +17,8 @@ the team's objective, the team's largest landmark difference from the cut scenar
 the landmark RMSE against the whole file's best optimum (both in the first robot's frame, no
 alignment), bytes against raw, the team's wall time and critical path, the centralized wall
 time; for DLR also the ATE of the team's trajectories against the data set's reference
-trajectory (an estimate, not measured truth; after SE(2) alignment).
+trajectory (an estimate, not measured truth; after SE(2) alignment). `dlr-reject` (not run by
+default) solves DLR's teams with `--reject-associations` and lists the copies released.
 """
 import argparse
 import glob
@@ -132,6 +133,23 @@ def reference_poses(scenario):
     return out
 
 
+def rejection(tmp, source, robots):
+    """DLR's association errors found by the team: `cfgslam solve --reject-associations` per K,
+    the copies it released (robot:landmark), and the ATE against the reference estimate."""
+    print(f"{'K':>2} {'released (robot:landmark)':<44} {'ATE (m)':>8} {'team (s)':>8}")
+    for k in sorted(r for r in robots if r > 1):
+        d = os.path.join(tmp, f"dlr-reject{k}")
+        run("import", *source, "--robots", str(k), "--out", d)
+        s = run("solve", d, "--reject-associations", "--max-iterations", ITERATIONS, "--out", d + "_d.g2o",
+                "--report", d + "_d.json", "--trajectories", d + "_traj")
+        r = json.load(open(d + "_d.json"))
+        released = " ".join(f"{x['robot']}:{x['landmark']}" for x in r["rejected_associations"])
+        estimate = {}
+        for p in glob.glob(os.path.join(d + "_traj", "trajectory_*.g2o")):
+            estimate.update(read_poses(p))
+        print(f"{k:>2} {released:<44} {ate(estimate, reference_poses(d)):>8.3f} {s:>8.2f}", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default=os.path.join(ROOT, "..", "shared", "data"))
@@ -149,6 +167,9 @@ def main():
     }
     for name in a.sets:
         print(f"\n{name}")
+        if name == "dlr-reject":
+            rejection(tmp, sources["dlr"], a.robots)
+            continue
         rows = {}
         for k in sorted(set(a.robots) | {1}):
             d = os.path.join(tmp, f"{name}{k}")

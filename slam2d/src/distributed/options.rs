@@ -237,7 +237,7 @@ pub fn association_threshold(p: f64) -> f64 {
 
 /// Options of a whole distributed solve. The default is the best pipeline we know: sparse
 /// contributed maps ([`Keyframes::Auto`]), the merge by substitution, and feedback rounds until
-/// the map moves by at most 1e-9 m (at most 10): the centralized optimum, from maps no larger
+/// the map moves by at most 1e-9 m (at most 50): the centralized optimum, from maps no larger
 /// than the dense ones. [`DistributedOptions::paper`] is the paper's method.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DistributedOptions {
