@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Victoria Park and DLR cut into K robots: the team's map against the centralized optima.
 
-    python3 bench/datasets.py [--data ../shared/data] [--robots 1 2 4 8] [--sets vp vp-cartesian dlr dlr-clean dlr-reject]
+    python3 bench/datasets.py [--data ../shared/data] [--robots 1 2 4 8] [--sets vp vp-cartesian dlr dlr-clean dlr-split dlr-reject]
 
 For each data set and K this script runs `cfgslam import ... --robots K`, then
   1. `cfgslam solve D --method centralized` from the files' dead reckoning,
@@ -154,7 +154,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default=os.path.join(ROOT, "..", "shared", "data"))
     ap.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4, 8])
-    ap.add_argument("--sets", nargs="+", default=["vp", "vp-cartesian", "dlr", "dlr-clean"])
+    ap.add_argument("--sets", nargs="+", default=["vp", "vp-cartesian", "dlr", "dlr-clean", "dlr-split"])
     a = ap.parse_args()
     if not os.path.exists(BIN):
         subprocess.check_call(["cargo", "build", "--release", "-q"], cwd=ROOT)
@@ -164,6 +164,7 @@ def main():
         "vp-cartesian": ["victoria-park", os.path.join(a.data, "victoria_park", "victoria_park.txt"), "--cartesian"],
         "dlr": ["dlr", os.path.join(a.data, "dlr_spatial_cognition", "map.circles.txt")],
         "dlr-clean": ["dlr", os.path.join(a.data, "dlr_spatial_cognition", "map.circles.txt"), "--drop-misassociated"],
+        "dlr-split": ["dlr", os.path.join(a.data, "dlr_spatial_cognition", "map.circles.txt"), "--split-ids", "0.5"],
     }
     for name in a.sets:
         print(f"\n{name}")

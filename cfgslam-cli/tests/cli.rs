@@ -370,6 +370,26 @@ fn import_single_vehicle_data_sets_then_solve() {
     assert!(scen.join("truth_seg1.g2o").exists());
     let file = std::fs::read_to_string(scen.join("robot_seg1.g2o")).unwrap();
     assert!(file.contains("landmarks {22, 27, 179, 186, 191, 217, 310, 331} dropped"), "{file}");
+    // Splitting ids needs the reference to place the sightings, and does not go with dropping.
+    let alone = dir.join("alone");
+    std::fs::create_dir_all(&alone).unwrap();
+    std::fs::copy(&dlr, alone.join("map.circles.txt")).unwrap();
+    let out = cfgslam(&[
+        "import",
+        "dlr",
+        s(&alone.join("map.circles.txt")),
+        "--split-ids",
+        "0.5",
+        "--out",
+        s(&dir.join("x")),
+    ]);
+    assert_one_line_error(&out, 1, "--split-ids places the sightings by the reference trajectory");
+    let out =
+        cfgslam(&["import", "dlr", s(&dlr), "--split-ids", "0.5", "--drop-misassociated", "--out", s(&scen)]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("cannot be used with '--drop-misassociated'"), "{err}");
+    let out = cfgslam(&["import", "dlr", s(&dlr), "--split-ids", "0", "--out", s(&dir.join("x"))]);
+    assert_one_line_error(&out, 1, "split radius 0 m: must be > 0");
 
     let bad = dir.join("bad.txt");
     std::fs::write(&bad, "ODOMETRY 0 1 1 0 0 1 0 0 1 0 1\nLANDMARK 1 9 1 1 1 0 2\n").unwrap();

@@ -6,7 +6,7 @@ use clap::{Args, Subcommand};
 use slam2d::import::mrclam::{MrclamOptions, TruthSwap, import_mrclam};
 use slam2d::import::{
     Chain, DLR_MISASSOCIATED, DlrOptions, VictoriaParkOptions, parse_dlr, parse_dlr_reference,
-    parse_victoria_park, with_reference,
+    parse_victoria_park, split_by_reference, with_reference,
 };
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -35,7 +35,7 @@ pub enum ImportCommand {
     /// for victoria-park; sightings as points with their covariances; the data set's reference
     /// trajectory (an estimate, not measured truth) written as `truth_<NAME>.g2o`.
     #[command(
-        after_help = "Examples:\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --robots 4 --out /tmp/dlr4\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --drop-misassociated --out /tmp/dlr1"
+        after_help = "Examples:\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --robots 4 --out /tmp/dlr4\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --drop-misassociated --out /tmp/dlr1\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --robots 4 --split-ids 0.5 --out /tmp/dlr4s"
     )]
     Dlr(DlrArgs),
 }
@@ -80,6 +80,11 @@ pub struct DlrArgs {
     /// (179, 331, 191, 310, 22, 27, 186, 217).
     #[arg(long)]
     drop_misassociated: bool,
+    /// Split every id whose sightings, placed by the reference trajectory, fall more than this
+    /// many metres apart (the README's criterion is 0.5): each cluster but the largest gets a
+    /// new id. Borrows the reference's association; needs the reference.
+    #[arg(long, value_name = "METRES", conflicts_with = "drop_misassociated")]
+    split_ids: Option<f64>,
 }
 
 /// Arguments of `cfgslam import mrclam`.
@@ -165,8 +170,26 @@ fn dlr(args: DlrArgs) -> Result<(), CliError> {
         chain = with_reference(chain, path, poses)?;
         say!("reference trajectory {} (the data set's own estimate, not measured truth)", path.display());
     }
+    let mut split = String::new();
+    if let Some(radius) = args.split_ids {
+        if reference.is_none() {
+            return Err(CliError::Input(format!(
+                "--split-ids places the sightings by the reference trajectory: there is no {} (give --reference)",
+                cut.file.with_file_name("truth.txt").display()
+            )));
+        }
+        let ids = split_by_reference(&mut chain, radius)?;
+        for s in &ids {
+            let moved: Vec<String> = s.moved.iter().map(|(id, n)| format!("{n} to {id}")).collect();
+            say!("landmark {} split: {} sightings kept, {}", s.id, s.kept, moved.join(", "));
+        }
+        split = format!(
+            ", ids split at {radius} m by the reference: {:?}",
+            ids.iter().map(|s| s.id).collect::<Vec<_>>()
+        );
+    }
     let header = format!(
-        "cfgslam import dlr {} --robots {}: sightings as points with their covariances{}{}",
+        "cfgslam import dlr {} --robots {}: sightings as points with their covariances{}{split}{}",
         cut.file.display(),
         cut.robots,
         if drop.is_empty() { String::new() } else { format!(", landmarks {drop:?} dropped") },

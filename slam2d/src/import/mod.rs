@@ -7,8 +7,10 @@
 pub mod chain;
 pub mod dlr;
 pub mod mrclam;
+pub mod split_ids;
 pub mod victoria_park;
 
 pub use chain::{Chain, Segment, Split, Step};
 pub use dlr::{DLR_MISASSOCIATED, DlrOptions, parse_dlr, parse_dlr_reference, with_reference};
+pub use split_ids::{SplitId, split_by_reference};
 pub use victoria_park::{VictoriaParkOptions, parse_victoria_park};
