@@ -8,13 +8,15 @@
 //! version's optimum ends elsewhere (2.9 cm from the offline map) on some runs and not others.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
+mod common;
+
 use cfgslam_cli::process::{Exit, LaunchOptions, Pace, Topology, launch_team};
 use cfgslam_cli::team::AsyncOptions;
 use factorgraph::RobustKernel;
 use slam2d::score::raw_difference;
 use slam2d::{Scenario, solve_distributed};
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 fn tmp(name: &str) -> PathBuf {
@@ -27,15 +29,7 @@ fn tmp(name: &str) -> PathBuf {
 /// Imports the repository's copy of set 6 into `dir` with `cfgslam import mrclam`.
 fn import(dir: &Path) -> Scenario {
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/mrclam6");
-    let out = Command::new(env!("CARGO_BIN_EXE_cfgslam"))
-        .args(["import", "mrclam"])
-        .arg(&data)
-        .arg("--out")
-        .arg(dir)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    Scenario::load(dir).unwrap()
+    common::scenario_from(&[OsStr::new("import"), OsStr::new("mrclam"), data.as_os_str()], dir)
 }
 
 /// Runs the team at `speed` data seconds per second and checks every robot against the offline

@@ -2,6 +2,8 @@
 //! chosen free at run time), authenticated; each ends with the offline solve's map.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
+mod common;
+
 use cfgslam_cli::process::{
     Exit, RobotStatus, TeamFile, TeamMember, make_tls, new_secret_key, write_secret_key,
 };
@@ -32,15 +34,7 @@ fn free_port() -> u16 {
 
 /// A scenario simulated in `dir` (`cfgslam simulate` with `args`).
 fn scenario(dir: &Path, args: &[&str]) -> Scenario {
-    let out = Command::new(env!("CARGO_BIN_EXE_cfgslam"))
-        .arg("simulate")
-        .args(args)
-        .arg("--out")
-        .arg(dir)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    Scenario::load(dir).unwrap()
+    common::scenario_from(&[&["simulate"], args].concat(), dir)
 }
 
 /// A team file for the scenario's robots on free loopback ports, and their keys in `dir`.
