@@ -68,6 +68,17 @@ impl RobotMeasurement {
         }
     }
 
+    /// A landmark observation as (pose, landmark, the landmark's position in the pose's frame).
+    pub fn sighted_point(&self) -> Option<(u64, u64, Point2)> {
+        match self {
+            RobotMeasurement::PointInPose { i, l, z, .. } => Some((*i, *l, *z)),
+            RobotMeasurement::BearingRange { i, l, bearing, range, .. } => {
+                Some((*i, *l, Point2::new(range * bearing.cos(), range * bearing.sin())))
+            }
+            _ => None,
+        }
+    }
+
     /// The poses this measurement involves.
     pub fn poses(&self) -> impl Iterator<Item = u64> {
         let (i, j) = match self {
@@ -118,14 +129,7 @@ impl RobotFile {
     /// through the initial estimate of the observing pose.
     pub fn initial_landmarks(&self) -> BTreeMap<u64, Point2> {
         let mut out = self.landmarks.clone();
-        for m in &self.measurements {
-            let (i, l, local) = match m {
-                RobotMeasurement::PointInPose { i, l, z, .. } => (*i, *l, *z),
-                RobotMeasurement::BearingRange { i, l, bearing, range, .. } => {
-                    (*i, *l, Point2::new(range * bearing.cos(), range * bearing.sin()))
-                }
-                _ => continue,
-            };
+        for (i, l, local) in self.measurements.iter().filter_map(RobotMeasurement::sighted_point) {
             if let (false, Some(p)) = (out.contains_key(&l), self.poses.get(&i)) {
                 out.insert(l, p.transform_from(&local));
             }

@@ -3,7 +3,7 @@
 use super::chain::Chain;
 use crate::error::{Result, Slam2dError};
 use crate::format::RobotMeasurement;
-use crate::geometry::{Point2, Pose2};
+use crate::geometry::Point2;
 use std::collections::BTreeMap;
 
 /// An id whose sightings fell into more than one place.
@@ -15,17 +15,6 @@ pub struct SplitId {
     pub kept: usize,
     /// Each other cluster: its new id and its sightings.
     pub moved: Vec<(u64, usize)>,
-}
-
-/// Where a sighting puts its landmark when made from `pose`.
-fn placed(pose: &Pose2, m: &RobotMeasurement) -> Option<Point2> {
-    match m {
-        RobotMeasurement::PointInPose { z, .. } => Some(pose.transform_from(z)),
-        RobotMeasurement::BearingRange { bearing, range, .. } => {
-            Some(pose.transform_from(&Point2::new(range * bearing.cos(), range * bearing.sin())))
-        }
-        _ => None,
-    }
 }
 
 /// Gives each cluster of an id's sightings but its largest a new id. The sightings are placed
@@ -52,9 +41,10 @@ pub fn split_by_reference(chain: &mut Chain, radius: f64) -> Result<Vec<SplitId>
     // Per id: clusters as (sum of points, sightings' indices).
     let mut clusters: BTreeMap<u64, Vec<(Point2, Vec<usize>)>> = BTreeMap::new();
     for (k, (pose, m)) in chain.sightings.iter().enumerate() {
-        let (Some(l), Some(p)) = (m.landmark(), reference.get(*pose).and_then(|x| placed(x, m))) else {
+        let (Some((_, l, local)), Some(from)) = (m.sighted_point(), reference.get(*pose)) else {
             continue;
         };
+        let p = from.transform_from(&local);
         let cs = clusters.entry(l).or_default();
         let nearest = cs
             .iter_mut()
@@ -102,6 +92,7 @@ pub fn split_by_reference(chain: &mut Chain, radius: f64) -> Result<Vec<SplitId>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::Pose2;
     use crate::import::Step;
     use nalgebra::{Matrix2, Matrix3};
     use std::path::PathBuf;
