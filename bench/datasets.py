@@ -126,11 +126,13 @@ def ate(estimate, reference):
     return math.sqrt(err / n)
 
 
-def reference_poses(scenario):
-    out = {}
-    for path in glob.glob(os.path.join(scenario, "truth_*.g2o")):
-        out.update(read_poses(path))
-    return out
+def poses_in(directory, prefix):
+    """Every robot's poses from the `PREFIX*.g2o` files in `directory` (`truth_`: the scenario's
+    reference; `trajectory_`: what `cfgslam solve --trajectories` wrote)."""
+    poses = {}
+    for path in glob.glob(os.path.join(directory, prefix + "*.g2o")):
+        poses.update(read_poses(path))
+    return poses
 
 
 def rejection(tmp, source, robots):
@@ -144,10 +146,8 @@ def rejection(tmp, source, robots):
                 "--report", d + "_d.json", "--trajectories", d + "_traj")
         r = json.load(open(d + "_d.json"))
         released = " ".join(f"{x['robot']}:{x['landmark']}" for x in r["rejected_associations"])
-        estimate = {}
-        for p in glob.glob(os.path.join(d + "_traj", "trajectory_*.g2o")):
-            estimate.update(read_poses(p))
-        print(f"{k:>2} {released:<44} {ate(estimate, reference_poses(d)):>8.3f} {s:>8.2f}", flush=True)
+        error = ate(poses_in(d + "_traj", "trajectory_"), poses_in(d, "truth_"))
+        print(f"{k:>2} {released:<44} {error:>8.3f} {s:>8.2f}", flush=True)
 
 
 def main():
@@ -192,19 +192,14 @@ def main():
                     row["best"], row["best_map"] = e, m
                 row["diff"] = largest_difference(read_map(row["best_map"]), read_map(d + "_d.g2o"))
                 if glob.glob(os.path.join(d, "truth_*.g2o")):
-                    estimate = {}
-                    for p in glob.glob(os.path.join(d + "_traj", "trajectory_*.g2o")):
-                        estimate.update(read_poses(p))
-                    row["ate"] = ate(estimate, reference_poses(d))
+                    row["ate"] = ate(poses_in(d + "_traj", "trajectory_"), poses_in(d, "truth_"))
             rows[k] = row
         # The whole file's best optimum: K = 1 from the largest K's team solution.
         largest = max(rows)
         whole = os.path.join(tmp, f"{name}1")
         if largest > 1:
             # The K = 1 file names its one robot seg1; the team's trajectories are per segment.
-            merged = {}
-            for p in glob.glob(os.path.join(rows[largest]["traj"], "trajectory_*.g2o")):
-                merged.update(read_poses(p))
+            merged = poses_in(rows[largest]["traj"], "trajectory_")
             os.makedirs(whole + "_whole_traj", exist_ok=True)
             with open(os.path.join(whole + "_whole_traj", "trajectory_seg1.g2o"), "w") as f:
                 for i, x in sorted(merged.items()):

@@ -164,7 +164,7 @@ fn dlr(args: DlrArgs) -> Result<(), CliError> {
     }
     let mut chain = parse_dlr(&cut.file, &text, &DlrOptions { drop_landmarks: drop.clone() })?;
     let beside = cut.file.with_file_name("truth.txt");
-    let reference = args.reference.clone().or_else(|| beside.exists().then_some(beside));
+    let reference = args.reference.clone().or_else(|| beside.exists().then(|| beside.clone()));
     if let Some(path) = &reference {
         let poses = parse_dlr_reference(path, &read_file(path)?)?;
         chain = with_reference(chain, path, poses)?;
@@ -175,7 +175,7 @@ fn dlr(args: DlrArgs) -> Result<(), CliError> {
         if reference.is_none() {
             return Err(CliError::Input(format!(
                 "--split-ids places the sightings by the reference trajectory: there is no {} (give --reference)",
-                cut.file.with_file_name("truth.txt").display()
+                beside.display()
             )));
         }
         let ids = split_by_reference(&mut chain, radius)?;
