@@ -592,7 +592,7 @@ fn run_sends_deltas_with_relinearisation() {
     let deltas_with = |relinearise: &str, extra: &[&str]| -> (u64, u64, String) {
         let mut args = vec!["run", s(&scen), "--paper", "--keyframes", "20", "--relinearise", relinearise];
         args.extend_from_slice(extra);
-        let out_dir = dir.join(format!("run-{relinearise}-{}", extra.len()));
+        let out_dir = dir.join(format!("run-{relinearise}-{}", extra.join("_")));
         args.extend_from_slice(&["--out", s(&out_dir)]);
         let out = cfgslam(&args);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -621,6 +621,12 @@ fn run_sends_deltas_with_relinearisation() {
     let (_, held, text) = deltas(&["--held-segments", "2"]);
     assert!(held < bytes, "{held} bytes with held segments, {bytes} without: {text}");
     assert_run_refuses(&scen, "--relinearise", "0.05", &dir.join("x"), "expected METRES,RADIANS");
+    // Feedback rounds whose segments keep their information send less than those whose
+    // segments take it anew.
+    let (_, kept, text) = deltas(&["--feedback", "4", "--keep-information", "1,0.03"]);
+    let (_, anew, _) = deltas(&["--feedback", "4", "--keep-information", "always"]);
+    assert!(kept < anew, "{kept} bytes keeping information, {anew} taking it anew: {text}");
+    assert_run_refuses(&scen, "--keep-information", "1", &dir.join("x"), "expected METRES,RADIANS");
     // No thresholds: every factor whose segment keeps its variables and measurements stays.
     let (never, never_bytes, text) = deltas_with("never", &[]);
     assert!(never >= with && never_bytes <= bytes, "{never} deltas, {never_bytes} bytes: {text}");

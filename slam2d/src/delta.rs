@@ -40,6 +40,15 @@ pub enum FactorItem {
     /// The base's factor of this index, unchanged (its variables renumbered), linearised where
     /// it was in the base: the base's estimates, unless it says otherwise ([`MapFactor::point`]).
     Base(u32),
+    /// The base's factor of this index with this right-hand side, linearised at the new map's
+    /// estimates ([`MapFactor::regauged`] when free): a factor linearised anew that kept its
+    /// information ([`crate::distributed::LocalOptions::keep_information`]).
+    Information {
+        /// The base's factor.
+        base: u32,
+        /// The new right-hand side.
+        d: Vec<f64>,
+    },
     /// A new factor.
     New(MapFactor),
 }
@@ -104,11 +113,23 @@ impl MapDelta {
                         b.r == f.r
                             && b.d == f.d
                             && b.free == f.free
+                            && b.regauged == f.regauged
                             && f.point.as_ref() == Some(&b.linearised_at(base))
                     })
                 });
-                match same {
-                    Some(k) => FactorItem::Base(k as u32),
+                if let Some(k) = same {
+                    return FactorItem::Base(k as u32);
+                }
+                let kept = (f.point.is_none() && f.regauged == f.free)
+                    .then(|| by_content.get(&f.variables))
+                    .flatten()
+                    .and_then(|ks| {
+                        ks.iter()
+                            .copied()
+                            .find(|&k| base.factors[k].free == f.free && base.factors[k].r == f.r)
+                    });
+                match kept {
+                    Some(k) => FactorItem::Information { base: k as u32, d: f.d.clone() },
                     None => FactorItem::New(f.clone()),
                 }
             })
@@ -137,6 +158,7 @@ impl MapDelta {
             .iter()
             .map(|f| match f {
                 FactorItem::Base(_) => 1,
+                FactorItem::Information { d, .. } => 1 + d.len(),
                 FactorItem::New(f) => f.floats(),
             })
             .sum();
@@ -203,6 +225,19 @@ impl MapDelta {
                         .map(|&i| renumber[i].ok_or_else(|| bad("reuses a factor on a removed variable")))
                         .collect::<Result<_>>()?;
                     Ok(MapFactor { variables, point: Some(f.linearised_at(base)), ..f.clone() })
+                }
+                FactorItem::Information { base: k, d } => {
+                    let f =
+                        base.factors.get(*k as usize).ok_or_else(|| bad("reuses a factor out of range"))?;
+                    if d.len() != f.rows() {
+                        return Err(bad("a right-hand side does not fit its factor"));
+                    }
+                    let variables: Vec<usize> = f
+                        .variables
+                        .iter()
+                        .map(|&i| renumber[i].ok_or_else(|| bad("reuses a factor on a removed variable")))
+                        .collect::<Result<_>>()?;
+                    Ok(MapFactor { variables, d: d.clone(), regauged: f.free, point: None, ..f.clone() })
                 }
             })
             .collect::<Result<_>>()?;

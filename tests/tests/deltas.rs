@@ -11,11 +11,20 @@ use slam2d::{Pose2, RobotFile, ScenarioKind, SimParams, simulate};
 /// One city robot condensed every 20 poses with keyframes every 20 and relinearisation at
 /// 5 cm / 5 mrad: the versions.
 fn versions(relinearise: Option<Relinearise>) -> Vec<Condensation> {
+    versions_keeping(relinearise, None)
+}
+
+/// [`versions`], with [`LocalOptions::keep_information`] at `keep_information`.
+fn versions_keeping(
+    relinearise: Option<Relinearise>,
+    keep_information: Option<Relinearise>,
+) -> Vec<Condensation> {
     let params =
         SimParams { robots: 1, steps: 200, landmarks: 80, ..SimParams::for_kind(ScenarioKind::City) };
     let scenario = simulate(ScenarioKind::City, &params, 2).unwrap();
     let options = LocalOptions {
         relinearise,
+        keep_information,
         partition: slam2d::distributed::Partition { keyframes: Keyframes::Every(20), ..Default::default() },
         ..LocalOptions::default()
     };
@@ -72,6 +81,46 @@ fn deltas_rebuild_maps_exactly_and_relinearisation_makes_them_small() {
             assert!(delta_floats * 10 < map_floats * 8, "{delta_floats} vs {map_floats}");
         }
     }
+}
+
+/// Versions whose relinearised segments keep their information send those as right-hand sides
+/// ([`FactorItem::Information`]), in fewer numbers, and rebuild exactly; the density of each such
+/// factor, used at the map's estimates, has the gradient of the segment's new linearisation.
+#[test]
+fn kept_information_travels_as_right_hand_sides_and_rebuilds_exactly() {
+    let relinearise = Some(Relinearise { translation: 0.05, rotation: 0.005 });
+    let plain = versions(relinearise);
+    let kept = versions_keeping(relinearise, Some(slam2d::distributed::KEEP_INFORMATION));
+    let (mut items, mut kept_floats, mut plain_floats) = (0, 0, 0);
+    for (w, p) in kept.windows(2).zip(plain.windows(2)) {
+        let (old, new) = (&w[0].map, &w[1].map);
+        let delta = MapDelta::between(new, old).unwrap();
+        assert_eq!(&delta.apply(old).unwrap(), new, "rebuilt exactly");
+        items += delta.factors.iter().filter(|f| matches!(f, FactorItem::Information { .. })).count();
+        kept_floats += delta.floats();
+        plain_floats += MapDelta::between(&p[1].map, &p[0].map).map_or(p[1].map.floats(), |d| d.floats());
+        // Same variables, same gradient: `Rᵀd` of the fresh factor and of the kept one at the
+        // estimates agree.
+        let at = new.at_estimates().unwrap();
+        for (f, g) in at.factors.iter().zip(&new.factors) {
+            if !g.regauged {
+                continue;
+            }
+            let fresh = p[1].map.factors.iter().find(|h| h.variables == f.variables && h.point.is_none());
+            let Some(fresh) = fresh else { continue };
+            let gradient = |r: &[f64], d: &[f64], cols: usize| -> Vec<f64> {
+                (0..cols).map(|j| d.iter().enumerate().map(|(i, di)| r[i * cols + j] * di).sum()).collect()
+            };
+            let (a, b) = (gradient(&f.r, &f.d, f.cols()), gradient(&fresh.r, &fresh.d, fresh.cols()));
+            let scale = b.iter().map(|x| x.abs()).fold(1e-9, f64::max);
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() <= 1e-9 * scale, "gradient {x} against {y}");
+            }
+        }
+    }
+    eprintln!("{items} factors sent as right-hand sides; {kept_floats} numbers against {plain_floats}");
+    assert!(items > 0);
+    assert!(kept_floats < plain_floats);
 }
 
 #[test]
@@ -350,34 +399,43 @@ fn held_segments_send_less_than_half_the_naive_bytes_on_city() {
     assert!(d.0 < 1.25 * e.0 && d.1 < 1.25 * e.1);
 }
 
-/// Feedback rounds of the defaults keep the factors of segments that moved less than
-/// [`FEEDBACK_KEEP`](slam2d::distributed::FEEDBACK_KEEP) since the previous round: the run
-/// sends fewer bytes than relinearising every factor each round, and ends as close to the
-/// centralized optimum (within 1e-6 m of it, and of the run that relinearises everything).
+/// A segment linearised anew in the defaults keeps its information while its shape holds
+/// ([`KEEP_INFORMATION`](slam2d::distributed::KEEP_INFORMATION)), in the mission and in the
+/// feedback rounds, and travels as its right-hand side: the run sends fewer bytes than one in
+/// which every such segment takes its new information, and ends as close to the centralized
+/// optimum (within 1e-6 m of it, and of that run); so does one that also keeps the factors of
+/// segments that barely moved ([`FEEDBACK_KEEP`](slam2d::distributed::FEEDBACK_KEEP)).
 #[test]
-fn feedback_rounds_keep_the_factors_that_barely_moved() {
+fn segments_keep_their_information() {
     let params =
         SimParams { robots: 3, steps: 200, landmarks: 80, ..SimParams::for_kind(ScenarioKind::City) };
     let scenario = simulate(ScenarioKind::City, &params, 2).unwrap();
     let central = slam2d::solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
     let kept = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
     let mut every = AsyncOptions::default();
-    every.local.feedback_keep = None;
+    every.local.keep_information = None;
     let every = run_scenario(&scenario, &every, |_, _| {}).unwrap();
+    let mut both = AsyncOptions::default();
+    both.local.feedback_keep = Some(slam2d::distributed::FEEDBACK_KEEP);
+    let both = run_scenario(&scenario, &both, |_, _| {}).unwrap();
     let landmarks = |r: &cfgslam_cli::team::AsyncRun| r.finals[0].as_ref().unwrap().map.landmarks.clone();
     let d = |a, b| slam2d::score::raw_difference(a, b).0;
-    let (dk, de, between) = (
+    let (dk, de, db, between) = (
         d(&landmarks(&kept), &central.map.landmarks),
         d(&landmarks(&every), &central.map.landmarks),
+        d(&landmarks(&both), &central.map.landmarks),
         d(&landmarks(&kept), &landmarks(&every)),
     );
     eprintln!(
-        "city 3x200: {} bytes keeping factors, {} relinearising all; from centralized {dk:.2e} / {de:.2e} m",
+        "city 3x200: {} bytes keeping information, {} taking it anew, {} keeping factors too; \
+         from centralized {dk:.2e} / {de:.2e} / {db:.2e} m",
         kept.bytes_sent(),
-        every.bytes_sent()
+        every.bytes_sent(),
+        both.bytes_sent()
     );
-    assert!(kept.bytes_sent() < every.bytes_sent());
-    assert!(dk < 1e-6 && de < 1e-6 && between < 1e-6, "{dk:e} {de:e} {between:e}");
+    assert!(2 * kept.bytes_sent() < every.bytes_sent());
+    assert!(kept.outcome.converged && both.outcome.converged);
+    assert!(dk < 1e-6 && de < 1e-6 && db < 1e-6 && between < 1e-6, "{dk:e} {de:e} {db:e} {between:e}");
 }
 
 /// One `city` robot of 400 steps (100 landmarks, seed 2), and automatic keyframes.

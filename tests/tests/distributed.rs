@@ -170,6 +170,7 @@ fn isolated_robots_are_excluded() {
         d: vec![f.d[0], f.d[1]],
         free: false,
         point: None,
+        regauged: false,
     }];
     let mut all = maps.clone();
     all.push(lonely);

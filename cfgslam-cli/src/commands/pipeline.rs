@@ -40,6 +40,13 @@ pub struct PipelineArgs {
     /// robot's optimum.
     #[arg(long, value_name = "METRES,RADIANS|never|always", value_parser = parse_relinearise)]
     relinearise: Option<Thresholds>,
+    /// A segment linearised anew keeps its previous information while its shape changed less
+    /// than METRES,RADIANS since that was computed, with the right-hand side that gives the new
+    /// gradient, and travels as that right-hand side (default 1,0.03; with --paper, always):
+    /// feedback rounds then end at the same optimum after sending a fraction of the bytes.
+    /// `never`: no threshold. `always`: every such segment takes its new information.
+    #[arg(long, value_name = "METRES,RADIANS|never|always", value_parser = parse_relinearise)]
+    keep_information: Option<Thresholds>,
     /// With keyframes, hold back the newest N segments of each robot's map: 1 sends a segment
     /// once it is complete, 2 once the robot has moved on past it (fewer versions, fewer bytes,
     /// later news; default 2, with --paper 0). The last version covers everything.
@@ -73,6 +80,9 @@ impl PipelineArgs {
         if let Some(Thresholds(r)) = self.relinearise {
             options.local.relinearise = r;
         }
+        if let Some(Thresholds(r)) = self.keep_information {
+            options.local.keep_information = r;
+        }
         if let Some(n) = self.held_segments {
             options.local.held_segments = n;
         }
@@ -94,11 +104,11 @@ impl PipelineArgs {
     }
 }
 
-/// The choice of `--relinearise`: thresholds, or none (`always`).
+/// The choice of `--relinearise` or `--keep-information`: thresholds, or none (`always`).
 #[derive(Debug, Clone, Copy)]
 struct Thresholds(Option<Relinearise>);
 
-/// `--relinearise`: thresholds, `never`, or `always` (no thresholds).
+/// `--relinearise` and `--keep-information`: thresholds, `never`, or `always` (no thresholds).
 fn parse_relinearise(text: &str) -> Result<Thresholds, slam2d::ParseError> {
     if text.trim() == "always" { Ok(Thresholds(None)) } else { text.parse().map(|r| Thresholds(Some(r))) }
 }

@@ -4,7 +4,7 @@ use comms::ProtocolConfig;
 use comms::sim::Faults;
 use slam2d::ParseError;
 use slam2d::distributed::{
-    DistributedOptions, FEEDBACK_KEEP, Keyframes, LocalOptions, MergeMethod, MergeOptions, Relinearise,
+    DistributedOptions, KEEP_INFORMATION, Keyframes, LocalOptions, MergeMethod, MergeOptions, Relinearise,
 };
 use slam2d::{Result, Slam2dError};
 
@@ -46,8 +46,9 @@ impl Default for AsyncOptions {
     /// The pipeline of [`DistributedOptions::default`](slam2d::distributed::DistributedOptions)
     /// on a team: sparse contributed maps (`Keyframes::Auto`) relinearised with thresholds
     /// ([`Relinearise::default`]), two segments held back, optimisers warm-started, the merge by
-    /// substitution, and up to 50 feedback rounds after the mission, in which segments that
-    /// barely moved keep their factor ([`FEEDBACK_KEEP`]): the centralized optimum at the end.
+    /// substitution, and up to 50 feedback rounds after the mission; a segment linearised anew
+    /// keeps its information while its shape holds ([`KEEP_INFORMATION`]), so that it travels as
+    /// its right-hand side: the centralized optimum at the end.
     /// [`AsyncOptions::paper`] is the paper's method.
     fn default() -> Self {
         let paper = AsyncOptions::paper();
@@ -56,7 +57,7 @@ impl Default for AsyncOptions {
         local.relinearise = Some(Relinearise::default());
         local.held_segments = 2;
         local.warm_start = true;
-        local.feedback_keep = Some(FEEDBACK_KEEP);
+        local.keep_information = Some(KEEP_INFORMATION);
         AsyncOptions {
             local,
             merge: MergeOptions {

@@ -49,4 +49,8 @@ pub struct Support {
     pub point: Values,
     /// How many of the robot's measurements it summarises.
     pub measurements: usize,
+    /// Where the factor's information `R` was computed, when that is not [`Support::point`]: the
+    /// factor kept an earlier version's information with a new right-hand side
+    /// ([`LocalOptions::keep_information`](super::LocalOptions::keep_information)).
+    pub information: Option<Values>,
 }

@@ -5,6 +5,7 @@ use super::condensation::Condensation;
 use super::density::{condense_at, sighted_landmarks};
 use super::held::{condense_closed, kept_keyframes};
 use super::kept_factors::keep_factors;
+use super::kept_information::keep_information;
 use super::keyframes::Keyframes;
 use super::map::SharedVariable;
 use super::options::LocalOptions;
@@ -178,6 +179,11 @@ pub fn condense_after(
     };
     if let (Some(r), Some(p)) = (options.relinearise, previous) {
         keep_factors(&mut map, &mut supports, p, r);
+    }
+    if let (Some(r), Some(p)) = (options.keep_information, previous)
+        && !supports.is_empty()
+    {
+        keep_information(&mut map, &mut supports, &point, p, r);
     }
     Ok(Condensation {
         map,

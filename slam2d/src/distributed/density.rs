@@ -112,10 +112,12 @@ fn sparse_factors(
                     d: f.rhs().to_vec(),
                     free: f.keys().len() > 1,
                     point: None,
+                    regauged: false,
                 });
                 supports.push(Support {
                     point: support_point(&f.keys().iter().copied().collect())?,
                     measurements: 1,
+                    information: None,
                 });
             }
         }
@@ -139,8 +141,13 @@ fn sparse_factors(
             d,
             free,
             point: None,
+            regauged: false,
         });
-        supports.push(Support { point: support_point(&keys)?, measurements: graph.factors().len() });
+        supports.push(Support {
+            point: support_point(&keys)?,
+            measurements: graph.factors().len(),
+            information: None,
+        });
     }
     Ok((factors, net, supports))
 }
@@ -181,6 +188,7 @@ fn dense_components(
             d: dense.d,
             free: false,
             point: None,
+            regauged: false,
         });
     }
     Ok(factors)

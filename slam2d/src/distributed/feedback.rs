@@ -4,6 +4,7 @@
 use super::condensation::Condensation;
 use super::density::{condense_at, shared_key};
 use super::kept_factors::keep_factors;
+use super::kept_information::keep_information;
 use super::keyframes::Keyframes;
 use super::map::SharedVariable;
 use super::options::LocalOptions;
@@ -112,6 +113,10 @@ pub fn recondense_releasing(
     // as nothing in a delta).
     if let Some(r) = options.feedback_keep {
         keep_factors(&mut map, &mut supports, previous, r);
+    }
+    // The others whose shape barely changed keep their information, with the new gradient.
+    if let Some(r) = options.keep_information {
+        keep_information(&mut map, &mut supports, &point, previous, r);
     }
     Ok(Condensation {
         map,

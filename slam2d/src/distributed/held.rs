@@ -3,6 +3,7 @@
 use super::condensation::Condensation;
 use super::density::{condense_at, sighted_landmarks};
 use super::kept_factors::keep_factors;
+use super::kept_information::keep_information;
 use super::keyframes::Keyframes;
 use super::map::{ContributedMap, SharedVariable};
 use super::options::LocalOptions;
@@ -179,6 +180,9 @@ pub(super) fn condense_closed(
         condense_at(&closed, &part, &condensation.point, &shared, version, true, &raw)?;
     if let (Some(r), Some(p)) = (options.relinearise, previous) {
         keep_factors(&mut map, &mut supports, p, r);
+    }
+    if let (Some(r), Some(p)) = (options.keep_information, previous) {
+        keep_information(&mut map, &mut supports, &condensation.point, p, r);
     }
     condensation.map = map;
     condensation.bayes_net = bayes_net;

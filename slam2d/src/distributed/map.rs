@@ -1,6 +1,7 @@
 //! A robot's contributed map `M_r`: the exact Gaussian density of its measurements on the
 //! variables it shares, as dense factors `‖R (s ⊖ s*) − d‖²`, and how it travels.
 
+use super::kept_information::{information_at, kinds};
 use super::sighting::Sighting;
 use crate::error::{Result, Slam2dError};
 use crate::geometry::{Point2, Pose2};
@@ -44,6 +45,12 @@ pub struct MapFactor {
     /// variables in column order (2 numbers a landmark, 3 a pose). A factor kept from an older
     /// version has one; [`ContributedMap::at_estimates`] carries it to the map's estimates.
     pub point: Option<Vec<f64>>,
+    /// `R` is the information of an earlier linearisation, kept with a right-hand side that
+    /// gives this one's gradient ([`LocalOptions::keep_information`](super::LocalOptions::keep_information)). A free factor so
+    /// has the rigid motions of its linearisation point for null space only once it is used
+    /// there ([`ContributedMap::at_estimates`] makes it so); a factor that is not free is used as
+    /// it is.
+    pub regauged: bool,
 }
 
 impl MapFactor {
@@ -129,7 +136,7 @@ fn carried(f: &MapFactor, point: &[f64], variables: &[SharedVariable], estimates
         }
         offset += shift.len();
     }
-    MapFactor { variables: f.variables.clone(), r, d, free: f.free, point: None }
+    MapFactor { variables: f.variables.clone(), r, d, free: f.free, point: None, regauged: false }
 }
 
 /// A [`MapFactor`] as it travels: `R` row by row, from the diagonal on when `upper`.
@@ -144,6 +151,8 @@ struct WireFactor {
     free: bool,
     #[serde(default)]
     point: Option<Vec<f64>>,
+    #[serde(default)]
+    regauged: bool,
 }
 
 impl From<MapFactor> for WireFactor {
@@ -154,7 +163,16 @@ impl From<MapFactor> for WireFactor {
         } else {
             f.r
         };
-        WireFactor { variables: f.variables, cols, upper, r, d: f.d, free: f.free, point: f.point }
+        WireFactor {
+            variables: f.variables,
+            cols,
+            upper,
+            r,
+            d: f.d,
+            free: f.free,
+            point: f.point,
+            regauged: f.regauged,
+        }
     }
 }
 
@@ -189,7 +207,14 @@ impl TryFrom<WireFactor> for MapFactor {
         } else {
             w.r
         };
-        Ok(MapFactor { variables: w.variables, r, d: w.d, free: w.free, point: w.point })
+        Ok(MapFactor {
+            variables: w.variables,
+            r,
+            d: w.d,
+            free: w.free,
+            point: w.point,
+            regauged: w.regauged,
+        })
     }
 }
 
@@ -264,18 +289,23 @@ impl ContributedMap {
     /// version ([`MapFactor::point`]) is carried there: first, when it is free, rigidly with its
     /// variables (by the rigid transform that best fits its point to the estimates, under which
     /// its density is unchanged), then by moving its linearisation point the rest of the way
-    /// (exact for landmarks, to first order for poses). A map without such factors is returned
-    /// as it is.
+    /// (exact for landmarks, to first order for poses). A [`MapFactor::regauged`] one first
+    /// takes the null space of its own linearisation point. A map without such factors is
+    /// returned as it is.
     ///
     /// # Errors
     /// An inconsistent map ([`Self::validate`]).
     pub fn at_estimates(&self) -> Result<std::borrow::Cow<'_, ContributedMap>> {
-        if self.factors.iter().all(|f| f.point.is_none()) {
+        if self.factors.iter().all(|f| f.point.is_none() && !f.regauged) {
             return Ok(std::borrow::Cow::Borrowed(self));
         }
         self.validate()?;
         let mut map = self.clone();
         for f in &mut map.factors {
+            if f.regauged {
+                f.r = information_at(f, &kinds(f, self), &f.linearised_at(self));
+                f.regauged = false;
+            }
             if let Some(point) = f.point.take() {
                 *f = carried(f, &point, &self.variables, &self.estimates);
             }

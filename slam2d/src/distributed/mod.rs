@@ -28,6 +28,7 @@
 //! | `condensation` | [`Condensation`], [`Support`]: what the local module returns |
 //! | `density` | partial elimination into dense or per-segment factors |
 //! | `kept_factors` | a previous version's factors reused where the point holds |
+//! | `kept_information` | a previous version's information with a new gradient |
 //! | `held` | [`coverage`] and condensations that hold back the newest segments |
 //! | `condense` | [`condense`], [`condense_after`]: the local module (its graph: [`local_graph`]) |
 //! | `feedback` | [`recondense`]: relinearisation with global feedback |
@@ -50,6 +51,7 @@ mod frame_constraint;
 mod global_graph;
 mod held;
 mod kept_factors;
+mod kept_information;
 mod keyframes;
 mod map;
 mod merge;
@@ -75,8 +77,8 @@ pub use map::{ContributedMap, MapFactor, SharedVariable};
 pub use merge::{merge, merge_covariances, merge_step};
 pub use merge_result::{CopyTest, MergeReport, MergeResult};
 pub use options::{
-    COARSE_FIRST_MERGE, DistributedOptions, FEEDBACK_KEEP, LocalOptions, MergeMethod, MergeOptions,
-    association_threshold,
+    COARSE_FIRST_MERGE, DistributedOptions, FEEDBACK_KEEP, KEEP_INFORMATION, LocalOptions, MergeMethod,
+    MergeOptions, association_threshold,
 };
 pub use relinearise::Relinearise;
 pub use sighting::Sighting;

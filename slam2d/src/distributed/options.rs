@@ -61,7 +61,23 @@ pub struct LocalOptions {
     /// nothing (a delta repeats it), so late rounds, which move the map by micrometres, send
     /// almost nothing. [`FEEDBACK_KEEP`] is what the distributed defaults use.
     pub feedback_keep: Option<Relinearise>,
+    /// A segment linearised anew (in a new version, or in a feedback round) whose shape changed
+    /// by less than these since its previous factor's information was computed keeps that
+    /// square-root information `R`, with the right-hand side that gives the new linearisation's
+    /// gradient exactly (a free segment's `R` takes the rigid motions of its new point for null
+    /// space first); `None` (the default here, and the paper's): every factor linearised anew
+    /// takes its new information. A merge of such maps is a quasi-Newton step rather than a
+    /// Gauss-Newton one, to the same fixed point, and a delta sends such a factor as its
+    /// right-hand side alone: its numbers fall from about `n²/2` to `n`. [`KEEP_INFORMATION`] is
+    /// what the distributed defaults use.
+    pub keep_information: Option<Relinearise>,
 }
+
+/// The thresholds under which a segment keeps its information
+/// ([`LocalOptions::keep_information`]) in the distributed defaults: 1 m and 30 mrad of change
+/// of shape. The information sets only how fast the feedback rounds contract (a change of a few
+/// per cent of it, a few per cent of the step), never where they end.
+pub const KEEP_INFORMATION: Relinearise = Relinearise { translation: 1.0, rotation: 0.03 };
 
 /// The feedback thresholds of the distributed defaults ([`LocalOptions::feedback_keep`]): 0.1 µm
 /// and 0.01 µrad of change of a segment's shape. A kept factor's linearisation point is off by up
@@ -83,6 +99,7 @@ impl Default for LocalOptions {
             warm_start: false,
             retry: true,
             feedback_keep: None,
+            keep_information: None,
         }
     }
 }

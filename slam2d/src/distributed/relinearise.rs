@@ -79,7 +79,7 @@ impl std::str::FromStr for Relinearise {
         }
         let bad = || {
             ParseError(format!(
-                "relinearise: expected METRES,RADIANS with two positive numbers (e.g. 0.05,0.0015) or never, got {text:?}"
+                "thresholds: expected METRES,RADIANS with two positive numbers (e.g. 0.05,0.0015) or never, got {text:?}"
             ))
         };
         let (t, r) = text.split_once(',').ok_or_else(bad)?;
