@@ -16,10 +16,14 @@ It creates its own virtualenv (bench/.venv) with gtsam==4.3.0 and numpy on first
 
     python3 bench/compare_gtsam.py [--reps 3] DIR [DIR ...]
     python3 bench/compare_gtsam.py --simulate-city      # city at three sizes, up to 16 x 2000
+    python3 bench/compare_gtsam.py --pose-graphs ../shared/data/pose_graphs_2d   # M3500, Intel, MIT, CSAIL
+
+A pose graph (`cfgslam import g2o`) has no landmarks: its rows compare the final errors only.
 """
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -128,8 +132,10 @@ def compare(scenario, reps, tmp):
     g2o = os.path.join(tmp, "graph.g2o")
     ours_times, report = [], None
     for _ in range(reps):
+        traj = os.path.join(tmp, "trajectories")
+        shutil.rmtree(traj, ignore_errors=True)
         out = cfgslam("solve", scenario, "--method", "centralized", "--out", os.path.join(tmp, "map.g2o"),
-                      "--report", os.path.join(tmp, "r.json"), "--export-graph", g2o)
+                      "--report", os.path.join(tmp, "r.json"), "--export-graph", g2o, "--trajectories", traj)
         report = json.load(open(os.path.join(tmp, "r.json")))
         ours_times.append(report["optimize_seconds"])
     ours_map = {}
@@ -139,12 +145,31 @@ def compare(scenario, reps, tmp):
             ours_map[int(f[1])] = np.array([float(f[2]), float(f[3])])
     graph, initial, points = read_graph(g2o)
     t_gtsam, result, e0, e1 = run_gtsam(graph, initial, reps)
-    diff = max(np.linalg.norm(result.atPoint2(gtsam.symbol("l", j)) - ours_map[j]) for j in points if j in ours_map)
+    common = [j for j in points if j in ours_map]
+    # A pose graph has no landmarks: then only the final errors are compared.
+    diff = max((np.linalg.norm(result.atPoint2(gtsam.symbol("l", j)) - ours_map[j]) for j in common), default=float("nan"))
+    # Our solution under GTSAM's objective (its BetweenFactorPose2 measures the residual by
+    # Pose2's Logmap, ours by the relative pose's coordinates: the two objectives differ by terms
+    # of third order in the residuals, so each library's own final error is not comparable).
+    ours_values = gtsam.Values()
+    names = sorted(f[len("trajectory_"):-len(".g2o")] for f in os.listdir(traj))
+    for r, name in enumerate(names):  # the scenario's robots, in name order, as the export numbers them
+        for line in open(os.path.join(traj, f"trajectory_{name}.g2o")):
+            f = line.split()
+            if f and f[0] == "VERTEX_SE2":
+                ours_values.insert((r + 1) * 10_000_000 + int(f[1]), gtsam.Pose2(*map(float, f[2:5])))
+    for j, p in ours_map.items():
+        ours_values.insert(gtsam.symbol("l", j), p)
+    try:
+        ours_under_gtsam = graph.error(ours_values)
+    except RuntimeError:
+        ours_under_gtsam = float("nan")
     t_ours = statistics.median(ours_times)
     return {
         "scenario": scenario, "factors": graph.size(), "ours_s": t_ours, "gtsam_s": t_gtsam,
         "ratio": t_ours / t_gtsam, "ours_error": report["final_error"], "gtsam_error": e1,
         "initial_error_gtsam": e0, "initial_error_ours": report["initial_error"], "max_landmark_diff_m": diff,
+        "ours_under_gtsam": ours_under_gtsam,
     }
 
 
@@ -154,9 +179,15 @@ def main():
     ap.add_argument("dirs", nargs="*")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--simulate-city", action="store_true", help="simulate city 4x500/200, 8x1000/1000, 16x2000/2000 and compare on them")
+    ap.add_argument("--pose-graphs", metavar="DIR", help="import manhattan, intel, input_INTEL_g2o, MIT and CSAIL from DIR (cfgslam import g2o) and compare on them")
     a = ap.parse_args()
     dirs = list(a.dirs)
     tmp = tempfile.mkdtemp(prefix="compare_gtsam_")
+    if a.pose_graphs:
+        for name in ["manhattan", "intel", "input_INTEL_g2o", "MIT", "CSAIL"]:
+            d = os.path.join(tmp, name)
+            cfgslam("import", "g2o", os.path.join(a.pose_graphs, name + ".g2o"), "--out", d)
+            dirs.append(d)
     if a.simulate_city:
         for robots, steps, lms in [(4, 500, 200), (8, 1000, 1000), (16, 2000, 2000)]:
             d = os.path.join(tmp, f"city_{robots}x{steps}")
@@ -164,12 +195,14 @@ def main():
             dirs.append(d)
     if not dirs:
         ap.error("give scenario directories or --simulate-city")
-    print(f"{'scenario':<28} {'factors':>8} {'ours (s)':>9} {'GTSAM (s)':>10} {'ratio':>7} {'our error':>14} {'GTSAM error':>14} {'max diff (m)':>12}")
+    print(f"{'scenario':<28} {'factors':>8} {'ours (s)':>9} {'GTSAM (s)':>10} {'ratio':>7} {'our error':>14} {'GTSAM error':>14} "
+          f"{'ours in GTSAM':>14} {'max diff (m)':>12}")
     for d in dirs:
         r = compare(d, a.reps, tmp)
-        rel = abs(r["ours_error"] - r["gtsam_error"]) / max(abs(r["gtsam_error"]), 1e-300)
+        rel = (r["ours_under_gtsam"] - r["gtsam_error"]) / max(abs(r["gtsam_error"]), 1e-300)
         print(f"{os.path.basename(d.rstrip('/')):<28} {r['factors']:>8} {r['ours_s']:>9.3f} {r['gtsam_s']:>10.3f} {r['ratio']:>7.2f} "
-              f"{r['ours_error']:>14.6f} {r['gtsam_error']:>14.6f} {r['max_landmark_diff_m']:>12.2e}  (errors differ by {rel:.1e} relative)", flush=True)
+              f"{r['ours_error']:>14.6f} {r['gtsam_error']:>14.6f} {r['ours_under_gtsam']:>14.6f} {r['max_landmark_diff_m']:>12.2e}"
+              f"  (ours is {rel:+.1e} relative in GTSAM's objective)", flush=True)
 
 
 if __name__ == "__main__":

@@ -303,6 +303,53 @@ fn import_mrclam_excerpt_then_solve() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a MRCLAM folder"));
 }
 
+/// Two standard pose graphs imported and solved centrally: CSAIL has no vertex lines (its start
+/// is the composed odometry chain), MIT's loop closures run backwards. Each ends within 1e-3 of
+/// the final cost GTSAM 4.3's Levenberg-Marquardt reaches from the same start (20.275442 and
+/// 385.119492, `python3 bench/compare_gtsam.py --pose-graphs`): each in its own objective, which
+/// differ by terms of third order in the residuals (docs/RESULTS.md). The distributed method
+/// refuses a graph without landmarks, and a bad line is named.
+#[test]
+fn import_g2o_pose_graphs_then_solve() {
+    let dir = tmp("pose_graphs");
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/data/pose_graphs");
+    for (name, poses, start, gtsam) in [
+        ("CSAIL", 1045, "composed along the odometry chain", 20.275442),
+        ("MIT", 808, "from its vertices", 385.119492),
+    ] {
+        let scen = dir.join(name);
+        let out = cfgslam(&["import", "g2o", s(&data.join(format!("{name}.g2o"))), "--out", s(&scen)]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            stdout.contains(&format!("robot {name}: {poses} poses")) && stdout.contains(start),
+            "{stdout}"
+        );
+        let report = dir.join(format!("{name}.json"));
+        let out = cfgslam(&[
+            "solve",
+            s(&scen),
+            "--method",
+            "centralized",
+            "--out",
+            s(&dir.join(format!("{name}-map.g2o"))),
+            "--report",
+            s(&report),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        let error = report["final_error"].as_f64().unwrap();
+        assert!((error - gtsam).abs() <= 1e-3 * gtsam, "{name}: final error {error}, GTSAM's {gtsam}");
+        let out = cfgslam(&["solve", s(&scen), "--out", s(&dir.join("d.g2o"))]);
+        assert_one_line_error(&out, 1, "no landmarks");
+    }
+    let bad = dir.join("bad.g2o");
+    std::fs::write(&bad, "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0\n").unwrap();
+    let out = cfgslam(&["import", "g2o", s(&bad), "--out", s(&dir.join("bad"))]);
+    assert_one_line_error(&out, 1, "bad.g2o:3");
+}
+
 /// Victoria Park and DLR excerpts cut into robots, solved by the team and centrally: the report
 /// gives the centralized objective at the team's solution, --trajectories writes the poses, and
 /// bad input is refused with its file and line, or the robot that cannot be placed.

@@ -5,7 +5,7 @@ use super::read_file;
 use clap::{Args, Subcommand};
 use slam2d::import::mrclam::{MrclamOptions, TruthSwap, import_mrclam};
 use slam2d::import::{
-    Chain, DLR_MISASSOCIATED, DlrOptions, VictoriaParkOptions, parse_dlr, parse_dlr_reference,
+    Chain, DLR_MISASSOCIATED, DlrOptions, VictoriaParkOptions, parse_dlr, parse_dlr_reference, parse_g2o,
     parse_victoria_park, split_by_reference, with_reference,
 };
 use std::collections::BTreeSet;
@@ -38,6 +38,26 @@ pub enum ImportCommand {
         after_help = "Examples:\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --robots 4 --out /tmp/dlr4\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --drop-misassociated --out /tmp/dlr1\n  cfgslam import dlr DATA/dlr_spatial_cognition/map.circles.txt --robots 4 --split-ids 0.5 --out /tmp/dlr4s"
     )]
     Dlr(DlrArgs),
+    /// A plain g2o 2D pose graph (VERTEX_SE2 and EDGE_SE2, or TORO's VERTEX2 and EDGE2; FIX) as
+    /// a one-robot scenario; a file without vertex lines starts from the composed odometry
+    /// chain. Solve it with --method centralized: a pose graph has no landmarks to share.
+    #[command(
+        after_help = "Examples:\n  cfgslam import g2o DATA/pose_graphs_2d/intel.g2o --out /tmp/intel\n  cfgslam solve /tmp/intel --method centralized --trajectories /tmp/intel-poses --out /tmp/intel.g2o"
+    )]
+    G2o(G2oArgs),
+}
+
+/// Arguments of `cfgslam import g2o`.
+#[derive(Args)]
+pub struct G2oArgs {
+    /// The g2o file.
+    file: PathBuf,
+    /// Output scenario directory (created).
+    #[arg(long)]
+    out: PathBuf,
+    /// The robot's name (default: the file's stem, its other characters turned into '_').
+    #[arg(long)]
+    name: Option<String>,
 }
 
 /// The input file, the output directory and the cut of the single-vehicle importers.
@@ -134,7 +154,39 @@ pub fn exec(command: ImportCommand) -> Result<(), CliError> {
         ImportCommand::Mrclam(args) => mrclam(args),
         ImportCommand::VictoriaPark(args) => victoria_park(args),
         ImportCommand::Dlr(args) => dlr(args),
+        ImportCommand::G2o(args) => g2o(args),
     }
+}
+
+fn g2o(args: G2oArgs) -> Result<(), CliError> {
+    let text = read_file(&args.file)?;
+    let name = args.name.clone().unwrap_or_else(|| {
+        let stem = args.file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let name: String = stem
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+            .take(64)
+            .collect();
+        if name.is_empty() { "graph".into() } else { name }
+    });
+    let graph = parse_g2o(&args.file, &text, &name)?;
+    let start = if graph.composed { "composed along the odometry chain" } else { "from its vertices" };
+    let header = format!("cfgslam import g2o {}: initial values {start}", args.file.display());
+    say!(
+        "robot {name}: {} poses, {} edges ({} between consecutive ids, {} others), initial values {start}, FIX {}",
+        graph.robot.poses.len(),
+        graph.chain_edges + graph.other_edges,
+        graph.chain_edges,
+        graph.other_edges,
+        graph.robot.fix
+    );
+    graph.into_scenario().write(&args.out, &header)?;
+    say!(
+        "wrote {}; solve it with: cfgslam solve {} --method centralized --out MAP",
+        args.out.display(),
+        args.out.display()
+    );
+    Ok(())
 }
 
 fn victoria_park(args: VictoriaParkArgs) -> Result<(), CliError> {

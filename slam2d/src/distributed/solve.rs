@@ -10,7 +10,7 @@ use super::options::DistributedOptions;
 use super::options::{COARSE_FIRST_MERGE, MergeMethod, MergeOptions};
 use super::parallel;
 use super::substitution::substituted_covariances;
-use crate::error::Result;
+use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, Scenario};
 use crate::geometry::Pose2;
 use std::collections::BTreeMap;
@@ -94,6 +94,13 @@ pub fn placed_trajectories(
 pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> Result<DistributedSolution> {
     options.validate()?;
     let robots = &scenario.robots;
+    if robots.iter().all(|r| r.landmark_ids().is_empty()) {
+        return Err(Slam2dError::InvalidParameter(
+            "the scenario has no landmarks, so the robots have no map to share (a pose graph): solve it \
+             with the centralized method"
+                .into(),
+        ));
+    }
     let condensations: Vec<Condensation> =
         parallel::each(robots.len(), options.threads, |i| condense(&robots[i], 1, &options.local))?;
     let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
