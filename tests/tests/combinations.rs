@@ -55,3 +55,68 @@ fn every_combination_of_options_runs_and_agrees() {
         assert!(d < 1e-6, "{label} differs from {first} by {d:e} m");
     }
 }
+
+/// Every supported combination of the asynchronous run's options runs on box and ends where it
+/// should: keyframes, relinearisation with held segments (which need keyframes, and are refused
+/// without them), the merge, feedback rounds, kept information and association rejection. With
+/// feedback every combination ends at the centralized optimum (1e-6 m); without, at the paper's
+/// accuracy (a few centimetres on box); the robots agree, and on clean data nothing is released.
+#[test]
+fn every_combination_of_run_options_runs() {
+    use cfgslam_cli::team::{AsyncOptions, run_scenario};
+    use slam2d::distributed::{KEEP_INFORMATION, Relinearise};
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 9).unwrap();
+    let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+    let mut runs = 0;
+    for keyframes in [Keyframes::None, Keyframes::Auto] {
+        for thresholds in [false, true] {
+            for sqp in [false, true] {
+                for feedback in [0, 20] {
+                    for keep in [false, true] {
+                        for reject in [false, true] {
+                            // The SQP merge is the slow cross-check: without rejection only.
+                            if sqp && reject {
+                                continue;
+                            }
+                            let mut o = AsyncOptions::default();
+                            o.local.partition.keyframes = keyframes;
+                            o.local.relinearise = thresholds.then(Relinearise::default);
+                            o.local.held_segments = if thresholds { 2 } else { 0 };
+                            if sqp {
+                                o.merge.method = MergeMethod::Sqp;
+                            }
+                            o.feedback_rounds = feedback;
+                            o.local.keep_information = keep.then_some(KEEP_INFORMATION);
+                            o.merge.reject_associations = reject.then(|| association_threshold(1e-6));
+                            let label = format!(
+                                "keyframes {keyframes}, thresholds {thresholds}, sqp {sqp}, feedback {feedback}, \
+                                 keep information {keep}, reject {reject}"
+                            );
+                            if thresholds && keyframes == Keyframes::None {
+                                assert!(o.validate().is_err(), "{label}: held segments need keyframes");
+                                continue;
+                            }
+                            o.validate().unwrap_or_else(|e| panic!("{label}: {e}"));
+                            let r = run_scenario(&scenario, &o, |_, _| {})
+                                .unwrap_or_else(|e| panic!("{label}: {e}"));
+                            runs += 1;
+                            assert!(
+                                r.outcome.converged && r.disagreement < 1e-9,
+                                "{label}: {}",
+                                r.disagreement
+                            );
+                            for f in &r.finals {
+                                let m = f.as_ref().unwrap_or_else(|| panic!("{label}: a robot has no map"));
+                                assert!(m.rejected.is_empty(), "{label}: clean data, nothing to release");
+                                let gap = raw_difference(&m.map.landmarks, &central.map.landmarks).0;
+                                let limit = if feedback > 0 { 1e-6 } else { 0.05 };
+                                assert!(gap < limit, "{label}: {gap:e} m from the centralized optimum");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert_eq!(runs, 36);
+}
