@@ -18,7 +18,9 @@ It creates its own virtualenv (bench/.venv) with gtsam==4.3.0 and numpy on first
     python3 bench/compare_gtsam.py --simulate-city      # city at three sizes, up to 16 x 2000
     python3 bench/compare_gtsam.py --pose-graphs ../shared/data/pose_graphs_2d   # M3500, Intel, MIT, CSAIL
 
-A pose graph (`cfgslam import g2o`) has no landmarks: its rows compare the final errors only.
+A pose graph (`cfgslam import g2o`) has no landmarks: its rows compare the final costs only, each
+also in the other library's objective (GTSAM's BetweenFactorPose2 measures a residual by Pose2's
+Logmap, cfgslam by the relative pose error's coordinates, as g2o's EdgeSE2 does).
 """
 import argparse
 import json
@@ -125,6 +127,29 @@ def run_gtsam(graph, initial, reps):
     return statistics.median(times), result, graph.error(initial), graph.error(result)
 
 
+def gtsam_solution_in_our_objective(scenario, result, tmp):
+    """For a one-robot scenario (a pose graph, whose frame is the global one): cfgslam's
+    objective at GTSAM's solution, from a copy of the scenario started there (the initial error
+    of a solve of one iteration). NaN for a team."""
+    robots = [f for f in os.listdir(scenario) if f.startswith("robot_")]
+    if len(robots) != 1:
+        return float("nan")
+    start = os.path.join(tmp, "gtsam_start")
+    shutil.rmtree(start, ignore_errors=True)
+    os.makedirs(start)
+    with open(os.path.join(scenario, robots[0])) as src, open(os.path.join(start, robots[0]), "w") as dst:
+        for line in src:
+            f = line.split()
+            if f and f[0] == "VERTEX_SE2":
+                p = result.atPose2(10_000_000 + int(f[1]))
+                line = f"VERTEX_SE2 {f[1]} {p.x()!r} {p.y()!r} {p.theta()!r}\n"
+            dst.write(line)
+    report = os.path.join(tmp, "gtsam_start.json")
+    cfgslam("solve", start, "--method", "centralized", "--max-iterations", "1", "--out",
+            os.path.join(tmp, "gtsam_start.g2o"), "--report", report)
+    return json.load(open(report))["initial_error"]
+
+
 def compare(scenario, reps, tmp):
     import gtsam
     import numpy as np
@@ -164,12 +189,13 @@ def compare(scenario, reps, tmp):
         ours_under_gtsam = graph.error(ours_values)
     except RuntimeError:
         ours_under_gtsam = float("nan")
+    gtsam_under_ours = gtsam_solution_in_our_objective(scenario, result, tmp)
     t_ours = statistics.median(ours_times)
     return {
         "scenario": scenario, "factors": graph.size(), "ours_s": t_ours, "gtsam_s": t_gtsam,
         "ratio": t_ours / t_gtsam, "ours_error": report["final_error"], "gtsam_error": e1,
         "initial_error_gtsam": e0, "initial_error_ours": report["initial_error"], "max_landmark_diff_m": diff,
-        "ours_under_gtsam": ours_under_gtsam,
+        "ours_under_gtsam": ours_under_gtsam, "gtsam_under_ours": gtsam_under_ours,
     }
 
 
@@ -196,12 +222,13 @@ def main():
     if not dirs:
         ap.error("give scenario directories or --simulate-city")
     print(f"{'scenario':<28} {'factors':>8} {'ours (s)':>9} {'GTSAM (s)':>10} {'ratio':>7} {'our error':>14} {'GTSAM error':>14} "
-          f"{'ours in GTSAM':>14} {'max diff (m)':>12}")
+          f"{'ours in GTSAM':>14} {'GTSAM in ours':>14} {'max diff (m)':>12}")
     for d in dirs:
         r = compare(d, a.reps, tmp)
         rel = (r["ours_under_gtsam"] - r["gtsam_error"]) / max(abs(r["gtsam_error"]), 1e-300)
         print(f"{os.path.basename(d.rstrip('/')):<28} {r['factors']:>8} {r['ours_s']:>9.3f} {r['gtsam_s']:>10.3f} {r['ratio']:>7.2f} "
-              f"{r['ours_error']:>14.6f} {r['gtsam_error']:>14.6f} {r['ours_under_gtsam']:>14.6f} {r['max_landmark_diff_m']:>12.2e}"
+              f"{r['ours_error']:>14.6f} {r['gtsam_error']:>14.6f} {r['ours_under_gtsam']:>14.6f} {r['gtsam_under_ours']:>14.6f} "
+              f"{r['max_landmark_diff_m']:>12.2e}"
               f"  (ours is {rel:+.1e} relative in GTSAM's objective)", flush=True)
 
 

@@ -1,8 +1,9 @@
-//! Feedback rounds that keep a factor's information: a segment whose shape barely changed since
-//! the round before keeps its square-root information `R` and gets a new right-hand side, chosen
-//! so that the factor's gradient at the new point is exactly the new linearisation's. The merge
-//! then takes a quasi-Newton step instead of a Gauss-Newton one, with the same fixed point, and
-//! the factor travels as its right-hand side alone ([`crate::delta::FactorItem::Information`]).
+//! Keeping a factor's information: a segment linearised anew (in a new version or a feedback
+//! round) whose shape barely changed since its information was computed keeps its square-root
+//! information `R` and gets a new right-hand side, chosen so that the factor's gradient at the new
+//! point is exactly the new linearisation's. A merge then takes a quasi-Newton step instead of a
+//! Gauss-Newton one, with the same fixed point, and the factor travels as its right-hand side
+//! alone ([`crate::delta::FactorItem::Information`]).
 
 use super::condensation::{Condensation, Support};
 use super::map::{ContributedMap, MapFactor, SharedVariable};
@@ -112,11 +113,12 @@ pub(crate) fn kinds(f: &MapFactor, map: &ContributedMap) -> Vec<SharedVariable> 
     f.variables.iter().map(|&i| map.variables[i]).collect()
 }
 
-/// In a feedback round, gives each factor of `map` linearised anew (no [`MapFactor::point`])
-/// the information of the previous version's factor of the same segment (same variables, same
-/// measurements) while the segment's shape holds within `r` since then ([`Relinearise::holds`]),
-/// and the right-hand side that keeps the new factor's gradient. A dense map (no supports) does
-/// so while the robot's whole linearisation point, from `previous`'s to `point`, holds.
+/// Gives each factor of `map` linearised anew (no [`MapFactor::point`]) the information of the
+/// previous version's factor of the same segment (same variables, same measurements) while the
+/// segment's shape holds within `r` ([`Relinearise::holds`]) since that information was computed
+/// ([`Support::information`]), and the right-hand side that keeps the new factor's gradient. A
+/// dense map (no supports) does so while the robot's whole linearisation point holds from
+/// `previous`'s to `point`.
 pub(super) fn keep_information(
     map: &mut ContributedMap,
     supports: &mut [Support],
@@ -134,15 +136,14 @@ pub(super) fn keep_information(
     }
     let mut by_variables: BTreeMap<Vec<SharedVariable>, Vec<usize>> = BTreeMap::new();
     for (k, f) in old.factors.iter().enumerate() {
-        by_variables.entry(f.variables.iter().map(|&i| old.variables[i]).collect()).or_default().push(k);
+        by_variables.entry(kinds(f, old)).or_default().push(k);
     }
     for k in 0..map.factors.len() {
         let f = &map.factors[k];
         if f.point.is_some() {
             continue;
         }
-        let vars: Vec<SharedVariable> = f.variables.iter().map(|&i| map.variables[i]).collect();
-        let Some(candidates) = by_variables.get(&vars) else { continue };
+        let Some(candidates) = by_variables.get(&kinds(f, map)) else { continue };
         let same = candidates.iter().copied().find(|&c| {
             let of = &old.factors[c];
             of.free == f.free
