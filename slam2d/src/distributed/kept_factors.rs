@@ -2,6 +2,7 @@
 //! factor bit for bit.
 
 use super::condensation::{Condensation, Support};
+use super::kept_information::kinds;
 use super::map::{ContributedMap, MapFactor, SharedVariable};
 use super::relinearise::Relinearise;
 use std::collections::BTreeMap;
@@ -22,7 +23,7 @@ pub(super) fn keep_factors(
     }
     let mut by_variables: BTreeMap<Vec<SharedVariable>, Vec<usize>> = BTreeMap::new();
     for (k, f) in old.factors.iter().enumerate() {
-        by_variables.entry(f.variables.iter().map(|&i| old.variables[i]).collect()).or_default().push(k);
+        by_variables.entry(kinds(f, old)).or_default().push(k);
     }
     for (f, support) in map.factors.iter_mut().zip(supports.iter_mut()) {
         let vars: Vec<SharedVariable> = f.variables.iter().map(|&i| map.variables[i]).collect();
