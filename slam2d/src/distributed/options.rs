@@ -59,7 +59,10 @@ pub struct LocalOptions {
     /// linearised anew each round. A factor kept at a point `ε` from the final one moves the
     /// fixed point by about `ε²` times the measurements' curvature, and it travels again as
     /// nothing (a delta repeats it), so late rounds, which move the map by micrometres, send
-    /// almost nothing. [`FEEDBACK_KEEP`] is what the distributed defaults use.
+    /// almost nothing. With [`LocalOptions::keep_information`] (the asynchronous defaults) the
+    /// kept factor's Hessian is off by up to a few per cent, and so is its gradient after the
+    /// move: the rounds then wobble at about 1e-8 m, so the defaults leave this off;
+    /// [`FEEDBACK_KEEP`] is a choice of thresholds.
     pub feedback_keep: Option<Relinearise>,
     /// A segment linearised anew (in a new version, or in a feedback round) whose shape changed
     /// by less than these since its previous factor's information was computed keeps that
@@ -79,12 +82,11 @@ pub struct LocalOptions {
 /// per cent of it, a few per cent of the step), never where they end.
 pub const KEEP_INFORMATION: Relinearise = Relinearise { translation: 1.0, rotation: 0.03 };
 
-/// The feedback thresholds of the distributed defaults ([`LocalOptions::feedback_keep`]): 0.1 µm
-/// and 0.01 µrad of change of a segment's shape. A kept factor's linearisation point is off by up
-/// to these, which moves the end point by about a tenth of them: on city 6 x 400 an asynchronous
-/// run ends 1.8e-8 m from the centralized map with these, sending 70% of the bytes of
-/// relinearising every factor (1.1e-8 m); 1 µm and 0.1 µrad send 62% and end 1.9e-7 m away, and
-/// 1.3e-6 m on city 8 x 500 with a process per robot.
+/// Feedback thresholds for [`LocalOptions::feedback_keep`]: 0.1 µm and 0.01 µrad of change of a
+/// segment's shape. A kept factor's linearisation point is off by up to these, which moves the end
+/// point by about a tenth of them (with every relinearised factor taking its new information: on
+/// city 6 x 400 an asynchronous run ended 1.8e-8 m from the centralized map with these, sending 70%
+/// of the bytes of relinearising every factor).
 pub const FEEDBACK_KEEP: Relinearise = Relinearise { translation: 1e-7, rotation: 1e-8 };
 
 impl Default for LocalOptions {
