@@ -211,32 +211,30 @@ impl MapDelta {
                 renumber[*b] = Some(i);
             }
         }
+        // The base's factor `k` with its variables renumbered into the new map.
+        let reused = |k: u32| -> Result<(&MapFactor, Vec<usize>)> {
+            let f = base.factors.get(k as usize).ok_or_else(|| bad("reuses a factor out of range"))?;
+            let variables = f
+                .variables
+                .iter()
+                .map(|&i| renumber[i].ok_or_else(|| bad("reuses a factor on a removed variable")))
+                .collect::<Result<_>>()?;
+            Ok((f, variables))
+        };
         let factors: Vec<MapFactor> = self
             .factors
             .iter()
             .map(|item| match item {
                 FactorItem::New(f) => Ok(f.clone()),
                 FactorItem::Base(k) => {
-                    let f =
-                        base.factors.get(*k as usize).ok_or_else(|| bad("reuses a factor out of range"))?;
-                    let variables = f
-                        .variables
-                        .iter()
-                        .map(|&i| renumber[i].ok_or_else(|| bad("reuses a factor on a removed variable")))
-                        .collect::<Result<_>>()?;
+                    let (f, variables) = reused(*k)?;
                     Ok(MapFactor { variables, point: Some(f.linearised_at(base)), ..f.clone() })
                 }
                 FactorItem::Information { base: k, d } => {
-                    let f =
-                        base.factors.get(*k as usize).ok_or_else(|| bad("reuses a factor out of range"))?;
+                    let (f, variables) = reused(*k)?;
                     if d.len() != f.rows() {
                         return Err(bad("a right-hand side does not fit its factor"));
                     }
-                    let variables: Vec<usize> = f
-                        .variables
-                        .iter()
-                        .map(|&i| renumber[i].ok_or_else(|| bad("reuses a factor on a removed variable")))
-                        .collect::<Result<_>>()?;
                     Ok(MapFactor { variables, d: d.clone(), regauged: f.free, point: None, ..f.clone() })
                 }
             })

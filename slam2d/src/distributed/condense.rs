@@ -180,6 +180,7 @@ pub fn condense_after(
     if let (Some(r), Some(p)) = (options.relinearise, previous) {
         keep_factors(&mut map, &mut supports, p, r);
     }
+    // A dense map's whole point changes with every new pose: only segments keep information.
     if let (Some(r), Some(p)) = (options.keep_information, previous)
         && !supports.is_empty()
     {

@@ -10,7 +10,7 @@
 
 use super::chain::{format_error, numbers, records};
 use crate::error::{Result, Slam2dError};
-use crate::format::{RobotFile, RobotMeasurement, Scenario};
+use crate::format::{RobotFile, RobotMeasurement, Scenario, valid_robot_name};
 use crate::geometry::Pose2;
 use nalgebra::Matrix3;
 use std::collections::{BTreeMap, BTreeSet};
@@ -54,10 +54,7 @@ impl PoseGraph {
 /// `name` that is not a robot name.
 pub fn parse_g2o(path: &Path, text: &str, name: &str) -> Result<PoseGraph> {
     let error = |line: usize, message: String| format_error(path, line, message);
-    let valid_name = !name.is_empty()
-        && name.len() <= 64
-        && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
-    if !valid_name {
+    if !valid_robot_name(name) {
         return Err(Slam2dError::Scenario {
             path: path.to_path_buf(),
             message: format!("{name:?} is not a robot name ([A-Za-z0-9_-], 1 to 64 characters)"),
