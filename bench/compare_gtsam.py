@@ -10,12 +10,21 @@ For each scenario directory (docs/FORMAT.md) this script
      multifrontal Cholesky),
   3. times GTSAM's optimize() and cfgslam's optimiser ("optimize_seconds" of its JSON report),
      several repetitions, and prints the medians, the ratio (ours / GTSAM), both final errors and
-     the largest landmark difference between the two solutions.
+     the largest landmark difference between the two solutions,
+  4. times the whole process too: `cfgslam solve` (read, build, optimise, write) against GTSAM's
+     read + build + optimize (a Python loop over the file builds the graph: GTSAM has no C++
+     reader of these lines; for a pose graph its C++ readG2o of the original file is timed too),
+  5. with --peers, solves the same exported graph with factrs 0.3 and tiny-solver 0.18 (the crate
+     bench/peers, built on first use: cfgslam's own residuals from the same start, the same
+     stopping rule, each library's own autodiff and sparse Cholesky), whole process and
+     optimiser, and cfgslam's objective at each one's solution.
 
 It creates its own virtualenv (bench/.venv) with gtsam==4.3.0 and numpy on first use.
 
     python3 bench/compare_gtsam.py [--reps 3] DIR [DIR ...]
-    python3 bench/compare_gtsam.py --simulate-city      # city at three sizes, up to 16 x 2000
+    python3 bench/compare_gtsam.py --simulate-city      # city at four sizes, up to 16 x 2000
+    python3 bench/compare_gtsam.py --simulate-single    # one robot: 5k poses / ~500 landmarks, 20k / ~2k
+    python3 bench/compare_gtsam.py --peers --simulate-city   # ... and factrs, tiny-solver
     python3 bench/compare_gtsam.py --pose-graphs ../shared/data/pose_graphs_2d   # M3500, Intel, MIT, CSAIL
 
 A pose graph (`cfgslam import g2o`) has no landmarks: its rows compare the final costs only, each
@@ -150,25 +159,95 @@ def gtsam_solution_in_our_objective(scenario, result, tmp):
     return json.load(open(report))["initial_error"]
 
 
-def compare(scenario, reps, tmp):
+PEERS = ["factrs", "tiny-solver"]
+
+
+def peers_binary():
+    manifest = os.path.join(ROOT, "bench", "peers", "Cargo.toml")
+    exe = os.path.join(ROOT, "bench", "peers", "target", "release", "cfgslam-peers")
+    if not os.path.exists(exe):
+        print("building bench/peers (factrs 0.3, tiny-solver 0.18) ...", flush=True)
+        subprocess.check_call(["cargo", "build", "--release", "-q", "--manifest-path", manifest])
+    return exe
+
+
+def timed(cmd, env=None):
+    """Runs cmd, returns (wall seconds, stdout)."""
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
+    return time.perf_counter() - t0, out.stdout
+
+
+def read_solution(path):
+    import gtsam
+    import numpy as np
+
+    values = gtsam.Values()
+    for line in open(path):
+        f = line.split()
+        if f[0] == "VERTEX_SE2":
+            values.insert(int(f[1]), gtsam.Pose2(*map(float, f[2:5])))
+        else:
+            values.insert(gtsam.symbol("l", int(f[1])), np.array([float(f[2]), float(f[3])]))
+    return values
+
+
+def run_peer(library, g2o, graph, reps, tmp, threads):
+    """The peer's medians over reps (whole process and its phases), its cfgslam objective and its
+    solution in GTSAM's."""
+    env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
+    sol = os.path.join(tmp, f"{library}.sol")
+    walls, reports = [], []
+    for _ in range(reps):
+        wall, out = timed([peers_binary(), library, g2o, "--solution", sol], env)
+        walls.append(wall)
+        reports.append(json.loads(out))
+    r = reports[-1]
+    med = lambda k: statistics.median(x[k] for x in reports)
+    return {
+        "whole_s": statistics.median(walls), "optimize_s": med("optimize_seconds"),
+        "read_build_s": med("read_seconds") + med("build_seconds"), "iterations": r["iterations"],
+        "iteration_is": r["iteration_is"], "cost": r["final_cost"], "initial_cost": r["initial_cost"],
+        "converged": r["converged"], "in_gtsam": graph.error(read_solution(sol)),
+    }
+
+
+def compare(scenario, reps, tmp, peers=False, original_g2o=None):
     import gtsam
     import numpy as np
 
     g2o = os.path.join(tmp, "graph.g2o")
-    ours_times, report = [], None
+    traj = os.path.join(tmp, "trajectories")
+    shutil.rmtree(traj, ignore_errors=True)
+    cfgslam("solve", scenario, "--method", "centralized", "--out", os.path.join(tmp, "map.g2o"),
+            "--export-graph", g2o, "--trajectories", traj)
+    exe = os.path.join(ROOT, "target", "release", "cfgslam")
+    ours_times, ours_walls, report = [], [], None
     for _ in range(reps):
-        traj = os.path.join(tmp, "trajectories")
-        shutil.rmtree(traj, ignore_errors=True)
-        out = cfgslam("solve", scenario, "--method", "centralized", "--out", os.path.join(tmp, "map.g2o"),
-                      "--report", os.path.join(tmp, "r.json"), "--export-graph", g2o, "--trajectories", traj)
+        wall, _ = timed([exe, "solve", scenario, "--method", "centralized", "--out", os.path.join(tmp, "map.g2o"),
+                         "--report", os.path.join(tmp, "r.json")])
         report = json.load(open(os.path.join(tmp, "r.json")))
         ours_times.append(report["optimize_seconds"])
+        ours_walls.append(wall)
     ours_map = {}
     for line in open(os.path.join(tmp, "map.g2o")):
         f = line.split()
         if f and f[0] == "VERTEX_XY":
             ours_map[int(f[1])] = np.array([float(f[2]), float(f[3])])
-    graph, initial, points = read_graph(g2o)
+    reads = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        graph, initial, points = read_graph(g2o)
+        reads.append(time.perf_counter() - t0)
+    t_read = statistics.median(reads)
+    t_read_cpp = float("nan")
+    if original_g2o:
+        cpp = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            gtsam.readG2o(original_g2o, False)
+            cpp.append(time.perf_counter() - t0)
+        t_read_cpp = statistics.median(cpp)
     t_gtsam, result, e0, e1 = run_gtsam(graph, initial, reps)
     common = [j for j in points if j in ours_map]
     # A pose graph has no landmarks: then only the final errors are compared.
@@ -190,13 +269,70 @@ def compare(scenario, reps, tmp):
     except RuntimeError:
         ours_under_gtsam = float("nan")
     gtsam_under_ours = gtsam_solution_in_our_objective(scenario, result, tmp)
-    t_ours = statistics.median(ours_times)
-    return {
-        "scenario": scenario, "factors": graph.size(), "ours_s": t_ours, "gtsam_s": t_gtsam,
-        "ratio": t_ours / t_gtsam, "ours_error": report["final_error"], "gtsam_error": e1,
+    row = {
+        "scenario": os.path.basename(scenario.rstrip("/")), "factors": graph.size(),
+        "ours_s": statistics.median(ours_times), "ours_whole_s": statistics.median(ours_walls),
+        "ours_iterations": report["iterations"], "gtsam_s": t_gtsam, "gtsam_read_s": t_read,
+        "gtsam_read_cpp_s": t_read_cpp, "ours_error": report["final_error"], "gtsam_error": e1,
         "initial_error_gtsam": e0, "initial_error_ours": report["initial_error"], "max_landmark_diff_m": diff,
-        "ours_under_gtsam": ours_under_gtsam, "gtsam_under_ours": gtsam_under_ours,
+        "ours_under_gtsam": ours_under_gtsam, "gtsam_under_ours": gtsam_under_ours, "peers": {},
     }
+    if peers:
+        for library in PEERS:
+            row["peers"][library] = run_peer(library, g2o, graph, reps, tmp, threads=1)
+    return row
+
+
+def print_rows(rows, peers):
+    print()
+    print("time (medians; 'whole' is the process: read, build, optimise, write; GTSAM's is its Python read loop + optimize())")
+    head = f"{'scenario':<22} {'factors':>8} {'ours':>8} {'GTSAM':>8} {'ratio':>6} {'ours whole':>10} {'GTSAM whole':>11} {'ratio':>6}"
+    if peers:
+        head += "".join(f" {p + ' whole':>18} {'ours/' + p:>16}" for p in PEERS)
+    print(head)
+    for r in rows:
+        g_whole = r["gtsam_read_s"] + r["gtsam_s"]
+        line = (f"{r['scenario']:<22} {r['factors']:>8} {r['ours_s']:>8.3f} {r['gtsam_s']:>8.3f} {r['ours_s'] / r['gtsam_s']:>6.2f} "
+                f"{r['ours_whole_s']:>10.3f} {g_whole:>11.3f} {r['ours_whole_s'] / g_whole:>6.2f}")
+        for p in PEERS if peers else []:
+            q = r["peers"][p]
+            line += f" {q['whole_s']:>18.3f} {r['ours_whole_s'] / q['whole_s']:>16.2f}"
+        print(line)
+    print()
+    print("optimiser alone and iterations (cfgslam and GTSAM: LM iterations; factrs: its steps; tiny-solver: passes of its loop)")
+    head = f"{'scenario':<22} {'ours (it)':>14} {'GTSAM read':>10} {'readG2o (C++)':>13}"
+    if peers:
+        head += "".join(f" {p + ' opt (it)':>22} {'ratio':>6}" for p in PEERS)
+    print(head)
+    for r in rows:
+        line = f"{r['scenario']:<22} {r['ours_s']:>9.3f} ({r['ours_iterations']:>2}) {r['gtsam_read_s']:>10.3f} {r['gtsam_read_cpp_s']:>13.3f}"
+        for p in PEERS if peers else []:
+            q = r["peers"][p]
+            line += f" {q['optimize_s']:>17.3f} ({q['iterations']:>2}) {r['ours_s'] / q['optimize_s']:>6.2f}"
+        print(line)
+    print()
+    print("final cost in cfgslam's objective (the peers minimise it too) and in GTSAM's (Logmap between factors)")
+    head = f"{'scenario':<22} {'ours':>16} {'GTSAM in ours':>16}"
+    if peers:
+        head += "".join(f" {p:>16}" for p in PEERS)
+    head += f" {'GTSAM':>16} {'ours in GTSAM':>16} {'max diff (m)':>12}"
+    if peers:
+        head += "".join(f" {p + ' in GTSAM':>20}" for p in PEERS)
+    print(head)
+    for r in rows:
+        line = f"{r['scenario']:<22} {r['ours_error']:>16.6f} {r['gtsam_under_ours']:>16.6f}"
+        for p in PEERS if peers else []:
+            line += f" {r['peers'][p]['cost']:>16.6f}"
+        line += f" {r['gtsam_error']:>16.6f} {r['ours_under_gtsam']:>16.6f} {r['max_landmark_diff_m']:>12.2e}"
+        for p in PEERS if peers else []:
+            line += f" {r['peers'][p]['in_gtsam']:>20.6f}"
+        print(line)
+
+
+CITIES = [(4, 500, 200), (8, 1000, 1000), (8, 1500, 1200), (16, 2000, 2000)]
+# One robot, bearing-range: a heading drift of 2 mrad a step (instead of 10) keeps dead reckoning
+# in the optimum's basin over 20,000 steps; these landmark counts give about 500 and 2,000 seen.
+SINGLES = [(5000, 700), (20000, 4000)]
 
 
 def main():
@@ -204,32 +340,42 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dirs", nargs="*")
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--simulate-city", action="store_true", help="simulate city 4x500/200, 8x1000/1000, 16x2000/2000 and compare on them")
+    ap.add_argument("--seed", type=int, default=1, help="seed of the simulated scenarios")
+    ap.add_argument("--simulate-city", action="store_true", help="simulate city 4x500/200, 8x1000/1000, 8x1500/1200, 16x2000/2000 and compare on them")
+    ap.add_argument("--simulate-single", action="store_true", help="simulate one robot of 5,000 and of 20,000 steps (bearing-range) and compare on them")
     ap.add_argument("--pose-graphs", metavar="DIR", help="import manhattan, intel, input_INTEL_g2o, MIT and CSAIL from DIR (cfgslam import g2o) and compare on them")
+    ap.add_argument("--peers", action="store_true", help="factrs 0.3 and tiny-solver 0.18 too (bench/peers)")
     a = ap.parse_args()
-    dirs = list(a.dirs)
+    dirs = [(d, None) for d in a.dirs]
     tmp = tempfile.mkdtemp(prefix="compare_gtsam_")
+    seed = ["--seed", str(a.seed)]
     if a.pose_graphs:
         for name in ["manhattan", "intel", "input_INTEL_g2o", "MIT", "CSAIL"]:
             d = os.path.join(tmp, name)
-            cfgslam("import", "g2o", os.path.join(a.pose_graphs, name + ".g2o"), "--out", d)
-            dirs.append(d)
+            original = os.path.join(a.pose_graphs, name + ".g2o")
+            cfgslam("import", "g2o", original, "--out", d)
+            dirs.append((d, original))
+    if a.simulate_single:
+        for steps, lms in SINGLES:
+            d = os.path.join(tmp, f"single_{steps}")
+            cfgslam("simulate", "city", "--robots", "1", "--steps", str(steps), "--landmarks", str(lms),
+                    "--odometry-theta-sigma", "0.002", "--out", d, *seed)
+            dirs.append((d, None))
     if a.simulate_city:
-        for robots, steps, lms in [(4, 500, 200), (8, 1000, 1000), (16, 2000, 2000)]:
+        for robots, steps, lms in CITIES:
             d = os.path.join(tmp, f"city_{robots}x{steps}")
-            cfgslam("simulate", "city", "--robots", str(robots), "--steps", str(steps), "--landmarks", str(lms), "--out", d)
-            dirs.append(d)
+            cfgslam("simulate", "city", "--robots", str(robots), "--steps", str(steps), "--landmarks", str(lms), "--out", d, *seed)
+            dirs.append((d, None))
     if not dirs:
-        ap.error("give scenario directories or --simulate-city")
-    print(f"{'scenario':<28} {'factors':>8} {'ours (s)':>9} {'GTSAM (s)':>10} {'ratio':>7} {'our error':>14} {'GTSAM error':>14} "
-          f"{'ours in GTSAM':>14} {'GTSAM in ours':>14} {'max diff (m)':>12}")
-    for d in dirs:
-        r = compare(d, a.reps, tmp)
-        rel = (r["ours_under_gtsam"] - r["gtsam_error"]) / max(abs(r["gtsam_error"]), 1e-300)
-        print(f"{os.path.basename(d.rstrip('/')):<28} {r['factors']:>8} {r['ours_s']:>9.3f} {r['gtsam_s']:>10.3f} {r['ratio']:>7.2f} "
-              f"{r['ours_error']:>14.6f} {r['gtsam_error']:>14.6f} {r['ours_under_gtsam']:>14.6f} {r['gtsam_under_ours']:>14.6f} "
-              f"{r['max_landmark_diff_m']:>12.2e}"
-              f"  (ours is {rel:+.1e} relative in GTSAM's objective)", flush=True)
+        ap.error("give scenario directories, --simulate-city, --simulate-single or --pose-graphs")
+    rows = []
+    for d, original in dirs:
+        r = compare(d, a.reps, tmp, a.peers, original)
+        rows.append(r)
+        print(f"{r['scenario']}: ours {r['ours_s']:.3f} s ({r['ours_whole_s']:.3f} s whole), GTSAM {r['gtsam_s']:.3f} s "
+              f"(+{r['gtsam_read_s']:.3f} s read), " + ", ".join(f"{p} {q['optimize_s']:.3f} s ({q['whole_s']:.3f} s whole)" for p, q in r["peers"].items()),
+              flush=True)
+    print_rows(rows, a.peers)
 
 
 if __name__ == "__main__":

@@ -157,6 +157,21 @@ fn error_paths_exit_1_with_one_line() {
 }
 
 #[test]
+fn simulate_takes_the_heading_noise_of_odometry() {
+    let dir = tmp("heading");
+    let scen = dir.join("city");
+    let args = ["simulate", "city", "--robots", "1", "--steps", "20", "--out", s(&scen)];
+    assert!(cfgslam(&[&args[..], &["--odometry-theta-sigma", "0.002"]].concat()).status.success());
+    // The odometry's information on the heading is 1 / σ².
+    let robot = std::fs::read_to_string(scen.join("robot_r0.g2o")).unwrap();
+    let edge = robot.lines().find(|l| l.starts_with("EDGE_SE2")).unwrap();
+    let theta_info: f64 = edge.split_whitespace().last().unwrap().parse().unwrap();
+    assert!((theta_info - 1.0 / (0.002f64 * 0.002)).abs() < 1e-6, "{edge}");
+    let out = cfgslam(&[&args[..], &["--odometry-theta-sigma=0"]].concat());
+    assert_one_line_error(&out, 1, "odometry_theta_sigma must be positive, got 0");
+}
+
+#[test]
 fn run_writes_maps_and_a_timeline() {
     let dir = tmp("run");
     let scen = dir.join("box");

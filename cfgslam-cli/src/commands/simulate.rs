@@ -34,6 +34,9 @@ pub struct SimulateArgs {
     /// Odometry translation sigma (m).
     #[arg(long)]
     pub odometry_sigma: Option<f64>,
+    /// Odometry heading sigma (rad).
+    #[arg(long)]
+    pub odometry_theta_sigma: Option<f64>,
     /// Bearing sigma (rad).
     #[arg(long)]
     pub bearing_sigma: Option<f64>,
@@ -82,6 +85,7 @@ pub fn exec(args: SimulateArgs) -> Result<(), CliError> {
         max_range: args.range.unwrap_or(d.max_range),
         fov_degrees: args.fov.unwrap_or(d.fov_degrees),
         odometry_sigma: args.odometry_sigma.unwrap_or(d.odometry_sigma),
+        odometry_theta_sigma: args.odometry_theta_sigma.unwrap_or(d.odometry_theta_sigma),
         bearing_sigma: args.bearing_sigma.unwrap_or(d.bearing_sigma),
         range_sigma: args.range_sigma.unwrap_or(d.range_sigma),
         ..d
