@@ -56,9 +56,19 @@ pub trait Factor: Send + Sync {
     /// # Errors
     /// As [`Factor::evaluate`]; [`FactorGraphError::NonFinite`] for a non-finite residual.
     fn error(&self, values: &Values) -> Result<f64> {
-        let e = self.evaluate(values, false)?;
-        check_residual(self.keys(), &e.residual, self.dim())?;
-        Ok(self.noise_model().loss(&e.residual))
+        self.error_into(values, &mut Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() })
+    }
+
+    /// [`Factor::error`] evaluated into `scratch`, which a caller reuses across factors to spare
+    /// an allocation per factor ([`NonlinearFactorGraph::error`] sums these). A factor that
+    /// overrides `error` overrides this too.
+    ///
+    /// # Errors
+    /// As [`Factor::error`].
+    fn error_into(&self, values: &Values, scratch: &mut Evaluation) -> Result<f64> {
+        self.evaluate_into(values, false, scratch)?;
+        check_residual(self.keys(), &scratch.residual, self.dim())?;
+        Ok(self.noise_model().loss(&scratch.residual))
     }
 
     /// Linearises at `values`, dropping the blocks of `fixed` keys (held constant). Returns
@@ -68,11 +78,31 @@ pub trait Factor: Send + Sync {
     /// As [`Factor::evaluate`]; [`FactorGraphError::DimensionMismatch`] for Jacobians of the
     /// wrong size; [`FactorGraphError::NonFinite`].
     fn linearize(&self, values: &Values, fixed: &BTreeSet<Key>) -> Result<Option<JacobianFactor>> {
+        let mut scratch = Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() };
+        let mut out = JacobianFactor::empty();
+        Ok(self.linearize_into(values, fixed, &mut scratch, &mut out)?.then_some(out))
+    }
+
+    /// [`Factor::linearize`] written into `out`, reusing its storage when its shape is the same
+    /// (as it is from one iteration to the next), with `scratch` for the evaluation. Returns
+    /// `false`, leaving `out` unspecified, if every key is fixed. A factor that overrides
+    /// `linearize` overrides this too.
+    ///
+    /// # Errors
+    /// As [`Factor::linearize`].
+    fn linearize_into(
+        &self,
+        values: &Values,
+        fixed: &BTreeSet<Key>,
+        scratch: &mut Evaluation,
+        out: &mut JacobianFactor,
+    ) -> Result<bool> {
         let keys = self.keys();
         if keys.iter().all(|k| fixed.contains(k)) {
-            return Ok(None);
+            return Ok(false);
         }
-        let e = self.evaluate(values, true)?;
+        self.evaluate_into(values, true, scratch)?;
+        let e = &*scratch;
         check_residual(keys, &e.residual, self.dim())?;
         if e.jacobians.len() != keys.len() {
             return Err(FactorGraphError::DimensionMismatch {
@@ -84,35 +114,31 @@ pub trait Factor: Send + Sync {
         let noise = self.noise_model();
         let scale = noise.robust_row_scale(&e.residual);
         let rows = self.dim();
-        let mut columns = Vec::with_capacity(keys.len());
-        for (k, j) in keys.iter().zip(&e.jacobians) {
-            let expected = values.dim(*k)?;
-            if j.nrows() != rows || j.ncols() != expected {
-                return Err(FactorGraphError::DimensionMismatch { key: *k, expected, found: j.ncols() });
-            }
-            if !fixed.contains(k) {
-                columns.push((*k, expected));
+        let columns =
+            keys.iter().zip(&e.jacobians).filter(|(k, _)| !fixed.contains(k)).map(|(k, j)| (*k, j.ncols()));
+        // The Jacobians' shapes are checked against the variables when the factor's shape is
+        // new; relinearised with the same shape, they were checked the first time.
+        if !out.has_shape(columns.clone(), rows) {
+            for (k, j) in keys.iter().zip(&e.jacobians) {
+                let expected = values.dim(*k)?;
+                if j.nrows() != rows || j.ncols() != expected {
+                    return Err(FactorGraphError::DimensionMismatch { key: *k, expected, found: j.ncols() });
+                }
             }
         }
-        // Whiten into one matrix, block after block (no per-block temporaries).
-        let total: usize = columns.iter().map(|(_, d)| d).sum();
-        let mut a = faer::Mat::<f64>::zeros(rows, total);
+        out.reshape(columns, rows);
+        let (mut a, b, hard) = out.parts_mut();
         let mut offset = 0;
-        for (k, j) in keys.iter().zip(e.jacobians) {
+        for (k, j) in keys.iter().zip(&e.jacobians) {
             if fixed.contains(k) {
                 continue;
             }
-            let w = noise.whiten_matrix(&j);
-            for c in 0..w.ncols() {
-                for r in 0..rows {
-                    a[(r, offset + c)] = w[(r, c)] * scale;
-                }
-            }
-            offset += w.ncols();
+            noise.whiten_matrix_into(j, scale, a.as_mut(), offset);
+            offset += j.ncols();
         }
-        let b: Vec<f64> = noise.whiten(&e.residual).iter().map(|v| -v * scale).collect();
-        let hard = if noise.has_hard_rows() { noise.hard_rows() } else { Vec::new() };
-        Ok(Some(JacobianFactor::from_matrix(&columns, a, b, hard)?))
+        noise.whiten_rhs_into(&e.residual, scale, b, hard);
+        out.check_finite_entries()?;
+        Ok(true)
     }
 }
 
@@ -180,7 +206,13 @@ impl NonlinearFactorGraph {
     /// # Errors
     /// As [`Factor::error`].
     pub fn error(&self, values: &Values) -> Result<f64> {
-        self.factors.iter().map(|f| f.error(values)).sum()
+        // One scratch evaluation for all factors: no allocation per factor.
+        let mut scratch = Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() };
+        let mut total = 0.0;
+        for f in &self.factors {
+            total += f.error_into(values, &mut scratch)?;
+        }
+        Ok(total)
     }
 
     /// Linearises every factor at `values`, holding `fixed` keys constant.
@@ -189,12 +221,35 @@ impl NonlinearFactorGraph {
     /// As [`Factor::linearize`].
     pub fn linearize(&self, values: &Values, fixed: &BTreeSet<Key>) -> Result<GaussianFactorGraph> {
         let mut g = GaussianFactorGraph::new();
+        self.linearize_into(values, fixed, &mut g)?;
+        Ok(g)
+    }
+
+    /// [`NonlinearFactorGraph::linearize`] into `out`, reusing the storage of its factors: the
+    /// same graph relinearised at new values allocates nothing but the evaluation scratch.
+    ///
+    /// # Errors
+    /// As [`Factor::linearize`].
+    pub fn linearize_into(
+        &self,
+        values: &Values,
+        fixed: &BTreeSet<Key>,
+        out: &mut GaussianFactorGraph,
+    ) -> Result<()> {
+        let mut scratch = Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() };
+        let slots = out.factors_mut();
+        slots.reserve(self.factors.len().saturating_sub(slots.len()));
+        let mut used = 0;
         for f in &self.factors {
-            if let Some(l) = f.linearize(values, fixed)? {
-                g.add(l);
+            if used == slots.len() {
+                slots.push(JacobianFactor::empty());
+            }
+            if f.linearize_into(values, fixed, &mut scratch, &mut slots[used])? {
+                used += 1;
             }
         }
-        Ok(g)
+        slots.truncate(used);
+        Ok(())
     }
 }
 

@@ -104,6 +104,60 @@ impl JacobianFactor {
         Ok(f)
     }
 
+    /// Makes this factor an all-zero one of `rows` rows over `columns` (soft rows), keeping its
+    /// storage where the shape is the same: what an in-place relinearisation writes into.
+    pub(crate) fn reshape(&mut self, columns: impl Iterator<Item = (Key, usize)> + Clone, rows: usize) {
+        if !self.has_shape(columns.clone(), rows) {
+            self.keys.clear();
+            self.keys.extend(columns.clone().map(|(k, _)| k));
+            self.offsets.clear();
+            self.offsets.push(0);
+            for (_, d) in columns {
+                self.offsets.push(self.offsets[self.offsets.len() - 1] + d);
+            }
+            self.a = Mat::zeros(rows, self.offsets[self.offsets.len() - 1]);
+            self.b = vec![0.0; rows];
+        }
+        self.hard.clear();
+        self.hard.resize(rows, false);
+    }
+
+    /// Whether the factor has `rows` rows over exactly these `(key, dimension)` blocks.
+    pub(crate) fn has_shape(
+        &self,
+        mut columns: impl Iterator<Item = (Key, usize)> + Clone,
+        rows: usize,
+    ) -> bool {
+        self.b.len() == rows
+            && self.keys.len() == columns.clone().count()
+            && self
+                .keys
+                .iter()
+                .zip(self.offsets.windows(2))
+                .all(|(k, w)| columns.next() == Some((*k, w[1] - w[0])))
+    }
+
+    /// `A`, `b` and the hard flags to write into.
+    pub(crate) fn parts_mut(&mut self) -> (faer::MatMut<'_, f64>, &mut [f64], &mut [bool]) {
+        (self.a.as_mut(), &mut self.b, &mut self.hard)
+    }
+
+    /// An empty factor to [`JacobianFactor::reshape`].
+    pub(crate) fn empty() -> Self {
+        JacobianFactor {
+            keys: Vec::new(),
+            offsets: vec![0],
+            a: Mat::zeros(0, 0),
+            b: Vec::new(),
+            hard: Vec::new(),
+        }
+    }
+
+    /// Refuses non-finite entries, naming the keys.
+    pub(crate) fn check_finite_entries(&self) -> Result<()> {
+        self.check_finite()
+    }
+
     fn check_finite(&self) -> Result<()> {
         let bad_a = (0..self.a.ncols()).any(|j| (0..self.a.nrows()).any(|i| !self.a[(i, j)].is_finite()));
         if bad_a || self.b.iter().any(|v| !v.is_finite()) {
@@ -243,6 +297,11 @@ impl GaussianFactorGraph {
     /// Empty.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// The factors, to relinearise in place.
+    pub(crate) fn factors_mut(&mut self) -> &mut Vec<JacobianFactor> {
+        &mut self.factors
     }
 
     /// Adds a factor.

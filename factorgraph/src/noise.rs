@@ -328,14 +328,92 @@ impl NoiseModel {
         }
     }
 
+    /// `scale · W M` written into the columns of `out` from `offset` (no temporaries); the rows
+    /// of `out` are `M`'s.
+    pub(crate) fn whiten_matrix_into(
+        &self,
+        m: &DMatrix<f64>,
+        scale: f64,
+        mut out: faer::MatMut<'_, f64>,
+        offset: usize,
+    ) {
+        let (rows, cols) = m.shape();
+        match &self.whitening {
+            Whitening::SqrtInformation { r: w } => {
+                for c in 0..cols {
+                    let mc = m.column(c);
+                    for i in 0..rows {
+                        let wi = w.row(i);
+                        let v = (0..rows).fold(0.0, |acc, k| acc + wi[k] * mc[k]);
+                        out[(i, offset + c)] = v * scale;
+                    }
+                }
+            }
+            whitening => {
+                for c in 0..cols {
+                    for i in 0..rows {
+                        let v = match whitening {
+                            Whitening::Isotropic { inv_sigma, .. } => m[(i, c)] * inv_sigma,
+                            Whitening::Diagonal { inv_sigmas }
+                            | Whitening::Constrained { inv_sigmas, .. } => m[(i, c)] * inv_sigmas[i],
+                            _ => m[(i, c)],
+                        };
+                        out[(i, offset + c)] = v * scale;
+                    }
+                }
+            }
+        }
+    }
+
+    /// `−scale · W v` into `out` and each row's hard flag into `hard` (no temporaries).
+    pub(crate) fn whiten_rhs_into(&self, v: &DVector<f64>, scale: f64, out: &mut [f64], hard: &mut [bool]) {
+        for (i, o) in out.iter_mut().enumerate() {
+            let w = match &self.whitening {
+                Whitening::Unit(_) => v[i],
+                Whitening::Isotropic { inv_sigma, .. } => v[i] * inv_sigma,
+                Whitening::Diagonal { inv_sigmas } => v[i] * inv_sigmas[i],
+                Whitening::Constrained { inv_sigmas, hard: h } => {
+                    hard[i] = h[i];
+                    v[i] * inv_sigmas[i]
+                }
+                Whitening::SqrtInformation { r } => (0..r.ncols()).fold(0.0, |acc, k| acc + r[(i, k)] * v[k]),
+            };
+            *o = -w * scale;
+        }
+    }
+
     /// Loss of a residual: `ρ(‖W r‖)` over the soft rows (`½‖W r‖²` without a kernel).
     pub fn loss(&self, residual: &DVector<f64>) -> f64 {
-        let w = self.whiten(residual);
-        let hard = self.hard_rows();
-        let sq: f64 = w.iter().zip(&hard).filter(|(_, h)| !**h).map(|(v, _)| v * v).sum();
+        let sq = self.soft_squared_norm(residual);
         match self.robust {
             None => 0.5 * sq,
             Some(k) => k.rho(sq.sqrt()),
+        }
+    }
+
+    /// `‖W r‖²` over the soft rows, without allocating (the whitened rows summed in order).
+    fn soft_squared_norm(&self, r: &DVector<f64>) -> f64 {
+        match &self.whitening {
+            Whitening::Unit(_) => r.iter().map(|v| v * v).sum(),
+            Whitening::Isotropic { inv_sigma, .. } => {
+                r.iter().map(|v| (v * inv_sigma) * (v * inv_sigma)).sum()
+            }
+            Whitening::Diagonal { inv_sigmas } => {
+                r.iter().zip(inv_sigmas).map(|(v, s)| (v * s) * (v * s)).sum()
+            }
+            Whitening::Constrained { inv_sigmas, hard } => r
+                .iter()
+                .zip(inv_sigmas)
+                .zip(hard)
+                .filter(|(_, h)| !**h)
+                .map(|((v, s), _)| (v * s) * (v * s))
+                .sum(),
+            Whitening::SqrtInformation { r: w } => (0..w.nrows())
+                .map(|i| {
+                    let wi = (0..w.ncols()).fold(0.0, |acc, j| acc + w[(i, j)] * r[j]);
+                    wi * wi
+                })
+                .sum(),
         }
     }
 

@@ -258,6 +258,15 @@ impl Backend {
             Backend::Sparse(s) => s.solve(lambda),
         }
     }
+
+    /// The decrease of the linear model's error a step of `solve(lambda)` predicts, when the
+    /// back end knows it without evaluating the model (`None`: evaluate it).
+    fn predicted_decrease(&self, delta: &VectorValues, lambda: f64) -> Option<f64> {
+        match self {
+            Backend::Elimination { .. } => None,
+            Backend::Sparse(s) => s.predicted_decrease(delta, lambda),
+        }
+    }
 }
 
 fn check_inputs(graph: &NonlinearFactorGraph, values: &Values, fixed: &BTreeSet<Key>) -> Result<()> {
@@ -335,13 +344,14 @@ impl LevenbergMarquardt {
         let mut backend = Backend::new(p.linear_solver);
         let mut iterations = Vec::new();
         let mut status = Status::MaxIterations;
+        let mut linear = GaussianFactorGraph::new();
         'outer: for _ in 0..p.max_iterations {
             if error <= p.error_tol {
                 status = Status::ErrorBelowTolerance;
                 break;
             }
-            let linear = graph.linearize(&values, fixed)?;
-            let model_error_at_zero = linear.error(&VectorValues::new());
+            graph.linearize_into(&values, fixed, &mut linear)?;
+            let mut model_error_at_zero = None;
             backend.load(&linear)?;
             let mut solves = 0;
             loop {
@@ -358,7 +368,13 @@ impl LevenbergMarquardt {
                 if let Some(delta) = step {
                     let candidate = values.retract(&delta)?;
                     let new_error = graph.error(&candidate).unwrap_or(f64::INFINITY);
-                    let predicted = model_error_at_zero - linear.error(&delta);
+                    let predicted = match backend.predicted_decrease(&delta, lambda) {
+                        Some(p) => p,
+                        None => {
+                            *model_error_at_zero.get_or_insert_with(|| linear.error(&VectorValues::new()))
+                                - linear.error(&delta)
+                        }
+                    };
                     let actual = error - new_error;
                     let accepted = new_error.is_finite()
                         && if predicted > 0.0 {

@@ -2,29 +2,88 @@
 //! supernodal/simplicial Cholesky, with the symbolic factorisation (AMD ordering, elimination
 //! tree, pattern of L) computed once and reused while the graph's structure stays the same.
 
-use crate::linear::GaussianFactorGraph;
+use crate::linear::{GaussianFactorGraph, JacobianFactor};
 use crate::values::VectorValues;
 use crate::{FactorGraphError, Key, Result};
 use faer::Side;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::prelude::*;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+};
+use faer::sparse::{Pair, SparseColMatRef, SymbolicSparseColMat};
+use faer::{Conj, Par};
 use std::collections::BTreeMap;
 
 /// Normal equations with a cached symbolic Cholesky factorisation.
 pub struct SparseNormalEquations {
     layout: BTreeMap<Key, (usize, usize)>,
     n: usize,
-    structure: Vec<Vec<Key>>,
-    pattern: Option<(SymbolicSparseColMat<usize>, Argsort<usize>, SymbolicLlt<usize>)>,
+    /// The keys of every factor, flat, and where each factor's keys end: the structure the
+    /// symbolic factorisation was computed for.
+    structure: Vec<Key>,
+    structure_ends: Vec<usize>,
+    /// The first column of each of those keys (flat, as `structure`).
+    starts: Vec<usize>,
+    pattern: Option<Pattern>,
+    /// For each upper-triangle product a factor contributes, in visiting order, its place among
+    /// the pattern's values; and the place of each diagonal entry.
+    positions: Vec<usize>,
+    diagonal: Vec<usize>,
+    /// `AᵀA` on the pattern, and `AᵀA + λI` as last factored.
     values: Vec<f64>,
+    damped: Vec<f64>,
     rhs: Vec<f64>,
     symbolic_builds: usize,
+}
+
+/// The pattern of `AᵀA + λI`, its symbolic Cholesky factorisation, and the buffers every numeric
+/// factorisation and solve reuse (the factor's values and the scratch of both): nothing is
+/// allocated per iteration.
+struct Pattern {
+    matrix: SymbolicSparseColMat<usize>,
+    cholesky: SymbolicCholesky<usize>,
+    factor: Vec<f64>,
+    factor_scratch: MemBuffer,
+    solve_scratch: MemBuffer,
+    /// Whether `factor` holds the factorisation of the loaded system at the last `λ`.
+    factored: Option<f64>,
 }
 
 impl Default for SparseNormalEquations {
     fn default() -> Self {
         Self::new()
+    }
+}
+
+/// Visits the upper-triangle products `(row, col, Σ_r a_ri a_rj)` of one factor whose blocks
+/// start at the global columns `starts`, in a fixed order.
+fn for_each_product(f: &JacobianFactor, starts: &[usize], mut visit: impl FnMut(usize, usize, f64)) {
+    let a = f.matrix();
+    let rows = f.rows();
+    for (i, &ga) in starts.iter().enumerate() {
+        for (j, &gb) in starts.iter().enumerate() {
+            if ga > gb {
+                continue;
+            }
+            let (la, lb) = (f.block_offset(i), f.block_offset(j));
+            for p in 0..f.block_dim(i) {
+                for q in 0..f.block_dim(j) {
+                    let (row, col) = (ga + p, gb + q);
+                    if row > col {
+                        continue;
+                    }
+                    let ca = a.col(la + p);
+                    let cb = a.col(lb + q);
+                    let mut s = 0.0;
+                    for r in 0..rows {
+                        s += ca[r] * cb[r];
+                    }
+                    visit(row, col, s);
+                }
+            }
+        }
     }
 }
 
@@ -35,8 +94,13 @@ impl SparseNormalEquations {
             layout: BTreeMap::new(),
             n: 0,
             structure: Vec::new(),
+            structure_ends: Vec::new(),
+            starts: Vec::new(),
             pattern: None,
+            positions: Vec::new(),
+            diagonal: Vec::new(),
             values: Vec::new(),
+            damped: Vec::new(),
             rhs: Vec::new(),
             symbolic_builds: 0,
         }
@@ -47,36 +111,81 @@ impl SparseNormalEquations {
         self.symbolic_builds
     }
 
+    /// Whether `graph` has the keys, factor by factor, the pattern was computed for.
+    fn same_structure(&self, graph: &GaussianFactorGraph) -> bool {
+        let factors = graph.factors();
+        if self.pattern.is_none() || factors.len() != self.structure_ends.len() {
+            return false;
+        }
+        let mut begin = 0;
+        factors.iter().zip(&self.structure_ends).all(|(f, &end)| {
+            let same = f.keys() == &self.structure[begin..end];
+            begin = end;
+            same
+        })
+    }
+
+    /// The pattern of `AᵀA + λI` for `graph`'s structure, its symbolic Cholesky factorisation
+    /// (AMD ordering), and where each product lands in it.
+    fn build_symbolic(&mut self, graph: &GaussianFactorGraph) -> Result<()> {
+        let dims = graph.dims()?;
+        self.layout.clear();
+        let mut n = 0;
+        for (k, d) in dims {
+            self.layout.insert(k, (n, d));
+            n += d;
+        }
+        self.n = n;
+        self.structure.clear();
+        self.structure_ends.clear();
+        self.starts.clear();
+        for f in graph.factors() {
+            self.structure.extend_from_slice(f.keys());
+            self.structure_ends.push(self.structure.len());
+            self.starts.extend(f.keys().iter().map(|k| self.layout[k].0));
+        }
+        let mut pairs = Vec::new();
+        self.for_each_entry(graph, |r, c, _| pairs.push(Pair::new(r, c)));
+        pairs.extend((0..n).map(|i| Pair::new(i, i)));
+        let err = |e: &dyn std::fmt::Debug| FactorGraphError::SparseCholesky(format!("{e:?}"));
+        let (sym, _) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs).map_err(|e| err(&e))?;
+        let cholesky = factorize_symbolic_cholesky(
+            sym.as_ref(),
+            Side::Upper,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| err(&e))?;
+        let place = |row: usize, col: usize| -> usize {
+            let (begin, end) = (sym.col_ptr()[col], sym.col_ptr()[col + 1]);
+            begin + sym.row_idx()[begin..end].partition_point(|&r| r < row)
+        };
+        let mut positions = Vec::with_capacity(pairs.len() - n);
+        self.for_each_entry(graph, |r, c, _| positions.push(place(r, c)));
+        self.diagonal = (0..n).map(|i| place(i, i)).collect();
+        self.positions = positions;
+        self.values = vec![0.0; sym.row_idx().len()];
+        let factor_scratch =
+            MemBuffer::new(cholesky.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()));
+        let solve_scratch = MemBuffer::new(cholesky.solve_in_place_scratch::<f64>(1, Par::Seq));
+        self.pattern = Some(Pattern {
+            factor: vec![0.0; cholesky.len_val()],
+            matrix: sym,
+            cholesky,
+            factor_scratch,
+            solve_scratch,
+            factored: None,
+        });
+        self.symbolic_builds += 1;
+        Ok(())
+    }
+
     /// Visits the upper-triangle entries contributed by each factor, in a fixed order.
     fn for_each_entry(&self, graph: &GaussianFactorGraph, mut visit: impl FnMut(usize, usize, f64)) {
-        for f in graph.factors() {
-            let a = f.matrix();
-            let blocks: Vec<(usize, usize, usize)> = f
-                .keys()
-                .iter()
-                .enumerate()
-                .map(|(i, k)| (self.layout[k].0, f.block_offset(i), f.block_dim(i)))
-                .collect();
-            for &(ga, la, da) in &blocks {
-                for &(gb, lb, db) in &blocks {
-                    if ga > gb {
-                        continue;
-                    }
-                    for i in 0..da {
-                        for j in 0..db {
-                            let (row, col) = (ga + i, gb + j);
-                            if row > col {
-                                continue;
-                            }
-                            let mut s = 0.0;
-                            for r in 0..f.rows() {
-                                s += a[(r, la + i)] * a[(r, lb + j)];
-                            }
-                            visit(row, col, s);
-                        }
-                    }
-                }
-            }
+        let mut begin = 0;
+        for (f, &end) in graph.factors().iter().zip(&self.structure_ends) {
+            for_each_product(f, &self.starts[begin..end], &mut visit);
+            begin = end;
         }
     }
 
@@ -92,45 +201,36 @@ impl SparseNormalEquations {
                 "the sparse Cholesky back end cannot hold hard rows; use elimination".into(),
             ));
         }
-        let structure: Vec<Vec<Key>> = graph.factors().iter().map(|f| f.keys().to_vec()).collect();
-        if self.pattern.is_none() || structure != self.structure {
-            let dims = graph.dims()?;
-            self.layout.clear();
-            let mut n = 0;
-            for (k, d) in dims {
-                self.layout.insert(k, (n, d));
-                n += d;
-            }
-            self.n = n;
-            let mut pairs = Vec::new();
-            self.for_each_entry(graph, |r, c, _| pairs.push(Pair::new(r, c)));
-            pairs.extend((0..n).map(|i| Pair::new(i, i)));
-            let err = |e: &dyn std::fmt::Debug| FactorGraphError::SparseCholesky(format!("{e:?}"));
-            let (sym, argsort) =
-                SymbolicSparseColMat::try_new_from_indices(n, n, &pairs).map_err(|e| err(&e))?;
-            let llt = SymbolicLlt::try_new(sym.as_ref(), Side::Upper).map_err(|e| err(&e))?;
-            self.pattern = Some((sym, argsort, llt));
-            self.structure = structure;
-            self.symbolic_builds += 1;
+        if !self.same_structure(graph) {
+            self.build_symbolic(graph)?;
         }
-        self.values.clear();
-        let mut vals = std::mem::take(&mut self.values);
-        self.for_each_entry(graph, |_, _, v| vals.push(v));
-        vals.extend(std::iter::repeat_n(0.0, self.n));
-        self.values = vals;
-        self.rhs = vec![0.0; self.n];
-        for f in graph.factors() {
+        if let Some(p) = &mut self.pattern {
+            p.factored = None;
+        }
+        let mut values = std::mem::take(&mut self.values);
+        values.fill(0.0);
+        let mut e = 0;
+        self.for_each_entry(graph, |_, _, v| {
+            values[self.positions[e]] += v;
+            e += 1;
+        });
+        self.values = values;
+        self.rhs.clear();
+        self.rhs.resize(self.n, 0.0);
+        let mut begin = 0;
+        for (f, &end) in graph.factors().iter().zip(&self.structure_ends) {
             let a = f.matrix();
-            for (i, k) in f.keys().iter().enumerate() {
-                let (g0, _) = self.layout[k];
+            for (i, &g0) in self.starts[begin..end].iter().enumerate() {
                 for c in 0..f.block_dim(i) {
+                    let col = a.col(f.block_offset(i) + c);
                     let mut s = 0.0;
-                    for r in 0..f.rows() {
-                        s += a[(r, f.block_offset(i) + c)] * f.rhs()[r];
+                    for (r, b) in f.rhs().iter().enumerate() {
+                        s += col[r] * b;
                     }
                     self.rhs[g0 + c] += s;
                 }
             }
+            begin = end;
         }
         Ok(())
     }
@@ -142,9 +242,9 @@ impl SparseNormalEquations {
     /// definite, e.g. gauge freedom at `λ = 0`; [`FactorGraphError::InvalidParameter`] if nothing
     /// is loaded.
     pub fn solve(&mut self, lambda: f64) -> Result<VectorValues> {
-        let llt = self.factor(lambda)?;
         let mut x = Col::<f64>::from_fn(self.n, |i| self.rhs[i]);
-        llt.solve_in_place(x.as_mat_mut());
+        self.factor(lambda)?;
+        self.solve_in_place(&mut x)?;
         self.unpack(&x)
     }
 
@@ -156,7 +256,7 @@ impl SparseNormalEquations {
     /// As [`SparseNormalEquations::solve`]; [`FactorGraphError::KeyNotFound`] for a key the
     /// system lacks, [`FactorGraphError::DimensionMismatch`] for a block of the wrong size.
     pub fn solve_many(&mut self, lambda: f64, rhs: &[VectorValues]) -> Result<Vec<VectorValues>> {
-        let llt = self.factor(lambda)?;
+        self.factor(lambda)?;
         let mut out = Vec::with_capacity(rhs.len());
         for b in rhs {
             let mut x = Col::<f64>::zeros(self.n);
@@ -177,29 +277,76 @@ impl SparseNormalEquations {
                     None => return Err(FactorGraphError::KeyNotFound(k)),
                 }
             }
-            llt.solve_in_place(x.as_mat_mut());
+            self.solve_in_place(&mut x)?;
             out.push(self.unpack(&x)?);
         }
         Ok(out)
     }
 
-    /// The numeric Cholesky factorisation of `AᵀA + λI` on the cached symbolic one.
-    fn factor(&mut self, lambda: f64) -> Result<Llt<usize, f64>> {
-        let Some((sym, argsort, llt_sym)) = &self.pattern else {
+    /// The decrease `½‖b‖² − ½‖b − Aδ‖²` of the linear model that a step `δ` solving
+    /// `(AᵀA + λI) δ = Aᵀb` achieves: `½ (δᵀAᵀb + λ‖δ‖²)`, in O(n) (`None` if `δ` is not over
+    /// the loaded keys).
+    pub fn predicted_decrease(&self, delta: &VectorValues, lambda: f64) -> Option<f64> {
+        let mut sum = 0.0;
+        for (k, &(o, d)) in &self.layout {
+            let v = delta.get(*k)?;
+            if v.len() != d {
+                return None;
+            }
+            for (i, vi) in v.iter().enumerate() {
+                sum += vi * (self.rhs[o + i] + lambda * vi);
+            }
+        }
+        Some(0.5 * sum)
+    }
+
+    /// The numeric Cholesky factorisation of `AᵀA + λI` on the cached symbolic one, into the
+    /// reused buffer (skipped when it already holds this `λ`'s).
+    fn factor(&mut self, lambda: f64) -> Result<()> {
+        let Some(p) = &mut self.pattern else {
             return Err(FactorGraphError::InvalidParameter("no system loaded".into()));
         };
-        let n = self.n;
-        let len = self.values.len();
-        for v in &mut self.values[len - n..] {
-            *v = lambda;
+        if p.factored == Some(lambda) {
+            return Ok(());
         }
-        let err = |e: &dyn std::fmt::Debug| FactorGraphError::SparseCholesky(format!("{e:?}"));
-        let h = SparseColMat::new_from_argsort(sym.clone(), argsort, &self.values).map_err(|e| err(&e))?;
-        Llt::try_new_with_symbolic(llt_sym.clone(), h.as_ref(), Side::Upper).map_err(|e| {
-            FactorGraphError::SparseCholesky(format!(
-                "normal equations not positive definite ({e:?}): gauge freedom or an unobserved variable?"
-            ))
-        })
+        p.factored = None;
+        self.damped.clear();
+        self.damped.extend_from_slice(&self.values);
+        for &d in &self.diagonal {
+            self.damped[d] += lambda;
+        }
+        let h = SparseColMatRef::new(p.matrix.as_ref(), &self.damped);
+        p.cholesky
+            .factorize_numeric_llt(
+                &mut p.factor,
+                h,
+                Side::Upper,
+                LltRegularization::default(),
+                Par::Seq,
+                MemStack::new(&mut p.factor_scratch),
+                Default::default(),
+            )
+            .map_err(|e| {
+                FactorGraphError::SparseCholesky(format!(
+                    "normal equations not positive definite ({e:?}): gauge freedom or an unobserved variable?"
+                ))
+            })?;
+        p.factored = Some(lambda);
+        Ok(())
+    }
+
+    /// `x ← (AᵀA + λI)⁻¹ x` with the last factorisation.
+    fn solve_in_place(&mut self, x: &mut Col<f64>) -> Result<()> {
+        let Some(p) = &mut self.pattern else {
+            return Err(FactorGraphError::InvalidParameter("no system loaded".into()));
+        };
+        LltRef::new(&p.cholesky, &p.factor).solve_in_place_with_conj(
+            Conj::No,
+            x.as_mat_mut(),
+            Par::Seq,
+            MemStack::new(&mut p.solve_scratch),
+        );
+        Ok(())
     }
 
     /// A solution vector by key, refused if any entry is not finite.

@@ -410,3 +410,41 @@ fn bad_linear_input_is_an_error() {
     assert!(matches!(eliminate_partial(&g2, &[k(9)]), Err(FactorGraphError::KeyNotFound(_))));
     assert!(g2.to_dense_factor(&[]).is_err());
 }
+
+/// The decrease of the linear model a damped step predicts, `½ (δᵀAᵀb + λ‖δ‖²)`, equals
+/// `½‖b‖² − ½‖b − Aδ‖²` evaluated factor by factor; and reloading a system of the same structure
+/// with new numbers reuses the symbolic factorisation and solves as a fresh back end does.
+#[test]
+fn predicted_decrease_and_reloads_match_direct_evaluation() {
+    use factorgraph::sparse::SparseNormalEquations;
+    let mut sparse = SparseNormalEquations::new();
+    let order = order_of(8);
+    for (s, seed) in [5, 6, 7].into_iter().enumerate() {
+        let (g, _) = random_soft_graph(seed, 8, 12);
+        // The same structure, other numbers.
+        let mut scaled = GaussianFactorGraph::new();
+        for f in g.factors() {
+            let blocks = (0..f.keys().len()).map(|i| (f.keys()[i], f.block(i).to_owned() * 1.5)).collect();
+            scaled.add(
+                JacobianFactor::new(blocks, f.rhs().iter().map(|v| v - 0.25).collect(), vec![]).unwrap(),
+            );
+        }
+        for g in [&g, &scaled] {
+            sparse.load(g).unwrap();
+            for lambda in [0.0, 1e-3, 2.0] {
+                let delta = sparse.solve(lambda).unwrap();
+                let predicted = sparse.predicted_decrease(&delta, lambda).unwrap();
+                let direct = g.error(&VectorValues::new()) - g.error(&delta);
+                assert!(
+                    (predicted - direct).abs() < 1e-10 * direct.abs().max(1.0),
+                    "{predicted} vs {direct}"
+                );
+                let mut fresh = SparseNormalEquations::new();
+                fresh.load(g).unwrap();
+                let expected = flatten(&fresh.solve(lambda).unwrap(), &order);
+                assert!(rel_diff(&flatten(&delta, &order), &expected) < 1e-14);
+            }
+        }
+        assert_eq!(sparse.symbolic_builds(), s + 1);
+    }
+}

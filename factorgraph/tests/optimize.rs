@@ -269,3 +269,24 @@ fn gnc_escapes_the_basin_a_redescending_kernel_is_stuck_in() {
     let e = graph.error(&report.report.values).unwrap();
     assert!(e > 8.0 * 4.4 && e < 8.0 * 4.5 + 12.0 * 0.125, "{e}");
 }
+
+/// Relinearising into the previous linear graph (its storage reused) gives exactly what a fresh
+/// linearisation gives, also when fixing a key drops a factor and changes the shapes.
+#[test]
+fn linearize_into_reuses_storage_and_equals_a_fresh_linearisation() {
+    use factorgraph::GaussianFactorGraph;
+    use std::collections::BTreeSet;
+    let (graph, start) = factorgraph::testing::fixtures::point_chain(60, 4);
+    let mut other = Values::new();
+    for (i, k) in start.keys().enumerate() {
+        other.insert(k, start.get::<P2>(k).unwrap() + P2::new(0.01 * i as f64, -0.02));
+    }
+    let none = BTreeSet::new();
+    let first_fixed: BTreeSet<Key> = [Key::symbol('p', 0)].into();
+    let mut out = GaussianFactorGraph::new();
+    for (values, fixed) in [(&start, &none), (&other, &none), (&other, &first_fixed), (&start, &none)] {
+        graph.linearize_into(values, fixed, &mut out).unwrap();
+        let fresh = graph.linearize(values, fixed).unwrap();
+        assert_eq!(out.factors(), fresh.factors());
+    }
+}
