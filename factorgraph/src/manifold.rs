@@ -39,6 +39,16 @@ pub trait Variable: Debug + Send + Sync {
     fn clone_boxed(&self) -> Box<dyn Variable>;
     /// [`Manifold::is_finite`].
     fn finite(&self) -> bool;
+    /// `self ← base.retract(delta)` without allocating; `false` (nothing changed) if `base` has
+    /// another type or the variable does not support it.
+    fn retract_from(&mut self, _base: &dyn Variable, _delta: &[f64]) -> bool {
+        false
+    }
+    /// `self ← other` without allocating; `false` (nothing changed) if `other` has another type
+    /// or the variable does not support it.
+    fn assign_from(&mut self, _other: &dyn Variable) -> bool {
+        false
+    }
 }
 
 impl<T: Manifold> Variable for T {
@@ -47,6 +57,24 @@ impl<T: Manifold> Variable for T {
     }
     fn retract_boxed(&self, delta: &[f64]) -> Box<dyn Variable> {
         Box::new(self.retract(delta))
+    }
+    fn retract_from(&mut self, base: &dyn Variable, delta: &[f64]) -> bool {
+        match base.as_any().downcast_ref::<T>() {
+            Some(b) => {
+                *self = b.retract(delta);
+                true
+            }
+            None => false,
+        }
+    }
+    fn assign_from(&mut self, other: &dyn Variable) -> bool {
+        match other.as_any().downcast_ref::<T>() {
+            Some(o) => {
+                *self = o.clone();
+                true
+            }
+            None => false,
+        }
     }
     fn local_dyn(&self, other: &dyn Variable) -> Option<Vec<f64>> {
         other.as_any().downcast_ref::<T>().map(|o| self.local(o))

@@ -345,6 +345,8 @@ impl LevenbergMarquardt {
         let mut iterations = Vec::new();
         let mut status = Status::MaxIterations;
         let mut linear = GaussianFactorGraph::new();
+        // The trial point, rewritten in place at every step tried.
+        let mut candidate = values.clone();
         'outer: for _ in 0..p.max_iterations {
             if error <= p.error_tol {
                 status = Status::ErrorBelowTolerance;
@@ -366,7 +368,7 @@ impl LevenbergMarquardt {
                     Err(e) => return Err(e),
                 };
                 if let Some(delta) = step {
-                    let candidate = values.retract(&delta)?;
+                    candidate.retract_from(&values, &delta)?;
                     let new_error = graph.error(&candidate).unwrap_or(f64::INFINITY);
                     let predicted = match backend.predicted_decrease(&delta, lambda) {
                         Some(p) => p,
@@ -385,7 +387,7 @@ impl LevenbergMarquardt {
                     if accepted {
                         let step_norm = delta.norm_inf();
                         iterations.push(IterationRecord { error: new_error, lambda, step_norm, solves });
-                        values = candidate;
+                        std::mem::swap(&mut values, &mut candidate);
                         let old = error;
                         error = new_error;
                         lambda = (lambda / p.lambda_factor).max(p.lambda_lower_bound);

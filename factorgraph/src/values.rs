@@ -112,6 +112,43 @@ impl Values {
         Ok(out)
     }
 
+    /// `self ← base.retract(delta)`, reusing this container's storage when it holds the same
+    /// keys with the same types as `base` (the candidate of an optimiser's step, rewritten at
+    /// every trial); otherwise as `*self = base.retract(delta)?`.
+    ///
+    /// # Errors
+    /// As [`Values::retract`]; on error `self` is unspecified.
+    pub fn retract_from(&mut self, base: &Values, delta: &VectorValues) -> Result<()> {
+        if self.map.len() == base.map.len() {
+            for (key, d) in delta.iter() {
+                let v = base.map.get(&key).ok_or(FactorGraphError::KeyNotFound(key))?;
+                if v.dim() != d.len() {
+                    return Err(FactorGraphError::DimensionMismatch {
+                        key,
+                        expected: v.dim(),
+                        found: d.len(),
+                    });
+                }
+            }
+            let mut reused = true;
+            for ((k, mine), (kb, theirs)) in self.map.iter_mut().zip(&base.map) {
+                reused = k == kb
+                    && match delta.get(*k) {
+                        Some(d) => mine.retract_from(theirs.as_ref(), d),
+                        None => mine.assign_from(theirs.as_ref()),
+                    };
+                if !reused {
+                    break;
+                }
+            }
+            if reused {
+                return Ok(());
+            }
+        }
+        *self = base.retract(delta)?;
+        Ok(())
+    }
+
     /// [`Values::retract`] in place.
     ///
     /// # Errors

@@ -290,3 +290,29 @@ fn linearize_into_reuses_storage_and_equals_a_fresh_linearisation() {
         assert_eq!(out.factors(), fresh.factors());
     }
 }
+
+/// `Values::retract_from` rewrites a candidate in place to what `retract` gives, and falls back
+/// to a fresh retraction when the candidate's keys or types differ.
+#[test]
+fn retract_from_equals_retract() {
+    let (_, start) = factorgraph::testing::fixtures::point_chain(10, 2);
+    let delta: factorgraph::VectorValues =
+        start.keys().step_by(2).enumerate().map(|(i, k)| (k, vec![0.1 * i as f64, -0.3])).collect();
+    let expected = start.retract(&delta).unwrap();
+    let same = |a: &Values, b: &Values| {
+        a.len() == b.len() && a.keys().all(|k| a.get::<P2>(k).unwrap() == b.get::<P2>(k).unwrap())
+    };
+    // Same keys and types: rewritten in place.
+    let mut candidate = start.clone();
+    candidate.retract_from(&start, &delta).unwrap();
+    assert!(same(&candidate, &expected));
+    // Other keys, or another type under a key: a fresh retraction.
+    let mut other = Values::new();
+    other.insert(Key::symbol('q', 0), P2::zeros());
+    other.retract_from(&start, &delta).unwrap();
+    assert!(same(&other, &expected));
+    let mut typed = start.clone();
+    typed.insert(start.keys().next().unwrap(), nalgebra::Vector3::<f64>::zeros());
+    typed.retract_from(&start, &delta).unwrap();
+    assert!(same(&typed, &expected));
+}
