@@ -138,8 +138,10 @@ def run_gtsam(graph, initial, reps):
 
 def gtsam_solution_in_our_objective(scenario, result, tmp):
     """For a one-robot scenario (a pose graph, whose frame is the global one): cfgslam's
-    objective at GTSAM's solution, from a copy of the scenario started there (the initial error
-    of a solve of one iteration). NaN for a team."""
+    objective at GTSAM's solution, from a copy of the scenario started there, poses and landmarks
+    (the initial error of a solve of one iteration). NaN for a team."""
+    import gtsam
+
     robots = [f for f in os.listdir(scenario) if f.startswith("robot_")]
     if len(robots) != 1:
         return float("nan")
@@ -152,6 +154,9 @@ def gtsam_solution_in_our_objective(scenario, result, tmp):
             if f and f[0] == "VERTEX_SE2":
                 p = result.atPose2(10_000_000 + int(f[1]))
                 line = f"VERTEX_SE2 {f[1]} {p.x()!r} {p.y()!r} {p.theta()!r}\n"
+            elif f and f[0] == "VERTEX_XY" and result.exists(gtsam.symbol("l", int(f[1]))):
+                p = result.atPoint2(gtsam.symbol("l", int(f[1])))
+                line = f"VERTEX_XY {f[1]} {float(p[0])!r} {float(p[1])!r}\n"
             dst.write(line)
     report = os.path.join(tmp, "gtsam_start.json")
     cfgslam("solve", start, "--method", "centralized", "--max-iterations", "1", "--out",
@@ -331,7 +336,8 @@ def print_rows(rows, peers):
 
 CITIES = [(4, 500, 200), (8, 1000, 1000), (8, 1500, 1200), (16, 2000, 2000)]
 # One robot, bearing-range: a heading drift of 2 mrad a step (instead of 10) keeps dead reckoning
-# in the optimum's basin over 20,000 steps; these landmark counts give about 500 and 2,000 seen.
+# in the optimum's basin over 20,000 steps; these landmark counts give about 500 and 2,000 seen
+# (520 and 2,122 at seed 3).
 SINGLES = [(5000, 700), (20000, 4000)]
 
 
