@@ -37,99 +37,68 @@ fn point<T: Numeric>(l: &VectorVar2<T>) -> [T; 2] {
     [l.0[0], l.0[1]]
 }
 
-/// cfgslam's `Between`.
-#[derive(Debug, Clone)]
-struct BetweenCoords {
-    z: Pose,
+/// One of cfgslam's residuals on one variable as a factrs `Residual1`: its struct, and the
+/// residual of `|self, x|` as an array.
+macro_rules! residual1 {
+    ($doc:literal $name:ident { $($field:ident: $ty:ty),* }, $v:ident: $din:literal -> $dout:literal,
+     |$s:ident, $x:ident| $body:expr) => {
+        #[doc = $doc]
+        #[derive(Debug, Clone)]
+        struct $name {
+            $($field: $ty),*
+        }
+
+        #[factrs::mark]
+        impl Residual1 for $name {
+            type Differ = ForwardProp<Const<$din>>;
+            type V1 = $v;
+            type DimIn = Const<$din>;
+            type DimOut = Const<$dout>;
+
+            fn residual1<T: Numeric>(&self, $x: $v<T>) -> VectorX<T> {
+                let $s = self;
+                VectorX::from_row_slice(&$body)
+            }
+        }
+    };
 }
 
-#[factrs::mark]
-impl Residual2 for BetweenCoords {
-    type Differ = ForwardProp<Const<6>>;
-    type V1 = SE2;
-    type V2 = SE2;
-    type DimIn = Const<6>;
-    type DimOut = Const<3>;
+/// As `residual1!`, on two variables.
+macro_rules! residual2 {
+    ($doc:literal $name:ident { $($field:ident: $ty:ty),* }, ($v1:ident, $v2:ident): $din:literal -> $dout:literal,
+     |$s:ident, $a:ident, $b:ident| $body:expr) => {
+        #[doc = $doc]
+        #[derive(Debug, Clone)]
+        struct $name {
+            $($field: $ty),*
+        }
 
-    fn residual2<T: Numeric>(&self, a: SE2<T>, b: SE2<T>) -> VectorX<T> {
-        VectorX::from_row_slice(&objective::between(&self.z, &pose(&a), &pose(&b)))
-    }
+        #[factrs::mark]
+        impl Residual2 for $name {
+            type Differ = ForwardProp<Const<$din>>;
+            type V1 = $v1;
+            type V2 = $v2;
+            type DimIn = Const<$din>;
+            type DimOut = Const<$dout>;
+
+            fn residual2<T: Numeric>(&self, $a: $v1<T>, $b: $v2<T>) -> VectorX<T> {
+                let $s = self;
+                VectorX::from_row_slice(&$body)
+            }
+        }
+    };
 }
 
-/// cfgslam's `PosePrior`.
-#[derive(Debug, Clone)]
-struct PosePriorCoords {
-    z: Pose,
-}
-
-#[factrs::mark]
-impl Residual1 for PosePriorCoords {
-    type Differ = ForwardProp<Const<3>>;
-    type V1 = SE2;
-    type DimIn = Const<3>;
-    type DimOut = Const<3>;
-
-    fn residual1<T: Numeric>(&self, x: SE2<T>) -> VectorX<T> {
-        VectorX::from_row_slice(&objective::pose_prior(&self.z, &pose(&x)))
-    }
-}
-
-/// cfgslam's `BearingRange`.
-#[derive(Debug, Clone)]
-struct BearingRange {
-    bearing: f64,
-    range: f64,
-}
-
-#[factrs::mark]
-impl Residual2 for BearingRange {
-    type Differ = ForwardProp<Const<5>>;
-    type V1 = SE2;
-    type V2 = VectorVar2;
-    type DimIn = Const<5>;
-    type DimOut = Const<2>;
-
-    fn residual2<T: Numeric>(&self, x: SE2<T>, l: VectorVar2<T>) -> VectorX<T> {
-        VectorX::from_row_slice(&objective::bearing_range(self.bearing, self.range, &pose(&x), &point(&l)))
-    }
-}
-
-/// cfgslam's `PointDisplacement`.
-#[derive(Debug, Clone)]
-struct PointBetween {
-    z: Point,
-}
-
-#[factrs::mark]
-impl Residual2 for PointBetween {
-    type Differ = ForwardProp<Const<4>>;
-    type V1 = VectorVar2;
-    type V2 = VectorVar2;
-    type DimIn = Const<4>;
-    type DimOut = Const<2>;
-
-    fn residual2<T: Numeric>(&self, a: VectorVar2<T>, b: VectorVar2<T>) -> VectorX<T> {
-        VectorX::from_row_slice(&objective::point_between(&self.z, &point(&a), &point(&b)))
-    }
-}
-
-/// cfgslam's `PointPrior`.
-#[derive(Debug, Clone)]
-struct PointPrior {
-    z: Point,
-}
-
-#[factrs::mark]
-impl Residual1 for PointPrior {
-    type Differ = ForwardProp<Const<2>>;
-    type V1 = VectorVar2;
-    type DimIn = Const<2>;
-    type DimOut = Const<2>;
-
-    fn residual1<T: Numeric>(&self, a: VectorVar2<T>) -> VectorX<T> {
-        VectorX::from_row_slice(&objective::point_prior(&self.z, &point(&a)))
-    }
-}
+residual2!("cfgslam's `Between`." BetweenCoords { z: Pose }, (SE2, SE2): 6 -> 3,
+    |r, a, b| objective::between(&r.z, &pose(&a), &pose(&b)));
+residual1!("cfgslam's `PosePrior`." PosePriorCoords { z: Pose }, SE2: 3 -> 3,
+    |r, x| objective::pose_prior(&r.z, &pose(&x)));
+residual2!("cfgslam's `BearingRange`." BearingRange { bearing: f64, range: f64 }, (SE2, VectorVar2): 5 -> 2,
+    |r, x, l| objective::bearing_range(r.bearing, r.range, &pose(&x), &point(&l)));
+residual2!("cfgslam's `PointDisplacement`." PointBetween { z: Point }, (VectorVar2, VectorVar2): 4 -> 2,
+    |r, a, b| objective::point_between(&r.z, &point(&a), &point(&b)));
+residual1!("cfgslam's `PointPrior`." PointPrior { z: Point }, VectorVar2: 2 -> 2,
+    |r, a| objective::point_prior(&r.z, &point(&a)));
 
 /// Strong prior standing in for the hard `FIX`: `x ⊖ x₀` in factrs' own tangent.
 #[derive(Debug, Clone)]
