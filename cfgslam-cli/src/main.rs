@@ -33,7 +33,8 @@ use std::process::ExitCode;
 #[derive(Parser)]
 #[command(name = "cfgslam", version, about = "Fully distributed multi-robot SLAM with constrained factor graphs", long_about = None)]
 struct Cli {
-    /// Threads for the sparse and dense factorisations (1: sequential, deterministic).
+    /// Threads for faer's dense factorisations (1: sequential, deterministic); the sparse
+    /// Cholesky of the least-squares solves always runs on one thread.
     #[arg(long, global = true, default_value_t = 1)]
     threads: usize,
     #[command(subcommand)]

@@ -114,8 +114,10 @@ pub use ordering::Ordering;
 pub use residual::{Out, Residual};
 pub use values::{Values, VectorValues};
 
-/// Sets how many threads faer's dense and sparse factorisations use. 1 (the default) is
-/// sequential and deterministic; more needs the `parallel` feature (rayon).
+/// Sets how many threads faer's dense factorisations use. 1 (the default) is sequential and
+/// deterministic; more needs the `parallel` feature (rayon). The sparse Cholesky of
+/// [`sparse::SparseNormalEquations`] always runs on one thread, so that its results do not
+/// depend on the thread count.
 ///
 /// # Errors
 /// [`FactorGraphError::InvalidParameter`] for more than one thread without the `parallel`
