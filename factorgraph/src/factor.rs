@@ -118,7 +118,7 @@ pub trait Factor: Send + Sync {
             keys.iter().zip(&e.jacobians).filter(|(k, _)| !fixed.contains(k)).map(|(k, j)| (*k, j.ncols()));
         // The Jacobians' shapes are checked against the variables when the factor's shape is
         // new; relinearised with the same shape, they were checked the first time.
-        if !out.has_shape(columns.clone(), rows) {
+        if out.reshape(columns, rows) {
             for (k, j) in keys.iter().zip(&e.jacobians) {
                 let expected = values.dim(*k)?;
                 if j.nrows() != rows || j.ncols() != expected {
@@ -126,7 +126,6 @@ pub trait Factor: Send + Sync {
                 }
             }
         }
-        out.reshape(columns, rows);
         let (mut a, b, hard) = out.parts_mut();
         let mut offset = 0;
         for (k, j) in keys.iter().zip(&e.jacobians) {
@@ -137,7 +136,7 @@ pub trait Factor: Send + Sync {
             offset += j.ncols();
         }
         noise.whiten_rhs_into(&e.residual, scale, b, hard);
-        out.check_finite_entries()?;
+        out.check_finite()?;
         Ok(true)
     }
 }

@@ -106,8 +106,14 @@ impl JacobianFactor {
 
     /// Makes this factor an all-zero one of `rows` rows over `columns` (soft rows), keeping its
     /// storage where the shape is the same: what an in-place relinearisation writes into.
-    pub(crate) fn reshape(&mut self, columns: impl Iterator<Item = (Key, usize)> + Clone, rows: usize) {
-        if !self.has_shape(columns.clone(), rows) {
+    /// Returns whether the shape changed.
+    pub(crate) fn reshape(
+        &mut self,
+        columns: impl Iterator<Item = (Key, usize)> + Clone,
+        rows: usize,
+    ) -> bool {
+        let changed = !self.has_shape(columns.clone(), rows);
+        if changed {
             self.keys.clear();
             self.keys.extend(columns.clone().map(|(k, _)| k));
             self.offsets.clear();
@@ -120,6 +126,7 @@ impl JacobianFactor {
         }
         self.hard.clear();
         self.hard.resize(rows, false);
+        changed
     }
 
     /// Whether the factor has `rows` rows over exactly these `(key, dimension)` blocks.
@@ -154,11 +161,7 @@ impl JacobianFactor {
     }
 
     /// Refuses non-finite entries, naming the keys.
-    pub(crate) fn check_finite_entries(&self) -> Result<()> {
-        self.check_finite()
-    }
-
-    fn check_finite(&self) -> Result<()> {
+    pub(crate) fn check_finite(&self) -> Result<()> {
         let bad_a = (0..self.a.ncols()).any(|j| (0..self.a.nrows()).any(|i| !self.a[(i, j)].is_finite()));
         if bad_a || self.b.iter().any(|v| !v.is_finite()) {
             return Err(FactorGraphError::NonFinite { what: format!("linear factor on {:?}", self.keys) });

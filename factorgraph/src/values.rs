@@ -120,28 +120,30 @@ impl Values {
     /// As [`Values::retract`]; on error `self` is unspecified.
     pub fn retract_from(&mut self, base: &Values, delta: &VectorValues) -> Result<()> {
         if self.map.len() == base.map.len() {
-            for (key, d) in delta.iter() {
-                let v = base.map.get(&key).ok_or(FactorGraphError::KeyNotFound(key))?;
-                if v.dim() != d.len() {
-                    return Err(FactorGraphError::DimensionMismatch {
-                        key,
-                        expected: v.dim(),
-                        found: d.len(),
-                    });
-                }
-            }
             let mut reused = true;
+            let mut moved = 0;
             for ((k, mine), (kb, theirs)) in self.map.iter_mut().zip(&base.map) {
                 reused = k == kb
                     && match delta.get(*k) {
-                        Some(d) => mine.retract_from(theirs.as_ref(), d),
+                        Some(d) if d.len() != theirs.dim() => {
+                            return Err(FactorGraphError::DimensionMismatch {
+                                key: *k,
+                                expected: theirs.dim(),
+                                found: d.len(),
+                            });
+                        }
+                        Some(d) => {
+                            moved += 1;
+                            mine.retract_from(theirs.as_ref(), d)
+                        }
                         None => mine.assign_from(theirs.as_ref()),
                     };
                 if !reused {
                     break;
                 }
             }
-            if reused {
+            // Every key of `delta` must have been one of `base`'s (else `retract` names it).
+            if reused && moved == delta.len() {
                 return Ok(());
             }
         }

@@ -315,4 +315,16 @@ fn retract_from_equals_retract() {
     typed.insert(start.keys().next().unwrap(), nalgebra::Vector3::<f64>::zeros());
     typed.retract_from(&start, &delta).unwrap();
     assert!(same(&typed, &expected));
+    // A key without a value, or a tangent vector of the wrong length, is refused by name.
+    let mut candidate = start.clone();
+    let stranger: factorgraph::VectorValues = [(Key::symbol('q', 7), vec![0.0, 0.0])].into_iter().collect();
+    let err = candidate.retract_from(&start, &stranger).unwrap_err();
+    assert!(matches!(err, FactorGraphError::KeyNotFound(k) if k == Key::symbol('q', 7)), "{err}");
+    let first = start.keys().next().unwrap();
+    let short: factorgraph::VectorValues = [(first, vec![0.0])].into_iter().collect();
+    let err = candidate.retract_from(&start, &short).unwrap_err();
+    assert!(
+        matches!(err, FactorGraphError::DimensionMismatch { key, expected: 2, found: 1 } if key == first),
+        "{err}"
+    );
 }
