@@ -162,8 +162,8 @@ impl SparseNormalEquations {
             let (begin, end) = (sym.col_ptr()[col], sym.col_ptr()[col + 1]);
             begin + sym.row_idx()[begin..end].partition_point(|&r| r < row)
         };
-        let mut positions = Vec::with_capacity(pairs.len() - n);
-        self.for_each_entry(graph, |r, c, _| positions.push(place(r, c)));
+        // The products were visited in the order `load` visits them, before the diagonal.
+        let positions = pairs[..pairs.len() - n].iter().map(|p| place(p.row, p.col)).collect();
         self.diagonal = (0..n).map(|i| place(i, i)).collect();
         self.positions = positions;
         self.values = vec![0.0; sym.row_idx().len()];
