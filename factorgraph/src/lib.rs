@@ -99,7 +99,9 @@ pub mod sparse;
 pub mod testing;
 pub mod values;
 
-pub use elimination::{DenseFactor, eliminate, eliminate_partial, eliminate_sequential, marginal_covariance};
+pub use elimination::{
+    DenseFactor, EliminationPlan, eliminate, eliminate_partial, eliminate_sequential, marginal_covariance,
+};
 pub use error::{FactorGraphError, Result};
 pub use factor::{Evaluation, Factor, LinearizedFactor, NonlinearFactorGraph};
 pub use gnc::{GncParams, GncReport, optimize_gnc};

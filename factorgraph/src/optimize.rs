@@ -8,14 +8,13 @@
 //! `λ > lambda_upper_bound`. Both stop on a relative or absolute error decrease below tolerance,
 //! an error below `error_tol`, a step with `‖δ‖_∞ < step_tol`, or the iteration cap.
 
-use crate::elimination::eliminate_sequential;
+use crate::elimination::EliminationPlan;
 use crate::factor::NonlinearFactorGraph;
-use crate::linear::{GaussianFactorGraph, JacobianFactor};
+use crate::linear::GaussianFactorGraph;
 use crate::ordering::Ordering;
 use crate::sparse::SparseNormalEquations;
 use crate::values::{Values, VectorValues};
 use crate::{FactorGraphError, Key, Result};
-use faer::Mat;
 use std::collections::BTreeSet;
 
 /// Which linear solver computes each step.
@@ -210,51 +209,36 @@ impl OptimizationReport {
 
 /// The linear back ends behind one interface: load a linearisation, solve it with damping.
 enum Backend {
-    Elimination { ordering: Option<Ordering>, graph: GaussianFactorGraph },
+    /// The plan is made for the first linearisation and kept while the structure stays.
+    Elimination(Option<Box<EliminationPlan>>),
     Sparse(Box<SparseNormalEquations>),
 }
 
 impl Backend {
     fn new(kind: LinearSolverKind) -> Self {
         match kind {
-            LinearSolverKind::Elimination => {
-                Backend::Elimination { ordering: None, graph: GaussianFactorGraph::new() }
-            }
+            LinearSolverKind::Elimination => Backend::Elimination(None),
             LinearSolverKind::SparseCholesky => Backend::Sparse(Box::default()),
         }
     }
 
     fn load(&mut self, g: &GaussianFactorGraph) -> Result<()> {
         match self {
-            Backend::Elimination { ordering, graph } => {
-                if ordering.as_ref().is_none_or(|o| o.len() != g.dims().map(|d| d.len()).unwrap_or(0)) {
-                    *ordering = Some(Ordering::amd(g)?);
+            Backend::Elimination(plan) => {
+                if !plan.as_ref().is_some_and(|p| p.fits(g)) {
+                    *plan = Some(Box::new(EliminationPlan::new(g, &Ordering::amd(g)?)?));
                 }
-                *graph = g.clone();
                 Ok(())
             }
             Backend::Sparse(s) => s.load(g),
         }
     }
 
-    fn solve(&mut self, lambda: f64) -> Result<VectorValues> {
+    /// Solves the loaded system `g` with damping `lambda`.
+    fn solve(&mut self, g: &GaussianFactorGraph, lambda: f64) -> Result<VectorValues> {
         match self {
-            Backend::Elimination { ordering, graph } => {
-                let Some(ordering) = ordering else {
-                    return Err(FactorGraphError::InvalidParameter("no system loaded".into()));
-                };
-                if lambda > 0.0 {
-                    let mut damped = graph.clone();
-                    let s = lambda.sqrt();
-                    for (k, d) in graph.dims()? {
-                        let a = Mat::from_fn(d, d, |i, j| if i == j { s } else { 0.0 });
-                        damped.add(JacobianFactor::from_matrix(&[(k, d)], a, vec![0.0; d], vec![])?);
-                    }
-                    eliminate_sequential(&damped, ordering)?.back_substitute()
-                } else {
-                    eliminate_sequential(graph, ordering)?.back_substitute()
-                }
-            }
+            Backend::Elimination(Some(plan)) => plan.eliminate(g, lambda)?.back_substitute(),
+            Backend::Elimination(None) => Err(FactorGraphError::InvalidParameter("no system loaded".into())),
             Backend::Sparse(s) => s.solve(lambda),
         }
     }
@@ -263,7 +247,7 @@ impl Backend {
     /// back end knows it without evaluating the model (`None`: evaluate it).
     fn predicted_decrease(&self, delta: &VectorValues, lambda: f64) -> Option<f64> {
         match self {
-            Backend::Elimination { .. } => None,
+            Backend::Elimination(_) => None,
             Backend::Sparse(s) => s.predicted_decrease(delta, lambda),
         }
     }
@@ -358,7 +342,7 @@ impl LevenbergMarquardt {
             let mut solves = 0;
             loop {
                 solves += 1;
-                let step = match backend.solve(lambda) {
+                let step = match backend.solve(&linear, lambda) {
                     Ok(d) => Some(d),
                     Err(FactorGraphError::RankDeficient { .. } | FactorGraphError::SparseCholesky(_))
                         if lambda < p.lambda_upper_bound && solves < 64 && lambda > 0.0 =>
@@ -454,8 +438,9 @@ impl GaussNewton {
                 status = Status::ErrorBelowTolerance;
                 break;
             }
-            backend.load(&graph.linearize(&values, fixed)?)?;
-            let delta = backend.solve(0.0)?;
+            let linear = graph.linearize(&values, fixed)?;
+            backend.load(&linear)?;
+            let delta = backend.solve(&linear, 0.0)?;
             values.retract_in_place(&delta)?;
             let new_error = graph.error(&values)?;
             let step_norm = delta.norm_inf();

@@ -4,7 +4,7 @@
 
 use factorgraph::linear::JacobianFactor;
 use factorgraph::{
-    FactorGraphError, GaussianFactorGraph, Key, Ordering, VectorValues, eliminate_partial,
+    EliminationPlan, FactorGraphError, GaussianFactorGraph, Key, Ordering, VectorValues, eliminate_partial,
     eliminate_sequential, marginal_covariance,
 };
 use faer::prelude::*;
@@ -447,4 +447,78 @@ fn predicted_decrease_and_reloads_match_direct_evaluation() {
         }
         assert_eq!(sparse.symbolic_builds(), s + 1);
     }
+}
+
+/// A graph of the structure of `g` (the same keys, rows and hard flags) with other numbers.
+fn renumbered(g: &GaussianFactorGraph, seed: u64) -> GaussianFactorGraph {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut h = GaussianFactorGraph::new();
+    for f in g.factors() {
+        let blocks = f
+            .keys()
+            .iter()
+            .enumerate()
+            .map(|(i, key)| (*key, random_mat(&mut rng, f.rows(), f.block_dim(i))))
+            .collect();
+        let b = (0..f.rows()).map(|_| rng.random_range(-1.0..1.0)).collect();
+        h.add(JacobianFactor::new(blocks, b, f.hard_rows().to_vec()).unwrap());
+    }
+    h
+}
+
+/// One plan, made for one graph, eliminates other graphs of its structure exactly as a fresh
+/// elimination does (the dense least-squares solution), with and without damping; a graph of
+/// another structure is refused. 60 variables and 240 factors make separators wide enough for
+/// the plan to group keys into one step.
+#[test]
+fn an_elimination_plan_serves_every_graph_of_its_structure() {
+    let (g, _) = random_soft_graph(11, 60, 240);
+    let order = order_of(60);
+    let mut plan = EliminationPlan::new(&g, &Ordering::amd(&g).unwrap()).unwrap();
+    for seed in 0..3 {
+        let h = renumbered(&g, seed);
+        assert!(plan.fits(&h));
+        let (a, b, _) = h.to_dense(&order).unwrap();
+        let net = plan.eliminate(&h, 0.0).unwrap();
+        assert!(net.len() < 60, "some steps eliminate several keys");
+        let planned = flatten(&net.back_substitute().unwrap(), &order);
+        assert!(rel_diff(&planned, &dense_lstsq(a.as_ref(), &b)) < 1e-9);
+        // Damping λ is the rows √λ I on every variable.
+        let lambda: f64 = 0.7;
+        let mut damped = h.clone();
+        for (key, d) in h.dims().unwrap() {
+            let rows = Mat::from_fn(d, d, |i, j| if i == j { lambda.sqrt() } else { 0.0 });
+            damped.add(JacobianFactor::new(vec![(key, rows)], vec![0.0; d], vec![]).unwrap());
+        }
+        let (a, b, _) = damped.to_dense(&order).unwrap();
+        let planned = flatten(&plan.eliminate(&h, lambda).unwrap().back_substitute().unwrap(), &order);
+        assert!(rel_diff(&planned, &dense_lstsq(a.as_ref(), &b)) < 1e-9);
+    }
+    let (other, _) = random_soft_graph(12, 60, 240);
+    assert!(!plan.fits(&other));
+    assert!(matches!(plan.eliminate(&other, 0.0), Err(FactorGraphError::InvalidOrdering(_))));
+}
+
+/// A step whose rows all become conditional rows leaves no factor on its separator; the later
+/// steps that the plan gave that factor to go on without it.
+#[test]
+fn a_step_that_leaves_no_rows_hands_on_no_factor() {
+    let (x0, x1) = (k(0), k(1));
+    let mut g = GaussianFactorGraph::new();
+    g.add(
+        JacobianFactor::new(
+            vec![(x0, Mat::from_fn(1, 1, |_, _| 2.0)), (x1, Mat::from_fn(1, 1, |_, _| -1.0))],
+            vec![1.0],
+            vec![],
+        )
+        .unwrap(),
+    );
+    g.add(JacobianFactor::new(vec![(x1, Mat::from_fn(1, 1, |_, _| 1.0))], vec![3.0], vec![]).unwrap());
+    let mut plan = EliminationPlan::new(&g, &Ordering::new(vec![x0, x1]).unwrap()).unwrap();
+    let x = plan.eliminate(&g, 0.0).unwrap().back_substitute().unwrap();
+    assert!((x.get(x1).unwrap()[0] - 3.0).abs() < 1e-14);
+    assert!((x.get(x0).unwrap()[0] - 2.0).abs() < 1e-14);
+    let (net, rest) = EliminationPlan::partial(&g, &[x0]).unwrap().eliminate_partial(&g).unwrap();
+    assert_eq!(net.len(), 1);
+    assert_eq!(rest.len(), 1, "only the prior on x1 is left");
 }

@@ -1,0 +1,602 @@
+//! One elimination step: the frontal variables out of the factors that touch them, by QR on the
+//! soft rows and direct elimination on the hard ones (the method is described in
+//! [`crate::elimination`]).
+
+use crate::linear::{GaussianConditional, JacobianFactor};
+use crate::{FactorGraphError, Key, Result};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::qr::no_pivoting::factor::{qr_in_place, qr_in_place_scratch, recommended_block_size};
+use faer::{Mat, Par};
+use std::collections::HashMap;
+
+/// A hard row's pivot must be at least this fraction of the row's largest entry.
+const HARD_PIVOT_TOL: f64 = 1e-10;
+/// A soft pivot below this fraction of its column's original norm means rank deficiency.
+const RANK_TOL: f64 = 1e-10;
+
+/// The buffers of one elimination step, kept from step to step so that a whole elimination
+/// allocates only what it returns.
+#[derive(Default)]
+pub(crate) struct FrontWorkspace {
+    /// The stacked system, column-major, for a step without hard rows.
+    qr: QrBuffers,
+    /// The stacked system `[A_f A_s | b]`, row-major, `cols` wide.
+    data: Vec<f64>,
+    cols: usize,
+    hard: Vec<bool>,
+    col_scale: Vec<f64>,
+    row_scale: Vec<f64>,
+    soft: Vec<usize>,
+    hard_rows: Vec<usize>,
+    pivots: Vec<(usize, bool)>,
+    scratch: Vec<f64>,
+    /// Every key of the step with its width: frontals first, then separators.
+    columns: Vec<(Key, usize)>,
+    /// Key to its first column (during setup: to its place in `columns`).
+    col_of: HashMap<Key, usize>,
+}
+
+/// faer's Householder QR in place: the matrix, its block coefficients and scratch space (with
+/// its size in bytes).
+struct QrBuffers {
+    matrix: Mat<f64>,
+    coeff: Mat<f64>,
+    scratch: Option<(MemBuffer, usize)>,
+}
+
+impl Default for QrBuffers {
+    fn default() -> Self {
+        QrBuffers { matrix: Mat::new(), coeff: Mat::new(), scratch: None }
+    }
+}
+
+impl std::fmt::Debug for FrontWorkspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrontWorkspace").field("columns", &self.columns).finish_non_exhaustive()
+    }
+}
+
+impl FrontWorkspace {
+    fn at(&self, r: usize, c: usize) -> f64 {
+        self.data[r * self.cols + c]
+    }
+
+    fn set(&mut self, r: usize, c: usize, v: f64) {
+        self.data[r * self.cols + c] = v;
+    }
+
+    fn row(&self, r: usize) -> &[f64] {
+        &self.data[r * self.cols..(r + 1) * self.cols]
+    }
+
+    /// `row[dst] -= f · row[src]` over columns `from..`.
+    fn axpy_rows(&mut self, dst: usize, src: usize, f: f64, from: usize) {
+        let c = self.cols;
+        let (s, d) = if src < dst {
+            let (a, b) = self.data.split_at_mut(dst * c);
+            (&a[src * c..(src + 1) * c], &mut b[..c])
+        } else {
+            let (a, b) = self.data.split_at_mut(src * c);
+            (&b[..c], &mut a[dst * c..(dst + 1) * c])
+        };
+        for (dk, sk) in d[from..].iter_mut().zip(&s[from..]) {
+            *dk -= f * sk;
+        }
+    }
+
+    /// Householder reflection over the rows `self.soft[first..]` (or `rows`) on column `j`
+    /// (columns `j..` are updated). Returns the pivot value, or `None` when the column is zero
+    /// on those rows.
+    fn householder(&mut self, rows: &[usize], j: usize) -> Option<f64> {
+        let cols = self.cols;
+        let alpha2: f64 = rows.iter().map(|&r| self.data[r * cols + j].powi(2)).sum();
+        if alpha2 == 0.0 {
+            return None;
+        }
+        let alpha = alpha2.sqrt();
+        let first = rows[0];
+        let x0 = self.at(first, j);
+        let beta = if x0 >= 0.0 { -alpha } else { alpha };
+        let v0 = x0 - beta;
+        let vtv = v0 * v0 + (alpha2 - x0 * x0);
+        if vtv <= 0.0 {
+            return Some(x0);
+        }
+        let mut scratch = std::mem::take(&mut self.scratch);
+        scratch.clear();
+        scratch.resize(cols - j - 1, 0.0);
+        // s_k = Σ v_r M[r][k]
+        for (idx, &r) in rows.iter().enumerate() {
+            let v = if idx == 0 { v0 } else { self.data[r * cols + j] };
+            if v == 0.0 {
+                continue;
+            }
+            let row = &self.data[r * cols + j + 1..(r + 1) * cols];
+            for (s, m) in scratch.iter_mut().zip(row) {
+                *s += v * m;
+            }
+        }
+        let scale = 2.0 / vtv;
+        for (idx, &r) in rows.iter().enumerate() {
+            let v = if idx == 0 { v0 } else { self.data[r * cols + j] };
+            if v != 0.0 {
+                let f = scale * v;
+                let row = &mut self.data[r * cols + j + 1..(r + 1) * cols];
+                for (m, s) in row.iter_mut().zip(scratch.iter()) {
+                    *m -= f * s;
+                }
+            }
+            self.data[r * cols + j] = 0.0;
+        }
+        self.set(first, j, beta);
+        self.scratch = scratch;
+        Some(beta)
+    }
+
+    /// The key of column `c`.
+    fn key_of_col(&self, c: usize) -> Key {
+        let mut acc = 0;
+        for (k, d) in &self.columns {
+            acc += d;
+            if c < acc {
+                return *k;
+            }
+        }
+        self.columns[0].0
+    }
+
+    /// Lays out the columns of a step: frontals first (with their widths from `dims` if
+    /// given, else from the factors), then separators (by `rank`, keys without a rank last by
+    /// key; or by key). Fills `columns` and `col_of`; returns the frontal and the separator
+    /// widths.
+    fn lay_out(
+        &mut self,
+        factors: &[&JacobianFactor],
+        frontals: &[Key],
+        layout: &Layout,
+    ) -> Result<(usize, usize)> {
+        self.columns.clear();
+        self.col_of.clear();
+        for (i, k) in frontals.iter().enumerate() {
+            if frontals[..i].contains(k) {
+                return Err(FactorGraphError::DuplicateKey(*k));
+            }
+            self.col_of.insert(*k, i);
+            self.columns.push((*k, layout.dims.and_then(|d| d.get(k).copied()).unwrap_or(0)));
+        }
+        for f in factors {
+            for (i, k) in f.keys().iter().enumerate() {
+                let d = f.block_dim(i);
+                match self.col_of.get(k) {
+                    Some(&at) if self.columns[at].1 == 0 => self.columns[at].1 = d,
+                    Some(&at) if self.columns[at].1 != d => {
+                        return Err(FactorGraphError::DimensionMismatch {
+                            key: *k,
+                            expected: self.columns[at].1,
+                            found: d,
+                        });
+                    }
+                    Some(_) => {}
+                    None => {
+                        self.col_of.insert(*k, self.columns.len());
+                        self.columns.push((*k, d));
+                    }
+                }
+            }
+        }
+        // A frontal no factor involves (or only with zero width) is undetermined.
+        if let Some((k, _)) = self.columns[..frontals.len()].iter().find(|(_, d)| *d == 0) {
+            return Err(FactorGraphError::RankDeficient { near: *k });
+        }
+        let separators = &mut self.columns[frontals.len()..];
+        match layout.rank {
+            Some(rank) => {
+                separators.sort_unstable_by_key(|(k, _)| (rank.get(k).copied().unwrap_or(usize::MAX), *k))
+            }
+            None => separators.sort_unstable_by_key(|(k, _)| *k),
+        }
+        let mut col = 0;
+        let mut nf = 0;
+        for (i, (k, d)) in self.columns.iter().enumerate() {
+            self.col_of.insert(*k, col);
+            col += d;
+            if i + 1 == frontals.len() {
+                nf = col;
+            }
+        }
+        Ok((nf, col - nf))
+    }
+
+    /// Stacks the factors' rows (and, with `damping > 0`, `√damping · I` rows on every frontal
+    /// column) into `data`; fills `hard`. Returns the number of rows.
+    fn stack(&mut self, factors: &[&JacobianFactor], nf: usize, ncols: usize, damping: f64) -> usize {
+        let damping_rows = if damping > 0.0 { nf } else { 0 };
+        let rows: usize = factors.iter().map(|f| f.rows()).sum::<usize>() + damping_rows;
+        let cols = ncols + 1;
+        self.cols = cols;
+        self.data.clear();
+        self.data.resize(rows * cols, 0.0);
+        self.hard.clear();
+        let mut r0 = 0;
+        for f in factors {
+            let a = f.matrix();
+            for (i, k) in f.keys().iter().enumerate() {
+                let c0 = self.col_of[k];
+                let off = f.block_offset(i);
+                for c in 0..f.block_dim(i) {
+                    let column = a.col(off + c);
+                    for r in 0..f.rows() {
+                        self.data[(r0 + r) * cols + c0 + c] = column[r];
+                    }
+                }
+            }
+            for (r, b) in f.rhs().iter().enumerate() {
+                self.data[(r0 + r) * cols + ncols] = *b;
+            }
+            self.hard.extend_from_slice(f.hard_rows());
+            r0 += f.rows();
+        }
+        let s = damping.sqrt();
+        for c in 0..damping_rows {
+            self.data[(r0 + c) * cols + c] = s;
+            self.hard.push(false);
+        }
+        rows
+    }
+}
+
+/// What a sequential elimination knows of the whole graph, for laying out each step.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Layout<'a> {
+    /// Every key's width (a frontal that no remaining factor involves still gets its columns,
+    /// which damping rows may determine).
+    pub dims: Option<&'a HashMap<Key, usize>>,
+    /// Position in the elimination order: separators are laid out in it (keys without a rank
+    /// last, by key; `None`: by key). Sequential elimination passes its ordering so that each
+    /// new factor is upper triangular in the order its variables will be eliminated: the next
+    /// elimination then finds the frontal column in the factor's first rows only, and the QR
+    /// that compresses the separator touches only the few new rows (O(s²) per step instead of
+    /// O(s³) for a dense separator of width s).
+    pub rank: Option<&'a HashMap<Key, usize>>,
+}
+
+/// Eliminates `frontals` from `factors` (all of which should involve at least one frontal),
+/// with the columns laid out by `layout` and, when `damping > 0`, the Levenberg-Marquardt rows
+/// `√damping · I` on every frontal variable. Returns the conditional on the frontals and the new
+/// factor on the separator (`None` when nothing is left on it).
+pub(crate) fn eliminate_front(
+    ws: &mut FrontWorkspace,
+    factors: &[&JacobianFactor],
+    frontals: &[Key],
+    layout: &Layout,
+    damping: f64,
+) -> Result<(GaussianConditional, Option<JacobianFactor>)> {
+    if frontals.is_empty() {
+        return Err(FactorGraphError::InvalidOrdering("no frontal variables to eliminate".into()));
+    }
+    let (nf, ns) = ws.lay_out(factors, frontals, layout)?;
+    if !factors.iter().any(|f| f.has_hard_rows())
+        && let Some(done) = eliminate_soft(ws, factors, frontals.len(), nf, ns, damping)?
+    {
+        return Ok(done);
+    }
+    eliminate_by_columns(ws, factors, frontals, nf, ns, damping)
+}
+
+/// The general path of [`eliminate_front`], once the columns are laid out: column by column,
+/// direct elimination where a hard row can pivot and a Householder reflection otherwise.
+fn eliminate_by_columns(
+    ws: &mut FrontWorkspace,
+    factors: &[&JacobianFactor],
+    frontals: &[Key],
+    nf: usize,
+    ns: usize,
+    damping: f64,
+) -> Result<(GaussianConditional, Option<JacobianFactor>)> {
+    let ncols = nf + ns;
+    let rhs_col = ncols;
+    let rows = ws.stack(factors, nf, ncols, damping);
+
+    // Scales for the tolerances, from the original numbers.
+    ws.col_scale.clear();
+    ws.col_scale.resize(ncols, 0.0);
+    ws.row_scale.clear();
+    for r in 0..rows {
+        let row = &ws.data[r * ws.cols..r * ws.cols + ncols];
+        let mut largest = 0.0f64;
+        for (s, v) in ws.col_scale.iter_mut().zip(row) {
+            *s += v * v;
+            largest = largest.max(v.abs());
+        }
+        ws.row_scale.push(largest);
+    }
+    for s in &mut ws.col_scale {
+        *s = s.sqrt();
+    }
+
+    let mut soft = std::mem::take(&mut ws.soft);
+    let mut hard_rows = std::mem::take(&mut ws.hard_rows);
+    soft.clear();
+    hard_rows.clear();
+    for r in 0..rows {
+        if ws.hard[r] { hard_rows.push(r) } else { soft.push(r) }
+    }
+    ws.pivots.clear();
+    let mut first_soft = 0;
+    for j in 0..nf {
+        // Direct elimination if a hard row can pivot on this column.
+        let best = hard_rows
+            .iter()
+            .enumerate()
+            .map(|(i, &r)| (i, r, ws.at(r, j).abs()))
+            .filter(|&(_, r, v)| v > HARD_PIVOT_TOL * ws.row_scale[r].max(f64::MIN_POSITIVE))
+            .max_by(|a, b| a.2.total_cmp(&b.2));
+        if let Some((i, p, _)) = best {
+            hard_rows.swap_remove(i);
+            let pv = ws.at(p, j);
+            for &r in hard_rows.iter().chain(soft[first_soft..].iter()) {
+                let v = ws.at(r, j);
+                if v != 0.0 {
+                    ws.axpy_rows(r, p, v / pv, j + 1);
+                    ws.set(r, j, 0.0);
+                }
+            }
+            ws.pivots.push((p, true));
+            continue;
+        }
+        for &r in &hard_rows {
+            ws.set(r, j, 0.0);
+        }
+        let remaining = &soft[first_soft..];
+        match (!remaining.is_empty()).then(|| ws.householder(remaining, j)).flatten() {
+            Some(beta) if beta.abs() > RANK_TOL * ws.col_scale[j] && ws.col_scale[j] > 0.0 => {
+                ws.pivots.push((soft[first_soft], false));
+                first_soft += 1;
+            }
+            _ => {
+                let near = ws.key_of_col(j);
+                ws.soft = soft;
+                ws.hard_rows = hard_rows;
+                return Err(FactorGraphError::RankDeficient { near });
+            }
+        }
+    }
+    let last_frontal = frontals[frontals.len() - 1];
+
+    // Hard rows left over must still say something about the separator.
+    for &r in &hard_rows {
+        let sep_max = ws.row(r)[nf..ncols].iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        if sep_max <= HARD_PIVOT_TOL * ws.row_scale[r].max(f64::MIN_POSITIVE) {
+            let b = ws.at(r, rhs_col).abs();
+            let b_scale = ws.row_scale[r].max(1.0);
+            return Err(if b <= 1e-9 * b_scale {
+                FactorGraphError::DependentConstraints { near: last_frontal }
+            } else {
+                FactorGraphError::InconsistentConstraints { near: last_frontal }
+            });
+        }
+    }
+
+    // Compress the soft rows over the separator: the rows kept are soft[first_soft..kept_end].
+    let kept_start = first_soft;
+    let mut next = first_soft;
+    for c in nf..ncols {
+        if next == soft.len() {
+            break;
+        }
+        let remaining = &soft[next..];
+        match ws.householder(remaining, c) {
+            Some(beta) if beta.abs() > 1e-14 * ws.col_scale[c] => next += 1,
+            _ => {
+                for &r in remaining {
+                    ws.set(r, c, 0.0);
+                }
+            }
+        }
+    }
+    let kept_soft = &soft[kept_start..next];
+
+    let separators = ws.columns[frontals.len()..].to_vec();
+    let pivots = &ws.pivots;
+    let conditional = GaussianConditional {
+        frontals: ws.columns[..frontals.len()].to_vec(),
+        separators: separators.clone(),
+        r: Mat::from_fn(nf, nf, |i, c| if c >= i { ws.at(pivots[i].0, c) } else { 0.0 }),
+        s: Mat::from_fn(nf, ns, |i, c| ws.at(pivots[i].0, nf + c)),
+        d: pivots.iter().map(|&(p, _)| ws.at(p, rhs_col)).collect(),
+        hard: pivots.iter().map(|&(_, h)| h).collect(),
+    };
+    let new_rows = kept_soft.len() + hard_rows.len();
+    let new_factor = if new_rows == 0 || ns == 0 {
+        None
+    } else {
+        let row_of =
+            |i: usize| if i < kept_soft.len() { kept_soft[i] } else { hard_rows[i - kept_soft.len()] };
+        let a = Mat::from_fn(new_rows, ns, |i, c| ws.at(row_of(i), nf + c));
+        let b = (0..new_rows).map(|i| ws.at(row_of(i), rhs_col)).collect();
+        let h = (0..new_rows).map(|i| i >= kept_soft.len()).collect();
+        Some(JacobianFactor::from_matrix(&separators, a, b, h)?)
+    };
+    ws.soft = soft;
+    ws.hard_rows = hard_rows;
+    Ok((conditional, new_factor))
+}
+
+/// [`eliminate_front`] for a step without hard rows: one blocked Householder QR (faer's) of the
+/// whole stack `[A_f A_s | b]`, whose first rows are the conditional and the next ones the new
+/// factor. This is the QR of the general path with the reflections applied all at once, so the
+/// triangular factor is the same up to the signs of its rows. Returns `None` (and the general
+/// path then eliminates column by column) when a separator column is numerically dependent on
+/// the ones before it, which the general path drops.
+fn eliminate_soft(
+    ws: &mut FrontWorkspace,
+    factors: &[&JacobianFactor],
+    num_frontals: usize,
+    nf: usize,
+    ns: usize,
+    damping: f64,
+) -> Result<Option<(GaussianConditional, Option<JacobianFactor>)>> {
+    let ncols = nf + ns;
+    let damping_rows = if damping > 0.0 { nf } else { 0 };
+    let rows: usize = factors.iter().map(|f| f.rows()).sum::<usize>() + damping_rows;
+    ws.qr.matrix.truncate(0, 0);
+    ws.qr.matrix.resize_with(rows, ncols + 1, |_, _| 0.0);
+    let mut r0 = 0;
+    for f in factors {
+        for (i, k) in f.keys().iter().enumerate() {
+            let c0 = ws.col_of[k];
+            ws.qr.matrix.as_mut().get_mut(r0..r0 + f.rows(), c0..c0 + f.block_dim(i)).copy_from(f.block(i));
+        }
+        for (r, b) in f.rhs().iter().enumerate() {
+            ws.qr.matrix[(r0 + r, ncols)] = *b;
+        }
+        r0 += f.rows();
+    }
+    let s = damping.sqrt();
+    for c in 0..damping_rows {
+        ws.qr.matrix[(r0 + c, c)] = s;
+    }
+    ws.col_scale.clear();
+    ws.col_scale.extend((0..ncols).map(|c| ws.qr.matrix.col(c).norm_l2()));
+
+    let size = rows.min(ncols + 1);
+    if size > 0 {
+        let block = recommended_block_size::<f64>(rows, ncols + 1);
+        ws.qr.coeff.truncate(0, 0);
+        ws.qr.coeff.resize_with(block, size, |_, _| 0.0);
+        let need = qr_in_place_scratch::<f64>(rows, ncols + 1, block, Par::Seq, Default::default());
+        let scratch = match ws.qr.scratch.take() {
+            Some((buffer, bytes)) if bytes >= need.size_bytes() => (buffer, bytes),
+            _ => {
+                let grown = need.or(StackReq::new::<f64>(4096));
+                (MemBuffer::new(grown), grown.size_bytes())
+            }
+        };
+        let (mut buffer, bytes) = scratch;
+        qr_in_place(
+            ws.qr.matrix.as_mut(),
+            ws.qr.coeff.as_mut(),
+            Par::Seq,
+            MemStack::new(&mut buffer),
+            Default::default(),
+        );
+        ws.qr.scratch = Some((buffer, bytes));
+    }
+    let r = &ws.qr.matrix;
+    for j in 0..nf {
+        if j >= rows || !(r[(j, j)].abs() > RANK_TOL * ws.col_scale[j] && ws.col_scale[j] > 0.0) {
+            return Err(FactorGraphError::RankDeficient { near: ws.key_of_col(j) });
+        }
+    }
+    let kept = rows.min(ncols) - nf;
+    if (nf..nf + kept).any(|c| r[(c, c)].abs() <= 1e-14 * ws.col_scale[c]) {
+        return Ok(None);
+    }
+    let separators = ws.columns[num_frontals..].to_vec();
+    let upper = |i: usize, c: usize| if c >= i { r[(i, c)] } else { 0.0 };
+    let conditional = GaussianConditional {
+        frontals: ws.columns[..num_frontals].to_vec(),
+        separators: separators.clone(),
+        r: Mat::from_fn(nf, nf, upper),
+        s: Mat::from_fn(nf, ns, |i, c| r[(i, nf + c)]),
+        d: (0..nf).map(|i| r[(i, ncols)]).collect(),
+        hard: vec![false; nf],
+    };
+    let new_factor = if kept == 0 || ns == 0 {
+        None
+    } else {
+        let a = Mat::from_fn(kept, ns, |i, c| upper(nf + i, nf + c));
+        let b = (nf..nf + kept).map(|i| r[(i, ncols)]).collect();
+        Some(JacobianFactor::from_matrix(&separators, a, b, vec![false; kept])?)
+    };
+    Ok(Some((conditional, new_factor)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pseudo-random number in [-1, 1) (a fixed sequence: the same cases on every run).
+    fn draw(state: &mut u64) -> f64 {
+        *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((*state >> 11) as f64) / ((1u64 << 52) as f64) - 1.0
+    }
+
+    /// Rows of `m` up to sign: each row of `a` equals the same row of `b` or its negation.
+    fn equal_up_to_row_signs(a: &Mat<f64>, b: &Mat<f64>, d_a: &[f64], d_b: &[f64]) -> f64 {
+        let mut worst = 0.0f64;
+        for i in 0..a.nrows() {
+            let sign =
+                if (0..a.ncols()).map(|c| a[(i, c)] * b[(i, c)]).sum::<f64>() < 0.0 { -1.0 } else { 1.0 };
+            for c in 0..a.ncols() {
+                worst = worst.max((a[(i, c)] - sign * b[(i, c)]).abs());
+            }
+            worst = worst.max((d_a[i] - sign * d_b[i]).abs());
+        }
+        worst
+    }
+
+    /// The blocked QR of a step without hard rows gives the conditional and the new factor of
+    /// the column-by-column path, up to the signs of their rows, with and without damping, on
+    /// steps of every shape (fewer rows than columns, wide separators, several frontals).
+    #[test]
+    fn blocked_qr_equals_the_column_by_column_path() {
+        let mut state = 7u64;
+        let mut compared = 0;
+        for case in 0..60 {
+            let num_keys = 2 + case % 9;
+            let keys: Vec<Key> = (0..num_keys as u64).map(|i| Key::symbol('v', i)).collect();
+            let dims: Vec<usize> = (0..num_keys).map(|i| 1 + (i + case) % 3).collect();
+            let mut factors = Vec::new();
+            for f in 0..(2 + case % 7) {
+                let members: Vec<usize> =
+                    (0..num_keys).filter(|i| (i + f) % 3 != 0 || *i == f % num_keys).collect();
+                let rows = 1 + (f + case) % 5;
+                let blocks = members
+                    .iter()
+                    .map(|&i| (keys[i], Mat::from_fn(rows, dims[i], |_, _| draw(&mut state))))
+                    .collect();
+                let b = (0..rows).map(|_| draw(&mut state)).collect();
+                factors.push(JacobianFactor::new(blocks, b, vec![]).unwrap());
+            }
+            let num_frontals = 1 + case % 3;
+            let frontals = &keys[..num_frontals];
+            let refs: Vec<&JacobianFactor> = factors.iter().collect();
+            for damping in [0.0, 0.3] {
+                let mut ws = FrontWorkspace::default();
+                let (nf, ns) = ws.lay_out(&refs, frontals, &Layout::default()).unwrap();
+                let blocked = eliminate_soft(&mut ws, &refs, num_frontals, nf, ns, damping);
+                let by_columns = eliminate_by_columns(&mut ws, &refs, frontals, nf, ns, damping);
+                let (blocked, by_columns) = match (blocked, by_columns) {
+                    (Ok(Some(a)), Ok(b)) => (a, b),
+                    (Ok(None), _) => continue,
+                    (Err(a), Err(b)) => {
+                        assert_eq!(a, b, "case {case}");
+                        continue;
+                    }
+                    (a, b) => panic!("case {case}: {a:?} against {b:?}"),
+                };
+                let (c_a, c_b) = (&blocked.0, &by_columns.0);
+                assert_eq!(c_a.frontals, c_b.frontals);
+                assert_eq!(c_a.separators, c_b.separators);
+                let rs_a =
+                    Mat::from_fn(nf, nf + ns, |i, c| if c < nf { c_a.r[(i, c)] } else { c_a.s[(i, c - nf)] });
+                let rs_b =
+                    Mat::from_fn(nf, nf + ns, |i, c| if c < nf { c_b.r[(i, c)] } else { c_b.s[(i, c - nf)] });
+                assert!(equal_up_to_row_signs(&rs_a, &rs_b, &c_a.d, &c_b.d) < 1e-12, "case {case}");
+                match (&blocked.1, &by_columns.1) {
+                    (None, None) => {}
+                    (Some(f_a), Some(f_b)) => {
+                        assert_eq!(f_a.keys(), f_b.keys());
+                        assert_eq!(f_a.rows(), f_b.rows(), "case {case}");
+                        let (a, b) = (f_a.matrix().to_owned(), f_b.matrix().to_owned());
+                        assert!(equal_up_to_row_signs(&a, &b, f_a.rhs(), f_b.rhs()) < 1e-12, "case {case}");
+                    }
+                    (a, b) => panic!("case {case}: {a:?} against {b:?}"),
+                }
+                compared += 1;
+            }
+        }
+        assert!(compared >= 100, "only {compared} of 120 steps compared");
+    }
+}
