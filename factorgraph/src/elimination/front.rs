@@ -275,10 +275,8 @@ pub(crate) fn eliminate_front(
         return Err(FactorGraphError::InvalidOrdering("no frontal variables to eliminate".into()));
     }
     let (nf, ns) = ws.lay_out(factors, frontals, layout)?;
-    if !factors.iter().any(|f| f.has_hard_rows())
-        && let Some(done) = eliminate_soft(ws, factors, frontals.len(), nf, ns, damping)?
-    {
-        return Ok(done);
+    if !factors.iter().any(|f| f.has_hard_rows()) {
+        return eliminate_soft(ws, factors, frontals.len(), nf, ns, damping);
     }
     eliminate_by_columns(ws, factors, frontals, nf, ns, damping)
 }
@@ -424,10 +422,10 @@ fn eliminate_by_columns(
 
 /// [`eliminate_front`] for a step without hard rows: one blocked Householder QR (faer's) of the
 /// whole stack `[A_f A_s | b]`, whose first rows are the conditional and the next ones the new
-/// factor. This is the QR of the general path with the reflections applied all at once, so the
-/// triangular factor is the same up to the signs of its rows. Returns `None` (and the general
-/// path then eliminates column by column) when a separator column is numerically dependent on
-/// the ones before it, which the general path drops.
+/// factor. The conditional is the column-by-column path's up to the signs of its rows. Where the
+/// separator columns are rank deficient (information on them comes from later steps) the new
+/// factor's rows are another square root of the same information `[A_s b]ᵀ[A_s b]`: the rows
+/// with a negligible separator part are dropped, as the column-by-column path drops them.
 fn eliminate_soft(
     ws: &mut FrontWorkspace,
     factors: &[&JacobianFactor],
@@ -435,7 +433,7 @@ fn eliminate_soft(
     nf: usize,
     ns: usize,
     damping: f64,
-) -> Result<Option<(GaussianConditional, Option<JacobianFactor>)>> {
+) -> Result<(GaussianConditional, Option<JacobianFactor>)> {
     let ncols = nf + ns;
     let damping_rows = if damping > 0.0 { nf } else { 0 };
     let rows: usize = factors.iter().map(|f| f.rows()).sum::<usize>() + damping_rows;
@@ -488,10 +486,13 @@ fn eliminate_soft(
             return Err(FactorGraphError::RankDeficient { near: ws.key_of_col(j) });
         }
     }
-    let kept = rows.min(ncols) - nf;
-    if (nf..nf + kept).any(|c| r[(c, c)].abs() <= 1e-14 * ws.col_scale[c]) {
-        return Ok(None);
-    }
+    // Rows of the new factor: those below the conditional whose separator part is not
+    // negligible against the columns' scales.
+    ws.soft.clear();
+    ws.soft.extend(
+        (nf..rows.min(ncols)).filter(|&i| (i..ncols).any(|c| r[(i, c)].abs() > 1e-14 * ws.col_scale[c])),
+    );
+    let kept = &ws.soft;
     let separators = ws.columns[num_frontals..].to_vec();
     let upper = |i: usize, c: usize| if c >= i { r[(i, c)] } else { 0.0 };
     let conditional = GaussianConditional {
@@ -502,14 +503,14 @@ fn eliminate_soft(
         d: (0..nf).map(|i| r[(i, ncols)]).collect(),
         hard: vec![false; nf],
     };
-    let new_factor = if kept == 0 || ns == 0 {
+    let new_factor = if kept.is_empty() || ns == 0 {
         None
     } else {
-        let a = Mat::from_fn(kept, ns, |i, c| upper(nf + i, nf + c));
-        let b = (nf..nf + kept).map(|i| r[(i, ncols)]).collect();
-        Some(JacobianFactor::from_matrix(&separators, a, b, vec![false; kept])?)
+        let a = Mat::from_fn(kept.len(), ns, |i, c| upper(kept[i], nf + c));
+        let b = kept.iter().map(|&i| r[(i, ncols)]).collect();
+        Some(JacobianFactor::from_matrix(&separators, a, b, vec![false; kept.len()])?)
     };
-    Ok(Some((conditional, new_factor)))
+    Ok((conditional, new_factor))
 }
 
 #[cfg(test)]
@@ -536,13 +537,23 @@ mod tests {
         worst
     }
 
-    /// The blocked QR of a step without hard rows gives the conditional and the new factor of
-    /// the column-by-column path, up to the signs of their rows, with and without damping, on
-    /// steps of every shape (fewer rows than columns, wide separators, several frontals).
-    #[test]
-    fn blocked_qr_equals_the_column_by_column_path() {
+    /// `[A b]ᵀ[A b]` of a factor, the information it holds.
+    fn information(f: &JacobianFactor) -> Mat<f64> {
+        let ab = Mat::from_fn(f.rows(), f.matrix().ncols() + 1, |i, c| {
+            if c < f.matrix().ncols() { f.matrix()[(i, c)] } else { f.rhs()[i] }
+        });
+        ab.transpose() * &ab
+    }
+
+    /// The blocked QR of a step without hard rows gives the conditional of the column-by-column
+    /// path up to the signs of its rows, and a new factor with the same information, with and
+    /// without damping, on steps of every shape (fewer rows than columns, separators that the
+    /// step leaves rank deficient, several frontals).
+    /// Random steps: 2-10 keys of width 1-3, 2-8 factors over most of them with 1-5 rows each,
+    /// 1-3 frontals.
+    fn random_steps() -> Vec<(Vec<JacobianFactor>, Vec<Key>)> {
         let mut state = 7u64;
-        let mut compared = 0;
+        let mut steps = Vec::new();
         for case in 0..60 {
             let num_keys = 2 + case % 9;
             let keys: Vec<Key> = (0..num_keys as u64).map(|i| Key::symbol('v', i)).collect();
@@ -559,17 +570,38 @@ mod tests {
                 let b = (0..rows).map(|_| draw(&mut state)).collect();
                 factors.push(JacobianFactor::new(blocks, b, vec![]).unwrap());
             }
-            let num_frontals = 1 + case % 3;
-            let frontals = &keys[..num_frontals];
+            steps.push((factors, keys[..1 + case % 3].to_vec()));
+        }
+        // A pose with rows on itself alone (what eliminated landmarks that only it saw leave),
+        // odometry to the next pose and a bearing to a landmark: 4 rows on 5 separator columns.
+        let (p, q, l) = (Key::symbol('x', 0), Key::symbol('x', 1), Key::symbol('l', 0));
+        let mut block = |rows: usize, cols: usize| Mat::from_fn(rows, cols, |_, _| draw(&mut state));
+        let factors = vec![
+            JacobianFactor::new(vec![(p, block(6, 3))], vec![0.5; 6], vec![]).unwrap(),
+            JacobianFactor::new(vec![(p, block(3, 3)), (q, block(3, 3))], vec![0.1; 3], vec![]).unwrap(),
+            JacobianFactor::new(vec![(p, block(1, 3)), (l, block(1, 2))], vec![0.2], vec![]).unwrap(),
+        ];
+        steps.push((factors, vec![p]));
+        steps
+    }
+
+    /// The blocked QR of a step without hard rows gives the conditional of the column-by-column
+    /// path up to the signs of its rows, and a new factor with the same information, with and
+    /// without damping, on steps of every shape (fewer rows than columns, separators that the
+    /// step leaves rank deficient, several frontals).
+    #[test]
+    fn blocked_qr_equals_the_column_by_column_path() {
+        let mut compared = 0;
+        let mut deficient = 0;
+        for (case, (factors, frontals)) in random_steps().iter().enumerate() {
             let refs: Vec<&JacobianFactor> = factors.iter().collect();
             for damping in [0.0, 0.3] {
                 let mut ws = FrontWorkspace::default();
                 let (nf, ns) = ws.lay_out(&refs, frontals, &Layout::default()).unwrap();
-                let blocked = eliminate_soft(&mut ws, &refs, num_frontals, nf, ns, damping);
+                let blocked = eliminate_soft(&mut ws, &refs, frontals.len(), nf, ns, damping);
                 let by_columns = eliminate_by_columns(&mut ws, &refs, frontals, nf, ns, damping);
                 let (blocked, by_columns) = match (blocked, by_columns) {
-                    (Ok(Some(a)), Ok(b)) => (a, b),
-                    (Ok(None), _) => continue,
+                    (Ok(a), Ok(b)) => (a, b),
                     (Err(a), Err(b)) => {
                         assert_eq!(a, b, "case {case}");
                         continue;
@@ -588,15 +620,19 @@ mod tests {
                     (None, None) => {}
                     (Some(f_a), Some(f_b)) => {
                         assert_eq!(f_a.keys(), f_b.keys());
-                        assert_eq!(f_a.rows(), f_b.rows(), "case {case}");
-                        let (a, b) = (f_a.matrix().to_owned(), f_b.matrix().to_owned());
-                        assert!(equal_up_to_row_signs(&a, &b, f_a.rhs(), f_b.rhs()) < 1e-12, "case {case}");
+                        let stacked = factors.iter().map(|f| f.rows()).sum::<usize>()
+                            + if damping > 0.0 { nf } else { 0 };
+                        deficient += usize::from(f_b.rows() < stacked.min(nf + ns) - nf);
+                        let (i_a, i_b) = (information(f_a), information(f_b));
+                        let scale = (0..i_b.nrows()).map(|i| i_b[(i, i)]).fold(1.0f64, f64::max);
+                        assert!((&i_a - &i_b).norm_max() < 1e-12 * scale, "case {case}");
                     }
                     (a, b) => panic!("case {case}: {a:?} against {b:?}"),
                 }
                 compared += 1;
             }
         }
-        assert!(compared >= 100, "only {compared} of 120 steps compared");
+        assert!(compared >= 100, "only {compared} of 122 steps compared");
+        assert!(deficient >= 2, "only {deficient} steps left their separator rank deficient");
     }
 }
