@@ -30,12 +30,25 @@ use clap::{Parser, Subcommand};
 use commands::CliError;
 use std::process::ExitCode;
 
+/// A thread count: a whole number, at least 1.
+fn parse_threads(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("the thread count must be a whole number of at least 1, got {s:?}")),
+    }
+}
+
+/// The machine's cores, the default thread count.
+fn every_core() -> usize {
+    std::thread::available_parallelism().map_or(1, std::num::NonZero::get)
+}
+
 #[derive(Parser)]
 #[command(name = "cfgslam", version, about = "Fully distributed multi-robot SLAM with constrained factor graphs", long_about = None)]
 struct Cli {
-    /// Threads for faer's dense factorisations (1: sequential, deterministic); the sparse
-    /// Cholesky of the least-squares solves always runs on one thread.
-    #[arg(long, global = true, default_value_t = 1)]
+    /// Threads for linearising and evaluating factor graphs (default: every core); the results
+    /// are the same bits whatever the count, and the factorisations run on one thread.
+    #[arg(long, global = true, default_value_t = every_core(), value_parser = parse_threads)]
     threads: usize,
     #[command(subcommand)]
     command: Command,

@@ -1,11 +1,12 @@
 //! One linearise + solve of a 2D point chain with loop closures (1k, 10k, 100k variables), for
+//! each linear back end, and the elimination with its plan made once (as LM keeps it).
+//! Run: `cargo bench -p factorgraph --bench elimination`.
 #![allow(clippy::expect_used, missing_docs)]
-//! each linear back end. Run: `cargo bench -p factorgraph --bench elimination`.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use factorgraph::sparse::SparseNormalEquations;
 use factorgraph::testing::fixtures::point_chain;
-use factorgraph::{Ordering, eliminate_sequential};
+use factorgraph::{EliminationPlan, Ordering, eliminate_sequential};
 use std::collections::BTreeSet;
 use std::hint::black_box;
 use std::time::Duration;
@@ -22,6 +23,13 @@ fn bench(c: &mut Criterion) {
             b.iter(|| {
                 let lin = graph.linearize(black_box(&values), &fixed).expect("linearize");
                 eliminate_sequential(&lin, &ordering).expect("eliminate").back_substitute().expect("solve")
+            })
+        });
+        let mut plan = EliminationPlan::new(&linear, &ordering).expect("plan");
+        group.bench_with_input(BenchmarkId::new("elimination_planned", n), &n, |b, _| {
+            b.iter(|| {
+                let lin = graph.linearize(black_box(&values), &fixed).expect("linearize");
+                plan.eliminate(&lin, 0.0).expect("eliminate").back_substitute().expect("solve")
             })
         });
         let mut sparse = SparseNormalEquations::new();

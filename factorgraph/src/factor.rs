@@ -7,6 +7,7 @@
 
 use crate::linear::{GaussianFactorGraph, JacobianFactor};
 use crate::noise::NoiseModel;
+use crate::threads;
 use crate::values::Values;
 use crate::{FactorGraphError, Key, Result};
 use nalgebra::{DMatrix, DVector};
@@ -205,13 +206,16 @@ impl NonlinearFactorGraph {
     /// # Errors
     /// As [`Factor::error`].
     pub fn error(&self, values: &Values) -> Result<f64> {
-        // One scratch evaluation for all factors: no allocation per factor.
-        let mut scratch = Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() };
-        let mut total = 0.0;
-        for f in &self.factors {
-            total += f.error_into(values, &mut scratch)?;
-        }
-        Ok(total)
+        // One scratch evaluation per chunk of factors: no allocation per factor.
+        let sums = threads::map_chunks(&self.factors, |chunk| -> Result<f64> {
+            let mut scratch = Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() };
+            let mut total = 0.0;
+            for f in chunk {
+                total += f.error_into(values, &mut scratch)?;
+            }
+            Ok(total)
+        });
+        sums.into_iter().sum()
     }
 
     /// Linearises every factor at `values`, holding `fixed` keys constant.
@@ -235,20 +239,35 @@ impl NonlinearFactorGraph {
         fixed: &BTreeSet<Key>,
         out: &mut GaussianFactorGraph,
     ) -> Result<()> {
-        let mut scratch = Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() };
+        // A factor whose keys are all fixed has no linear factor; the others fill the slots in
+        // order (the slots of the previous linearisation, whose storage is reused).
         let slots = out.factors_mut();
-        slots.reserve(self.factors.len().saturating_sub(slots.len()));
-        let mut used = 0;
-        for f in &self.factors {
-            if used == slots.len() {
-                slots.push(JacobianFactor::empty());
+        let kept = self.factors.iter().filter(|f| !f.keys().iter().all(|k| fixed.contains(k))).count();
+        slots.resize_with(kept, JacobianFactor::empty);
+        fn linearize<F: std::ops::Deref<Target = dyn Factor>>(
+            factors: &[F],
+            slots: &mut [JacobianFactor],
+            values: &Values,
+            fixed: &BTreeSet<Key>,
+        ) -> Result<()> {
+            let mut scratch = Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() };
+            for (f, slot) in factors.iter().zip(slots) {
+                f.linearize_into(values, fixed, &mut scratch, slot)?;
             }
-            if f.linearize_into(values, fixed, &mut scratch, &mut slots[used])? {
-                used += 1;
-            }
+            Ok(())
         }
-        slots.truncate(used);
-        Ok(())
+        if kept == self.factors.len() {
+            return threads::for_chunks(&self.factors, slots, |f, s| linearize(f, s, values, fixed))
+                .into_iter()
+                .collect();
+        }
+        let factors: Vec<&dyn Factor> = self
+            .factors
+            .iter()
+            .map(|f| f.as_ref())
+            .filter(|f| !f.keys().iter().all(|k| fixed.contains(k)))
+            .collect();
+        threads::for_chunks(&factors, slots, |f, s| linearize(f, s, values, fixed)).into_iter().collect()
     }
 }
 

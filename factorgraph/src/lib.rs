@@ -11,7 +11,8 @@
 //! back-substitution. Three operations of the paper (Cunningham, Paluri, Dellaert, "Fully
 //! Distributed SLAM using Constrained Factor Graphs") live here:
 //!
-//! * elimination with QR ([`elimination::eliminate_sequential`]);
+//! * elimination with QR ([`elimination::eliminate_sequential`]; an [`EliminationPlan`] keeps
+//!   the symbolic part for graphs of one structure, as Levenberg-Marquardt's iterations are);
 //! * *partial* elimination ([`elimination::eliminate_partial`]): eliminating a set of variables
 //!   leaves factors that are the exact joint density on the others, combined into one dense
 //!   `(R, d)` by [`GaussianFactorGraph::to_dense_factor`];
@@ -97,6 +98,7 @@ pub mod residual;
 pub mod sparse;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
+mod threads;
 pub mod values;
 
 pub use elimination::{
@@ -114,33 +116,8 @@ pub use optimize::{
 };
 pub use ordering::Ordering;
 pub use residual::{Out, Residual};
+pub use threads::{set_threads, threads};
 pub use values::{Values, VectorValues};
-
-/// Sets how many threads faer's dense factorisations use. 1 (the default) is sequential and
-/// deterministic; more needs the `parallel` feature (rayon). The sparse Cholesky of
-/// [`sparse::SparseNormalEquations`] always runs on one thread, so that its results do not
-/// depend on the thread count.
-///
-/// # Errors
-/// [`FactorGraphError::InvalidParameter`] for more than one thread without the `parallel`
-/// feature.
-pub fn set_threads(threads: usize) -> Result<()> {
-    if threads <= 1 {
-        faer::set_global_parallelism(faer::Par::Seq);
-        return Ok(());
-    }
-    #[cfg(feature = "parallel")]
-    {
-        faer::set_global_parallelism(faer::Par::rayon(threads));
-        Ok(())
-    }
-    #[cfg(not(feature = "parallel"))]
-    {
-        Err(FactorGraphError::InvalidParameter(format!(
-            "{threads} threads asked for, but factorgraph was built without the `parallel` feature"
-        )))
-    }
-}
 
 /// The traits and types most users need: `use factorgraph::prelude::*;`.
 pub mod prelude {

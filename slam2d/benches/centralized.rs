@@ -1,10 +1,12 @@
-//! Centralized solves on simulated `city` at two sizes, and the distributed method's costs:
+//! Centralized solves on simulated `city` at two sizes (and LM's two linear back ends on the
+//! larger), and the distributed method's costs:
 //! condensation against trajectory length (fixed landmarks), a new version's condensation
 //! started cold or from the previous version's optimum, and one merge against robots.
 //! Run: `cargo bench -p slam2d --bench centralized`.
 #![allow(clippy::expect_used, missing_docs)]
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use factorgraph::LinearSolverKind;
 use slam2d::distributed::{Keyframes, LocalOptions, MergeOptions, condense, condense_after, merge};
 use slam2d::{CentralizedOptions, ScenarioKind, SimParams, simulate, solve_centralized};
 use std::time::Duration;
@@ -22,6 +24,18 @@ fn bench(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::from_parameter(format!("{robots}x{steps}")), &(), |b, _| {
             b.iter(|| solve_centralized(&scenario, &CentralizedOptions::default()).expect("solve"))
         });
+    }
+    g.finish();
+    // The QR elimination path (the one that takes hard rows) against the sparse Cholesky.
+    let mut g = c.benchmark_group("lm_linear_solver_city_4x500");
+    let scenario = city(4, 500, 200);
+    for (name, kind) in [
+        ("sparse_cholesky", LinearSolverKind::SparseCholesky),
+        ("qr_elimination", LinearSolverKind::Elimination),
+    ] {
+        let mut options = CentralizedOptions::default();
+        options.lm.linear_solver = kind;
+        g.bench_function(name, |b| b.iter(|| solve_centralized(&scenario, &options).expect("solve")));
     }
     g.finish();
     let mut g = c.benchmark_group("condense_vs_poses");

@@ -101,7 +101,8 @@ impl EliminationPlan {
                 involved.entry(*k).or_default().push(i);
             }
         }
-        let mut slot_keys: Vec<Vec<Key>> = factors.iter().map(|f| f.keys().to_vec()).collect();
+        // The keys of the factors the steps produce (slot n + s: step s's).
+        let mut produced_keys: Vec<Vec<Key>> = Vec::new();
         let mut taken = vec![false; n];
         let mut plan = EliminationPlan {
             factor_keys,
@@ -150,7 +151,8 @@ impl EliminationPlan {
                 separator.clear();
                 stamp += 1;
                 for &i in &ids {
-                    for k in &slot_keys[i] {
+                    let keys = if i < n { factors[i].keys() } else { &produced_keys[i - n] };
+                    for k in keys {
                         if !frontals.contains(k) && in_separator.insert(*k, stamp) != Some(stamp) {
                             separator.push(*k);
                         }
@@ -173,14 +175,14 @@ impl EliminationPlan {
             plan.inputs.extend_from_slice(&ids);
             plan.input_ends.push(plan.inputs.len());
             // The step's new factor lives on the separator.
-            let id = slot_keys.len();
+            let id = n + produced_keys.len();
             for k in &separator {
                 involved.entry(*k).or_default().push(id);
             }
-            slot_keys.push(separator.clone());
+            produced_keys.push(separator.clone());
             taken.push(separator.is_empty());
         }
-        plan.remaining = (0..slot_keys.len()).filter(|&i| !taken[i]).collect();
+        plan.remaining = (0..taken.len()).filter(|&i| !taken[i]).collect();
         Ok(plan)
     }
 

@@ -1,0 +1,90 @@
+//! How many threads the library uses, and the one way it splits work among them.
+//!
+//! Work over the factors of a graph (linearisation, error evaluation) is cut into chunks of
+//! [`CHUNK`] factors; each chunk is processed in factor order, and chunk results are combined
+//! in chunk order. The chunks do not depend on the thread count, so neither do the results: one
+//! thread and many give the same bits.
+
+#[cfg(not(feature = "parallel"))]
+use crate::FactorGraphError;
+use crate::Result;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Factors per chunk of work.
+pub(crate) const CHUNK: usize = 1024;
+
+static THREADS: AtomicUsize = AtomicUsize::new(1);
+
+#[cfg(feature = "parallel")]
+static POOL: std::sync::Mutex<Option<std::sync::Arc<rayon::ThreadPool>>> = std::sync::Mutex::new(None);
+
+/// Sets how many threads the library uses for linearising and evaluating the factors of a graph:
+/// the results are the same whatever the count. 1, the default, is sequential; more needs the
+/// `parallel` feature (rayon). The factorisations (faer's dense QR and the sparse Cholesky of
+/// [`crate::sparse::SparseNormalEquations`]) always run on one thread: faer's parallel kernels
+/// do not give the same bits from run to run.
+///
+/// # Errors
+/// [`crate::FactorGraphError::InvalidParameter`] for no threads, for more than one thread
+/// without the `parallel` feature, or if the thread pool cannot be made.
+pub fn set_threads(threads: usize) -> Result<()> {
+    if threads == 0 {
+        return Err(crate::FactorGraphError::InvalidParameter("the thread count must be at least 1".into()));
+    }
+    if threads == 1 {
+        THREADS.store(1, Ordering::Relaxed);
+        return Ok(());
+    }
+    #[cfg(feature = "parallel")]
+    {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| {
+            crate::FactorGraphError::InvalidParameter(format!("cannot start {threads} threads: {e}"))
+        })?;
+        *POOL.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(std::sync::Arc::new(pool));
+        THREADS.store(threads, Ordering::Relaxed);
+        Ok(())
+    }
+    #[cfg(not(feature = "parallel"))]
+    {
+        Err(FactorGraphError::InvalidParameter(format!(
+            "{threads} threads asked for, but factorgraph was built without the `parallel` feature"
+        )))
+    }
+}
+
+/// The thread count [`set_threads`] set (1 unless it was called).
+pub fn threads() -> usize {
+    THREADS.load(Ordering::Relaxed)
+}
+
+/// `work` on each chunk of `items` with the matching chunk of `slots` (which must be as long),
+/// on the library's threads; the results in chunk order.
+pub(crate) fn for_chunks<T, S, R>(
+    items: &[T],
+    slots: &mut [S],
+    work: impl Fn(&[T], &mut [S]) -> R + Sync,
+) -> Vec<R>
+where
+    T: Sync,
+    S: Send,
+    R: Send,
+{
+    debug_assert_eq!(items.len(), slots.len());
+    #[cfg(feature = "parallel")]
+    if threads() > 1 && items.len() > CHUNK {
+        let pool = POOL.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
+        if let Some(pool) = pool {
+            use rayon::prelude::*;
+            return pool.install(|| {
+                items.par_chunks(CHUNK).zip(slots.par_chunks_mut(CHUNK)).map(|(i, s)| work(i, s)).collect()
+            });
+        }
+    }
+    items.chunks(CHUNK).zip(slots.chunks_mut(CHUNK)).map(|(i, s)| work(i, s)).collect()
+}
+
+/// `work` on each chunk of `items`, on the library's threads; the results in chunk order.
+pub(crate) fn map_chunks<T: Sync, R: Send>(items: &[T], work: impl Fn(&[T]) -> R + Sync) -> Vec<R> {
+    let mut none = vec![(); items.len()];
+    for_chunks(items, &mut none, |i, _| work(i))
+}

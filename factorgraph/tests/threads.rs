@@ -1,0 +1,56 @@
+//! The thread count changes no bit of a linearisation, an error or a solve.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use factorgraph::testing::fixtures::point_chain;
+use factorgraph::{LevenbergMarquardt, LinearSolverKind, LmParams, set_threads, threads};
+use std::collections::BTreeSet;
+
+/// Every number of a linearisation, as bits.
+fn bits(graph: &factorgraph::GaussianFactorGraph) -> Vec<u64> {
+    graph
+        .factors()
+        .iter()
+        .flat_map(|f| {
+            let a = f.matrix();
+            let entries: Vec<u64> =
+                (0..a.ncols()).flat_map(|c| (0..a.nrows()).map(move |r| a[(r, c)].to_bits())).collect();
+            entries.into_iter().chain(f.rhs().iter().map(|b| b.to_bits()))
+        })
+        .collect()
+}
+
+/// A chain of 5,000 points (many chunks of factors), one thread against two: the same
+/// linearisation (with and without a fixed key, which drops a factor), the same error, the same
+/// Levenberg-Marquardt iterates with either linear back end.
+#[test]
+fn the_thread_count_changes_no_bit() {
+    let (graph, values) = point_chain(5_000, 3);
+    let fixed: BTreeSet<_> = [*graph.keys().first().unwrap()].into();
+    let mut runs = Vec::new();
+    for count in [1, 2, 1] {
+        set_threads(count).unwrap();
+        assert_eq!(threads(), count);
+        let free = graph.linearize(&values, &BTreeSet::new()).unwrap();
+        let held = graph.linearize(&values, &fixed).unwrap();
+        let error = graph.error(&values).unwrap().to_bits();
+        let solves: Vec<Vec<u64>> = [LinearSolverKind::SparseCholesky, LinearSolverKind::Elimination]
+            .into_iter()
+            .map(|kind| {
+                let lm = LevenbergMarquardt::new(LmParams::default().with_linear_solver(kind));
+                let report = lm.optimize_with_fixed(&graph, values.clone(), &fixed).unwrap();
+                let moved = values.local(&report.values).unwrap();
+                let mut out = vec![report.final_error().to_bits()];
+                for k in graph.keys() {
+                    out.extend(moved.get(k).unwrap().iter().map(|v| v.to_bits()));
+                }
+                out
+            })
+            .collect();
+        runs.push((bits(&free), free.len(), bits(&held), held.len(), error, solves));
+    }
+    set_threads(1).unwrap();
+    assert!(runs[0].1 > 1, "the graph spans several chunks");
+    assert_eq!(runs[0].3, runs[0].1 - 1, "the factor on the fixed key alone is dropped");
+    assert_eq!(runs[0], runs[1], "one thread against two");
+    assert_eq!(runs[1], runs[2], "two threads against one again");
+}
