@@ -209,25 +209,36 @@ impl OptimizationReport {
 
 /// The linear back ends behind one interface: load a linearisation, solve it with damping.
 enum Backend {
-    /// The plan is made for the first linearisation and kept while the structure stays.
-    Elimination(Option<Box<EliminationPlan>>),
+    /// The plan is made for the first linearisation and kept while the structure stays;
+    /// `zero_error` is the linear model's error at δ = 0, `½‖b‖²` over the soft rows.
+    Elimination {
+        plan: Option<Box<EliminationPlan>>,
+        zero_error: f64,
+    },
     Sparse(Box<SparseNormalEquations>),
 }
 
 impl Backend {
     fn new(kind: LinearSolverKind) -> Self {
         match kind {
-            LinearSolverKind::Elimination => Backend::Elimination(None),
+            LinearSolverKind::Elimination => Backend::Elimination { plan: None, zero_error: 0.0 },
             LinearSolverKind::SparseCholesky => Backend::Sparse(Box::default()),
         }
     }
 
     fn load(&mut self, g: &GaussianFactorGraph) -> Result<()> {
         match self {
-            Backend::Elimination(plan) => {
+            Backend::Elimination { plan, zero_error } => {
                 if !plan.as_ref().is_some_and(|p| p.fits(g)) {
                     *plan = Some(Box::new(EliminationPlan::new(g, &Ordering::amd(g)?)?));
                 }
+                *zero_error = 0.5
+                    * g.factors()
+                        .iter()
+                        .flat_map(|f| f.rhs().iter().zip(f.hard_rows()))
+                        .filter(|(_, hard)| !**hard)
+                        .map(|(b, _)| b * b)
+                        .sum::<f64>();
                 Ok(())
             }
             Backend::Sparse(s) => s.load(g),
@@ -237,8 +248,10 @@ impl Backend {
     /// Solves the loaded system `g` with damping `lambda`.
     fn solve(&mut self, g: &GaussianFactorGraph, lambda: f64) -> Result<VectorValues> {
         match self {
-            Backend::Elimination(Some(plan)) => plan.eliminate(g, lambda)?.back_substitute(),
-            Backend::Elimination(None) => Err(FactorGraphError::InvalidParameter("no system loaded".into())),
+            Backend::Elimination { plan: Some(plan), .. } => plan.eliminate(g, lambda)?.back_substitute(),
+            Backend::Elimination { plan: None, .. } => {
+                Err(FactorGraphError::InvalidParameter("no system loaded".into()))
+            }
             Backend::Sparse(s) => s.solve(lambda),
         }
     }
@@ -247,7 +260,11 @@ impl Backend {
     /// back end knows it without evaluating the model (`None`: evaluate it).
     fn predicted_decrease(&self, delta: &VectorValues, lambda: f64) -> Option<f64> {
         match self {
-            Backend::Elimination(_) => None,
+            // The QR's residual is `‖A δ − b‖² + λ‖δ‖²` at the damped solution.
+            Backend::Elimination { plan, zero_error } => {
+                let residual = plan.as_ref()?.discarded()?;
+                Some(zero_error - 0.5 * (residual - lambda * delta.norm().powi(2)))
+            }
             Backend::Sparse(s) => s.predicted_decrease(delta, lambda),
         }
     }

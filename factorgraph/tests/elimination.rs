@@ -491,9 +491,25 @@ fn an_elimination_plan_serves_every_graph_of_its_structure() {
             damped.add(JacobianFactor::new(vec![(key, rows)], vec![0.0; d], vec![]).unwrap());
         }
         let (a, b, _) = damped.to_dense(&order).unwrap();
-        let planned = flatten(&plan.eliminate(&h, lambda).unwrap().back_substitute().unwrap(), &order);
-        assert!(rel_diff(&planned, &dense_lstsq(a.as_ref(), &b)) < 1e-9);
+        let x = plan.eliminate(&h, lambda).unwrap().back_substitute().unwrap();
+        assert!(rel_diff(&flatten(&x, &order), &dense_lstsq(a.as_ref(), &b)) < 1e-9);
+        // What the QR left out is the damped least-squares residual at the solution.
+        let residual = 2.0 * damped.error(&x);
+        assert!((plan.discarded().unwrap() - residual).abs() < 1e-9 * residual.max(1.0));
     }
+    // Direct elimination does not track it.
+    let mut hard = g.clone();
+    hard.add(
+        JacobianFactor::new(
+            vec![(k(0), random_mat(&mut ChaCha8Rng::seed_from_u64(5), 1, g.dims().unwrap()[&k(0)]))],
+            vec![0.5],
+            vec![true],
+        )
+        .unwrap(),
+    );
+    let mut plan_hard = EliminationPlan::new(&hard, &Ordering::amd(&hard).unwrap()).unwrap();
+    plan_hard.eliminate(&hard, 0.0).unwrap();
+    assert_eq!(plan_hard.discarded(), None);
     let (other, _) = random_soft_graph(12, 60, 240);
     assert!(!plan.fits(&other));
     assert!(matches!(plan.eliminate(&other, 0.0), Err(FactorGraphError::InvalidOrdering(_))));

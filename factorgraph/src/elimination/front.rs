@@ -34,6 +34,9 @@ pub(crate) struct FrontWorkspace {
     columns: Vec<(Key, usize)>,
     /// Key to its first column (during setup: to its place in `columns`).
     col_of: HashMap<Key, usize>,
+    /// What the last step left out of the system: the squared norm of the residual rows it
+    /// dropped (`None` after a step with hard rows, which does not track it).
+    pub(crate) discarded: Option<f64>,
 }
 
 /// faer's Householder QR in place: the matrix, its block coefficients and scratch space (with
@@ -278,6 +281,7 @@ pub(crate) fn eliminate_front(
     if !factors.iter().any(|f| f.has_hard_rows()) {
         return eliminate_soft(ws, factors, frontals.len(), nf, ns, damping);
     }
+    ws.discarded = None;
     eliminate_by_columns(ws, factors, frontals, nf, ns, damping)
 }
 
@@ -493,6 +497,16 @@ fn eliminate_soft(
         (nf..rows.min(ncols)).filter(|&i| (i..ncols).any(|c| r[(i, c)].abs() > 1e-14 * ws.col_scale[c])),
     );
     let kept = &ws.soft;
+    // The least-squares residual of the step (below the triangle, in the right-hand side's
+    // column) and the right-hand sides of the rows dropped.
+    let mut discarded = if rows > ncols { r[(ncols, ncols)].powi(2) } else { 0.0 };
+    let mut next_kept = kept.iter().peekable();
+    for i in nf..rows.min(ncols) {
+        if next_kept.next_if_eq(&&i).is_none() {
+            discarded += r[(i, ncols)].powi(2);
+        }
+    }
+    ws.discarded = Some(discarded);
     let separators = ws.columns[num_frontals..].to_vec();
     let upper = |i: usize, c: usize| if c >= i { r[(i, c)] } else { 0.0 };
     let conditional = GaussianConditional {

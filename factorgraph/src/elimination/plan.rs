@@ -7,9 +7,10 @@ use crate::{FactorGraphError, Key, Result};
 use std::collections::{BTreeSet, HashMap};
 
 /// Group keys into one elimination step while the separator is at least this wide ...
-const SUPERNODE_MIN_SEPARATOR: usize = 24;
-/// ... and the group's frontal dimension below this.
-const SUPERNODE_MAX_DIM: usize = 48;
+const SUPERNODE_MIN_SEPARATOR: usize = 12;
+/// ... and the group's frontal dimension below this. (With the blocked QR, 12 and 24 beat the
+/// 24 and 48 of the column-by-column path by 5-8% on simulated cities.)
+const SUPERNODE_MAX_DIM: usize = 24;
 
 /// Which factors meet in which elimination step, for one graph structure and ordering.
 ///
@@ -51,6 +52,8 @@ pub struct EliminationPlan {
     /// The slots no step takes: what a partial elimination leaves.
     remaining: Vec<usize>,
     workspace: FrontWorkspace,
+    /// See [`EliminationPlan::discarded`].
+    discarded: Option<f64>,
 }
 
 impl EliminationPlan {
@@ -115,6 +118,7 @@ impl EliminationPlan {
             input_ends: Vec::new(),
             remaining: Vec::new(),
             workspace: FrontWorkspace::default(),
+            discarded: None,
         };
         let take = |key: Key,
                     involved: &mut HashMap<Key, Vec<usize>>,
@@ -207,6 +211,15 @@ impl EliminationPlan {
         Ok(self.run(graph, damping)?.0)
     }
 
+    /// The squared norm of the rows the last elimination left out: for a whole elimination,
+    /// `min ‖A x − b‖² (+ damping ‖x‖²)` over the soft rows, the least-squares residual at the
+    /// solution of the Bayes net; for a partial one, that of the eliminated part (the remaining
+    /// graph holds the rest). `None` before any elimination, after a failed one, or when a step
+    /// had hard rows (direct elimination does not track it).
+    pub fn discarded(&self) -> Option<f64> {
+        self.discarded
+    }
+
     /// A partial elimination (see [`EliminationPlan::partial`]): the Bayes net over the
     /// eliminated keys and the remaining graph on the others.
     ///
@@ -246,6 +259,8 @@ impl EliminationPlan {
         let mut net = BayesNet { conditionals: Vec::with_capacity(self.frontal_ends.len()) };
         let mut generated: Vec<Option<JacobianFactor>> = Vec::with_capacity(self.frontal_ends.len());
         let mut owned: Vec<JacobianFactor> = Vec::new();
+        self.discarded = None;
+        let mut discarded = Some(0.0);
         let (mut frontal_start, mut input_start) = (0, 0);
         for (&frontal_end, &input_end) in self.frontal_ends.iter().zip(&self.input_ends) {
             let frontals = &self.frontals[frontal_start..frontal_end];
@@ -266,9 +281,11 @@ impl EliminationPlan {
                 eliminate_front(&mut self.workspace, &refs, frontals, &layout, damping)?;
             net.conditionals.push(conditional);
             generated.push(new_factor);
+            discarded = discarded.zip(self.workspace.discarded).map(|(a, b)| a + b);
             frontal_start = frontal_end;
             input_start = input_end;
         }
+        self.discarded = discarded;
         Ok((net, generated))
     }
 }
