@@ -11,7 +11,8 @@ For each scenario directory (docs/FORMAT.md) this script
   3. times GTSAM's optimize() and cfgslam's optimiser ("optimize_seconds" of its JSON report),
      several repetitions, and prints the medians, the ratio (ours / GTSAM), both final errors and
      the largest landmark difference between the two solutions,
-  4. times the whole process too: `cfgslam solve` (read, build, optimise, write) against GTSAM's
+  4. times the whole process too: `cfgslam solve --threads 1` (read, build, optimise, write; and
+     with `--threads 2` as its own column, the same results) against GTSAM's
      read + build + optimize (a Python loop over the file builds the graph: GTSAM has no C++
      reader of these lines; for a pose graph its C++ readG2o of the original file is timed too),
   5. with --peers, solves the same exported graph with factrs 0.3 and tiny-solver 0.18 (the crate
@@ -227,13 +228,16 @@ def compare(scenario, reps, tmp, peers=False, original_g2o=None):
     cfgslam("solve", scenario, "--method", "centralized", "--out", os.path.join(tmp, "map.g2o"),
             "--export-graph", g2o, "--trajectories", traj)
     exe = os.path.join(ROOT, "target", "release", "cfgslam")
-    ours_times, ours_walls, report = [], [], None
+    # One thread (the comparison's rows) and two (cfgslam's own rows: it linearises on both cores
+    # with the same results), alternated.
+    ours_times, ours_walls, ours2_times, ours2_walls, report = [], [], [], [], None
     for _ in range(reps):
-        wall, _ = timed([exe, "solve", scenario, "--method", "centralized", "--out", os.path.join(tmp, "map.g2o"),
-                         "--report", os.path.join(tmp, "r.json")])
-        report = json.load(open(os.path.join(tmp, "r.json")))
-        ours_times.append(report["optimize_seconds"])
-        ours_walls.append(wall)
+        for threads, times, walls in ((1, ours_times, ours_walls), (2, ours2_times, ours2_walls)):
+            wall, _ = timed([exe, "solve", scenario, "--method", "centralized", "--threads", str(threads),
+                             "--out", os.path.join(tmp, "map.g2o"), "--report", os.path.join(tmp, "r.json")])
+            report = json.load(open(os.path.join(tmp, "r.json")))
+            times.append(report["optimize_seconds"])
+            walls.append(wall)
     ours_map = {}
     for line in open(os.path.join(tmp, "map.g2o")):
         f = line.split()
@@ -277,6 +281,7 @@ def compare(scenario, reps, tmp, peers=False, original_g2o=None):
     row = {
         "scenario": os.path.basename(scenario.rstrip("/")), "factors": graph.size(),
         "ours_s": statistics.median(ours_times), "ours_whole_s": statistics.median(ours_walls),
+        "ours2_s": statistics.median(ours2_times), "ours2_whole_s": statistics.median(ours2_walls),
         "ours_iterations": report["iterations"], "gtsam_s": t_gtsam, "gtsam_read_s": t_read,
         "gtsam_read_cpp_s": t_read_cpp, "ours_error": report["final_error"], "gtsam_error": e1,
         "initial_error_gtsam": e0, "initial_error_ours": report["initial_error"], "max_landmark_diff_m": diff,
@@ -291,14 +296,16 @@ def compare(scenario, reps, tmp, peers=False, original_g2o=None):
 def print_rows(rows, peers):
     print()
     print("time (medians; 'whole' is the process: read, build, optimise, write; GTSAM's is its Python read loop + optimize())")
-    head = f"{'scenario':<22} {'factors':>8} {'ours':>8} {'GTSAM':>8} {'ratio':>6} {'ours whole':>10} {'GTSAM whole':>11} {'ratio':>6}"
+    head = (f"{'scenario':<22} {'factors':>8} {'ours':>8} {'GTSAM':>8} {'ratio':>6} {'ours whole':>10} {'GTSAM whole':>11} {'ratio':>6}"
+            f" {'2 threads':>9} {'ratio':>6}")
     if peers:
         head += "".join(f" {p + ' whole':>18} {'ours/' + p:>16}" for p in PEERS)
     print(head)
     for r in rows:
         g_whole = r["gtsam_read_s"] + r["gtsam_s"]
         line = (f"{r['scenario']:<22} {r['factors']:>8} {r['ours_s']:>8.3f} {r['gtsam_s']:>8.3f} {r['ours_s'] / r['gtsam_s']:>6.2f} "
-                f"{r['ours_whole_s']:>10.3f} {g_whole:>11.3f} {r['ours_whole_s'] / g_whole:>6.2f}")
+                f"{r['ours_whole_s']:>10.3f} {g_whole:>11.3f} {r['ours_whole_s'] / g_whole:>6.2f}"
+                f" {r['ours2_whole_s']:>9.3f} {r['ours2_whole_s'] / g_whole:>6.2f}")
         for p in PEERS if peers else []:
             q = r["peers"][p]
             line += f" {q['whole_s']:>18.3f} {r['ours_whole_s'] / q['whole_s']:>16.2f}"
