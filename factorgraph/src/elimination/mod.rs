@@ -19,6 +19,10 @@
 //! compressed by QR over the separator into at most `dim(x_s)` rows. A variable partly fixed by
 //! hard rows gets hard pivots for some columns and soft ones for the rest.
 //!
+//! A step with no hard row at all (every step of an unconstrained least-squares problem) does
+//! the same QR in one go: faer's blocked Householder QR of the whole stack, whose rows are the
+//! conditional and then the new factor.
+//!
 //! [`eliminate_sequential`] runs this along an [`Ordering`]; [`eliminate_partial`] stops after a
 //! given set of keys and returns the remaining graph, which is the exact (Gaussian) joint
 //! density on the other keys (the paper's observation (a), section II-A). Both make an
