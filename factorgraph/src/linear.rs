@@ -357,6 +357,15 @@ impl GaussianFactorGraph {
         self.factors.iter().map(|f| f.error(x)).sum()
     }
 
+    /// `½ Σ ‖b_i‖²` over soft rows: [`GaussianFactorGraph::error`] at `x = 0`, the same bits
+    /// without touching the matrices.
+    pub fn error_at_zero(&self) -> f64 {
+        self.factors
+            .iter()
+            .map(|f| 0.5 * f.b.iter().zip(&f.hard).filter(|(_, h)| !**h).map(|(b, _)| b * b).sum::<f64>())
+            .sum()
+    }
+
     /// Largest hard-row residual.
     pub fn constraint_violation(&self, x: &VectorValues) -> f64 {
         self.factors.iter().fold(0.0, |m, f| m.max(f.constraint_violation(x)))

@@ -209,36 +209,25 @@ impl OptimizationReport {
 
 /// The linear back ends behind one interface: load a linearisation, solve it with damping.
 enum Backend {
-    /// The plan is made for the first linearisation and kept while the structure stays;
-    /// `zero_error` is the linear model's error at δ = 0, `½‖b‖²` over the soft rows.
-    Elimination {
-        plan: Option<Box<EliminationPlan>>,
-        zero_error: f64,
-    },
+    /// The plan is made for the first linearisation and kept while the structure stays.
+    Elimination(Option<Box<EliminationPlan>>),
     Sparse(Box<SparseNormalEquations>),
 }
 
 impl Backend {
     fn new(kind: LinearSolverKind) -> Self {
         match kind {
-            LinearSolverKind::Elimination => Backend::Elimination { plan: None, zero_error: 0.0 },
+            LinearSolverKind::Elimination => Backend::Elimination(None),
             LinearSolverKind::SparseCholesky => Backend::Sparse(Box::default()),
         }
     }
 
     fn load(&mut self, g: &GaussianFactorGraph) -> Result<()> {
         match self {
-            Backend::Elimination { plan, zero_error } => {
+            Backend::Elimination(plan) => {
                 if !plan.as_ref().is_some_and(|p| p.fits(g)) {
                     *plan = Some(Box::new(EliminationPlan::new(g, &Ordering::amd(g)?)?));
                 }
-                *zero_error = 0.5
-                    * g.factors()
-                        .iter()
-                        .flat_map(|f| f.rhs().iter().zip(f.hard_rows()))
-                        .filter(|(_, hard)| !**hard)
-                        .map(|(b, _)| b * b)
-                        .sum::<f64>();
                 Ok(())
             }
             Backend::Sparse(s) => s.load(g),
@@ -248,22 +237,21 @@ impl Backend {
     /// Solves the loaded system `g` with damping `lambda`.
     fn solve(&mut self, g: &GaussianFactorGraph, lambda: f64) -> Result<VectorValues> {
         match self {
-            Backend::Elimination { plan: Some(plan), .. } => plan.eliminate(g, lambda)?.back_substitute(),
-            Backend::Elimination { plan: None, .. } => {
-                Err(FactorGraphError::InvalidParameter("no system loaded".into()))
-            }
+            Backend::Elimination(Some(plan)) => plan.eliminate(g, lambda)?.back_substitute(),
+            Backend::Elimination(None) => Err(FactorGraphError::InvalidParameter("no system loaded".into())),
             Backend::Sparse(s) => s.solve(lambda),
         }
     }
 
     /// The decrease of the linear model's error a step of `solve(lambda)` predicts, when the
-    /// back end knows it without evaluating the model (`None`: evaluate it).
-    fn predicted_decrease(&self, delta: &VectorValues, lambda: f64) -> Option<f64> {
+    /// back end knows it without evaluating the model at `delta` (`None`: evaluate it);
+    /// `error_at_zero` is the model's error at δ = 0.
+    fn predicted_decrease(&self, delta: &VectorValues, lambda: f64, error_at_zero: f64) -> Option<f64> {
         match self {
             // The QR's residual is `‖A δ − b‖² + λ‖δ‖²` at the damped solution.
-            Backend::Elimination { plan, zero_error } => {
+            Backend::Elimination(plan) => {
                 let residual = plan.as_ref()?.discarded()?;
-                Some(zero_error - 0.5 * (residual - lambda * delta.norm().powi(2)))
+                Some(error_at_zero - 0.5 * (residual - lambda * delta.norm().powi(2)))
             }
             Backend::Sparse(s) => s.predicted_decrease(delta, lambda),
         }
@@ -354,7 +342,7 @@ impl LevenbergMarquardt {
                 break;
             }
             graph.linearize_into(&values, fixed, &mut linear)?;
-            let mut model_error_at_zero = None;
+            let model_error_at_zero = linear.error_at_zero();
             backend.load(&linear)?;
             let mut solves = 0;
             loop {
@@ -371,12 +359,9 @@ impl LevenbergMarquardt {
                 if let Some(delta) = step {
                     candidate.retract_from(&values, &delta)?;
                     let new_error = graph.error(&candidate).unwrap_or(f64::INFINITY);
-                    let predicted = match backend.predicted_decrease(&delta, lambda) {
+                    let predicted = match backend.predicted_decrease(&delta, lambda, model_error_at_zero) {
                         Some(p) => p,
-                        None => {
-                            *model_error_at_zero.get_or_insert_with(|| linear.error(&VectorValues::new()))
-                                - linear.error(&delta)
-                        }
+                        None => model_error_at_zero - linear.error(&delta),
                     };
                     let actual = error - new_error;
                     let accepted = new_error.is_finite()

@@ -510,6 +510,10 @@ fn an_elimination_plan_serves_every_graph_of_its_structure() {
     let mut plan_hard = EliminationPlan::new(&hard, &Ordering::amd(&hard).unwrap()).unwrap();
     plan_hard.eliminate(&hard, 0.0).unwrap();
     assert_eq!(plan_hard.discarded(), None);
+    // The error at zero without the matrices: the same bits as evaluating it, hard rows left out.
+    for graph in [&g, &hard] {
+        assert_eq!(graph.error_at_zero().to_bits(), graph.error(&VectorValues::new()).to_bits());
+    }
     let (other, _) = random_soft_graph(12, 60, 240);
     assert!(!plan.fits(&other));
     assert!(matches!(plan.eliminate(&other, 0.0), Err(FactorGraphError::InvalidOrdering(_))));

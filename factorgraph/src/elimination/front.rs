@@ -27,6 +27,8 @@ pub(crate) struct FrontWorkspace {
     col_scale: Vec<f64>,
     row_scale: Vec<f64>,
     soft: Vec<usize>,
+    /// The blocked path's rows of the new factor.
+    kept: Vec<usize>,
     hard_rows: Vec<usize>,
     pivots: Vec<(usize, bool)>,
     scratch: Vec<f64>,
@@ -492,11 +494,11 @@ fn eliminate_soft(
     }
     // Rows of the new factor: those below the conditional whose separator part is not
     // negligible against the columns' scales.
-    ws.soft.clear();
-    ws.soft.extend(
+    ws.kept.clear();
+    ws.kept.extend(
         (nf..rows.min(ncols)).filter(|&i| (i..ncols).any(|c| r[(i, c)].abs() > 1e-14 * ws.col_scale[c])),
     );
-    let kept = &ws.soft;
+    let kept = &ws.kept;
     // The least-squares residual of the step (below the triangle, in the right-hand side's
     // column) and the right-hand sides of the rows dropped.
     let mut discarded = if rows > ncols { r[(ncols, ncols)].powi(2) } else { 0.0 };
