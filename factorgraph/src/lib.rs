@@ -113,6 +113,7 @@ pub use manifold::{Manifold, Variable};
 pub use noise::{NoiseModel, RobustKernel};
 pub use optimize::{
     GaussNewton, IterationRecord, LevenbergMarquardt, LinearSolverKind, LmParams, OptimizationReport, Status,
+    Workspace,
 };
 pub use ordering::Ordering;
 pub use residual::{Out, Residual};

@@ -513,6 +513,12 @@ pub struct BayesNet {
 }
 
 impl BayesNet {
+    /// A net of `conditionals`, in the order their frontals were eliminated (e.g. some of
+    /// another net's).
+    pub fn from_conditionals(conditionals: Vec<GaussianConditional>) -> Self {
+        BayesNet { conditionals }
+    }
+
     /// The conditionals, in the order their frontals were eliminated.
     pub fn conditionals(&self) -> &[GaussianConditional] {
         &self.conditionals
@@ -553,5 +559,101 @@ impl BayesNet {
             c.solve_into(&mut x)?;
         }
         Ok(x)
+    }
+
+    /// The net that an elimination of `graph` (its factors) would give if `graph` had this net's
+    /// information:
+    /// every conditional keeps its `R` and `S`, and takes the right-hand side `d` for which the
+    /// net's `½‖R x − d‖²` has `graph`'s gradient at `x = 0` on the frontals. Also returns what
+    /// is left of `graph`'s gradient on the separators (`Aᵀb` minus what the conditionals carry):
+    /// the right-hand side the factor left over by elimination takes, `Rᵀd` of it equal to this.
+    ///
+    /// With `graph` a relinearisation of the graph this net was eliminated from, the net and the
+    /// left-over factor so give a quasi-Newton step with the old information and the new
+    /// gradient, at the cost of one pass over the conditionals; where the step is zero, the new
+    /// gradient is zero on the frontals too.
+    ///
+    /// # Errors
+    /// [`FactorGraphError::Unsupported`] for hard rows (their right-hand side is a constraint,
+    /// not a gradient); [`FactorGraphError::DimensionMismatch`] when `graph` gives a key another
+    /// width; [`FactorGraphError::InvalidOrdering`] when a conditional has a separator that an
+    /// earlier one eliminated (not a net of one elimination).
+    pub fn refit<'a>(
+        &self,
+        graph: impl IntoIterator<Item = &'a JacobianFactor>,
+    ) -> Result<(BayesNet, VectorValues)> {
+        let unsupported = || Err(FactorGraphError::Unsupported("refitting a net with hard rows".into()));
+        if self.conditionals.iter().any(|c| c.hard.iter().any(|h| *h)) {
+            return unsupported();
+        }
+        // Aᵀb, key by key.
+        let mut g = VectorValues::new();
+        for f in graph {
+            if f.has_hard_rows() {
+                return unsupported();
+            }
+            for (i, k) in f.keys().iter().enumerate() {
+                let blk = f.block(i);
+                let sum =
+                    (0..blk.ncols()).map(|c| (0..blk.nrows()).map(|r| blk[(r, c)] * f.b[r]).sum::<f64>());
+                match g.get_mut(*k) {
+                    Some(e) if e.len() == blk.ncols() => e.iter_mut().zip(sum).for_each(|(e, s)| *e += s),
+                    Some(e) => {
+                        return Err(FactorGraphError::DimensionMismatch {
+                            key: *k,
+                            expected: e.len(),
+                            found: blk.ncols(),
+                        });
+                    }
+                    None => g.insert(*k, sum.collect()),
+                }
+            }
+        }
+        // In elimination order: Rᵢᵀ dᵢ is what is left on the frontals, and Sᵢᵀ dᵢ leaves the
+        // separators.
+        let mut conditionals = Vec::with_capacity(self.conditionals.len());
+        let mut eliminated = std::collections::BTreeSet::new();
+        for c in &self.conditionals {
+            let mut d = Vec::with_capacity(c.d.len());
+            for (k, dim) in &c.frontals {
+                match g.remove(*k) {
+                    Some(v) if v.len() == *dim => d.extend(v),
+                    Some(v) => {
+                        return Err(FactorGraphError::DimensionMismatch {
+                            key: *k,
+                            expected: *dim,
+                            found: v.len(),
+                        });
+                    }
+                    None => d.extend(std::iter::repeat_n(0.0, *dim)),
+                }
+                eliminated.insert(*k);
+            }
+            // Rᵀ is lower triangular: forward substitution.
+            for i in 0..d.len() {
+                let mut acc = d[i];
+                for j in 0..i {
+                    acc -= c.r[(j, i)] * d[j];
+                }
+                d[i] = acc / c.r[(i, i)];
+            }
+            let mut col = 0;
+            for (k, dim) in &c.separators {
+                if eliminated.contains(k) {
+                    return Err(FactorGraphError::InvalidOrdering(format!(
+                        "{k} is a separator after its own conditional"
+                    )));
+                }
+                let left: Vec<f64> =
+                    (0..*dim).map(|j| -(0..d.len()).map(|i| c.s[(i, col + j)] * d[i]).sum::<f64>()).collect();
+                match g.get_mut(*k) {
+                    Some(e) => e.iter_mut().zip(&left).for_each(|(e, l)| *e += l),
+                    None => g.insert(*k, left),
+                }
+                col += dim;
+            }
+            conditionals.push(GaussianConditional { d, ..c.clone() });
+        }
+        Ok((BayesNet { conditionals }, g))
     }
 }

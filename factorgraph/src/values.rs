@@ -227,6 +227,11 @@ impl VectorValues {
         self.map.contains_key(&key)
     }
 
+    /// Takes the vector of `key` out.
+    pub fn remove(&mut self, key: Key) -> Option<Vec<f64>> {
+        self.map.remove(&key)
+    }
+
     /// Number of vectors.
     pub fn len(&self) -> usize {
         self.map.len()

@@ -542,3 +542,57 @@ fn a_step_that_leaves_no_rows_hands_on_no_factor() {
     assert_eq!(net.len(), 1);
     assert_eq!(rest.len(), 1, "only the prior on x1 is left");
 }
+
+/// `g` with new right-hand sides and the same matrices.
+fn with_new_rhs(g: &GaussianFactorGraph, seed: u64) -> GaussianFactorGraph {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut h = GaussianFactorGraph::new();
+    for f in g.factors() {
+        let blocks = f.keys().iter().enumerate().map(|(i, key)| (*key, f.block(i).to_owned())).collect();
+        let b = (0..f.rows()).map(|_| rng.random_range(-1.0..1.0)).collect();
+        h.add(JacobianFactor::new(blocks, b, vec![]).unwrap());
+    }
+    h
+}
+
+/// `Rᵀd` of a factor graph on its keys (`Aᵀb`).
+fn rhs_gradient(g: &GaussianFactorGraph, order: &[Key]) -> Vec<f64> {
+    let (a, b, _) = g.to_dense(order).unwrap();
+    (0..a.ncols()).map(|c| (0..a.nrows()).map(|r| a[(r, c)] * b[r]).sum()).collect()
+}
+
+proptest! {
+    /// A net refitted to a graph with the same matrices and new right-hand sides is the net a
+    /// fresh partial elimination of that graph gives (the same `R` and `S`, hence the same `d`),
+    /// and the gradient it leaves on the kept keys is the one the fresh remaining factor carries.
+    #[test]
+    fn a_refitted_net_is_the_elimination_of_the_new_right_hand_sides(seed in 0u64..1_000_000, n in 3usize..12, extra in 0usize..16, kept in 1usize..3) {
+        let (g, _) = random_soft_graph(seed, n, extra);
+        let kept = kept.min(n - 1);
+        let eliminated: Vec<Key> = (0..n - kept).map(k).collect();
+        let kept_keys: Vec<Key> = (n - kept..n).map(k).collect();
+        let (net, _) = eliminate_partial(&g, &eliminated).unwrap();
+        let h = with_new_rhs(&g, seed ^ 0x5eed);
+        let (fresh, rest) = eliminate_partial(&h, &eliminated).unwrap();
+        let (refitted, left) = net.refit(h.factors()).unwrap();
+        prop_assert_eq!(refitted.len(), fresh.len());
+        for (a, b) in refitted.conditionals().iter().zip(fresh.conditionals()) {
+            prop_assert_eq!(a.r(), b.r());
+            prop_assert!(rel_diff(a.d(), b.d()) < 1e-9, "d {:?} against {:?}", a.d(), b.d());
+        }
+        let want = rhs_gradient(&rest, &kept_keys);
+        let got = flatten(&left, &kept_keys);
+        prop_assert!(rel_diff(&got, &want) < 1e-9, "left {:?} against {:?}", got, want);
+    }
+}
+
+/// Refitting refuses hard rows.
+#[test]
+fn refitting_refuses_hard_rows() {
+    let a = JacobianFactor::new(vec![(k(0), eye(1)), (k(1), eye(1))], vec![1.0], vec![true]).unwrap();
+    let mut g = GaussianFactorGraph::new();
+    g.add(a);
+    g.add(JacobianFactor::new(vec![(k(1), eye(1))], vec![0.5], vec![]).unwrap());
+    let (net, _) = eliminate_partial(&g, &[k(0)]).unwrap();
+    assert!(matches!(net.refit(g.factors()), Err(factorgraph::FactorGraphError::Unsupported(_))));
+}

@@ -328,3 +328,42 @@ fn retract_from_equals_retract() {
         "{err}"
     );
 }
+
+/// A workspace kept across solves of one structure gives the same bits as fresh solves, makes
+/// the sparse Cholesky's symbolic factorisation once, and serves the other back end after it.
+#[test]
+fn a_workspace_serves_solves_of_one_structure() {
+    let (g, init, _) = range_network();
+    let wobbled = |s: f64| {
+        let mut v = init.clone();
+        for i in 0..16u64 {
+            let x: P2 = *init.get(p(i)).unwrap();
+            v.insert(p(i), x + P2::new(s * (i % 3) as f64, -s * (i % 2) as f64));
+        }
+        v
+    };
+    let sparse = LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky);
+    let mut workspace = factorgraph::Workspace::new();
+    for s in [0.0, 0.05, -0.03] {
+        let fresh = LevenbergMarquardt::new(sparse.clone()).optimize(&g, wobbled(s)).unwrap();
+        let kept = LevenbergMarquardt::new(sparse.clone())
+            .optimize_in(&g, wobbled(s), &Default::default(), &mut workspace)
+            .unwrap();
+        assert_eq!(fresh.iterations, kept.iterations);
+        for i in 0..16u64 {
+            assert_eq!(fresh.values.get::<P2>(p(i)).unwrap(), kept.values.get::<P2>(p(i)).unwrap());
+        }
+        let stepped = GaussNewton::new(sparse.clone())
+            .optimize_in(&g, wobbled(s), &Default::default(), &mut workspace)
+            .unwrap();
+        assert!(stepped.status.converged());
+    }
+    assert_eq!(workspace.symbolic_builds(), 1);
+    let eliminated = LmParams::tight().with_linear_solver(LinearSolverKind::Elimination);
+    let other = LevenbergMarquardt::new(eliminated.clone())
+        .optimize_in(&g, init.clone(), &Default::default(), &mut workspace)
+        .unwrap();
+    let fresh = LevenbergMarquardt::new(eliminated).optimize(&g, init.clone()).unwrap();
+    assert_eq!(fresh.iterations, other.iterations);
+    assert_eq!(workspace.symbolic_builds(), 0, "the elimination back end replaced the sparse one");
+}

@@ -402,7 +402,8 @@ fn held_segments_send_less_than_half_the_naive_bytes_on_city() {
 /// A segment linearised anew in the defaults keeps its information while its shape holds
 /// ([`KEEP_INFORMATION`](slam2d::distributed::KEEP_INFORMATION)), in the mission and in the
 /// feedback rounds, and travels as its right-hand side: the run sends fewer bytes than one in
-/// which every such segment takes its new information, and ends as close to the centralized
+/// which every such segment takes its new information (feedback rounds condensing anew, not
+/// refitting), and ends as close to the centralized
 /// optimum (within 1e-6 m of it, and of that run); so does one that also keeps the factors of
 /// segments that barely moved ([`FEEDBACK_KEEP`](slam2d::distributed::FEEDBACK_KEEP)).
 #[test]
@@ -414,6 +415,8 @@ fn segments_keep_their_information() {
     let kept = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
     let mut every = AsyncOptions::default();
     every.local.keep_information = None;
+    // Refitted feedback rounds keep the information too.
+    every.local.refit_below = None;
     let every = run_scenario(&scenario, &every, |_, _| {}).unwrap();
     let mut both = AsyncOptions::default();
     both.local.feedback_keep = Some(slam2d::distributed::FEEDBACK_KEEP);

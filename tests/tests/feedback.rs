@@ -190,3 +190,41 @@ fn feedback_rounds_stop_when_the_map_stops_moving() {
     let loose = DistributedOptions { feedback_tol: 1.0, ..tight_distributed(20) };
     assert_eq!(solve_distributed(&scenario, &loose).unwrap().history.len(), 2);
 }
+
+/// Rounds that refit the previous condensation near the fixed point (the defaults,
+/// [`slam2d::distributed::LocalOptions::refit_below`]: quasi-Newton steps) end where rounds that
+/// condense anew every time do (Gauss-Newton steps): at the centralized optimum. Sparse maps
+/// (keyframes every 10 poses) and auto ones (dense on box), the merge by substitution.
+#[test]
+fn refitted_rounds_reach_the_same_optimum() {
+    use slam2d::distributed::Keyframes;
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::City] {
+        let params = match kind {
+            ScenarioKind::City => {
+                SimParams { robots: 3, steps: 200, landmarks: 80, ..SimParams::for_kind(kind) }
+            }
+            _ => SimParams::for_kind(kind),
+        };
+        let scenario = simulate(kind, &params, 6).unwrap();
+        let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+        for keyframes in [Keyframes::Every(10), Keyframes::Auto] {
+            let mut refitted = DistributedOptions::default();
+            refitted.local.partition.keyframes = keyframes;
+            let mut condensed = refitted.clone();
+            condensed.local.refit_below = None;
+            let a = solve_distributed(&scenario, &refitted).unwrap();
+            let b = solve_distributed(&scenario, &condensed).unwrap();
+            let kept = a.condensations.iter().filter(|c| c.refitted).count();
+            let apart = raw_difference(&a.merged.map.landmarks, &b.merged.map.landmarks).0;
+            let off = raw_difference(&a.merged.map.landmarks, &central.map.landmarks).0;
+            eprintln!(
+                "{kind:?} {keyframes}: {} rounds refitting ({kept} robots refitted in the last round), {} condensing; {apart:.1e} m apart, {off:.1e} m from the optimum",
+                a.history.len() - 1,
+                b.history.len() - 1
+            );
+            assert!(kept > 0, "{kind:?} {keyframes}: no round refitted");
+            assert!(apart < 1e-8, "{kind:?} {keyframes}: {apart:e} m apart");
+            assert!(off < 1e-6, "{kind:?} {keyframes}: {off:e} m from the optimum");
+        }
+    }
+}

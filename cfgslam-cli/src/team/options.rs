@@ -4,7 +4,8 @@ use comms::ProtocolConfig;
 use comms::sim::Faults;
 use slam2d::ParseError;
 use slam2d::distributed::{
-    DistributedOptions, KEEP_INFORMATION, Keyframes, LocalOptions, MergeMethod, MergeOptions, Relinearise,
+    DistributedOptions, KEEP_INFORMATION, Keyframes, LocalOptions, MergeMethod, MergeOptions, REFIT_BELOW,
+    Relinearise,
 };
 use slam2d::{Result, Slam2dError};
 
@@ -48,7 +49,8 @@ impl Default for AsyncOptions {
     /// ([`Relinearise::default`]), two segments held back, optimisers warm-started, the merge by
     /// substitution, and up to 50 feedback rounds after the mission; a segment linearised anew
     /// keeps its information while its shape holds ([`KEEP_INFORMATION`]), so that it travels as
-    /// its right-hand side: the centralized optimum at the end.
+    /// its right-hand side; feedback rounds near the end refit the previous condensation
+    /// ([`REFIT_BELOW`]): the centralized optimum at the end.
     /// [`AsyncOptions::paper`] is the paper's method.
     fn default() -> Self {
         let paper = AsyncOptions::paper();
@@ -58,6 +60,7 @@ impl Default for AsyncOptions {
         local.held_segments = 2;
         local.warm_start = true;
         local.keep_information = Some(KEEP_INFORMATION);
+        local.refit_below = Some(REFIT_BELOW);
         AsyncOptions {
             local,
             merge: MergeOptions {
@@ -103,6 +106,7 @@ impl AsyncOptions {
                 partition: self.local.partition,
                 factors: self.local.factors,
                 init: self.local.init.clone(),
+                refit_below: self.local.refit_below,
                 ..defaults.local.clone()
             },
             merge: MergeOptions { covariance_limit: defaults.merge.covariance_limit, ..self.merge.clone() },

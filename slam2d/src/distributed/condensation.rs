@@ -38,6 +38,10 @@ pub struct Condensation {
     /// optimum the previous condensation's fit did not admit, so the other start was solved too
     /// and the lower error kept ([`condense_after`](super::condense_after)).
     pub retried: bool,
+    /// Whether this condensation refitted the previous one (a feedback round by quasi-Newton,
+    /// [`LocalOptions::refit_below`](super::LocalOptions::refit_below)) instead of condensing
+    /// anew.
+    pub refitted: bool,
 }
 
 /// What one factor of a sparse map summarises: the robot keeps it to decide whether the factor

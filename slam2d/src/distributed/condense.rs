@@ -200,6 +200,7 @@ pub fn condense_after(
         supports,
         fit,
         retried,
+        refitted: false,
     })
 }
 

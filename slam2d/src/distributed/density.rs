@@ -1,14 +1,15 @@
 //! The density on the shared variables: partial elimination of a robot's linearised graph,
 //! packaged as one dense factor per component (dense maps) or per segment (sparse maps).
 
-use super::condensation::Support;
+use super::condensation::{Condensation, Support};
 use super::map::{ContributedMap, MapFactor, SharedVariable};
+use super::refit::{PreviousParts, refit_dense};
 use super::sighting::Sighting;
 use crate::error::Result;
 use crate::format::RobotFile;
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{landmark_key, pose_key};
-use factorgraph::{GaussianFactorGraph, Key, Values, eliminate_partial};
+use factorgraph::{GaussianFactorGraph, JacobianFactor, Key, Values, eliminate_partial};
 use std::collections::{BTreeMap, BTreeSet};
 
 pub(super) fn shared_key(v: &SharedVariable) -> Result<Key> {
@@ -34,6 +35,35 @@ pub(super) fn condense_at(
     sparse: bool,
     raw: &BTreeSet<u64>,
 ) -> Result<(ContributedMap, factorgraph::BayesNet, Vec<Support>)> {
+    condense_or_refit(robot, linear, point, shared, version, sparse, raw, None)
+}
+
+/// [`condense_at`] by quasi-Newton ([`super::refit`]): each part of a sparse map, or each
+/// component of a dense one, keeps the information of `previous` (a condensation of the same
+/// graph, on the same shared variables) and takes the gradient of `linear`.
+pub(super) fn refit_at(
+    robot: &RobotFile,
+    linear: &GaussianFactorGraph,
+    point: &Values,
+    previous: &Condensation,
+    version: u64,
+    raw: &BTreeSet<u64>,
+) -> Result<(ContributedMap, factorgraph::BayesNet, Vec<Support>)> {
+    let sparse = !previous.supports.is_empty();
+    condense_or_refit(robot, linear, point, &previous.map.variables, version, sparse, raw, Some(previous))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn condense_or_refit(
+    robot: &RobotFile,
+    linear: &GaussianFactorGraph,
+    point: &Values,
+    shared: &[SharedVariable],
+    version: u64,
+    sparse: bool,
+    raw: &BTreeSet<u64>,
+    previous: Option<&Condensation>,
+) -> Result<(ContributedMap, factorgraph::BayesNet, Vec<Support>)> {
     let shared_keys: Vec<Key> = shared.iter().map(shared_key).collect::<Result<_>>()?;
     let shared_set: BTreeSet<Key> = shared_keys.iter().copied().collect();
     // Landmarks sent as their sightings leave the density (their factors touch nothing else:
@@ -56,20 +86,25 @@ pub(super) fn condense_at(
     let dims = linear.dims()?;
     let private: Vec<Key> = dims.keys().copied().filter(|k| !shared_set.contains(k)).collect();
     let index_of: BTreeMap<Key, usize> = shared_keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
-    let (factors, net, supports) = if sparse {
-        sparse_factors(linear, &private, &index_of, point)?
-    } else {
-        let (net, rest) = eliminate_partial(linear, &private)?;
-        (dense_components(rest, &shared_keys, &index_of)?, net, Vec::new())
-    };
-    let map = ContributedMap {
+    let mut map = ContributedMap {
         robot: robot.name.clone(),
         version,
         variables: shared.to_vec(),
         estimates: shared_estimates(&shared_keys, shared, point)?,
-        factors,
+        factors: Vec::new(),
         sightings,
         origin,
+    };
+    let (net, supports) = if sparse {
+        sparse_factors(linear, &private, &index_of, point, &mut map, previous)?
+    } else if let Some(previous) = previous {
+        let (net, left) = previous.bayes_net.refit(linear.factors())?;
+        map.factors = refit_dense(previous, &left, &shared_keys)?;
+        (net, Vec::new())
+    } else {
+        let (net, rest) = eliminate_partial(linear, &private)?;
+        map.factors = dense_components(rest, &shared_keys, &index_of)?;
+        (net, Vec::new())
     };
     Ok((map, net, supports))
 }
@@ -79,13 +114,16 @@ pub(super) fn condense_at(
 /// factor between shared variables only kept as it is; with their supports. A part is free
 /// unless it holds a unary factor: in a robot's own graph only a measurement from the held
 /// `FIX` pose or a prior gives one.
-#[allow(clippy::type_complexity)]
+/// With `previous`, each part is refitted from it ([`PreviousParts::refit`]) instead of
+/// eliminated. The factors go into `map` (whose estimates are set).
 fn sparse_factors(
     linear: &GaussianFactorGraph,
     private: &[Key],
     index_of: &BTreeMap<Key, usize>,
     point: &Values,
-) -> Result<(Vec<MapFactor>, factorgraph::BayesNet, Vec<Support>)> {
+    map: &mut ContributedMap,
+    previous: Option<&Condensation>,
+) -> Result<(factorgraph::BayesNet, Vec<Support>)> {
     let slot: BTreeMap<Key, usize> = private.iter().enumerate().map(|(i, k)| (*k, i)).collect();
     let root = factorgraph::components::linked_roots(linear.factors(), &slot);
     let support_point = |keys: &BTreeSet<Key>| -> Result<Values> {
@@ -95,14 +133,14 @@ fn sparse_factors(
         }
         Ok(out)
     };
-    let mut parts: BTreeMap<usize, (GaussianFactorGraph, bool)> = BTreeMap::new();
+    let mut parts: BTreeMap<usize, (Vec<&JacobianFactor>, bool)> = BTreeMap::new();
     let mut factors = Vec::new();
     let mut supports = Vec::new();
     for f in linear.factors() {
         match f.keys().iter().find_map(|k| slot.get(k).copied()) {
             Some(i) => {
-                let part = parts.entry(root[i]).or_insert_with(|| (GaussianFactorGraph::new(), true));
-                part.0.add(f.clone());
+                let part = parts.entry(root[i]).or_insert_with(|| (Vec::new(), true));
+                part.0.push(f);
                 part.1 &= f.keys().len() > 1;
             }
             None => {
@@ -122,34 +160,52 @@ fn sparse_factors(
             }
         }
     }
+    let mut previous = previous.map(|p| PreviousParts::new(p, factors.len()));
     let mut net = factorgraph::BayesNet::default();
-    for (graph, free) in parts.into_values() {
-        let keys: BTreeSet<Key> = graph.factors().iter().flat_map(|f| f.keys().iter().copied()).collect();
-        let eliminated: Vec<Key> = keys.iter().copied().filter(|k| slot.contains_key(k)).collect();
-        let (part_net, rest) = eliminate_partial(&graph, &eliminated)?;
+    for (part, free) in parts.into_values() {
+        let keys: BTreeSet<Key> = part.iter().flat_map(|f| f.keys().iter().copied()).collect();
+        let eliminated: BTreeSet<Key> = keys.iter().copied().filter(|k| slot.contains_key(k)).collect();
+        let (part_net, factor) = match &mut previous {
+            Some(previous) => previous.refit(&part, &eliminated, index_of, map)?,
+            None => {
+                let mut graph = GaussianFactorGraph::new();
+                for f in &part {
+                    graph.add((*f).clone());
+                }
+                let eliminated: Vec<Key> = eliminated.into_iter().collect();
+                let (part_net, rest) = eliminate_partial(&graph, &eliminated)?;
+                let mut columns: Vec<Key> = rest.dims()?.into_keys().collect();
+                columns.sort_by_key(|k| index_of[k]);
+                let factor = if columns.is_empty() {
+                    None
+                } else {
+                    let (r, d) = rest.to_trapezoidal_factor(&columns)?;
+                    let variables = columns.iter().map(|k| index_of[k]).collect();
+                    Some((
+                        MapFactor {
+                            variables,
+                            r: row_major(r.as_ref()),
+                            d,
+                            free,
+                            point: None,
+                            regauged: false,
+                        },
+                        None,
+                    ))
+                };
+                (part_net, factor)
+            }
+        };
         net.append(part_net);
-        let mut columns: Vec<Key> = rest.dims()?.into_keys().collect();
-        if columns.is_empty() {
-            continue;
-        }
-        columns.sort_by_key(|k| index_of[k]);
-        let (r, d) = rest.to_trapezoidal_factor(&columns)?;
-        let r = row_major(r.as_ref());
-        factors.push(MapFactor {
-            variables: columns.iter().map(|k| index_of[k]).collect(),
-            r,
-            d,
-            free,
-            point: None,
-            regauged: false,
-        });
-        supports.push(Support {
-            point: support_point(&keys)?,
-            measurements: graph.factors().len(),
-            information: None,
-        });
+        let Some((factor, information)) = factor else { continue };
+        factors.push(factor);
+        supports.push(Support { point: support_point(&keys)?, measurements: part.len(), information });
     }
-    Ok((factors, net, supports))
+    if let Some(previous) = previous {
+        previous.finish()?;
+    }
+    map.factors = factors;
+    Ok((net, supports))
 }
 
 /// A matrix's entries, row by row.

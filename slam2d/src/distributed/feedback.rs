@@ -2,12 +2,13 @@
 //! from a global map.
 
 use super::condensation::Condensation;
-use super::density::{condense_at, shared_key};
+use super::density::{condense_at, refit_at, shared_key};
 use super::kept_factors::keep_factors;
 use super::kept_information::keep_information;
 use super::keyframes::Keyframes;
 use super::map::SharedVariable;
 use super::options::LocalOptions;
+use super::refit::{can_refit, keyframe_steps};
 use super::sighting::Sighting;
 use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, RobotFile};
@@ -15,7 +16,7 @@ use crate::geometry::Point2;
 use crate::graph::landmark_key;
 use crate::graph::local_graph;
 use factorgraph::{Key, LevenbergMarquardt};
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::time::Instant;
 
 /// Relinearisation with global feedback: re-condenses the robot's own measurements at a better
@@ -61,7 +62,9 @@ pub fn recondense_releasing(
     })?;
     let to_local = base.inverse();
     let mut delta = factorgraph::VectorValues::new();
-    for v in &previous.map.variables {
+    let mut landmarks = BTreeMap::new();
+    let mut shift = 0.0f64;
+    for (i, v) in previous.map.variables.iter().enumerate() {
         let k = shared_key(v)?;
         let d = match v {
             SharedVariable::Landmark(j) if released.contains(j) => vec![0.0; 2],
@@ -69,6 +72,8 @@ pub fn recondense_releasing(
                 Some(g) => {
                     let old: &Point2 = previous.point.get(k)?;
                     let new = to_local.transform_from(g);
+                    landmarks.insert(i, [new.x - old.x, new.y - old.y]);
+                    shift = shift.max((new - *old).norm());
                     vec![new.x - old.x, new.y - old.y]
                 }
                 None => vec![0.0; 2],
@@ -77,10 +82,47 @@ pub fn recondense_releasing(
         };
         delta.insert(k, d);
     }
+    // The keyframes take the steps the merge gave them.
+    let keyframes = keyframe_steps(&previous.map, &landmarks)?;
+    if let Some(steps) = &keyframes {
+        for (k, d) in steps.iter() {
+            delta.insert(k, d.to_vec());
+        }
+    }
     let full = previous.bayes_net.back_substitute_given(delta)?;
     let start_point = previous.point.retract(&full)?;
     let (graph, _, fix) = local_graph(robot, &options.factors)?;
     let fixed: BTreeSet<Key> = [fix].into();
+    let sparse = options.partition.keyframes != Keyframes::None
+        && previous.map.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_)));
+    // Near the fixed point a round refits the previous condensation (quasi-Newton), where it
+    // covers the same graph and the merge moved every copy.
+    if options.refit_below.is_some_and(|t| shift <= t)
+        && released.is_empty()
+        && keyframes.is_some()
+        && can_refit(previous, robot)
+    {
+        let point = start_point;
+        let linear = graph.linearize(&point, &fixed)?;
+        let (map, bayes_net, supports) =
+            refit_at(robot, &linear, &point, previous, version, &raw_landmarks(previous))?;
+        return Ok(Condensation {
+            map,
+            local_error: graph.error(&point)?,
+            point,
+            optimum: previous.optimum.clone(),
+            bayes_net,
+            iterations: 0,
+            seconds: start.elapsed().as_secs_f64(),
+            raw_floats: robot.raw_floats(),
+            covered: robot.measurements.len(),
+            held_back: false,
+            supports,
+            fit: previous.fit,
+            retried: false,
+            refitted: true,
+        });
+    }
     // With its landmarks held at the team's estimate, the robot's poses (keyframes too: the
     // global map does not carry them) are solved exactly, not just stepped: the fixed point is
     // the same, and the state is then one the merge's Gauss-Newton step can start from.
@@ -93,7 +135,7 @@ pub fn recondense_releasing(
         }
     }
     // Sightings travel as measured, whatever the linearisation point.
-    let raw: BTreeSet<u64> = previous.map.sightings.iter().map(Sighting::landmark).collect();
+    let raw = raw_landmarks(previous);
     for j in &raw {
         held.insert(landmark_key(*j)?);
     }
@@ -105,8 +147,7 @@ pub fn recondense_releasing(
         &point,
         &previous.map.variables,
         version,
-        options.partition.keyframes != Keyframes::None
-            && previous.map.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_))),
+        sparse,
         &raw,
     )?;
     // Segments that have barely moved since the previous round keep their factor (and travel
@@ -132,5 +173,11 @@ pub fn recondense_releasing(
         supports,
         fit: previous.fit,
         retried: false,
+        refitted: false,
     })
+}
+
+/// The landmarks `previous` sends as their sightings.
+fn raw_landmarks(previous: &Condensation) -> BTreeSet<u64> {
+    previous.map.sightings.iter().map(Sighting::landmark).collect()
 }

@@ -162,6 +162,7 @@ pub(super) fn condense_closed(
         supports: Vec::new(),
         fit: Fit { error: 0.0, dof: 0 },
         retried: false,
+        refitted: false,
     };
     if last.is_none() || covered == 0 {
         return Ok(condensation);

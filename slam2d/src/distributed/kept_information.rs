@@ -73,19 +73,49 @@ fn rigid_motions(kinds: &[SharedVariable], point: &[f64], cols: usize) -> DMatri
 /// the factor `‖R δ − d‖²` then has the gradient `−g` at `δ = 0`. `None` when no `d` gives `g`
 /// to [`GRADIENT_TOLERANCE`] of `scale`.
 fn right_hand_side(r: &[f64], cols: usize, g: &DVector<f64>, scale: f64) -> Option<Vec<f64>> {
-    let rows = r.len() / cols;
-    let r = DMatrix::from_row_slice(rows, cols, r);
-    let upper_square =
-        rows == cols && (0..rows).all(|i| r[(i, i)] != 0.0 && (0..i).all(|j| r[(i, j)] == 0.0));
-    let d = if upper_square {
-        r.transpose().solve_lower_triangular(g)?
-    } else {
-        let svd = r.transpose().svd(true, true);
-        let largest = svd.singular_values.max();
-        svd.solve(g, largest * 1e-12).ok()?
-    };
-    let off = (r.transpose() * &d - g).norm();
+    let d = DVector::from_vec(least_squares_rhs(r, cols, g.as_slice()));
+    let off = (DMatrix::from_row_slice(r.len() / cols, cols, r).transpose() * &d - g).norm();
     (d.iter().all(|x| x.is_finite()) && off <= GRADIENT_TOLERANCE * scale).then(|| d.as_slice().to_vec())
+}
+
+/// The right-hand side `d` closest to `Rᵀ d = g` (least squares) for the information `r`
+/// (row-major, `cols` columns): by substitution when `R` is upper triangular, else by a QR of
+/// `Rᵀ` with column pivoting that leaves out the rows of `R` that depend on others (a free
+/// segment's `R` lacks the rank of its rigid motions); NaN where there is none.
+pub(super) fn least_squares_rhs(r: &[f64], cols: usize, g: &[f64]) -> Vec<f64> {
+    let rows = r.len() / cols;
+    let upper_square =
+        rows == cols && (0..rows).all(|i| r[i * cols + i] != 0.0 && (0..i).all(|j| r[i * cols + j] == 0.0));
+    if upper_square {
+        // Rᵀ is lower triangular.
+        let mut d = g.to_vec();
+        for i in 0..rows {
+            let mut acc = d[i];
+            for j in 0..i {
+                acc -= r[j * cols + i] * d[j];
+            }
+            d[i] = acc / r[i * cols + i];
+        }
+        return d;
+    }
+    // Rᵀ P = Q T, the pivots of T in decreasing size: d = P y with T y = Qᵀ g on the rank.
+    let rt = faer::Mat::from_fn(cols, rows, |i, j| r[j * cols + i]);
+    let qr = rt.col_piv_qr();
+    let (q, t) = (qr.compute_thin_Q(), qr.thin_R());
+    let size = t.nrows().min(t.ncols());
+    let largest = (0..size).fold(0.0f64, |m, i| m.max(t[(i, i)].abs()));
+    let rank = (0..size).take_while(|&i| t[(i, i)].abs() > 1e-12 * largest).count();
+    let mut y = faer::Mat::<f64>::zeros(rows, 1);
+    for i in (0..rank).rev() {
+        let mut acc: f64 = (0..cols).map(|k| q[(k, i)] * g[k]).sum();
+        for j in i + 1..rank {
+            acc -= t[(i, j)] * y[(j, 0)];
+        }
+        y[(i, 0)] = acc / t[(i, i)];
+    }
+    let mut d = faer::Mat::<f64>::zeros(rows, 1);
+    faer::perm::permute_rows(d.as_mut(), y.as_ref(), qr.P().inverse());
+    (0..rows).map(|i| d[(i, 0)]).collect()
 }
 
 /// `f` (a new linearisation at `map`'s estimates) with the information `old_r` of an earlier

@@ -9,6 +9,7 @@ use super::substitution::{merge_by_substitution, step_by_substitution, substitut
 use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, SharedFile};
 use crate::graph::SolutionCovariances;
+use factorgraph::Workspace;
 use std::collections::BTreeSet;
 use std::time::Instant;
 
@@ -65,12 +66,29 @@ pub fn merge_step(
     from: &GlobalMap,
     released: &BTreeSet<(String, u64)>,
 ) -> Result<MergeResult> {
+    merge_step_in(maps, shared, options, from, released, &mut Workspace::new())
+}
+
+/// [`merge_step`] keeping the symbolic work of the merge by substitution's linear solve in
+/// `workspace` (unused by the SQP merge): the steps of successive feedback rounds, whose maps
+/// have one structure, make it once. The result is the same as [`merge_step`]'s.
+///
+/// # Errors
+/// As [`merge_step`].
+pub fn merge_step_in(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    from: &GlobalMap,
+    released: &BTreeSet<(String, u64)>,
+    workspace: &mut Workspace,
+) -> Result<MergeResult> {
     options.validate()?;
     if !options.allow_double_counting {
         refuse_double_counting(maps)?;
     }
     if let MergeMethod::Substitution { .. } = options.method {
-        return step_by_substitution(maps, shared, options, from, released);
+        return step_by_substitution(maps, shared, options, from, released, workspace);
     }
     let start = Instant::now();
     let (mut result, _) =

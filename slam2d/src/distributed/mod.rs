@@ -59,6 +59,7 @@ mod merge_result;
 mod options;
 mod parallel;
 mod plan;
+mod refit;
 mod relinearise;
 mod sighting;
 mod solve;
@@ -74,11 +75,11 @@ pub use global_graph::{map_factors, origin_key};
 pub use held::coverage;
 pub use keyframes::{Keyframes, Partition};
 pub use map::{ContributedMap, MapFactor, SharedVariable};
-pub use merge::{merge, merge_covariances, merge_step};
+pub use merge::{merge, merge_covariances, merge_step, merge_step_in};
 pub use merge_result::{CopyTest, MergeReport, MergeResult};
 pub use options::{
     COARSE_FIRST_MERGE, DistributedOptions, FEEDBACK_KEEP, KEEP_INFORMATION, LocalOptions, MergeMethod,
-    MergeOptions, association_threshold,
+    MergeOptions, REFIT_BELOW, association_threshold,
 };
 pub use relinearise::Relinearise;
 pub use sighting::Sighting;

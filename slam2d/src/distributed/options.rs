@@ -74,6 +74,13 @@ pub struct LocalOptions {
     /// right-hand side alone: its numbers fall from about `n²/2` to `n`. [`KEEP_INFORMATION`] is
     /// what the distributed defaults use.
     pub keep_information: Option<Relinearise>,
+    /// In feedback rounds ([`recondense`](super::recondense)) of a sparse map, a robot whose
+    /// landmarks the global map moved by at most this (m) refits its previous condensation
+    /// instead of solving its graph with them held and condensing it anew: one linearisation at
+    /// the new point and one pass over the previous Bayes net, the previous information with
+    /// the new gradient (quasi-Newton; the same fixed point). `None` (the paper's): every round
+    /// condenses anew. [`REFIT_BELOW`] is the distributed defaults'.
+    pub refit_below: Option<f64>,
 }
 
 /// The thresholds under which a segment keeps its information
@@ -89,6 +96,10 @@ pub const KEEP_INFORMATION: Relinearise = Relinearise { translation: 1.0, rotati
 /// of the bytes of relinearising every factor).
 pub const FEEDBACK_KEEP: Relinearise = Relinearise { translation: 1e-7, rotation: 1e-8 };
 
+/// The landmark move (m) under which a feedback round refits the previous condensation
+/// ([`LocalOptions::refit_below`]) in the distributed defaults.
+pub const REFIT_BELOW: f64 = 1e-2;
+
 impl Default for LocalOptions {
     fn default() -> Self {
         LocalOptions {
@@ -102,6 +113,7 @@ impl Default for LocalOptions {
             retry: true,
             feedback_keep: None,
             keep_information: None,
+            refit_below: None,
         }
     }
 }
@@ -282,6 +294,7 @@ impl Default for DistributedOptions {
     fn default() -> Self {
         let mut local = LocalOptions::default();
         local.partition.keyframes = Keyframes::Auto;
+        local.refit_below = Some(REFIT_BELOW);
         DistributedOptions {
             local,
             merge: MergeOptions {

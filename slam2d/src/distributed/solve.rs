@@ -4,10 +4,10 @@ use super::condensation::Condensation;
 use super::condense::condense;
 use super::feedback::recondense_releasing;
 use super::map::ContributedMap;
-use super::merge::{merge, merge_step};
+use super::merge::{merge, merge_step_in};
 use super::merge_result::MergeResult;
-use super::options::DistributedOptions;
 use super::options::{COARSE_FIRST_MERGE, MergeMethod, MergeOptions};
+use super::options::{DistributedOptions, LocalOptions};
 use super::parallel;
 use super::substitution::substituted_covariances;
 use crate::error::{Result, Slam2dError};
@@ -37,6 +37,9 @@ pub struct RoundTime {
     pub slowest_condensation: f64,
     /// Seconds of the merge.
     pub merge: f64,
+    /// How many robots refitted their previous condensation in the round instead of condensing
+    /// anew ([`Condensation::refitted`]).
+    pub refitted: usize,
 }
 
 impl DistributedSolution {
@@ -128,10 +131,13 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     let mut merged = merge(&maps, scenario.shared.as_ref(), &first_options)?;
     let mut history = vec![merged.map.clone()];
     let slowest = |cs: &[Condensation]| cs.iter().map(|c| c.seconds).fold(0.0, f64::max);
-    let mut rounds = vec![RoundTime { slowest_condensation: slowest(&condensations), merge: merged.seconds }];
+    let mut rounds =
+        vec![RoundTime { slowest_condensation: slowest(&condensations), merge: merged.seconds, refitted: 0 }];
     let mut condensations = condensations;
     // How far the last round moved the map (none yet).
     let mut last_move: Option<f64> = None;
+    // The rounds' merges share one structure: one symbolic factorisation serves them all.
+    let mut workspace = factorgraph::Workspace::new();
     for round in 0..options.feedback_rounds {
         // Stop once the last round moved the map by no more than the tolerance.
         if last_move.is_some_and(|m| m <= options.feedback_tol) {
@@ -148,11 +154,21 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
             }
         })?;
         let maps: Vec<ContributedMap> = recondensed.iter().map(|c| c.map.clone()).collect();
-        let mut stepped =
-            merge_step(&maps, scenario.shared.as_ref(), &merge_options, &merged.map, &merged.released())?;
+        let mut stepped = merge_step_in(
+            &maps,
+            scenario.shared.as_ref(),
+            &merge_options,
+            &merged.map,
+            &merged.released(),
+            &mut workspace,
+        )?;
         stepped.rejected = merged.rejected.clone();
         // A round is spent even when its result is not kept.
-        rounds.push(RoundTime { slowest_condensation: slowest(&recondensed), merge: stepped.seconds });
+        rounds.push(RoundTime {
+            slowest_condensation: slowest(&recondensed),
+            merge: stepped.seconds,
+            refitted: recondensed.iter().filter(|c| c.refitted).count(),
+        });
         // Gauss-Newton rounds contract near the optimum; a round that moves the map more than
         // the one before has reached round-off (far from the origin, 1e-9 m is below what the
         // arithmetic resolves) or diverges: the map before it stands.
@@ -166,7 +182,33 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
         history.push(merged.map.clone());
     }
     if deferred {
-        let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
+        // Refitted maps carry an older information: the marginals take the robots' own at the
+        // final point, where the merge computes them at all.
+        let exact = if condensations.iter().any(|c| c.refitted)
+            && merged.map.landmarks.len() <= final_options.covariance_limit
+        {
+            let local = LocalOptions { refit_below: None, ..options.local.clone() };
+            let version = 2 + options.feedback_rounds as u64;
+            parallel::each(robots.len(), options.threads, |i| {
+                if condensations[i].refitted {
+                    let released = merged.released_by(&robots[i].name);
+                    recondense_releasing(
+                        &robots[i],
+                        &condensations[i],
+                        &merged.map,
+                        version,
+                        &local,
+                        &released,
+                    )
+                } else {
+                    Ok(condensations[i].clone())
+                }
+            })?
+        } else {
+            Vec::new()
+        };
+        let source = if exact.is_empty() { &condensations } else { &exact };
+        let maps: Vec<ContributedMap> = source.iter().map(|c| c.map.clone()).collect();
         let values = merged.report.values();
         let covariances = substituted_covariances(
             &maps,

@@ -1,7 +1,6 @@
 //! The global module by substitution: the frame constraints substituted into the map factors
 //! and the unconstrained problem solved by Levenberg-Marquardt.
 
-use super::global_graph::Solve;
 use super::global_graph::origin_key;
 use super::map::{ContributedMap, SharedVariable};
 use super::merge_result::{CopyTest, Marginals, MergeReport, MergeResult};
@@ -13,7 +12,7 @@ use crate::geometry::{Point2, Pose2, frame_transform};
 use crate::graph::landmark_key;
 use crate::graph::{SolutionCovariances, solution_covariances};
 use factorgraph::{
-    Factor, Key, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, Values,
+    Factor, Key, LevenbergMarquardt, LinearSolverKind, LmParams, NonlinearFactorGraph, Values, Workspace,
 };
 use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
 use std::collections::BTreeSet;
@@ -169,7 +168,7 @@ pub fn merge_by_substitution(
     polish_step_tol: f64,
 ) -> Result<MergeResult> {
     let none = BTreeSet::new();
-    Ok(solve_substituted(maps, shared, options, (&none, None), Solve::Converge, polish_step_tol, None)?.0)
+    Ok(solve_substituted(maps, shared, options, (&none, None), polish_step_tol, None)?.0)
 }
 
 /// [`merge_by_substitution`] with the copies in `released` not tied to their global landmark,
@@ -186,7 +185,7 @@ pub(super) fn merge_by_substitution_releasing(
     test: Option<&Marginals>,
     polish_step_tol: f64,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
-    solve_substituted(maps, shared, options, (released, test), Solve::Converge, polish_step_tol, None)
+    solve_substituted(maps, shared, options, (released, test), polish_step_tol, None)
 }
 
 /// [`super::merge_step`] by substitution: one full Gauss-Newton step of the substituted problem
@@ -197,14 +196,28 @@ pub(super) fn merge_by_substitution_releasing(
 ///
 /// # Errors
 /// As [`super::merge_step`].
+/// The step's linear back end keeps its symbolic work in `workspace` for the next round's step.
 pub(super) fn step_by_substitution(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
     options: &MergeOptions,
     from: &GlobalMap,
     released: &BTreeSet<(String, u64)>,
+    workspace: &mut Workspace,
 ) -> Result<MergeResult> {
-    Ok(solve_substituted(maps, shared, options, (released, None), Solve::StepFrom(from), 0.0, None)?.0)
+    let start = std::time::Instant::now();
+    let SubstitutedProblem { plan, graph, mut values, fixed, .. } =
+        SubstitutedProblem::new(maps, shared, options, released)?;
+    plan.insert_start(&mut values, from)?;
+    let step = LmParams {
+        relative_error_tol: 0.0,
+        absolute_error_tol: 0.0,
+        step_tol: 0.0,
+        max_iterations: 1,
+        ..LmParams::tight().with_linear_solver(LinearSolverKind::SparseCholesky)
+    };
+    let report = factorgraph::GaussNewton::new(step).optimize_in(&graph, values, &fixed, workspace)?;
+    substituted_result(&plan, report, start, Some((&graph, &fixed, options)))
 }
 
 /// The substituted problem of some maps: its graph, starting values and fixed keys, and which
@@ -319,7 +332,6 @@ fn solve_substituted(
     shared: Option<&SharedFile>,
     options: &MergeOptions,
     (released, test): (&BTreeSet<(String, u64)>, Option<&Marginals>),
-    solve: Solve<'_>,
     polish_step_tol: f64,
     start_values: Option<&Values>,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
@@ -328,21 +340,9 @@ fn solve_substituted(
     if let Some(v) = start_values {
         problem.start_from(v);
     }
-    let SubstitutedProblem { plan, graph, mut values, fixed, .. } = problem;
+    let SubstitutedProblem { plan, graph, values, fixed, .. } = problem;
     let lm = LmParams { relative_error_tol: options.relative_tol, ..LmParams::tight() }
         .with_linear_solver(LinearSolverKind::SparseCholesky);
-    if let Solve::StepFrom(from) = solve {
-        plan.insert_start(&mut values, from)?;
-        let step = LmParams {
-            relative_error_tol: 0.0,
-            absolute_error_tol: 0.0,
-            step_tol: 0.0,
-            max_iterations: 1,
-            ..lm
-        };
-        let report = factorgraph::GaussNewton::new(step).optimize_with_fixed(&graph, values, &fixed)?;
-        return Ok((substituted_result(&plan, report, start, Some((&graph, &fixed, options)))?, Vec::new()));
-    }
     let mut report = LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
     if polish_step_tol > 0.0 {
         let gn = LmParams {
@@ -377,7 +377,7 @@ pub(super) fn merge_by_substitution_from(
     polish_step_tol: f64,
     start: &Values,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
-    solve_substituted(maps, shared, options, (released, test), Solve::Converge, polish_step_tol, Some(start))
+    solve_substituted(maps, shared, options, (released, test), polish_step_tol, Some(start))
 }
 
 /// The score test of releasing each of `candidates` (robot, landmark) from the merge solved at

@@ -8,14 +8,13 @@
 //! `λ > lambda_upper_bound`. Both stop on a relative or absolute error decrease below tolerance,
 //! an error below `error_tol`, a step with `‖δ‖_∞ < step_tol`, or the iteration cap.
 
-use crate::elimination::EliminationPlan;
+mod workspace;
+
 use crate::factor::NonlinearFactorGraph;
-use crate::linear::GaussianFactorGraph;
-use crate::ordering::Ordering;
-use crate::sparse::SparseNormalEquations;
-use crate::values::{Values, VectorValues};
+use crate::values::Values;
 use crate::{FactorGraphError, Key, Result};
 use std::collections::BTreeSet;
+pub use workspace::Workspace;
 
 /// Which linear solver computes each step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -207,57 +206,6 @@ impl OptimizationReport {
     }
 }
 
-/// The linear back ends behind one interface: load a linearisation, solve it with damping.
-enum Backend {
-    /// The plan is made for the first linearisation and kept while the structure stays.
-    Elimination(Option<Box<EliminationPlan>>),
-    Sparse(Box<SparseNormalEquations>),
-}
-
-impl Backend {
-    fn new(kind: LinearSolverKind) -> Self {
-        match kind {
-            LinearSolverKind::Elimination => Backend::Elimination(None),
-            LinearSolverKind::SparseCholesky => Backend::Sparse(Box::default()),
-        }
-    }
-
-    fn load(&mut self, g: &GaussianFactorGraph) -> Result<()> {
-        match self {
-            Backend::Elimination(plan) => {
-                if !plan.as_ref().is_some_and(|p| p.fits(g)) {
-                    *plan = Some(Box::new(EliminationPlan::new(g, &Ordering::amd(g)?)?));
-                }
-                Ok(())
-            }
-            Backend::Sparse(s) => s.load(g),
-        }
-    }
-
-    /// Solves the loaded system `g` with damping `lambda`.
-    fn solve(&mut self, g: &GaussianFactorGraph, lambda: f64) -> Result<VectorValues> {
-        match self {
-            Backend::Elimination(Some(plan)) => plan.eliminate(g, lambda)?.back_substitute(),
-            Backend::Elimination(None) => Err(FactorGraphError::InvalidParameter("no system loaded".into())),
-            Backend::Sparse(s) => s.solve(lambda),
-        }
-    }
-
-    /// The decrease of the linear model's error a step of `solve(lambda)` predicts, when the
-    /// back end knows it without evaluating the model at `delta` (`None`: evaluate it);
-    /// `error_at_zero` is the model's error at δ = 0.
-    fn predicted_decrease(&self, delta: &VectorValues, lambda: f64, error_at_zero: f64) -> Option<f64> {
-        match self {
-            // The QR's residual is `‖A δ − b‖² + λ‖δ‖²` at the damped solution.
-            Backend::Elimination(plan) => {
-                let residual = plan.as_ref()?.discarded()?;
-                Some(error_at_zero - 0.5 * (residual - lambda * delta.norm().powi(2)))
-            }
-            Backend::Sparse(s) => s.predicted_decrease(delta, lambda),
-        }
-    }
-}
-
 fn check_inputs(graph: &NonlinearFactorGraph, values: &Values, fixed: &BTreeSet<Key>) -> Result<()> {
     if let Some(k) = values.first_non_finite() {
         return Err(FactorGraphError::NonFinite { what: format!("value {k}") });
@@ -323,6 +271,22 @@ impl LevenbergMarquardt {
         initial: Values,
         fixed: &BTreeSet<Key>,
     ) -> Result<OptimizationReport> {
+        self.optimize_in(graph, initial, fixed, &mut Workspace::new())
+    }
+
+    /// As [`LevenbergMarquardt::optimize_with_fixed`], keeping the linear back end's symbolic
+    /// work and storage in `workspace` for the next solve of a graph of the same structure
+    /// (e.g. the same graph at another point): the result is the same bits as a fresh solve's.
+    ///
+    /// # Errors
+    /// As [`LevenbergMarquardt::optimize`].
+    pub fn optimize_in(
+        &self,
+        graph: &NonlinearFactorGraph,
+        initial: Values,
+        fixed: &BTreeSet<Key>,
+        workspace: &mut Workspace,
+    ) -> Result<OptimizationReport> {
         let p = &self.params;
         p.validate()?;
         check_inputs(graph, &initial, fixed)?;
@@ -330,10 +294,9 @@ impl LevenbergMarquardt {
         let initial_error = graph.error(&values)?;
         let mut error = initial_error;
         let mut lambda = p.lambda_initial;
-        let mut backend = Backend::new(p.linear_solver);
+        let (backend, linear) = workspace.parts(p.linear_solver);
         let mut iterations = Vec::new();
         let mut status = Status::MaxIterations;
-        let mut linear = GaussianFactorGraph::new();
         // The trial point, rewritten in place at every step tried.
         let mut candidate = values.clone();
         'outer: for _ in 0..p.max_iterations {
@@ -341,13 +304,13 @@ impl LevenbergMarquardt {
                 status = Status::ErrorBelowTolerance;
                 break;
             }
-            graph.linearize_into(&values, fixed, &mut linear)?;
+            graph.linearize_into(&values, fixed, linear)?;
             let model_error_at_zero = linear.error_at_zero();
-            backend.load(&linear)?;
+            backend.load(linear)?;
             let mut solves = 0;
             loop {
                 solves += 1;
-                let step = match backend.solve(&linear, lambda) {
+                let step = match backend.solve(linear, lambda) {
                     Ok(d) => Some(d),
                     Err(FactorGraphError::RankDeficient { .. } | FactorGraphError::SparseCholesky(_))
                         if lambda < p.lambda_upper_bound && solves < 64 && lambda > 0.0 =>
@@ -426,13 +389,28 @@ impl GaussNewton {
         initial: Values,
         fixed: &BTreeSet<Key>,
     ) -> Result<OptimizationReport> {
+        self.optimize_in(graph, initial, fixed, &mut Workspace::new())
+    }
+
+    /// As [`GaussNewton::optimize_with_fixed`], keeping the linear back end's symbolic work and
+    /// storage in `workspace` (see [`LevenbergMarquardt::optimize_in`]).
+    ///
+    /// # Errors
+    /// As [`GaussNewton::optimize`].
+    pub fn optimize_in(
+        &self,
+        graph: &NonlinearFactorGraph,
+        initial: Values,
+        fixed: &BTreeSet<Key>,
+        workspace: &mut Workspace,
+    ) -> Result<OptimizationReport> {
         let p = &self.params;
         p.validate()?;
         check_inputs(graph, &initial, fixed)?;
         let mut values = initial;
         let initial_error = graph.error(&values)?;
         let mut error = initial_error;
-        let mut backend = Backend::new(p.linear_solver);
+        let (backend, linear) = workspace.parts(p.linear_solver);
         let mut iterations = Vec::new();
         let mut status = Status::MaxIterations;
         for _ in 0..p.max_iterations {
@@ -440,9 +418,9 @@ impl GaussNewton {
                 status = Status::ErrorBelowTolerance;
                 break;
             }
-            let linear = graph.linearize(&values, fixed)?;
-            backend.load(&linear)?;
-            let delta = backend.solve(&linear, 0.0)?;
+            graph.linearize_into(&values, fixed, linear)?;
+            backend.load(linear)?;
+            let delta = backend.solve(linear, 0.0)?;
             values.retract_in_place(&delta)?;
             let new_error = graph.error(&values)?;
             let step_norm = delta.norm_inf();
