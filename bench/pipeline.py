@@ -16,6 +16,10 @@ Times are of single runs on the machine it runs on.
 
     python3 bench/pipeline.py                                  # 4x500, 8x1500, 16x2000, seed 1
     python3 bench/pipeline.py --sizes 4x500x200 --seeds 1 2 3  # ROBOTSxSTEPSxLANDMARKS
+    python3 bench/pipeline.py --compare OLD_BINARY             # also the defaults of another build
+
+With --compare, the defaults of the other binary (e.g. a build of an older commit) run on the
+same scenario right after this one's, and are measured against the same reference.
 """
 import argparse
 import json
@@ -29,8 +33,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BIN = os.path.join(ROOT, "target", "release", "cfgslam")
 
 
-def cfgslam(*args):
-    subprocess.run([BIN, *args], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+def cfgslam(*args, binary=None):
+    subprocess.run([binary or BIN, *args], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
 def read_map(path):
@@ -50,9 +54,9 @@ def largest_difference(a, b):
     return max(math.dist(a[k], b[k]) for k in common)
 
 
-def solve(scenario, out, name, *flags):
+def solve(scenario, out, name, *flags, binary=None):
     m, r = os.path.join(out, name + ".g2o"), os.path.join(out, name + ".json")
-    cfgslam("solve", scenario, *flags, "--out", m, "--report", r)
+    cfgslam("solve", scenario, *flags, "--out", m, "--report", r, binary=binary)
     with open(r) as f:
         return read_map(m), json.load(f)
 
@@ -62,11 +66,12 @@ def main():
     p.add_argument("--sizes", nargs="+", default=["4x500x200", "8x1500x1200", "16x2000x2000"])
     p.add_argument("--seeds", nargs="+", type=int, default=[1])
     p.add_argument("--paper-up-to", type=int, default=4000, help="robots x steps up to which --paper runs")
+    p.add_argument("--compare", help="another cfgslam binary whose defaults run too")
     a = p.parse_args()
     if not os.path.exists(BIN):
         sys.exit(f"{BIN} is missing: run `cargo build --release` first")
-    print("| city | seed | run | wall time | x centralized | critical path | x centralized | bytes / raw | from reference | landmark RMSE |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| city | seed | run | wall time | x centralized | critical path | x centralized | rounds (refitted) | bytes / raw | from reference | landmark RMSE |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for size in a.sizes:
         robots, steps, landmarks = (int(x) for x in size.split("x"))
         for seed in a.seeds:
@@ -85,18 +90,23 @@ def main():
                     if ci["final_error"] < c["final_error"]:
                         reference = inc
                 rows.append(("defaults",) + solve(scenario, out, "defaults"))
+                if a.compare:
+                    rows.append(("defaults, --compare",) + solve(scenario, out, "other", binary=a.compare))
                 if robots * steps <= a.paper_up_to:
                     rows.append(("--paper",) + solve(scenario, out, "paper", "--paper"))
                 for name, m, r in rows:
                     wall = r["solve_seconds"]
                     cp = r.get("critical_path_seconds")
                     cp_text = f"{cp:.2f} s | {cp / baseline:.2f}" if cp is not None else " | "
+                    rounds = r.get("rounds")
+                    refitted = sum(1 for x in rounds[1:] if x.get("refitted")) if rounds else 0
+                    rounds_text = f"{len(rounds) - 1} ({refitted})" if rounds else ""
                     sent = r.get("contributed_map_bytes")
                     bytes_text = f"{sent / r['raw_measurement_bytes']:.2f}" if sent is not None else ""
                     d = largest_difference(m, reference)
                     rmse = r.get("landmark_rmse")
                     print(f"| {robots} x {steps}, {landmarks} | {seed} | {name} | {wall:.2f} s | {wall / baseline:.2f} | "
-                          f"{cp_text} | {bytes_text} | {d:.1e} m | {rmse * 1e3:.1f} mm |", flush=True)
+                          f"{cp_text} | {rounds_text} | {bytes_text} | {d:.1e} m | {rmse * 1e3:.1f} mm |", flush=True)
 
 
 if __name__ == "__main__":

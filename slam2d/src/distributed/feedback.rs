@@ -95,61 +95,40 @@ pub fn recondense_releasing(
     let fixed: BTreeSet<Key> = [fix].into();
     let sparse = options.partition.keyframes != Keyframes::None
         && previous.map.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_)));
-    // Near the fixed point a round refits the previous condensation (quasi-Newton), where it
-    // covers the same graph and the merge moved every copy.
-    if options.refit_below.is_some_and(|t| shift <= t)
-        && released.is_empty()
-        && keyframes.is_some()
-        && can_refit(previous, robot)
-    {
-        let point = start_point;
-        let linear = graph.linearize(&point, &fixed)?;
-        let (map, bayes_net, supports) =
-            refit_at(robot, &linear, &point, previous, version, &raw_landmarks(previous))?;
-        return Ok(Condensation {
-            map,
-            local_error: graph.error(&point)?,
-            point,
-            optimum: previous.optimum.clone(),
-            bayes_net,
-            iterations: 0,
-            seconds: start.elapsed().as_secs_f64(),
-            raw_floats: robot.raw_floats(),
-            covered: robot.measurements.len(),
-            held_back: false,
-            supports,
-            fit: previous.fit,
-            retried: false,
-            refitted: true,
-        });
-    }
-    // With its landmarks held at the team's estimate, the robot's poses (keyframes too: the
-    // global map does not carry them) are solved exactly, not just stepped: the fixed point is
-    // the same, and the state is then one the merge's Gauss-Newton step can start from.
-    let mut held = fixed.clone();
-    for v in &previous.map.variables {
-        if let SharedVariable::Landmark(j) = v
-            && !released.contains(j)
-        {
-            held.insert(shared_key(v)?);
-        }
-    }
     // Sightings travel as measured, whatever the linearisation point.
     let raw = raw_landmarks(previous);
-    for j in &raw {
-        held.insert(landmark_key(*j)?);
-    }
-    let point =
-        LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, start_point, &held)?.values;
-    let (mut map, bayes_net, mut supports) = condense_at(
-        robot,
-        &graph.linearize(&point, &fixed)?,
-        &point,
-        &previous.map.variables,
-        version,
-        sparse,
-        &raw,
-    )?;
+    // Near the fixed point a round refits the previous condensation (quasi-Newton), where it
+    // covers the same graph and the merge moved every copy.
+    let refitted = options.refit_below.is_some_and(|t| shift <= t)
+        && released.is_empty()
+        && keyframes.is_some()
+        && can_refit(previous, robot);
+    let (point, (mut map, bayes_net, mut supports)) = if refitted {
+        let linear = graph.linearize(&start_point, &fixed)?;
+        let condensed = refit_at(robot, &linear, &start_point, previous, version, &raw)?;
+        (start_point, condensed)
+    } else {
+        // With its landmarks held at the team's estimate, the robot's poses (keyframes too) are
+        // solved exactly, not just stepped: the fixed point is the same, and the state is then
+        // one the merge's Gauss-Newton step can start from.
+        let mut held = fixed.clone();
+        for v in &previous.map.variables {
+            if let SharedVariable::Landmark(j) = v
+                && !released.contains(j)
+            {
+                held.insert(shared_key(v)?);
+            }
+        }
+        for j in &raw {
+            held.insert(landmark_key(*j)?);
+        }
+        let point = LevenbergMarquardt::new(options.lm.clone())
+            .optimize_with_fixed(&graph, start_point, &held)?
+            .values;
+        let linear = graph.linearize(&point, &fixed)?;
+        let condensed = condense_at(robot, &linear, &point, &previous.map.variables, version, sparse, &raw)?;
+        (point, condensed)
+    };
     // Segments that have barely moved since the previous round keep their factor (and travel
     // as nothing in a delta).
     if let Some(r) = options.feedback_keep {
@@ -173,8 +152,26 @@ pub fn recondense_releasing(
         supports,
         fit: previous.fit,
         retried: false,
-        refitted: false,
+        refitted,
     })
+}
+
+/// `c` (a refitted condensation of `robot`) condensed anew at its own linearisation point: the
+/// same map with the information of that point.
+///
+/// # Errors
+/// Factor-graph errors.
+pub(super) fn condense_in_place(
+    robot: &RobotFile,
+    c: &Condensation,
+    options: &LocalOptions,
+) -> Result<Condensation> {
+    let (graph, _, fix) = local_graph(robot, &options.factors)?;
+    let sparse = !c.supports.is_empty();
+    let linear = graph.linearize(&c.point, &[fix].into())?;
+    let (map, bayes_net, supports) =
+        condense_at(robot, &linear, &c.point, &c.map.variables, c.map.version, sparse, &raw_landmarks(c))?;
+    Ok(Condensation { map, bayes_net, supports, refitted: false, ..c.clone() })
 }
 
 /// The landmarks `previous` sends as their sightings.

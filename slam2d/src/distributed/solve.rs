@@ -2,12 +2,12 @@
 
 use super::condensation::Condensation;
 use super::condense::condense;
-use super::feedback::recondense_releasing;
+use super::feedback::{condense_in_place, recondense_releasing};
 use super::map::ContributedMap;
 use super::merge::{merge, merge_step_in};
 use super::merge_result::MergeResult;
+use super::options::DistributedOptions;
 use super::options::{COARSE_FIRST_MERGE, MergeMethod, MergeOptions};
-use super::options::{DistributedOptions, LocalOptions};
 use super::parallel;
 use super::substitution::substituted_covariances;
 use crate::error::{Result, Slam2dError};
@@ -182,27 +182,15 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
         history.push(merged.map.clone());
     }
     if deferred {
-        // Refitted maps carry an older information: the marginals take the robots' own at the
-        // final point, where the merge computes them at all.
+        // Refitted maps carry an older information: the marginals take the robots' own at their
+        // last linearisation point (within the feedback tolerance of the final map), where the
+        // merge computes them at all.
         let exact = if condensations.iter().any(|c| c.refitted)
             && merged.map.landmarks.len() <= final_options.covariance_limit
         {
-            let local = LocalOptions { refit_below: None, ..options.local.clone() };
-            let version = 2 + options.feedback_rounds as u64;
             parallel::each(robots.len(), options.threads, |i| {
-                if condensations[i].refitted {
-                    let released = merged.released_by(&robots[i].name);
-                    recondense_releasing(
-                        &robots[i],
-                        &condensations[i],
-                        &merged.map,
-                        version,
-                        &local,
-                        &released,
-                    )
-                } else {
-                    Ok(condensations[i].clone())
-                }
+                let c = &condensations[i];
+                if c.refitted { condense_in_place(&robots[i], c, &options.local) } else { Ok(c.clone()) }
             })?
         } else {
             Vec::new()
