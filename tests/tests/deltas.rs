@@ -490,7 +490,8 @@ fn a_warm_start_reaches_the_same_optimum_in_fewer_iterations() {
 /// [`Condensation::retried`]: a warm start from an optimum in a wrong basin (the second half of
 /// the trajectory turned half a circle about its first pose) ends with an error the previous
 /// fit does not admit, so the condensation solves the cold start too and ends with its optimum;
-/// and a cold start from a file turned the same way falls back on the warm start.
+/// a cold start from a file turned the same way falls back on the warm start; and, as a first
+/// condensation, on the incremental start, its own fit saying it is in a wrong basin.
 #[test]
 fn a_start_in_a_wrong_basin_is_caught_and_the_other_start_kept() {
     let (robot, options) = city_robot_400();
@@ -534,19 +535,33 @@ fn a_start_in_a_wrong_basin_is_caught_and_the_other_start_kept() {
         let x = turned.poses[&id];
         turned.poses.insert(id, file_turn.compose(&x));
     }
-    let offline = condense_after(&turned, 2, &options, None).unwrap();
+    let alone_options = LocalOptions { retry: false, ..options.clone() };
+    let offline = condense_after(&turned, 2, &alone_options, None).unwrap();
     let kept = condense_after(&turned, 2, &options, Some(&good)).unwrap();
     let warmed = condense_after(&turned, 2, &warm_options, Some(&good)).unwrap();
+    // Without a previous condensation, the fit of the cold start alone says it is in a wrong
+    // basin: the incremental start is solved too.
+    let first = condense_after(&turned, 2, &options, None).unwrap();
     eprintln!(
-        "turned file: cold alone {:.3}; checked {:.3} (retried {}); warm {:.3}",
+        "turned file: cold alone {:.3}; checked {:.3} (retried {}); warm {:.3}; first condensation {:.3} (retried {})",
         offline.fit.normalised(),
         kept.fit.normalised(),
         kept.retried,
-        warmed.fit.normalised()
+        warmed.fit.normalised(),
+        first.fit.normalised(),
+        first.retried
     );
     assert!(offline.fit.error > 2.0 * warmed.fit.error, "the turned file ends in a wrong basin");
+    assert!(offline.fit.likely_wrong_basin());
     assert!(kept.retried && !warmed.retried);
     assert_eq!(kept.fit, warmed.fit);
+    assert!(first.retried);
+    assert!(
+        (first.fit.error - warmed.fit.error).abs() < 1e-6 * warmed.fit.error,
+        "{:?} {:?}",
+        first.fit,
+        warmed.fit
+    );
 }
 
 /// [`slam2d::graph::Fit::admits`]: a rise of the error by about half the degrees of

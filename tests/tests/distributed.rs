@@ -436,3 +436,26 @@ fn a_robot_given_twice_is_refused() {
     let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
     assert!(mean < 0.999, "r1's landmarks: mean variance ratio {mean}");
 }
+
+/// A robot whose own graph, started from its dead reckoning, stops in a wrong basin (χ² per
+/// degree of freedom above [`slam2d::graph::Fit::WRONG_BASIN_PER_DOF`]) is solved again from the
+/// incremental start, and the better optimum kept: on city 16 x 2000 seed 3 one such robot sent
+/// the defaults' map 1.2 m from the centralized optimum, where the feedback rounds diverged after
+/// three. About a minute (`cargo test --release -p tests -- --ignored a_wrong_basin --nocapture`).
+#[test]
+#[ignore = "a minute: a city of 16 robots x 2,000 steps"]
+fn a_wrong_basin_of_dead_reckoning_is_left_for_the_incremental_start() {
+    let params = slam2d::SimParams {
+        robots: 16,
+        steps: 2000,
+        landmarks: 2000,
+        ..slam2d::SimParams::for_kind(slam2d::ScenarioKind::City)
+    };
+    let scenario = slam2d::simulate(slam2d::ScenarioKind::City, &params, 3).unwrap();
+    let central = slam2d::solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+    let team = slam2d::solve_distributed(&scenario, &slam2d::DistributedOptions::default()).unwrap();
+    let off = slam2d::score::raw_difference(&team.merged.map.landmarks, &central.map.landmarks).0;
+    let rounds = team.history.len() - 1;
+    eprintln!("city 16 x 2000 seed 3: {rounds} rounds, {off:.1e} m from the centralized optimum");
+    assert!(off < 1e-6, "{off:e} m from the centralized optimum");
+}

@@ -206,6 +206,18 @@ impl OptimizationReport {
     }
 }
 
+/// Checks the settings and the inputs, and returns the error at `initial`.
+fn prepare(
+    p: &LmParams,
+    graph: &NonlinearFactorGraph,
+    initial: &Values,
+    fixed: &BTreeSet<Key>,
+) -> Result<f64> {
+    p.validate()?;
+    check_inputs(graph, initial, fixed)?;
+    graph.error(initial)
+}
+
 fn check_inputs(graph: &NonlinearFactorGraph, values: &Values, fixed: &BTreeSet<Key>) -> Result<()> {
     if let Some(k) = values.first_non_finite() {
         return Err(FactorGraphError::NonFinite { what: format!("value {k}") });
@@ -288,10 +300,8 @@ impl LevenbergMarquardt {
         workspace: &mut Workspace,
     ) -> Result<OptimizationReport> {
         let p = &self.params;
-        p.validate()?;
-        check_inputs(graph, &initial, fixed)?;
+        let initial_error = prepare(p, graph, &initial, fixed)?;
         let mut values = initial;
-        let initial_error = graph.error(&values)?;
         let mut error = initial_error;
         let mut lambda = p.lambda_initial;
         let (backend, linear) = workspace.parts(p.linear_solver);
@@ -405,10 +415,8 @@ impl GaussNewton {
         workspace: &mut Workspace,
     ) -> Result<OptimizationReport> {
         let p = &self.params;
-        p.validate()?;
-        check_inputs(graph, &initial, fixed)?;
+        let initial_error = prepare(p, graph, &initial, fixed)?;
         let mut values = initial;
-        let initial_error = graph.error(&values)?;
         let mut error = initial_error;
         let (backend, linear) = workspace.parts(p.linear_solver);
         let mut iterations = Vec::new();

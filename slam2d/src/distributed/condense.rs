@@ -13,6 +13,7 @@ use crate::error::Result;
 use crate::format::RobotFile;
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{FactorOptions, Fit, landmark_key, local_graph, optimize_graph, pose_key};
+use crate::incremental::Initialisation;
 use factorgraph::{Key, NonlinearFactorGraph, Values};
 use std::collections::BTreeSet;
 use std::time::Instant;
@@ -41,7 +42,10 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
 /// The optimiser starts from the robot's initialisation, or, with [`LocalOptions::warm_start`],
 /// from `previous`'s optimum. If `previous`'s [`Fit`] does not admit the optimum reached (its
 /// error rose far more than the added data explain: the optimiser stopped in a wrong basin),
-/// the other start is solved too and the optimum of lower error kept.
+/// the other start is solved too and the optimum of lower error kept. A first condensation from
+/// the file's dead reckoning whose own fit says it stopped in a wrong basin
+/// ([`Fit::likely_wrong_basin`], without robust kernels) is solved from the incremental start
+/// too ([`Initialisation::Incremental`]), and the lower error kept.
 ///
 /// # Errors
 /// As [`condense`].
@@ -82,6 +86,26 @@ pub fn condense_after(
             if second.fit.error < solved.fit.error {
                 solved = second;
                 initialised = other;
+            }
+            solved.iterations = iterations;
+        }
+    }
+    // A first condensation whose optimum explains the data far worse than its noise says
+    // (without robust kernels) stopped in a wrong basin of dead reckoning: the incremental
+    // start, which does not depend on how far dead reckoning drifts, is solved too.
+    if previous.is_none()
+        && options.retry
+        && options.init == Initialisation::FromFile
+        && options.factors.kernel().is_none()
+        && solved.fit.likely_wrong_basin()
+    {
+        retried = true;
+        let incremental = Initialisation::Incremental(Default::default()).apply(robot)?;
+        if let Ok(second) = solve_local(&incremental, options) {
+            let iterations = solved.iterations + second.iterations;
+            if second.fit.error < solved.fit.error {
+                solved = second;
+                initialised = incremental;
             }
             solved.iterations = iterations;
         }

@@ -197,19 +197,10 @@ pub(super) fn keep_information(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::distributed::{Keyframes, LocalOptions, condense};
 
     /// The box scenario's first robot condensed with keyframes every 10 poses.
     fn sparse_box() -> Condensation {
-        let scenario = crate::simulate(
-            crate::ScenarioKind::Box,
-            &crate::SimParams::for_kind(crate::ScenarioKind::Box),
-            3,
-        )
-        .unwrap();
-        let mut options = LocalOptions::default();
-        options.partition.keyframes = Keyframes::Every(10);
-        condense(&scenario.robots[0], 1, &options).unwrap()
+        crate::distributed::refit::tests::sparse_box().1
     }
 
     #[test]

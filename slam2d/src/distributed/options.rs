@@ -49,7 +49,8 @@ pub struct LocalOptions {
     /// [`LocalOptions::retry`] is off.
     pub warm_start: bool,
     /// Solve the other start too when the previous condensation's fit does not admit the
-    /// optimum reached (default true). Off, a condensation is solved from its one start, as the
+    /// optimum reached, and a first condensation from the incremental start too when its fit
+    /// says dead reckoning left it in a wrong basin (default true). Off, a condensation is solved from its one start, as the
     /// offline solve is: an asynchronous run makes its last version so, because which start wins
     /// depends on the versions before it, and those on the run's timing.
     pub retry: bool,

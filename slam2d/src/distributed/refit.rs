@@ -195,14 +195,14 @@ pub(super) fn can_refit(previous: &Condensation, robot: &crate::format::RobotFil
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::distributed::density::refit_at;
     use crate::distributed::{Keyframes, LocalOptions, condense};
     use crate::graph::local_graph;
 
     /// The box scenario's first robot and its condensation with keyframes every 10 poses.
-    fn sparse_box() -> (crate::format::RobotFile, Condensation) {
+    pub(in crate::distributed) fn sparse_box() -> (crate::format::RobotFile, Condensation) {
         let scenario = crate::simulate(
             crate::ScenarioKind::Box,
             &crate::SimParams::for_kind(crate::ScenarioKind::Box),
