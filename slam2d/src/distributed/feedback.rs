@@ -26,7 +26,10 @@ use std::time::Instant;
 /// result is still the density of the robot's own measurements only, a new version that
 /// replaces the old one. Merged by [`merge_step`](super::merge_step) from `global`, the maps give one Gauss-Newton
 /// step of the whole team's problem through the Schur complement; iterated, the merged map
-/// converges to the centralized optimum.
+/// converges to the centralized optimum. Once `global` moves the robot's landmarks by at most
+/// [`LocalOptions::refit_below`], the round refits `previous` instead (its information kept,
+/// the gradient of the new point: a quasi-Newton step to the same fixed point), without the
+/// local solve and the partial elimination ([`Condensation::refitted`]).
 ///
 /// # Errors
 /// [`Slam2dError::Unplaced`] if `global` has no base frame for this robot; factor-graph
