@@ -80,15 +80,7 @@ pub fn condense_after(
         && !p.fit.admits(&solved.fit)
     {
         retried = true;
-        // The first start's optimum stands if the other start fails to solve.
-        if let Ok(second) = solve_local(&other, options) {
-            let iterations = solved.iterations + second.iterations;
-            if second.fit.error < solved.fit.error {
-                solved = second;
-                initialised = other;
-            }
-            solved.iterations = iterations;
-        }
+        solve_other(&mut solved, &mut initialised, other, options);
     }
     // A first condensation whose optimum explains the data far worse than its noise says
     // (without robust kernels) stopped in a wrong basin of dead reckoning: the incremental
@@ -101,14 +93,7 @@ pub fn condense_after(
     {
         retried = true;
         let incremental = Initialisation::Incremental(Default::default()).apply(robot)?;
-        if let Ok(second) = solve_local(&incremental, options) {
-            let iterations = solved.iterations + second.iterations;
-            if second.fit.error < solved.fit.error {
-                solved = second;
-                initialised = incremental;
-            }
-            solved.iterations = iterations;
-        }
+        solve_other(&mut solved, &mut initialised, incremental, options);
     }
     let robot = &initialised;
     let LocalSolve { graph, report, iterations, fit, fixed } = solved;
@@ -235,6 +220,24 @@ struct LocalSolve {
     iterations: usize,
     fit: Fit,
     fixed: BTreeSet<Key>,
+}
+
+/// Solves the start `other` too and keeps, in `solved` and `initialised`, whichever optimum has
+/// the lower error (the first stands if `other` fails to solve), with both solves' iterations.
+fn solve_other(
+    solved: &mut LocalSolve,
+    initialised: &mut RobotFile,
+    other: RobotFile,
+    options: &LocalOptions,
+) {
+    if let Ok(second) = solve_local(&other, options) {
+        let iterations = solved.iterations + second.iterations;
+        if second.fit.error < solved.fit.error {
+            *solved = second;
+            *initialised = other;
+        }
+        solved.iterations = iterations;
+    }
 }
 
 fn solve_local(robot: &RobotFile, options: &LocalOptions) -> Result<LocalSolve> {
