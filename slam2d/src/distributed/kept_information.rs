@@ -170,7 +170,9 @@ pub(super) fn keep_information(
     }
     for k in 0..map.factors.len() {
         let f = &map.factors[k];
-        if f.point.is_some() {
+        // A factor kept from elsewhere, or one that already has an earlier information (a
+        // refitted part's), stays as it is.
+        if f.point.is_some() || supports.get(k).is_some_and(|s| s.information.is_some()) {
             continue;
         }
         let Some(candidates) = by_variables.get(&kinds(f, map)) else { continue };
