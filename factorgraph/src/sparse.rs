@@ -59,11 +59,21 @@ impl Default for SparseNormalEquations {
     }
 }
 
+/// From this many columns on, a factor's products come from one dense `AᵀA` (a blocked,
+/// sequential matrix product) instead of a dot product each: the dense factors of contributed
+/// maps have tens of columns.
+const GRAM_COLUMNS: usize = 16;
+
 /// Visits the upper-triangle products `(row, col, Σ_r a_ri a_rj)` of one factor whose blocks
 /// start at the global columns `starts`, in a fixed order.
 fn for_each_product(f: &JacobianFactor, starts: &[usize], mut visit: impl FnMut(usize, usize, f64)) {
     let a = f.matrix();
     let rows = f.rows();
+    let gram = (a.ncols() >= GRAM_COLUMNS).then(|| {
+        let mut g = Mat::<f64>::zeros(a.ncols(), a.ncols());
+        faer::linalg::matmul::matmul(g.as_mut(), faer::Accum::Replace, a.transpose(), a, 1.0, Par::Seq);
+        g
+    });
     for (i, &ga) in starts.iter().enumerate() {
         for (j, &gb) in starts.iter().enumerate() {
             if ga > gb {
@@ -76,12 +86,17 @@ fn for_each_product(f: &JacobianFactor, starts: &[usize], mut visit: impl FnMut(
                     if row > col {
                         continue;
                     }
-                    let ca = a.col(la + p);
-                    let cb = a.col(lb + q);
-                    let mut s = 0.0;
-                    for r in 0..rows {
-                        s += ca[r] * cb[r];
-                    }
+                    let s = match &gram {
+                        Some(g) => g[(la + p, lb + q)],
+                        None => {
+                            let (ca, cb) = (a.col(la + p), a.col(lb + q));
+                            let mut s = 0.0;
+                            for r in 0..rows {
+                                s += ca[r] * cb[r];
+                            }
+                            s
+                        }
+                    };
                     visit(row, col, s);
                 }
             }

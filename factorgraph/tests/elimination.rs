@@ -596,3 +596,25 @@ fn refitting_refuses_hard_rows() {
     let (net, _) = eliminate_partial(&g, &[k(0)]).unwrap();
     assert!(matches!(net.refit(g.factors()), Err(factorgraph::FactorGraphError::Unsupported(_))));
 }
+
+/// The sparse Cholesky's normal equations of a graph with a wide dense factor (its products from
+/// one `AᵀA`, as a contributed map's are) solve as the dense normal equations do.
+#[test]
+fn a_wide_factor_loads_the_same_normal_equations() {
+    use factorgraph::sparse::SparseNormalEquations;
+    let (mut g, dims) = random_soft_graph(5, 24, 20);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let wide: Vec<usize> = (0..24).step_by(2).collect();
+    let width: usize = wide.iter().map(|&i| dims[i]).sum();
+    let rows = width + 3;
+    let blocks = wide.iter().map(|&i| (k(i), random_mat(&mut rng, rows, dims[i]))).collect();
+    let b = (0..rows).map(|_| rng.random_range(-1.0..1.0)).collect();
+    g.add(JacobianFactor::new(blocks, b, vec![]).unwrap());
+    let order = order_of(24);
+    let (a, b, _) = g.to_dense(&order).unwrap();
+    let mut sparse = SparseNormalEquations::new();
+    sparse.load(&g).unwrap();
+    let x = sparse.solve(0.0).unwrap();
+    assert!(width >= 16, "the factor is wide enough for the dense product ({width} columns)");
+    assert!(rel_diff(&flatten(&x, &order), &dense_lstsq(a.as_ref(), &b)) < 1e-10);
+}
