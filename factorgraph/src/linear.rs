@@ -513,12 +513,6 @@ pub struct BayesNet {
 }
 
 impl BayesNet {
-    /// A net of `conditionals`, in the order their frontals were eliminated (e.g. some of
-    /// another net's).
-    pub fn from_conditionals(conditionals: Vec<GaussianConditional>) -> Self {
-        BayesNet { conditionals }
-    }
-
     /// The conditionals, in the order their frontals were eliminated.
     pub fn conditionals(&self) -> &[GaussianConditional] {
         &self.conditionals
@@ -582,8 +576,21 @@ impl BayesNet {
         &self,
         graph: impl IntoIterator<Item = &'a JacobianFactor>,
     ) -> Result<(BayesNet, VectorValues)> {
+        Self::refit_conditionals(&self.conditionals, graph)
+    }
+
+    /// [`BayesNet::refit`] of some consecutive conditionals of a net (those of an independent
+    /// part of its graph, say) without copying them first.
+    ///
+    /// # Errors
+    /// As [`BayesNet::refit`].
+    pub fn refit_conditionals<'a>(
+        conditionals: &[GaussianConditional],
+        graph: impl IntoIterator<Item = &'a JacobianFactor>,
+    ) -> Result<(BayesNet, VectorValues)> {
+        let old = conditionals;
         let unsupported = || Err(FactorGraphError::Unsupported("refitting a net with hard rows".into()));
-        if self.conditionals.iter().any(|c| c.hard.iter().any(|h| *h)) {
+        if old.iter().any(|c| c.hard.iter().any(|h| *h)) {
             return unsupported();
         }
         // Aᵀb, key by key.
@@ -611,9 +618,9 @@ impl BayesNet {
         }
         // In elimination order: Rᵢᵀ dᵢ is what is left on the frontals, and Sᵢᵀ dᵢ leaves the
         // separators.
-        let mut conditionals = Vec::with_capacity(self.conditionals.len());
+        let mut conditionals = Vec::with_capacity(old.len());
         let mut eliminated = std::collections::BTreeSet::new();
-        for c in &self.conditionals {
+        for c in old {
             let mut d = Vec::with_capacity(c.d.len());
             for (k, dim) in &c.frontals {
                 match g.remove(*k) {

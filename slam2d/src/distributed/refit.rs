@@ -16,7 +16,7 @@ use super::density::shared_key;
 use super::kept_information::{information_at, kinds, least_squares_rhs};
 use super::map::{ContributedMap, MapFactor, SharedVariable};
 use crate::error::{Result, Slam2dError};
-use factorgraph::{BayesNet, GaussianFactorGraph, JacobianFactor, Key, VectorValues};
+use factorgraph::{BayesNet, GaussianConditional, GaussianFactorGraph, JacobianFactor, Key, VectorValues};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// The steps of `map`'s poses (its keyframes) that minimise its density with its landmarks moved
@@ -64,13 +64,17 @@ pub(super) fn keyframe_steps(
 
 /// The conditionals of `net` that eliminate `keys`, from `cursor` on (a net appended part by
 /// part holds each part's conditionals together); `cursor` moves past them.
-fn part_conditionals(net: &BayesNet, cursor: &mut usize, keys: &BTreeSet<Key>) -> BayesNet {
+fn part_conditionals<'a>(
+    net: &'a BayesNet,
+    cursor: &mut usize,
+    keys: &BTreeSet<Key>,
+) -> &'a [GaussianConditional] {
     let begin = *cursor;
     let all = net.conditionals();
     while *cursor < all.len() && all[*cursor].frontals().iter().all(|(k, _)| keys.contains(k)) {
         *cursor += 1;
     }
-    BayesNet::from_conditionals(all[begin..*cursor].to_vec())
+    &all[begin..*cursor]
 }
 
 /// A part's factor on the shared variables, with where its information was computed
@@ -111,11 +115,11 @@ impl<'a> PreviousParts<'a> {
         map: &ContributedMap,
     ) -> Result<(BayesNet, Option<PartFactor>)> {
         let old = part_conditionals(&self.previous.bayes_net, &mut self.conditional, eliminated);
-        let solved: usize = old.conditionals().iter().map(|c| c.frontals().len()).sum();
+        let solved: usize = old.iter().map(|c| c.frontals().len()).sum();
         if solved != eliminated.len() {
             return Err(self.mismatch(format!("{solved} conditionals for a part of {}", eliminated.len())));
         }
-        let (net, left) = old.refit(part.iter().copied())?;
+        let (net, left) = BayesNet::refit_conditionals(old, part.iter().copied())?;
         let mut columns: Vec<(usize, &[f64])> =
             left.iter().filter_map(|(k, g)| index_of.get(&k).map(|&i| (i, g))).collect();
         if columns.is_empty() {
