@@ -60,10 +60,10 @@ fn incremental_initialisation_survives_heading_drift() {
 /// swapped. The merge with rejection must release exactly those copies (precision and recall 1)
 /// and match the clean data's map; without rejection the map bends by metres; on clean data
 /// nothing is released.
-fn check_wrong_associations(seed: u64) {
+fn check_wrong_associations(kind: ScenarioKind, seed: u64) {
     // The defaults: sparse maps, the merge by substitution and its score test.
     check_wrong_associations_with(
-        ScenarioKind::Box,
+        kind,
         seed,
         slam2d::distributed::Keyframes::Auto,
         slam2d::distributed::MergeMethod::Substitution { polish_step_tol: 0.0 },
@@ -132,7 +132,16 @@ fn check_wrong_associations_with(
 
 #[test]
 fn wrong_associations_are_found_and_released_in_the_merge() {
-    check_wrong_associations(2);
+    check_wrong_associations(ScenarioKind::Box, 2);
+}
+
+/// City seed 4: the last robot's 14 wrong copies are nearly half of its shared ones, so a
+/// merge with every association tied bends towards them and a greedy release from it blamed
+/// right copies (21 released, 7 of them wrong); the consensus of the maps releases exactly the
+/// wrong ones before the first merge.
+#[test]
+fn wrong_associations_nearly_half_of_a_robots_are_found_in_a_city() {
+    check_wrong_associations(ScenarioKind::City, 4);
 }
 
 /// Association rejection with sparse contributed maps (issue: `--reject-associations
@@ -150,12 +159,14 @@ fn wrong_associations_are_released_from_sparse_maps() {
     check_wrong_associations_with(ScenarioKind::Box, 2, Keyframes::Auto, MergeMethod::Sqp);
 }
 
-/// Five seeds (a few seconds): `cargo test --release -p tests -- --ignored wrong_associations
-/// --nocapture` prints the table of docs/RESULTS.md.
+/// Five seeds of box and of a city (half a minute): `cargo test --release -p tests -- --ignored
+/// wrong_associations --nocapture` prints the table of docs/RESULTS.md.
 #[test]
 #[ignore]
 fn wrong_associations_on_five_seeds() {
-    for seed in 1..=5 {
-        check_wrong_associations(seed);
+    for kind in [ScenarioKind::Box, ScenarioKind::City] {
+        for seed in 1..=5 {
+            check_wrong_associations(kind, seed);
+        }
     }
 }

@@ -59,9 +59,9 @@ pub struct SolveArgs {
     #[command(flatten)]
     init: InitArgs,
     /// Detect wrong inter-robot associations in the merge and release them (distributed
-    /// only): a copy is released when releasing it lowers the merge's χ² by more than the
-    /// χ²(2) quantile at 1e-6 (27.6). With wrong_associations.txt in the scenario, the
-    /// report gives precision and recall.
+    /// only): copies that disagree with the consensus of the robots' maps, and copies whose
+    /// release lowers the merge's χ² by more than the χ²(2) quantile at 1e-6 (27.6). With
+    /// wrong_associations.txt in the scenario, the report gives precision and recall.
     #[arg(long)]
     reject_associations: bool,
     /// Keyframes kept in each contributed map (distributed only): none (the paper's dense

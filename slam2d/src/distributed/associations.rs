@@ -1,11 +1,16 @@
-//! Association rejection: copies of landmarks the merged map explains badly are released, one
-//! at a time, while a release lowers the merge's χ² by more than a threshold.
+//! Association rejection: copies of landmarks the consensus of the maps disputes are released
+//! before the first merge, then copies the merged map explains badly, one at a time, while a
+//! release lowers the merge's χ² by more than a threshold.
 
+use super::consensus::{KEPT_PER_ROBOT, disputed_copies};
 use super::global_graph::{Solve, merge_releasing};
 use super::map::{ContributedMap, SharedVariable};
 use super::merge_result::{CopyTest, Marginals, MergeResult};
 use super::options::{MergeMethod, MergeOptions};
-use super::substitution::{merge_by_substitution_from, merge_by_substitution_releasing, release_drops};
+use super::plan::MergePlan;
+use super::substitution::{
+    merge_by_substitution_from, merge_by_substitution_releasing, release_drops, tie_increases,
+};
 use crate::error::{Result, Slam2dError};
 use crate::format::SharedFile;
 use nalgebra::{DMatrix, Matrix2};
@@ -91,7 +96,34 @@ fn trial_merge(
     }
 }
 
-/// [`super::merge`] with association rejection: after each merge, every robot's copy of the
+/// [`trial_merge`] from `from`, the solution of the same maps with other copies released, where
+/// the method can start from one (the merge by substitution).
+fn trial_from(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    released: &BTreeSet<(String, u64)>,
+    marginals: &Marginals,
+    from: &factorgraph::Values,
+) -> Result<(MergeResult, Vec<CopyTest>)> {
+    match options.method {
+        MergeMethod::Sqp => trial_merge(maps, shared, options, released, marginals),
+        MergeMethod::Substitution { polish_step_tol } => merge_by_substitution_from(
+            maps,
+            shared,
+            options,
+            (released, Some(marginals)),
+            polish_step_tol,
+            from,
+        ),
+    }
+}
+
+/// [`super::merge`] with association rejection. First the consensus of the maps
+/// ([`disputed_copies`]): the copies that disagree with where the other robots put their
+/// landmark are released before the first merge, and each is tied back while the score test
+/// of tying it ([`tie_increases`]) says the merge explains it (its `χ²` would rise by no more
+/// than `threshold`). Then, after each merge, every robot's copy of the
 /// [`ASSOCIATION_CANDIDATES`] landmarks worst explained ([`CopyTest::d2`]) is a candidate; the
 /// release that lowers the objective `χ²` most is kept if that drop exceeds `threshold`, and so
 /// on until no release passes. With the SQP merge every candidate is a trial merge; with the
@@ -106,15 +138,43 @@ pub(super) fn merge_rejecting(
     threshold: f64,
     start: Instant,
 ) -> Result<MergeResult> {
-    let mut released: BTreeSet<(String, u64)> = BTreeSet::new();
     let mut rejected = Vec::new();
     // The marginals depend on the maps only: once, for every trial merge.
     let marginals: Marginals = maps
         .iter()
         .map(|m| Ok(((m.robot.clone(), m.version), landmark_marginals(m)?)))
         .collect::<Result<_>>()?;
+    // The copies the consensus of the maps disputes are released before the first merge, so
+    // that it does not bend towards them; each is then tied back if the merge explains it.
+    let plan = MergePlan::new(maps, shared, options)?;
+    let mut released = disputed_copies(&plan.robots, &marginals, plan.solve_anchor, threshold);
     let (mut current, mut tests) = trial_merge(maps, shared, options, &released, &marginals)?;
     let mut merges = 1;
+    // A disputed copy the merge explains (tying it back would raise χ² by no more than the
+    // threshold) is tied back, until none is.
+    let mut rises = Vec::new();
+    while !released.is_empty() {
+        let disputed: Vec<(String, u64)> = released.iter().cloned().collect();
+        rises = tie_increases(maps, shared, options, &released, current.report.values(), &disputed)?;
+        let explained: Vec<&(String, u64)> = disputed
+            .iter()
+            .zip(&rises)
+            .filter(|(_, r)| r.is_none_or(|r| r <= threshold))
+            .map(|(c, _)| c)
+            .collect();
+        if explained.is_empty() {
+            break;
+        }
+        for c in explained {
+            released.remove(c);
+        }
+        (current, tests) = trial_from(maps, shared, options, &released, &marginals, current.report.values())?;
+        merges += 1;
+    }
+    for ((robot, landmark), rise) in released.iter().zip(rises) {
+        let d2 = plan.copy_statistic(current.report.values(), &marginals, robot, *landmark)?;
+        rejected.push(CopyTest { robot: robot.clone(), landmark: *landmark, d2, drop: rise.unwrap_or(0.0) });
+    }
     loop {
         // Each robot keeps at least three associations, so its base frame stays determined.
         let mut kept: BTreeMap<&str, usize> = BTreeMap::new();
@@ -128,8 +188,10 @@ pub(super) fn merge_rejecting(
         // The screen (d²) can blame a precise right copy that an imprecise wrong one bent, so
         // every copy of a suspect landmark is tried; the decision is the exact drop of the
         // objective when a copy is released.
-        let candidates: Vec<&CopyTest> =
-            tests.iter().filter(|t| suspects.contains(&t.landmark) && kept[t.robot.as_str()] > 3).collect();
+        let candidates: Vec<&CopyTest> = tests
+            .iter()
+            .filter(|t| suspects.contains(&t.landmark) && kept[t.robot.as_str()] > KEPT_PER_ROBOT)
+            .collect();
         let best = match options.method {
             MergeMethod::Sqp => {
                 let mut best: Option<(f64, CopyTest, MergeResult, Vec<CopyTest>)> = None;

@@ -123,7 +123,8 @@ pub struct CopyTest {
     /// The screen that picks which copies to try.
     pub d2: f64,
     /// For a released copy, how much the merge's objective `χ²` dropped when it was released
-    /// (about χ²(2) for a right association); 0 for a copy that was only tested.
+    /// (about χ²(2) for a right association): for a copy released by the consensus of the maps,
+    /// the score test's rise of `χ²` were it alone tied back; 0 for a copy that was only tested.
     pub drop: f64,
 }
 

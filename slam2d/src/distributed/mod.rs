@@ -45,6 +45,7 @@
 mod associations;
 mod condensation;
 mod condense;
+mod consensus;
 mod density;
 mod feedback;
 mod frame_constraint;

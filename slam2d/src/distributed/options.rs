@@ -183,16 +183,20 @@ pub struct MergeOptions {
     /// Compute each landmark's marginal covariance (skipped above this many landmarks, as the
     /// joint covariance is dense).
     pub covariance_limit: usize,
-    /// Reject wrong inter-robot associations: after each merge, every robot's copy of the two
-    /// landmarks worst explained ([`CopyTest::d2`](super::CopyTest::d2)) is tried released; the one whose release
-    /// lowers the objective `χ²` most is released if that drop exceeds this threshold, and so on
-    /// until no release passes (default `None`: every association is kept, the paper's method). The
-    /// drop of a right association is about χ²(2); see [`association_threshold`]. The kept
-    /// associations stay hard constraints. With [`MergeMethod::Substitution`] the candidates are
-    /// ranked by a score test on the current solution and only the best are merged; of two
-    /// copies that tie (a landmark only two robots see: either release explains the data), the
-    /// copy of the robot with more copies released already, then with the larger disagreement,
-    /// goes first.
+    /// Reject wrong inter-robot associations (default `None`: every association is kept, the
+    /// paper's method). First by consensus: every robot's frame is placed by the largest set of
+    /// its copies that agree with the robots placed before it, and a copy that disagrees with
+    /// where the others put its landmark (beyond this χ² threshold under both copies'
+    /// marginals) is released before the first merge, unless tying it back would raise the
+    /// merge's `χ²` by no more than this threshold. Then, after each merge, every robot's copy
+    /// of the two landmarks worst explained ([`CopyTest::d2`](super::CopyTest::d2)) is tried
+    /// released; the one whose release lowers `χ²` most is released if that drop exceeds this
+    /// threshold, and so on until no release passes. The drop of a right association is about
+    /// χ²(2); see [`association_threshold`]. The kept associations stay hard constraints. With
+    /// [`MergeMethod::Substitution`] the candidates are ranked by a score test on the current
+    /// solution and only the best are merged; of two copies that disagree alone (a landmark only
+    /// two robots see: either release explains the data), the copy of the robot whose copies
+    /// disagree with other robots' more often goes first.
     pub reject_associations: Option<f64>,
     /// The merge by substitution stops once Levenberg-Marquardt lowers the error by less than
     /// this fraction in an iteration (default 1e-10, [`LmParams::tight`]). A whole distributed

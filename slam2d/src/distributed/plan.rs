@@ -236,24 +236,49 @@ impl<'a> MergePlan<'a> {
         let mut tests = Vec::new();
         for &r in &self.frames.order {
             let m = self.robots[r];
-            let label = MergePlan::label(r)?;
-            let Ok(t) = values.get::<Pose2>(base_key(label)) else { continue };
-            let Some(marginals) = all.get(&(m.robot.clone(), m.version)) else { continue };
             for j in m.landmark_ids() {
                 if released.contains(&(m.robot.clone(), j)) {
                     continue;
                 }
-                let (Ok(l), Some(own), Some(cov)) =
-                    (values.get::<Point2>(landmark_key(j)?), m.landmark_estimate(j), marginals.get(&j))
-                else {
-                    continue;
-                };
-                let e = frame_transform(t, l).0 - own;
-                let d2 = cov.cholesky().map_or(f64::INFINITY, |c| e.dot(&c.solve(&e)));
-                tests.push(CopyTest { robot: m.robot.clone(), landmark: j, d2, drop: 0.0 });
+                if let Some(d2) = self.copy_d2(r, values, all, j)? {
+                    tests.push(CopyTest { robot: m.robot.clone(), landmark: j, d2, drop: 0.0 });
+                }
             }
         }
         Ok(tests)
+    }
+
+    /// [`CopyTest::d2`] of `robot`'s copy of landmark `j` in the solution `values`, released or
+    /// not; infinite where it cannot be computed (no marginal, or the robot or landmark is not
+    /// in the solution).
+    ///
+    /// # Errors
+    /// An id beyond the keys' range.
+    pub(super) fn copy_statistic(
+        &self,
+        values: &Values,
+        all: &Marginals,
+        robot: &str,
+        j: u64,
+    ) -> Result<f64> {
+        match self.robots.iter().position(|m| m.robot == robot) {
+            Some(r) => Ok(self.copy_d2(r, values, all, j)?.unwrap_or(f64::INFINITY)),
+            None => Ok(f64::INFINITY),
+        }
+    }
+
+    /// `eᵀ Σ⁻¹ e` of robot `r`'s copy of `j` ([`CopyTest::d2`]), `None` where a part is missing.
+    fn copy_d2(&self, r: usize, values: &Values, all: &Marginals, j: u64) -> Result<Option<f64>> {
+        let m = self.robots[r];
+        let Ok(t) = values.get::<Pose2>(base_key(MergePlan::label(r)?)) else { return Ok(None) };
+        let Some(marginals) = all.get(&(m.robot.clone(), m.version)) else { return Ok(None) };
+        let (Ok(l), Some(own), Some(cov)) =
+            (values.get::<Point2>(landmark_key(j)?), m.landmark_estimate(j), marginals.get(&j))
+        else {
+            return Ok(None);
+        };
+        let e = frame_transform(t, l).0 - own;
+        Ok(Some(cov.cholesky().map_or(f64::INFINITY, |c| e.dot(&c.solve(&e)))))
     }
 }
 

@@ -485,6 +485,86 @@ pub(super) fn release_drops(
         .collect())
 }
 
+/// The score test of tying back each of `candidates` (robot, landmark), copies in `released`,
+/// in the merge solved at `at` (the merge's values with the copies in `released` on their
+/// own): how much the merge's objective `χ²` would rise, to second order, if that copy alone
+/// were tied to its global landmark again. Tying adds the constraint `e = T ⊕ l − u = 0`
+/// (`u` the released copy); with `H = AᵀA` and `g = Aᵀb` of the linearisation at `at` and `J`
+/// the constraint's Jacobian, the minimum of the Gauss-Newton model rises by
+/// `vᵀ (J H⁻¹ Jᵀ)⁻¹ v`, `v = e + J H⁻¹ g`. One factorisation of `H` serves every candidate:
+/// two solves each. `None` for a candidate that cannot be tied (its landmark has no tied copy
+/// left, or its robot is not placed).
+///
+/// # Errors
+/// As [`release_drops`].
+pub(super) fn tie_increases(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    released: &BTreeSet<(String, u64)>,
+    at: &Values,
+    candidates: &[(String, u64)],
+) -> Result<Vec<Option<f64>>> {
+    let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
+    problem.start_from(at);
+    let SubstitutedProblem { plan, graph, values, fixed, .. } = problem;
+    let linear = graph.linearize(&values, &fixed)?;
+    let mut normal = factorgraph::sparse::SparseNormalEquations::new();
+    normal.load(&linear)?;
+    let mut rhs = vec![linear.gradient(&factorgraph::VectorValues::new()).scaled(-1.0)];
+    // Per candidate: e and where its two columns of Jᵀ start in `rhs`.
+    let mut parts = Vec::with_capacity(candidates.len());
+    for (robot, j) in candidates {
+        let Some(r) = plan.robots.iter().position(|m| &m.robot == robot) else {
+            parts.push(None);
+            continue;
+        };
+        let label = MergePlan::label(r)?;
+        let (t_key, l_key, u_key) =
+            (super::plan::base_key(label), landmark_key(*j)?, Key::try_labeled('l', label, *j)?);
+        let (Ok(t), Ok(l), Ok(u)) =
+            (values.get::<Pose2>(t_key), values.get::<Point2>(l_key), values.get::<Point2>(u_key))
+        else {
+            parts.push(None);
+            continue;
+        };
+        let (p, dt, dl) = frame_transform(t, l);
+        let mut columns = [factorgraph::VectorValues::new(), factorgraph::VectorValues::new()];
+        for (a, column) in columns.iter_mut().enumerate() {
+            if !fixed.contains(&t_key) {
+                column.insert(t_key, (0..3).map(|c| dt[(a, c)]).collect());
+            }
+            column.insert(l_key, (0..2).map(|c| dl[(a, c)]).collect());
+            column.insert(u_key, (0..2).map(|c| if a == c { -1.0 } else { 0.0 }).collect());
+        }
+        parts.push(Some((p - u, rhs.len())));
+        rhs.extend(columns);
+    }
+    let solved = normal.solve_many(0.0, &rhs)?;
+    let step = &solved[0];
+    Ok(parts
+        .iter()
+        .map(|part| {
+            let (e, at) = part.as_ref()?;
+            let (c0, c1) = (&rhs[*at], &rhs[*at + 1]);
+            let (z0, z1) = (&solved[*at], &solved[*at + 1]);
+            let w = Matrix2::new(c0.dot(z0), c0.dot(z1), c1.dot(z0), c1.dot(z1));
+            let v = e + Vector2::new(c0.dot(step), c1.dot(step));
+            // W is symmetric positive semi-definite: its pseudo-inverse, as in `release_drops`.
+            let eig = w.symmetric_eigen();
+            let top = eig.eigenvalues.max().max(0.0);
+            Some(
+                (0..2)
+                    .map(|i| {
+                        let (lambda, q) = (eig.eigenvalues[i], eig.eigenvectors.column(i));
+                        if lambda > 1e-12 * top && lambda > 0.0 { q.dot(&v).powi(2) / lambda } else { 0.0 }
+                    })
+                    .sum(),
+            )
+        })
+        .collect())
+}
+
 /// Each landmark of `map` (the global map of `values`, `to_out` its frame) with its marginal
 /// covariance from `graph` linearised at `values`; none above the options' limit.
 fn covariances_at(
