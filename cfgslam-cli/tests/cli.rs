@@ -319,11 +319,12 @@ fn import_mrclam_excerpt_then_solve() {
 }
 
 /// Two standard pose graphs imported and solved centrally: CSAIL has no vertex lines (its start
-/// is the composed odometry chain), MIT's loop closures run backwards. Each ends within 1e-3 of
-/// the final cost GTSAM 4.3's Levenberg-Marquardt reaches from the same start (20.275442 and
-/// 385.119492, `python3 bench/compare_gtsam.py --pose-graphs`): each in its own objective, which
-/// differ by terms of third order in the residuals (docs/RESULTS.md). The distributed method
-/// refuses a graph without landmarks, and a bad line is named.
+/// is the composed odometry chain), MIT's loop closures run backwards. With `--pose-error
+/// logmap` (GTSAM's objective) each ends at the final cost GTSAM 4.3's Levenberg-Marquardt
+/// reaches from the same start (20.275442 and 385.119492, `python3 bench/compare_gtsam.py
+/// --pose-graphs`), to the 6 decimals printed; by default (the error pose's coordinates, another
+/// objective that differs by terms of third order in the residuals) within 1e-3 of it. The
+/// distributed method refuses a graph without landmarks, and a bad line is named.
 #[test]
 fn import_g2o_pose_graphs_then_solve() {
     let dir = tmp("pose_graphs");
@@ -340,22 +341,31 @@ fn import_g2o_pose_graphs_then_solve() {
             stdout.contains(&format!("robot {name}: {poses} poses")) && stdout.contains(start),
             "{stdout}"
         );
-        let report = dir.join(format!("{name}.json"));
-        let out = cfgslam(&[
-            "solve",
-            s(&scen),
-            "--method",
-            "centralized",
-            "--out",
-            s(&dir.join(format!("{name}-map.g2o"))),
-            "--report",
-            s(&report),
-        ]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let report: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-        let error = report["final_error"].as_f64().unwrap();
-        assert!((error - gtsam).abs() <= 1e-3 * gtsam, "{name}: final error {error}, GTSAM's {gtsam}");
+        for (pose_error, tolerance) in [("coordinates", 1e-3 * gtsam), ("logmap", 5e-7)] {
+            let report = dir.join(format!("{name}.json"));
+            let map = dir.join(format!("{name}-map.g2o"));
+            let out = cfgslam(&[
+                "solve",
+                s(&scen),
+                "--method",
+                "centralized",
+                "--pose-error",
+                pose_error,
+                "--out",
+                s(&map),
+                "--report",
+                s(&report),
+            ]);
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            let report: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+            assert_eq!(report["pose_error"], pose_error);
+            let error = report["final_error"].as_f64().unwrap();
+            assert!(
+                (error - gtsam).abs() <= tolerance,
+                "{name}, {pose_error}: final error {error}, GTSAM's {gtsam}"
+            );
+        }
         let out = cfgslam(&["solve", s(&scen), "--out", s(&dir.join("d.g2o"))]);
         assert_one_line_error(&out, 1, "no landmarks");
     }

@@ -7,12 +7,14 @@
 //! |---|---|---|
 //! | [`PosePrior`] | `EDGE_PRIOR_SE2` | `local(z, x)` |
 //! | [`Between`] | `EDGE_SE2` | `local(z, x_i⁻¹ x_j)` |
+//!
+//! (with [`PoseError::Logmap`], the two pose factors take `Log(z⁻¹ x)` and `Log(z⁻¹ x_i⁻¹ x_j)`)
 //! | [`BearingRange`] | `BR` | `(wrap(bearing(x, l) − z_b), range(x, l) − z_r)` |
 //! | [`PointInPose`] | `EDGE_SE2_XY` | `x⁻¹ ⊕ l − z` |
 //! | [`PointDisplacement`] | `EDGE_XY_XY` | `(b − a) − z` |
 //! | [`PointPrior`] | `EDGE_PRIOR_XY` | `a − z` |
 
-use crate::geometry::{Point2, Pose2, wrap_angle};
+use crate::geometry::{Point2, Pose2, adjoint, logmap_jacobian, wrap_angle};
 use factorgraph::{FactorGraphError, Key, NoiseModel, Out, Residual, Result};
 use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 
@@ -23,19 +25,41 @@ fn right_jacobian(e: &Pose2) -> Matrix3<f64> {
     j
 }
 
-/// Prior on a pose: `local(z, x)`.
+/// How a pose factor measures its error pose `E = z⁻¹ h(x)`. Both vanish with `E` and agree to
+/// second order in it; they differ where residuals are large (loop closures of a pose graph far
+/// from its optimum), and so do their optima.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseError {
+    /// The coordinates `(x, y, θ)` of `E`: g2o's `EdgeSE2`, and GTSAM's `Pose2` chart when built
+    /// without `GTSAM_POSE2_EXPMAP`.
+    #[default]
+    Coordinates,
+    /// SE(2)'s logarithm `Log(E)` ([`Pose2::logmap`]): GTSAM's `BetweenFactor<Pose2>` and
+    /// `PriorFactor<Pose2>` in its default build, for like-for-like comparisons with it.
+    Logmap,
+}
+
+/// Prior on a pose: `local(z, x)` (or `Log(z⁻¹ x)`, see [`PoseError`]).
 #[derive(Debug, Clone)]
 pub struct PosePrior {
     keys: [Key; 1],
     /// The prior mean.
     pub z: Pose2,
     noise: NoiseModel,
+    error: PoseError,
 }
 
 impl PosePrior {
     /// A prior with the given noise (3 rows: x, y, θ).
     pub fn new(key: Key, z: Pose2, noise: NoiseModel) -> Self {
-        PosePrior { keys: [key], z, noise }
+        PosePrior { keys: [key], z, noise, error: PoseError::Coordinates }
+    }
+
+    /// The same prior measuring its error as `error` says.
+    pub fn with_error(mut self, error: PoseError) -> Self {
+        self.error = error;
+        self
     }
 }
 
@@ -49,25 +73,44 @@ impl Residual for PosePrior {
     }
     fn residual(&self, (x,): (&Pose2,), out: &mut Out<'_>) -> Result<()> {
         let e = self.z.between(x);
-        out.residual(&Vector3::from(e.coords()));
-        out.jacobian(0, &right_jacobian(&e));
+        match self.error {
+            PoseError::Coordinates => {
+                out.residual(&Vector3::from(e.coords()));
+                out.jacobian(0, &right_jacobian(&e));
+            }
+            PoseError::Logmap => {
+                let xi = e.logmap();
+                out.residual(&xi);
+                if out.wants_jacobians() {
+                    out.jacobian(0, &logmap_jacobian(&xi));
+                }
+            }
+        }
         Ok(())
     }
 }
 
-/// Relative pose (odometry, loop closure): `local(z, x_i⁻¹ x_j)`.
+/// Relative pose (odometry, loop closure): `local(z, x_i⁻¹ x_j)` (or `Log(z⁻¹ x_i⁻¹ x_j)`, see
+/// [`PoseError`]).
 #[derive(Debug, Clone)]
 pub struct Between {
     keys: [Key; 2],
     /// The measured relative pose.
     pub z: Pose2,
     noise: NoiseModel,
+    error: PoseError,
 }
 
 impl Between {
     /// Pose `j` seen from pose `i` is `z`.
     pub fn new(i: Key, j: Key, z: Pose2, noise: NoiseModel) -> Self {
-        Between { keys: [i, j], z, noise }
+        Between { keys: [i, j], z, noise, error: PoseError::Coordinates }
+    }
+
+    /// The same factor measuring its error as `error` says.
+    pub fn with_error(mut self, error: PoseError) -> Self {
+        self.error = error;
+        self
     }
 }
 
@@ -82,6 +125,17 @@ impl Residual for Between {
     fn residual(&self, (xi, xj): (&Pose2, &Pose2), out: &mut Out<'_>) -> Result<()> {
         let h = xi.between(xj);
         let e = self.z.between(&h);
+        if self.error == PoseError::Logmap {
+            let xi = e.logmap();
+            out.residual(&xi);
+            if out.wants_jacobians() {
+                // x_j ← x_j ∘ P(δ): E ← E P(δ); x_i ← x_i ∘ P(δ): E ← E (h⁻¹ P(δ)⁻¹ h).
+                let jr = logmap_jacobian(&xi);
+                out.jacobian(0, &(-(jr * adjoint(&h.inverse()))));
+                out.jacobian(1, &jr);
+            }
+            return Ok(());
+        }
         out.residual(&Vector3::from(e.coords()));
         if out.wants_jacobians() {
             // x_i ← x_i ∘ P(δ): E ← z⁻¹ P(δ)⁻¹ h.
@@ -306,6 +360,22 @@ mod tests {
                 Box::new(PointInPose::new(x(0), l(0), pt2, noise2.clone())),
                 Box::new(PointDisplacement::new(l(0), l(1), pt2, noise2.clone())),
                 Box::new(PointPrior::new(l(0), pt2, noise2.clone())),
+                Box::new(PosePrior::new(x(0), z, noise3.clone()).with_error(PoseError::Logmap)),
+                Box::new(Between::new(x(0), x(1), z, noise3.clone()).with_error(PoseError::Logmap)),
+                // Near the identity, where the logarithm's series take over.
+                Box::new(
+                    PosePrior::new(x(0), p0.compose(&Pose2::new(1e-3, -2e-3, 3e-5)), noise3.clone())
+                        .with_error(PoseError::Logmap),
+                ),
+                Box::new(
+                    Between::new(
+                        x(0),
+                        x(1),
+                        p0.between(&p1).compose(&Pose2::new(0.5, 0.2, -2e-5)),
+                        noise3.clone(),
+                    )
+                    .with_error(PoseError::Logmap),
+                ),
             ];
             for f in &factors {
                 assert_jacobians_match(f.as_ref(), &v, 1e-6, 2e-6);

@@ -2,12 +2,14 @@
 //!
 //! **Chart.** `Pose2` uses GTSAM's default chart (not the exponential map):
 //! `x.retract(v) = x ∘ Pose2(v₀, v₁, v₂)` and `x.local(y) = (t, θ)` of `x⁻¹ ∘ y`, angles wrapped to
-//! (−π, π]. Every Jacobian in this crate is with respect to that chart, and factor errors on poses
-//! (`EDGE_SE2`, `EDGE_PRIOR_SE2`) are `local(z, h(x))`, as GTSAM's `BetweenFactor` and
-//! `PriorFactor` define them, so that costs and optima match GTSAM's.
+//! (−π, π]. Every Jacobian in this crate is with respect to that chart. Factor errors on poses
+//! (`EDGE_SE2`, `EDGE_PRIOR_SE2`) are `local(z, h(x))` by default (g2o's `EdgeSE2`; GTSAM built
+//! without `GTSAM_POSE2_EXPMAP`), or SE(2)'s logarithm of `z⁻¹ h(x)`
+//! ([`crate::factors::PoseError::Logmap`]: GTSAM's default build), whose costs and optima match
+//! GTSAM 4.3's.
 
 use factorgraph::Manifold;
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use std::f64::consts::PI;
 
 /// A planar point.
@@ -99,6 +101,52 @@ impl Pose2 {
     pub fn coords(&self) -> [f64; 3] {
         [self.x, self.y, self.theta]
     }
+
+    /// SE(2)'s logarithm (GTSAM's `Pose2::Logmap`): the tangent vector `ξ = (v, θ)` whose
+    /// exponential `(V(θ) v, θ)` is this pose, `θ ∈ (−π, π]`, `v = V(θ)⁻¹ t`.
+    pub fn logmap(&self) -> Vector3<f64> {
+        let (a, b) = inverse_v(self.theta);
+        Vector3::new(a * self.x + b * self.y, -b * self.x + a * self.y, self.theta)
+    }
+}
+
+/// `V(θ)⁻¹ = [[a, b], [−b, a]]` of SE(2)'s exponential: `a = (θ/2) cot(θ/2)`, `b = θ/2`.
+fn inverse_v(theta: f64) -> (f64, f64) {
+    let half = 0.5 * theta;
+    // (θ/2) cot(θ/2) = 1 − θ²/12 − θ⁴/720 − …; the series below 1e-4 rad is exact to round-off.
+    let a = if theta.abs() < 1e-4 { 1.0 - theta * theta / 12.0 } else { half * half.cos() / half.sin() };
+    (a, half)
+}
+
+/// The inverse of SE(2)'s right Jacobian at `ξ = (v, θ)`: `Log(Exp(ξ) ∘ Exp(δ)) ≈ ξ + J⁻¹ δ`.
+/// A pose retracted by this crate's chart (`x ∘ Pose2(δ)`) moves the same way to first order,
+/// so it is also `∂ Log(E ∘ Pose2(δ)) / ∂δ` at 0, `ξ = Log(E)`.
+pub fn logmap_jacobian(xi: &Vector3<f64>) -> Matrix3<f64> {
+    // J_r = [[A, c], [0, 1]] with A = (1/θ) [[s, 1 − cos], [cos − 1, s]] and
+    // c = ((θ v₀ − v₁ + v₁ cos − v₀ s) / θ², (v₀ + θ v₁ − v₀ cos − v₁ s) / θ²), so
+    // J_r⁻¹ = [[A⁻¹, −A⁻¹ c], [0, 1]] with A⁻¹ = V(θ)⁻¹ transposed.
+    let (v0, v1, theta) = (xi[0], xi[1], xi[2]);
+    let (a, b) = inverse_v(theta);
+    let a_inv = Matrix2::new(a, -b, b, a);
+    let c = if theta.abs() < 1e-4 {
+        Vector2::new(-v1 / 2.0 + v0 * theta / 6.0, v0 / 2.0 + v1 * theta / 6.0)
+    } else {
+        let (s, co) = theta.sin_cos();
+        let t2 = theta * theta;
+        Vector2::new((theta * v0 - v1 + v1 * co - v0 * s) / t2, (v0 + theta * v1 - v0 * co - v1 * s) / t2)
+    };
+    let top = -(a_inv * c);
+    let mut j = Matrix3::identity();
+    j.fixed_view_mut::<2, 2>(0, 0).copy_from(&a_inv);
+    j[(0, 2)] = top.x;
+    j[(1, 2)] = top.y;
+    j
+}
+
+/// The adjoint of `t`: for a small motion `δ`, `t ∘ δ ∘ t⁻¹ ≈ Ad_t δ` (x, y, θ order).
+pub fn adjoint(t: &Pose2) -> Matrix3<f64> {
+    let r = t.rotation();
+    Matrix3::new(r[(0, 0)], r[(0, 1)], t.y, r[(1, 0)], r[(1, 1)], -t.x, 0.0, 0.0, 1.0)
 }
 
 impl Manifold for Pose2 {
@@ -203,6 +251,37 @@ mod tests {
     }
 
     /// Values from GTSAM's `testPose2.cpp` (the numbers are facts; the code is ours).
+    #[test]
+    fn logmap_and_its_jacobian_match_gtsam() {
+        // gtsam.Pose2.Logmap (GTSAM 4.3) of these poses.
+        let cases = [
+            ((1.0, 2.0, 0.3), [1.292488725838493, 1.8349774516769843, 0.3]),
+            ((-3.0, 0.5, 3.1), [0.678283137066361, 4.666119477155607, 3.1]),
+            ((0.4, -0.7, -2.0), [0.9568370463737323, -0.04946483115403145, -2.0]),
+            // GTSAM gives (2.000000499991106, 0.9999990000509608): its `θ / (2 − 2 cos θ)`
+            // cancels at small angles; the series `(θ/2) cot(θ/2) = 1 − θ²/12` gives these.
+            ((2.0, 1.0, 1e-6), [2.000000499999833, 0.9999989999999167, 1e-6]),
+        ];
+        for ((x, y, t), expected) in cases {
+            let log = Pose2::new(x, y, t).logmap();
+            assert!((log - Vector3::from(expected)).amax() < 1e-14, "{log:?} against {expected:?}");
+        }
+        // gtsam.Pose2.LogmapDerivative([0.3, -0.4, 1.2]).
+        let expected = Matrix3::new(
+            0.8770175682468613,
+            -0.6,
+            -0.16925439206171533,
+            0.6,
+            0.8770175682468613,
+            -0.19099414391771297,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let j = logmap_jacobian(&Vector3::new(0.3, -0.4, 1.2));
+        assert!((j - expected).amax() < 1e-14, "{j}");
+    }
+
     #[test]
     fn gtsam_pose2_reference_values() {
         // TEST(Pose2, compose_a): pose1 = (M_PI/4, (sqrt(0.5), sqrt(0.5))), pose2 = (M_PI/2, (0, 2)).

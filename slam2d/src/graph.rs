@@ -6,7 +6,9 @@
 //! frame `T^r` is `t{label}0` and its copy of landmark `j` is `l{label}{j}`.
 
 use crate::error::{Result, Slam2dError};
-use crate::factors::{BearingRange, Between, PointDisplacement, PointInPose, PointPrior, PosePrior};
+use crate::factors::{
+    BearingRange, Between, PointDisplacement, PointInPose, PointPrior, PoseError, PosePrior,
+};
 use crate::format::{RobotFile, RobotMeasurement, SharedFile, SharedMeasurement};
 use crate::geometry::{Point2, Pose2};
 use factorgraph::{
@@ -49,6 +51,9 @@ pub struct FactorOptions {
     /// landmark observations; overrides `robust`. A graph built with these options carries the
     /// final kernel (`μ = 1`); the solvers reach its optimum through [`optimize_graph`].
     pub gnc: Option<f64>,
+    /// How the pose factors (`EDGE_SE2`, `EDGE_PRIOR_SE2`) measure their error: the error
+    /// pose's coordinates by default (g2o's `EdgeSE2`), or its logarithm (GTSAM's default).
+    pub pose_error: PoseError,
 }
 
 impl std::fmt::Display for FactorOptions {
@@ -122,7 +127,7 @@ pub fn optimize_graph(
             let params = GncParams { k, last: lm.clone(), ..GncParams::default() }
                 .with_linear_solver(lm.linear_solver);
             let (graph, r) = optimize_gnc(
-                |kernel| build(&FactorOptions { robust: Some(kernel), gnc: None }),
+                |kernel| build(&FactorOptions { robust: Some(kernel), gnc: None, ..*options }),
                 values,
                 fixed,
                 &params,
@@ -170,24 +175,27 @@ pub fn robot_factors(
         match m {
             RobotMeasurement::Between { i, j, z, information } => {
                 let noise = info_noise(DMatrix::from_column_slice(3, 3, information.as_slice()))?;
-                out.push(Box::new(Between::new(pose_key(label, *i)?, pose_key(label, *j)?, *z, noise)));
+                out.push(Box::new(
+                    Between::new(pose_key(label, *i)?, pose_key(label, *j)?, *z, noise)
+                        .with_error(options.pose_error),
+                ));
             }
             RobotMeasurement::PosePrior { i, z, information } => {
                 let noise = info_noise(DMatrix::from_column_slice(3, 3, information.as_slice()))?;
                 match prior_frame {
-                    PriorFrame::Local => out.push(Box::new(PosePrior::new(pose_key(label, *i)?, *z, noise))),
+                    PriorFrame::Local => out.push(Box::new(
+                        PosePrior::new(pose_key(label, *i)?, *z, noise).with_error(options.pose_error),
+                    )),
                     PriorFrame::RelativeToFix => {
                         if *i == robot.fix {
                             // A prior on the pose that defines the frame carries no information.
                             continue;
                         }
                         let rel = fix_value.between(z);
-                        out.push(Box::new(Between::new(
-                            pose_key(label, robot.fix)?,
-                            pose_key(label, *i)?,
-                            rel,
-                            noise,
-                        )));
+                        out.push(Box::new(
+                            Between::new(pose_key(label, robot.fix)?, pose_key(label, *i)?, rel, noise)
+                                .with_error(options.pose_error),
+                        ));
                     }
                 }
             }
@@ -345,11 +353,7 @@ pub struct SolutionCovariances {
     pub bases: BTreeMap<String, Matrix3<f64>>,
 }
 
-/// The adjoint of `t`: for a small motion `δ`, `t ∘ δ ∘ t⁻¹ ≈ Ad_t δ` (x, y, θ order).
-pub fn adjoint(t: &Pose2) -> Matrix3<f64> {
-    let r = t.rotation();
-    Matrix3::new(r[(0, 0)], r[(0, 1)], t.y, r[(1, 0)], r[(1, 1)], -t.x, 0.0, 0.0, 1.0)
-}
+pub use crate::geometry::adjoint;
 
 /// Marginal covariances from a linearisation at the solution (`linear`, in the solve's frame),
 /// in one joint marginal: the landmarks' turned into the output frame by `to_out`, and each

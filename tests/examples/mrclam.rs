@@ -30,8 +30,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
         std::process::exit(1);
     };
-    let cauchy = FactorOptions { robust: Some(factorgraph::RobustKernel::Cauchy { k: 1.0 }), gnc: None };
-    let gnc = FactorOptions { robust: None, gnc: Some(3.0) };
+    let cauchy = FactorOptions {
+        robust: Some(factorgraph::RobustKernel::Cauchy { k: 1.0 }),
+        gnc: None,
+        ..FactorOptions::default()
+    };
+    let gnc = FactorOptions { robust: None, gnc: Some(3.0), ..FactorOptions::default() };
     let incremental = Initialisation::Incremental(IncrementalOptions::default());
     println!(
         "{:<6} {:>14} {:>16} {:>16} {:>16} {:>16} {:>22}",

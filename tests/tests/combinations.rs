@@ -56,6 +56,32 @@ fn every_combination_of_options_runs_and_agrees() {
     }
 }
 
+/// Pose factors measured by SE(2)'s logarithm (`--pose-error logmap`, GTSAM's objective) go
+/// through the whole distributed pipeline: the defaults end at the centralized optimum of that
+/// objective, much closer to it than to the optimum of the default objective.
+#[test]
+fn logmap_pose_errors_compose_with_the_distributed_defaults() {
+    use slam2d::factors::PoseError;
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway] {
+        let scenario = simulate(kind, &SimParams::for_kind(kind), 2).unwrap();
+        let mut central = tests::tight_centralized();
+        central.factors.pose_error = PoseError::Logmap;
+        let logmap = solve_centralized(&scenario, &central).unwrap();
+        let coordinates = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+        let mut options = DistributedOptions::default();
+        options.local.factors.pose_error = PoseError::Logmap;
+        let d = solve_distributed(&scenario, &options).unwrap();
+        let gap = raw_difference(&d.merged.map.landmarks, &logmap.map.landmarks).0;
+        assert!(gap < 1e-6, "{kind:?}: {gap:e} m from the centralized optimum");
+        let apart = raw_difference(&logmap.map.landmarks, &coordinates.map.landmarks).0;
+        eprintln!("{kind:?}: {gap:e} m from the optimum, which is {apart:e} m from the default objective's");
+        assert!(
+            gap < 0.1 * apart,
+            "{kind:?}: the two objectives' optima are {apart:e} m apart, the map {gap:e} m off"
+        );
+    }
+}
+
 /// Every supported combination of the asynchronous run's options runs on box and ends where it
 /// should: keyframes, relinearisation with held segments (which need keyframes, and are refused
 /// without them), the merge, feedback rounds, kept information and association rejection. With

@@ -282,7 +282,11 @@ fn a_cauchy_kernel_rejects_gross_range_outliers() {
         }
     }
     let truth = scenario.truth_landmarks.clone().unwrap();
-    let robust = FactorOptions { robust: Some(factorgraph::RobustKernel::Cauchy { k: 1.0 }), gnc: None };
+    let robust = FactorOptions {
+        robust: Some(factorgraph::RobustKernel::Cauchy { k: 1.0 }),
+        gnc: None,
+        ..FactorOptions::default()
+    };
     let plain_c = solve_centralized(&scenario, &CentralizedOptions::default()).unwrap();
     let robust_c =
         solve_centralized(&scenario, &CentralizedOptions { factors: robust, ..Default::default() }).unwrap();

@@ -29,7 +29,11 @@ fn incremental_initialisation_survives_heading_drift() {
     };
     for seed in 1..=3 {
         let scenario = simulate(kind, &params, seed).unwrap();
-        let factors = FactorOptions { robust: Some(factorgraph::RobustKernel::Cauchy { k: 1.0 }), gnc: None };
+        let factors = FactorOptions {
+            robust: Some(factorgraph::RobustKernel::Cauchy { k: 1.0 }),
+            gnc: None,
+            ..FactorOptions::default()
+        };
         let from_file =
             solve_centralized(&scenario, &CentralizedOptions { factors, ..Default::default() }).unwrap();
         let incremental = solve_centralized(

@@ -68,7 +68,16 @@ pub enum Robust {
     Gnc,
 }
 
-/// The robust-kernel arguments `solve` and `run` share.
+/// How pose factors measure their error.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PoseErrorArg {
+    /// The error pose's coordinates (x, y, θ), as g2o's EdgeSE2.
+    Coordinates,
+    /// The error pose's SE(2) logarithm, as GTSAM's BetweenFactor<Pose2> in its default build.
+    Logmap,
+}
+
+/// The factor arguments (robust kernel, pose error) `solve` and `run` share.
 #[derive(Args)]
 pub struct RobustArgs {
     /// Robust kernel on landmark observations (BR, EDGE_SE2_XY), in the local and the
@@ -79,6 +88,11 @@ pub struct RobustArgs {
     /// cauchy, 3 for gnc).
     #[arg(long)]
     pub robust_scale: Option<f64>,
+    /// How pose factors (EDGE_SE2, EDGE_PRIOR_SE2) measure their error: the error pose's
+    /// coordinates (g2o's EdgeSE2) or its logarithm (GTSAM's default). The two agree near the
+    /// optimum of a consistent graph and differ where residuals are large.
+    #[arg(long, value_enum, default_value_t = PoseErrorArg::Coordinates)]
+    pub pose_error: PoseErrorArg,
 }
 
 impl RobustArgs {
@@ -94,7 +108,11 @@ impl RobustArgs {
             Robust::Cauchy => (Some(factorgraph::RobustKernel::Cauchy { k: scale }), None),
             Robust::Gnc => (None, Some(scale)),
         };
-        Ok(FactorOptions { robust, gnc })
+        let pose_error = match self.pose_error {
+            PoseErrorArg::Coordinates => slam2d::factors::PoseError::Coordinates,
+            PoseErrorArg::Logmap => slam2d::factors::PoseError::Logmap,
+        };
+        Ok(FactorOptions { robust, gnc, pose_error })
     }
 }
 

@@ -147,6 +147,7 @@ struct SolveReport {
     #[serde(skip_serializing_if = "Option::is_none")]
     unplaced_robots: Option<Vec<String>>,
     robust: String,
+    pose_error: slam2d::factors::PoseError,
     init: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     error_per_dof: Option<f64>,
@@ -293,6 +294,7 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
                 raw_measurement_bytes,
                 unplaced_robots: Some(s.unplaced.clone()),
                 robust: factors.to_string(),
+                pose_error: factors.pose_error,
                 init: init.to_string(),
                 error_per_dof: Some(s.fit.normalised()),
                 distributed: None,
@@ -339,6 +341,7 @@ pub fn exec(args: SolveArgs) -> Result<(), CliError> {
                 raw_measurement_bytes,
                 unplaced_robots: None,
                 robust: factors.to_string(),
+                pose_error: factors.pose_error,
                 init: init.to_string(),
                 error_per_dof: None,
                 distributed: Some(DistributedReport {
