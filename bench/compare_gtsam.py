@@ -28,9 +28,11 @@ It creates its own virtualenv (bench/.venv) with gtsam==4.3.0 and numpy on first
     python3 bench/compare_gtsam.py --peers --simulate-city   # ... and factrs, tiny-solver
     python3 bench/compare_gtsam.py --pose-graphs ../shared/data/pose_graphs_2d   # M3500, Intel, MIT, CSAIL
 
-A pose graph (`cfgslam import g2o`) has no landmarks: its rows compare the final costs only, each
-also in the other library's objective (GTSAM's BetweenFactorPose2 measures a residual by Pose2's
-Logmap, cfgslam by the relative pose error's coordinates, as g2o's EdgeSE2 does).
+Every library minimises the same objective: GTSAM's BetweenFactorPose2 measures a relative
+pose's error by Pose2's Logmap, and so do cfgslam (`--pose-error logmap`) and the peers
+(`--logmap`). `--pose-error coordinates` compares cfgslam's default (the error pose's
+coordinates, as g2o's EdgeSE2) instead; each solution is also evaluated in the other's objective.
+A pose graph (`cfgslam import g2o`) has no landmarks: its rows compare the final costs only.
 """
 import argparse
 import json
@@ -43,6 +45,8 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# How cfgslam's and the peers' pose factors measure their errors (--pose-error).
+POSE_ERROR = "logmap"
 VENV = os.path.join(ROOT, "bench", ".venv")
 
 
@@ -160,7 +164,7 @@ def gtsam_solution_in_our_objective(scenario, result, tmp):
                 line = f"VERTEX_XY {f[1]} {float(p[0])!r} {float(p[1])!r}\n"
             dst.write(line)
     report = os.path.join(tmp, "gtsam_start.json")
-    cfgslam("solve", start, "--method", "centralized", "--max-iterations", "1", "--out",
+    cfgslam("solve", start, "--method", "centralized", "--pose-error", POSE_ERROR, "--max-iterations", "1", "--out",
             os.path.join(tmp, "gtsam_start.g2o"), "--report", report)
     return json.load(open(report))["initial_error"]
 
@@ -205,7 +209,8 @@ def run_peer(library, g2o, graph, reps, tmp, threads):
     sol = os.path.join(tmp, f"{library}.sol")
     walls, reports = [], []
     for _ in range(reps):
-        wall, out = timed([peers_binary(), library, g2o, "--solution", sol], env)
+        logmap = ["--logmap"] if POSE_ERROR == "logmap" else []
+        wall, out = timed([peers_binary(), library, g2o, "--solution", sol, *logmap], env)
         walls.append(wall)
         reports.append(json.loads(out))
     r = reports[-1]
@@ -225,7 +230,7 @@ def compare(scenario, reps, tmp, peers=False, original_g2o=None):
     g2o = os.path.join(tmp, "graph.g2o")
     traj = os.path.join(tmp, "trajectories")
     shutil.rmtree(traj, ignore_errors=True)
-    cfgslam("solve", scenario, "--method", "centralized", "--out", os.path.join(tmp, "map.g2o"),
+    cfgslam("solve", scenario, "--method", "centralized", "--pose-error", POSE_ERROR, "--out", os.path.join(tmp, "map.g2o"),
             "--export-graph", g2o, "--trajectories", traj)
     exe = os.path.join(ROOT, "target", "release", "cfgslam")
     # One thread (the comparison's rows) and two (cfgslam's own rows: it linearises on both cores
@@ -233,7 +238,7 @@ def compare(scenario, reps, tmp, peers=False, original_g2o=None):
     ours_times, ours_walls, ours2_times, ours2_walls, report = [], [], [], [], None
     for _ in range(reps):
         for threads, times, walls in ((1, ours_times, ours_walls), (2, ours2_times, ours2_walls)):
-            wall, _ = timed([exe, "solve", scenario, "--method", "centralized", "--threads", str(threads),
+            wall, _ = timed([exe, "solve", scenario, "--method", "centralized", "--pose-error", POSE_ERROR, "--threads", str(threads),
                              "--out", os.path.join(tmp, "map.g2o"), "--report", os.path.join(tmp, "r.json")])
             report = json.load(open(os.path.join(tmp, "r.json")))
             times.append(report["optimize_seconds"])
@@ -261,9 +266,9 @@ def compare(scenario, reps, tmp, peers=False, original_g2o=None):
     common = [j for j in points if j in ours_map]
     # A pose graph has no landmarks: then only the final errors are compared.
     diff = max((np.linalg.norm(result.atPoint2(gtsam.symbol("l", j)) - ours_map[j]) for j in common), default=float("nan"))
-    # Our solution under GTSAM's objective (its BetweenFactorPose2 measures the residual by
-    # Pose2's Logmap, ours by the relative pose's coordinates: the two objectives differ by terms
-    # of third order in the residuals, so each library's own final error is not comparable).
+    # Our solution under GTSAM's objective (with --pose-error coordinates the two objectives
+    # differ by terms of third order in the residuals, so each library's own final error is not
+    # comparable; with logmap, the default, they are the same objective).
     ours_values = gtsam.Values()
     names = sorted(f[len("trajectory_"):-len(".g2o")] for f in os.listdir(traj))
     for r, name in enumerate(names):  # the scenario's robots, in name order, as the export numbers them
@@ -323,7 +328,7 @@ def print_rows(rows, peers):
             line += f" {q['optimize_s']:>17.3f} ({q['iterations']:>2}) {r['ours_s'] / q['optimize_s']:>6.2f}"
         print(line)
     print()
-    print("final cost in cfgslam's objective (the peers minimise it too) and in GTSAM's (Logmap between factors)")
+    print(f"final cost in cfgslam's objective (pose errors by {POSE_ERROR}; the peers minimise it too) and in GTSAM's (Logmap between factors)")
     head = f"{'scenario':<22} {'ours':>16} {'GTSAM in ours':>16}"
     if peers:
         head += "".join(f" {p:>16}" for p in PEERS)
@@ -358,7 +363,11 @@ def main():
     ap.add_argument("--simulate-single", action="store_true", help="simulate one robot of 5,000 and of 20,000 steps (bearing-range) and compare on them")
     ap.add_argument("--pose-graphs", metavar="DIR", help="import manhattan, intel, input_INTEL_g2o, MIT and CSAIL from DIR (cfgslam import g2o) and compare on them")
     ap.add_argument("--peers", action="store_true", help="factrs 0.3 and tiny-solver 0.18 too (bench/peers)")
+    ap.add_argument("--pose-error", choices=["logmap", "coordinates"], default="logmap",
+                    help="how cfgslam and the peers measure pose factors' errors (default logmap: GTSAM's objective)")
     a = ap.parse_args()
+    global POSE_ERROR
+    POSE_ERROR = a.pose_error
     dirs = [(d, None) for d in a.dirs]
     tmp = tempfile.mkdtemp(prefix="compare_gtsam_")
     seed = ["--seed", str(a.seed)]

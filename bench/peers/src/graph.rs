@@ -37,6 +37,9 @@ pub struct Graph {
     pub factors: Vec<Factor>,
     /// The pose held at its start.
     pub fixed: Option<u64>,
+    /// Whether the pose factors measure their error by SE(2)'s logarithm (cfgslam's
+    /// `--pose-error logmap`, GTSAM's default) instead of the error pose's coordinates.
+    pub logmap: bool,
 }
 
 /// What is wrong with the file, and where.

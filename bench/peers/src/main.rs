@@ -2,7 +2,7 @@
 //! `bench/compare_gtsam.py --peers`:
 //!
 //! ```text
-//! cargo run --release --manifest-path bench/peers/Cargo.toml -- factrs|tiny-solver GRAPH [--solution FILE]
+//! cargo run --release --manifest-path bench/peers/Cargo.toml -- factrs|tiny-solver GRAPH [--solution FILE] [--logmap]
 //! ```
 //!
 //! `GRAPH` is what `cfgslam solve DIR --method centralized --export-graph GRAPH` writes. Both
@@ -11,7 +11,8 @@
 //! its own differentiation and linear algebra. One line of JSON goes to standard output: the
 //! seconds spent reading, building and optimising, the iterations (with what the library calls
 //! one), and cfgslam's objective at the start and at the library's solution. `--solution` writes
-//! the solution as `VERTEX_SE2`/`VERTEX_XY` lines.
+//! the solution as `VERTEX_SE2`/`VERTEX_XY` lines. `--logmap` measures the pose factors' errors by
+//! SE(2)'s logarithm (cfgslam's `--pose-error logmap`, GTSAM's default).
 
 mod graph;
 mod objective;
@@ -66,14 +67,17 @@ fn write_solution(path: &str, run: &Run) -> std::io::Result<()> {
 }
 
 fn run(args: &[String]) -> Result<(), String> {
-    let usage = "usage: cfgslam-peers factrs|tiny-solver GRAPH [--solution FILE]";
-    let (library, path, solution) = match args {
+    let usage = "usage: cfgslam-peers factrs|tiny-solver GRAPH [--solution FILE] [--logmap]";
+    let logmap = args.iter().any(|a| a == "--logmap");
+    let args: Vec<&String> = args.iter().filter(|a| *a != "--logmap").collect();
+    let (library, path, solution) = match args.as_slice() {
         [l, g] => (l.as_str(), g.as_str(), None),
-        [l, g, flag, s] if flag == "--solution" => (l.as_str(), g.as_str(), Some(s.as_str())),
+        [l, g, flag, s] if *flag == "--solution" => (l.as_str(), g.as_str(), Some(s.as_str())),
         _ => return Err(usage.to_string()),
     };
     let start = Instant::now();
-    let graph = Graph::read(path).map_err(|e| e.to_string())?;
+    let mut graph = Graph::read(path).map_err(|e| e.to_string())?;
+    graph.logmap = logmap;
     let white = Whitening::of(&graph).map_err(|e| format!("{path}: {e}"))?;
     let read_seconds = start.elapsed().as_secs_f64();
     let stopping = Stopping { relative: 1e-10, absolute: 1e-12, max_iterations: 100 };

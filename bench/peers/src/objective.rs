@@ -3,8 +3,8 @@
 //! `½ Σ ‖W r‖²` in plain `f64` to judge where each library ends.
 //!
 //! The residuals are those of `slam2d::factors`: a relative pose's error is the coordinates
-//! `(x, y, θ)` of `z⁻¹ (x_i⁻¹ x_j)` (g2o's `EdgeSE2`), not Pose2's Logmap as in GTSAM; a bearing
-//! is wrapped to `(−π, π]`.
+//! `(x, y, θ)` of `z⁻¹ (x_i⁻¹ x_j)` (g2o's `EdgeSE2`), or with `logmap` its SE(2) logarithm
+//! (cfgslam's `--pose-error logmap`, GTSAM's `Pose2::Logmap`); a bearing is wrapped to `(−π, π]`.
 
 use std::collections::BTreeMap;
 
@@ -29,20 +29,35 @@ fn to_frame<T: RealField>(x: &[T; 3], p: [T; 2]) -> [T; 2] {
     [co.clone() * dx.clone() + s.clone() * dy.clone(), co * dy - s * dx]
 }
 
-/// The coordinates of `z⁻¹ (x_i⁻¹ x_j)`.
-pub fn between<T: RealField>(z: &Pose, xi: &[T; 3], xj: &[T; 3]) -> [T; 3] {
+/// SE(2)'s logarithm of the pose `e = (x, y, θ)`, `θ` wrapped: `(V(θ)⁻¹ (x, y), θ)` with
+/// `V(θ)⁻¹ = [[a, θ/2], [−θ/2, a]]`, `a = (θ/2) cot(θ/2)` (its series `1 − θ²/12` below 1e-4).
+fn logmap<T: RealField>(e: [T; 3]) -> [T; 3] {
+    let [x, y, th] = e;
+    let half = th.clone() * c(0.5);
+    let a = if th.clone().abs() < c(1e-4) {
+        T::one() - th.clone() * th.clone() / c(12.0)
+    } else {
+        half.clone() * half.clone().cos() / half.clone().sin()
+    };
+    [a.clone() * x.clone() + half.clone() * y.clone(), a * y - half * x, th]
+}
+
+/// The coordinates of `z⁻¹ (x_i⁻¹ x_j)`, or with `logmap` their SE(2) logarithm.
+pub fn between<T: RealField>(z: &Pose, xi: &[T; 3], xj: &[T; 3], logmap_error: bool) -> [T; 3] {
     let h = to_frame(xi, [xj[0].clone(), xj[1].clone()]);
     let th = xj[2].clone() - xi[2].clone();
     let zc = [c::<T>(z[0]), c(z[1]), c(z[2])];
     let e = to_frame(&zc, h);
-    [e[0].clone(), e[1].clone(), wrap(th - zc[2].clone())]
+    let e = [e[0].clone(), e[1].clone(), wrap(th - zc[2].clone())];
+    if logmap_error { logmap(e) } else { e }
 }
 
-/// The coordinates of `z⁻¹ x`.
-pub fn pose_prior<T: RealField>(z: &Pose, x: &[T; 3]) -> [T; 3] {
+/// The coordinates of `z⁻¹ x`, or with `logmap` their SE(2) logarithm.
+pub fn pose_prior<T: RealField>(z: &Pose, x: &[T; 3], logmap_error: bool) -> [T; 3] {
     let zc = [c::<T>(z[0]), c(z[1]), c(z[2])];
     let e = to_frame(&zc, [x[0].clone(), x[1].clone()]);
-    [e[0].clone(), e[1].clone(), wrap(x[2].clone() - zc[2].clone())]
+    let e = [e[0].clone(), e[1].clone(), wrap(x[2].clone() - zc[2].clone())];
+    if logmap_error { logmap(e) } else { e }
 }
 
 /// Bearing and range of `l` from `x`, less the measured ones.
@@ -128,8 +143,12 @@ pub fn cost(
         .enumerate()
         .map(|(k, f)| {
             0.5 * match f {
-                Factor::Between { i, j, z, .. } => sq(&whiten(&white.w[k], between(z, &poses[i], &poses[j]))),
-                Factor::PosePrior { i, z, .. } => sq(&whiten(&white.w[k], pose_prior(z, &poses[i]))),
+                Factor::Between { i, j, z, .. } => {
+                    sq(&whiten(&white.w[k], between(z, &poses[i], &poses[j], graph.logmap)))
+                }
+                Factor::PosePrior { i, z, .. } => {
+                    sq(&whiten(&white.w[k], pose_prior(z, &poses[i], graph.logmap)))
+                }
                 Factor::BearingRange { i, j, bearing, range, .. } => {
                     sq(&whiten(&white.w2(k), bearing_range(*bearing, *range, &poses[i], &points[j])))
                 }

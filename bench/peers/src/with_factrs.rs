@@ -89,10 +89,10 @@ macro_rules! residual2 {
     };
 }
 
-residual2!("cfgslam's `Between`." BetweenCoords { z: Pose }, (SE2, SE2): 6 -> 3,
-    |r, a, b| objective::between(&r.z, &pose(&a), &pose(&b)));
-residual1!("cfgslam's `PosePrior`." PosePriorCoords { z: Pose }, SE2: 3 -> 3,
-    |r, x| objective::pose_prior(&r.z, &pose(&x)));
+residual2!("cfgslam's `Between`." BetweenCoords { z: Pose, logmap: bool }, (SE2, SE2): 6 -> 3,
+    |r, a, b| objective::between(&r.z, &pose(&a), &pose(&b), r.logmap));
+residual1!("cfgslam's `PosePrior`." PosePriorCoords { z: Pose, logmap: bool }, SE2: 3 -> 3,
+    |r, x| objective::pose_prior(&r.z, &pose(&x), r.logmap));
 residual2!("cfgslam's `BearingRange`." BearingRange { bearing: f64, range: f64 }, (SE2, VectorVar2): 5 -> 2,
     |r, x, l| objective::bearing_range(r.bearing, r.range, &pose(&x), &point(&l)));
 residual2!("cfgslam's `PointDisplacement`." PointBetween { z: Point }, (VectorVar2, VectorVar2): 4 -> 2,
@@ -149,12 +149,14 @@ pub fn solve(graph: &Graph, white: &Whitening, stopping: &Stopping) -> Result<Ru
     for (k, f) in graph.factors.iter().enumerate() {
         let factor = match f {
             Factor::Between { i, j, z, .. } => {
-                FactorBuilder::new2(BetweenCoords { z: *z }, X(key(*i)?), X(key(*j)?))
+                FactorBuilder::new2(BetweenCoords { z: *z, logmap: graph.logmap }, X(key(*i)?), X(key(*j)?))
                     .noise(noise3(&white.w[k]))
                     .build()
             }
             Factor::PosePrior { i, z, .. } => {
-                FactorBuilder::new1(PosePriorCoords { z: *z }, X(key(*i)?)).noise(noise3(&white.w[k])).build()
+                FactorBuilder::new1(PosePriorCoords { z: *z, logmap: graph.logmap }, X(key(*i)?))
+                    .noise(noise3(&white.w[k]))
+                    .build()
             }
             Factor::BearingRange { i, j, bearing, range, .. } => FactorBuilder::new2(
                 BearingRange { bearing: *bearing, range: *range },

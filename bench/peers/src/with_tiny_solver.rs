@@ -31,6 +31,7 @@ fn point<T: RealField>(v: &DVector<T>) -> [T; 2] {
 struct Whitened {
     factor: Factor,
     w: Matrix3<f64>,
+    logmap: bool,
 }
 
 impl Whitened {
@@ -44,11 +45,12 @@ impl<T: RealField> TinyFactor<T> for Whitened {
         match &self.factor {
             Factor::Between { z, .. } => DVector::from_row_slice(&objective::whiten(
                 &self.w,
-                objective::between(z, &pose(&p[0]), &pose(&p[1])),
+                objective::between(z, &pose(&p[0]), &pose(&p[1]), self.logmap),
             )),
-            Factor::PosePrior { z, .. } => {
-                DVector::from_row_slice(&objective::whiten(&self.w, objective::pose_prior(z, &pose(&p[0]))))
-            }
+            Factor::PosePrior { z, .. } => DVector::from_row_slice(&objective::whiten(
+                &self.w,
+                objective::pose_prior(z, &pose(&p[0]), self.logmap),
+            )),
             Factor::BearingRange { bearing, range, .. } => DVector::from_row_slice(&objective::whiten(
                 &self.w2(),
                 objective::bearing_range(*bearing, *range, &pose(&p[0]), &point(&p[1])),
@@ -106,7 +108,7 @@ pub fn solve(graph: &Graph, white: &Whitening, stopping: &Stopping) -> Result<Ru
             Factor::PointBetween { a, b, .. } => (2, vec![point_name(*a), point_name(*b)]),
             Factor::PointPrior { a, .. } => (2, vec![point_name(*a)]),
         };
-        let inner = Whitened { factor: f.clone(), w: white.w[k] };
+        let inner = Whitened { factor: f.clone(), w: white.w[k], logmap: graph.logmap };
         let factor: Box<dyn FactorImpl + Send> = if k == 0 {
             Box::new(Counted { inner, linearisations: linearisations.clone() })
         } else {
