@@ -80,6 +80,41 @@ fn loss_and_a_healing_partition_give_the_perfect_network_map() {
     assert!(run.outcome.network.lost > 0 && run.outcome.network.unreachable > 0);
 }
 
+/// Association rejection in an asynchronous run (the defaults, wrong associations injected
+/// into the last robot's map), on a perfect network and with loss: every survivor releases
+/// exactly the wrong copies and ends at the offline solve with rejection. (Before the merges
+/// tested new measurements again, a merge step kept the releases of whatever data a robot had
+/// tested first, and the robots settled on maps metres apart.)
+#[test]
+fn association_rejection_in_an_asynchronous_run_ends_at_the_offline_map() {
+    use slam2d::distributed::association_threshold;
+    use slam2d::sim::inject_wrong_associations;
+    let mut scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 2).unwrap();
+    let last = scenario.robots.len() - 1;
+    let wrong = inject_wrong_associations(&mut scenario, last, 0.3, 2).unwrap();
+    let truth: std::collections::BTreeSet<(String, u64)> =
+        wrong.iter().map(|w| (w.robot.clone(), w.written)).collect();
+    let mut offline_options = DistributedOptions::default();
+    offline_options.merge.reject_associations = Some(association_threshold(1e-6));
+    let offline = solve_distributed(&scenario, &offline_options).unwrap();
+    assert_eq!(offline.merged.released(), truth);
+    for faults in
+        [Faults::default(), Faults { loss: 0.3, duplicate: 0.2, min_delay: 1, max_delay: 3, seed: 2 }]
+    {
+        let mut options = AsyncOptions { faults, ..AsyncOptions::default() };
+        options.merge.reject_associations = Some(association_threshold(1e-6));
+        let run = run_scenario(&scenario, &options, |_, _| {}).unwrap();
+        assert!(run.outcome.converged, "settled in {}", run.outcome.settle_ticks);
+        assert!(run.disagreement < 1e-6, "survivors {:e} m apart", run.disagreement);
+        for f in &run.finals {
+            let m = f.as_ref().unwrap();
+            assert_eq!(m.released(), truth, "loss {}", options.faults.loss);
+            let d = raw_difference(&m.map.landmarks, &offline.merged.map.landmarks).0;
+            assert!(d < 1e-6, "loss {}: {d:e} m from the offline map", options.faults.loss);
+        }
+    }
+}
+
 /// Feedback inside asynchronous runs: after the mission every robot re-condenses its
 /// measurements at its newest global map and publishes that version, until its map moves less
 /// than 1e-9 m. On a perfect network and on one with 30% loss, duplication and delays, every

@@ -9,7 +9,8 @@ use comms::{NodeId, Stats, Version};
 use serde::Serialize;
 use slam2d::Scenario;
 use slam2d::format::write_map_with_covariances;
-use slam2d::score::aligned_error;
+use slam2d::score::{AssociationScore, aligned_error};
+use slam2d::sim::read_wrong_associations;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -163,6 +164,19 @@ pub fn exec(args: RunArgs) -> Result<(), CliError> {
             timeline: &run.timelines[i],
             work: &run.work[i],
         });
+    }
+    // With wrong_associations.txt in the scenario: how the first survivor's map scores them.
+    let survivor = (0..run.robots.len()).find(|&i| run.outcome.nodes[i].1);
+    if let (Some(wrong), Some(m)) =
+        (read_wrong_associations(dir)?, survivor.and_then(|i| run.finals[i].as_ref()))
+    {
+        let s = AssociationScore::of(&wrong, m.rejected.iter().map(|t| (t.robot.as_str(), t.landmark)));
+        say!(
+            "wrong associations: {} injected, {} released, {} of them right",
+            s.injected,
+            s.released,
+            s.right
+        );
     }
     say!(
         "{} after {} settle ticks; survivors' maps {}; {} bytes sent in all ({} maps as deltas), naive approach {} bytes; {:.1} s",

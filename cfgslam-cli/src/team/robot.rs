@@ -49,6 +49,10 @@ pub(crate) struct SlamAgent<'a> {
     rounds: BTreeMap<NodeId, (u32, Vec<(NodeId, Version)>)>,
     /// Each condensation and merge: (tick, seconds).
     pub(super) work: Vec<(u64, f64)>,
+    /// With association rejection, [`SlamAgent::fresh`] when the last merge that tested the
+    /// associations ran: a merge step keeps that merge's releases, so new measurements call for
+    /// a merge that tests them again.
+    tested_on: Option<BTreeMap<NodeId, Version>>,
 }
 
 /// Where a robot's measurements come from.
@@ -121,6 +125,7 @@ impl<'a> SlamAgent<'a> {
             fresh: BTreeMap::new(),
             rounds: BTreeMap::new(),
             work: Vec::new(),
+            tested_on: None,
         }
     }
 
@@ -244,10 +249,15 @@ impl SlamAgent<'_> {
         // from the point the slots' maps were linearised at (`linearised_at`), which is the same
         // for every robot holding the same slots: their global maps agree, the next round's maps
         // share one linearisation point, and the rounds are Gauss-Newton steps of one problem.
-        let step_from = self.global.as_ref().and_then(|g| {
+        // With association rejection, maps on measurements the last full merge did not see are
+        // merged in full again, so that their associations are tested: a step keeps the releases
+        // it starts from, and robots that tested different data would step to different maps.
+        let untested = options.reject_associations.is_some() && self.tested_on.as_ref() != Some(&self.fresh);
+        let step_from = self.global.as_ref().filter(|_| !untested).and_then(|g| {
             let from = linearisation_point(slots, &g.map)?;
             maps.iter().all(|m| from.bases.contains_key(&m.robot)).then_some((g, from))
         });
+        let tests = step_from.is_none() && options.reject_associations.is_some();
         let merged = match step_from {
             Some((g, from)) => merge_step(&maps, shared, &options, &from, &g.released()).map(|mut m| {
                 m.rejected = g.rejected.clone();
@@ -256,6 +266,9 @@ impl SlamAgent<'_> {
             None => merge(&maps, shared, &options),
         };
         self.work.push((tick, started.elapsed().as_secs_f64()));
+        if merged.is_ok() && tests {
+            self.tested_on = Some(self.fresh.clone());
+        }
         if let Ok(m) = merged {
             let rmse = self.truth.and_then(|t| aligned_error(&m.map.landmarks, t)).map(|s| s.rmse);
             self.timeline.push(Sample {
