@@ -78,37 +78,25 @@ pub fn landmark_marginals(map: &ContributedMap) -> Result<BTreeMap<u64, Matrix2<
 }
 
 /// One merge with the copies in `released` not tied to their global landmark, and the statistic
-/// of every kept copy, by the method of `options` (without covariances).
+/// of every kept copy, by the method of `options` (without covariances); from `from` (the
+/// solution of the same maps with other copies released) where the method can start from one
+/// (the merge by substitution).
 fn trial_merge(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
     options: &MergeOptions,
     released: &BTreeSet<(String, u64)>,
     marginals: &Marginals,
+    from: Option<&factorgraph::Values>,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
-    match options.method {
-        MergeMethod::Sqp => {
+    match (options.method, from) {
+        (MergeMethod::Sqp, _) => {
             merge_releasing(maps, shared, options, released, Some(marginals), false, Solve::Converge)
         }
-        MergeMethod::Substitution { polish_step_tol } => {
+        (MergeMethod::Substitution { polish_step_tol }, None) => {
             merge_by_substitution_releasing(maps, shared, options, released, Some(marginals), polish_step_tol)
         }
-    }
-}
-
-/// [`trial_merge`] from `from`, the solution of the same maps with other copies released, where
-/// the method can start from one (the merge by substitution).
-fn trial_from(
-    maps: &[ContributedMap],
-    shared: Option<&SharedFile>,
-    options: &MergeOptions,
-    released: &BTreeSet<(String, u64)>,
-    marginals: &Marginals,
-    from: &factorgraph::Values,
-) -> Result<(MergeResult, Vec<CopyTest>)> {
-    match options.method {
-        MergeMethod::Sqp => trial_merge(maps, shared, options, released, marginals),
-        MergeMethod::Substitution { polish_step_tol } => merge_by_substitution_from(
+        (MergeMethod::Substitution { polish_step_tol }, Some(from)) => merge_by_substitution_from(
             maps,
             shared,
             options,
@@ -148,7 +136,7 @@ pub(super) fn merge_rejecting(
     // that it does not bend towards them; each is then tied back if the merge explains it.
     let plan = MergePlan::new(maps, shared, options)?;
     let mut released = disputed_copies(&plan.robots, &marginals, plan.solve_anchor, threshold);
-    let (mut current, mut tests) = trial_merge(maps, shared, options, &released, &marginals)?;
+    let (mut current, mut tests) = trial_merge(maps, shared, options, &released, &marginals, None)?;
     let mut merges = 1;
     // A disputed copy the merge explains (tying it back would raise χ² by no more than the
     // threshold) is tied back, until none is.
@@ -168,7 +156,8 @@ pub(super) fn merge_rejecting(
         for c in explained {
             released.remove(c);
         }
-        (current, tests) = trial_from(maps, shared, options, &released, &marginals, current.report.values())?;
+        (current, tests) =
+            trial_merge(maps, shared, options, &released, &marginals, Some(current.report.values()))?;
         merges += 1;
     }
     for ((robot, landmark), rise) in released.iter().zip(rises) {
@@ -198,7 +187,7 @@ pub(super) fn merge_rejecting(
                 for c in candidates {
                     let mut trial = released.clone();
                     trial.insert((c.robot.clone(), c.landmark));
-                    let (result, trial_tests) = trial_merge(maps, shared, options, &trial, &marginals)?;
+                    let (result, trial_tests) = trial_merge(maps, shared, options, &trial, &marginals, None)?;
                     merges += 1;
                     let drop = current.report.objective() - result.report.objective();
                     if best.as_ref().is_none_or(|b| drop > b.0) {
@@ -326,7 +315,7 @@ mod tests {
         let marginals: Marginals =
             maps.iter().map(|m| ((m.robot.clone(), m.version), landmark_marginals(m).unwrap())).collect();
         let none = BTreeSet::new();
-        let (merged, tests) = trial_merge(&maps, None, &options, &none, &marginals).unwrap();
+        let (merged, tests) = trial_merge(&maps, None, &options, &none, &marginals, None).unwrap();
         let robot = &scenario.robots[last].name;
         let shared: Vec<(String, u64)> = tests
             .iter()

@@ -466,21 +466,12 @@ pub(super) fn release_drops(
         .iter()
         .map(|p| {
             let Some((c, g, at)) = p else { return 0.0 };
-            let (b0, b1) = (&rhs[*at], &rhs[*at + 1]);
-            let (z0, z1) = (&solved[*at], &solved[*at + 1]);
-            let btz = Matrix2::new(b0.dot(z0), b0.dot(z1), b1.dot(z0), b1.dot(z1));
-            let s = c - btz;
-            let v = g - Vector2::new(b0.dot(step), b1.dot(step));
-            // S is symmetric positive semi-definite: its pseudo-inverse on the directions the
-            // released copy is determined in.
-            let eig = s.symmetric_eigen();
-            let top = eig.eigenvalues.max().max(0.0);
-            (0..2)
-                .map(|i| {
-                    let (lambda, u) = (eig.eigenvalues[i], eig.eigenvectors.column(i));
-                    if lambda > 1e-9 * top && lambda > 0.0 { u.dot(&v).powi(2) / lambda } else { 0.0 }
-                })
-                .sum()
+            let (b, z) = ([&rhs[*at], &rhs[*at + 1]], [&solved[*at], &solved[*at + 1]]);
+            let s = c - products(b, z);
+            let v = g - Vector2::new(b[0].dot(step), b[1].dot(step));
+            // S is symmetric positive semi-definite: on the directions the released copy is
+            // determined in.
+            pseudo_inverse_form(&s, &v, 1e-9)
         })
         .collect())
 }
@@ -546,23 +537,30 @@ pub(super) fn tie_increases(
         .iter()
         .map(|part| {
             let (e, at) = part.as_ref()?;
-            let (c0, c1) = (&rhs[*at], &rhs[*at + 1]);
-            let (z0, z1) = (&solved[*at], &solved[*at + 1]);
-            let w = Matrix2::new(c0.dot(z0), c0.dot(z1), c1.dot(z0), c1.dot(z1));
-            let v = e + Vector2::new(c0.dot(step), c1.dot(step));
-            // W is symmetric positive semi-definite: its pseudo-inverse, as in `release_drops`.
-            let eig = w.symmetric_eigen();
-            let top = eig.eigenvalues.max().max(0.0);
-            Some(
-                (0..2)
-                    .map(|i| {
-                        let (lambda, q) = (eig.eigenvalues[i], eig.eigenvectors.column(i));
-                        if lambda > 1e-12 * top && lambda > 0.0 { q.dot(&v).powi(2) / lambda } else { 0.0 }
-                    })
-                    .sum(),
-            )
+            let (c, z) = ([&rhs[*at], &rhs[*at + 1]], [&solved[*at], &solved[*at + 1]]);
+            let v = e + Vector2::new(c[0].dot(step), c[1].dot(step));
+            // J H⁻¹ Jᵀ is symmetric positive semi-definite.
+            Some(pseudo_inverse_form(&products(c, z), &v, 1e-12))
         })
         .collect())
+}
+
+/// `[bᵢ · zⱼ]`, the 2 x 2 products of two vectors over keys with two others.
+fn products(b: [&factorgraph::VectorValues; 2], z: [&factorgraph::VectorValues; 2]) -> Matrix2<f64> {
+    Matrix2::new(b[0].dot(z[0]), b[0].dot(z[1]), b[1].dot(z[0]), b[1].dot(z[1]))
+}
+
+/// `vᵀ M⁺ v` for a symmetric positive semi-definite `M`, on its directions whose eigenvalue
+/// exceeds `relative` times the largest (the others count 0).
+fn pseudo_inverse_form(m: &Matrix2<f64>, v: &Vector2<f64>, relative: f64) -> f64 {
+    let eig = m.symmetric_eigen();
+    let top = eig.eigenvalues.max().max(0.0);
+    (0..2)
+        .map(|i| {
+            let (lambda, u) = (eig.eigenvalues[i], eig.eigenvectors.column(i));
+            if lambda > relative * top && lambda > 0.0 { u.dot(v).powi(2) / lambda } else { 0.0 }
+        })
+        .sum()
 }
 
 /// Each landmark of `map` (the global map of `values`, `to_out` its frame) with its marginal
