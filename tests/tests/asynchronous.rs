@@ -80,6 +80,46 @@ fn loss_and_a_healing_partition_give_the_perfect_network_map() {
     assert!(run.outcome.network.lost > 0 && run.outcome.network.unreachable > 0);
 }
 
+/// A city of 6 robots x 400 steps run asynchronously with the defaults (all robots in one
+/// process): every survivor ends at the polished centralized optimum. Prints the run's time
+/// against one centralized solve and the robots' work in the first and last quarter of the
+/// mission (`cargo test --release -p tests -- --ignored a_city_of_six --nocapture`, half a
+/// minute; the figures are in docs/RESULTS.md).
+#[test]
+#[ignore]
+fn a_city_of_six_robots_runs_to_the_centralized_optimum() {
+    use slam2d::solve_centralized;
+    let params = SimParams { robots: 6, steps: 400, ..SimParams::for_kind(ScenarioKind::City) };
+    let scenario = simulate(ScenarioKind::City, &params, 1).unwrap();
+    let started = std::time::Instant::now();
+    solve_centralized(&scenario, &slam2d::CentralizedOptions::default()).unwrap();
+    let central_seconds = started.elapsed().as_secs_f64();
+    let optimum = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+    let started = std::time::Instant::now();
+    let run = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
+    let run_seconds = started.elapsed().as_secs_f64();
+    assert!(run.outcome.converged, "settled in {}", run.outcome.settle_ticks);
+    let mut worst = 0.0f64;
+    for f in &run.finals {
+        let d = raw_difference(&f.as_ref().unwrap().map.landmarks, &optimum.map.landmarks).0;
+        worst = worst.max(d);
+    }
+    assert!(worst < 1e-6, "{worst:e} m from the centralized optimum");
+    let quarter = run.steps / 4;
+    let work = |from, to| (0..run.robots.len()).map(|i| run.work_between(i, from, to)).sum::<f64>();
+    eprintln!(
+        "city 6 x 400: run {run_seconds:.2} s, one centralized solve {central_seconds:.2} s ({:.1} x); \
+         {worst:.1e} m from the optimum; robots' work {:.2} s in the first quarter, {:.2} s in the last, \
+         {:.2} s after; {} bytes against {} naive",
+        run_seconds / central_seconds,
+        work(0, quarter),
+        work(run.steps - quarter, run.steps),
+        work(run.steps, u64::MAX),
+        run.bytes_sent(),
+        run.naive_bytes,
+    );
+}
+
 /// Association rejection in an asynchronous run (the defaults, wrong associations injected
 /// into the last robot's map), on a perfect network and with loss: every survivor releases
 /// exactly the wrong copies and ends at the offline solve with rejection. (Before the merges
