@@ -28,7 +28,7 @@ pub(super) const KEPT_PER_ROBOT: usize = 3;
 
 /// One robot's copy of a landmark: its estimate and marginal covariance in the robot's frame.
 #[derive(Clone, Copy)]
-struct Copy {
+struct LocalCopy {
     at: Point2,
     covariance: Matrix2<f64>,
 }
@@ -42,11 +42,12 @@ struct Placed {
 }
 
 /// The copies (robot, landmark) that disagree with the consensus of `robots`' maps, placed
-/// breadth-first from `anchor`. Two copies agree when their difference, both placed, is within
-/// `gate` (a χ²(2) quantile) under the sum of their marginal covariances ([`Marginals`]; copies
-/// without one, such as sightings, take no part). Of a landmark whose copies disagree, the copy
-/// that disagrees with a landmark two or more robots agree on loses; of two copies alone, that
-/// of the robot whose copies disagree more often (as a fraction of its shared copies). No robot
+/// breadth-first from `anchor` ([`place_robots`]). Two copies agree when their difference, both
+/// placed, is within `gate` (a χ²(2) quantile) under the sum of their marginal covariances
+/// ([`Marginals`]; copies without one, such as sightings, take no part). Of a landmark whose
+/// copies disagree, those outside the largest set that agrees with one of them lose (of sets as
+/// large, the set of the robots whose copies disagree least often); of two copies alone, the
+/// copy of the robot whose copies also disagree with third robots' more often loses. No robot
 /// loses so many that fewer than [`KEPT_PER_ROBOT`] of its copies stay tied.
 pub(super) fn disputed_copies(
     robots: &[&ContributedMap],
@@ -54,13 +55,15 @@ pub(super) fn disputed_copies(
     anchor: usize,
     gate: f64,
 ) -> BTreeSet<(String, u64)> {
-    let copies: Vec<BTreeMap<u64, Copy>> = robots
+    let copies: Vec<BTreeMap<u64, LocalCopy>> = robots
         .iter()
         .map(|m| {
             let Some(cov) = marginals.get(&(m.robot.clone(), m.version)) else { return BTreeMap::new() };
             m.landmark_ids()
                 .into_iter()
-                .filter_map(|j| Some((j, Copy { at: m.landmark_estimate(j)?, covariance: *cov.get(&j)? })))
+                .filter_map(|j| {
+                    Some((j, LocalCopy { at: m.landmark_estimate(j)?, covariance: *cov.get(&j)? }))
+                })
                 .collect()
         })
         .collect();
@@ -156,7 +159,7 @@ pub(super) fn disputed_copies(
 /// Every robot that can be placed, in the order placed, with its frame in the anchor's: from
 /// `anchor`, breadth-first, each step places the robot sharing the most landmarks (two or more)
 /// with those placed by [`consensus_alignment`] against the first placed copy of each.
-fn place_robots(copies: &[BTreeMap<u64, Copy>], anchor: usize, gate: f64) -> Vec<(usize, Pose2)> {
+fn place_robots(copies: &[BTreeMap<u64, LocalCopy>], anchor: usize, gate: f64) -> Vec<(usize, Pose2)> {
     let n = copies.len();
     let mut placed = vec![(anchor, Pose2::identity())];
     // The first placed copy of each landmark.
@@ -182,7 +185,7 @@ fn place_robots(copies: &[BTreeMap<u64, Copy>], anchor: usize, gate: f64) -> Vec
             .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)));
         let Some((r, _)) = next else { break };
         done[r] = true;
-        let common: Vec<(Copy, Placed)> =
+        let common: Vec<(LocalCopy, Placed)> =
             copies[r].iter().filter_map(|(j, c)| first.get(j).map(|p| (*c, *p))).collect();
         if let Some(t) = consensus_alignment(&common, gate) {
             placed.push((r, t));
@@ -195,7 +198,7 @@ fn place_robots(copies: &[BTreeMap<u64, Copy>], anchor: usize, gate: f64) -> Vec
 /// The alignment of a robot's copies (`from`) onto the placed ones (`to`) that the most of them
 /// agree with: the largest inlier set over the two-copy alignments, refined by least squares on
 /// its inliers. `None` when no two copies give an alignment with two inliers.
-fn consensus_alignment(common: &[(Copy, Placed)], gate: f64) -> Option<Pose2> {
+fn consensus_alignment(common: &[(LocalCopy, Placed)], gate: f64) -> Option<Pose2> {
     let n = common.len();
     let inliers_of = |t: &Pose2| -> (usize, f64, Vec<bool>) {
         let rot = t.rotation();
