@@ -7,12 +7,13 @@
 //! |---|---|---|
 //! | [`PosePrior`] | `EDGE_PRIOR_SE2` | `local(z, x)` |
 //! | [`Between`] | `EDGE_SE2` | `local(z, x_i⁻¹ x_j)` |
-//!
-//! (with [`PoseError::Logmap`], the two pose factors take `Log(z⁻¹ x)` and `Log(z⁻¹ x_i⁻¹ x_j)`)
 //! | [`BearingRange`] | `BR` | `(wrap(bearing(x, l) − z_b), range(x, l) − z_r)` |
 //! | [`PointInPose`] | `EDGE_SE2_XY` | `x⁻¹ ⊕ l − z` |
 //! | [`PointDisplacement`] | `EDGE_XY_XY` | `(b − a) − z` |
 //! | [`PointPrior`] | `EDGE_PRIOR_XY` | `a − z` |
+//!
+//! With [`PoseError::Logmap`] the two pose factors take `Log(z⁻¹ x)` and `Log(z⁻¹ x_i⁻¹ x_j)`
+//! instead (GTSAM's objective).
 
 use crate::geometry::{Point2, Pose2, adjoint, logmap_jacobian, wrap_angle};
 use factorgraph::{FactorGraphError, Key, NoiseModel, Out, Residual, Result};

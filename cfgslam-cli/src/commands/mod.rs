@@ -73,7 +73,7 @@ pub enum Robust {
 pub enum PoseErrorArg {
     /// The error pose's coordinates (x, y, θ), as g2o's EdgeSE2.
     Coordinates,
-    /// The error pose's SE(2) logarithm, as GTSAM's BetweenFactor<Pose2> in its default build.
+    /// The error pose's SE(2) logarithm, as GTSAM's Pose2 between factor in its default build.
     Logmap,
 }
 
