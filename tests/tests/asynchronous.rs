@@ -21,6 +21,21 @@ fn a_perfect_network_reproduces_the_offline_solution() {
     eprintln!("box over gossip: {} bytes sent vs naive {} bytes", run.bytes_sent(), run.naive_bytes);
 }
 
+/// Each timeline sample carries the robot's bytes at its tick: they grow over the run, the
+/// mission's samples already count what was sent by then, and the last sample is the total.
+#[test]
+fn timeline_samples_carry_the_bytes_of_their_tick() {
+    let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 3).unwrap();
+    let run = run_scenario(&scenario, &AsyncOptions::default(), |_, _| {}).unwrap();
+    for (i, timeline) in run.timelines.iter().enumerate() {
+        let sent: Vec<u64> = timeline.iter().map(|s| s.bytes_sent).collect();
+        assert!(sent.windows(2).all(|w| w[0] <= w[1]), "robot {i}: {sent:?}");
+        assert_eq!(sent.last().copied(), Some(run.outcome.nodes[i].0.bytes_sent), "robot {i}");
+        let during = timeline.iter().filter(|s| s.tick < run.steps).map(|s| s.bytes_sent).max();
+        assert!(during.is_some_and(|b| b > 0), "robot {i}: nothing counted during the mission");
+    }
+}
+
 /// Radio range, 30% loss, duplication, delays, and a robot that dies mid-run: the survivors
 /// converge to identical global maps that still contain the dead robot's last map, and each
 /// equals, bit for bit, the offline merge of the maps its final slots name (every robot's data

@@ -95,21 +95,30 @@ pub fn run_scenario(
         .collect();
     let config =
         RunConfig { steps, max_settle_ticks: options.max_settle_ticks, protocol: options.protocol.clone() };
-    let mut traffic: Vec<(u64, u64)> = vec![(0, 0); names.len()];
+    // Per tick, every robot's bytes sent and received so far.
+    let mut traffic: Vec<Vec<(u64, u64)>> = Vec::new();
     let outcome = {
         let traffic = &mut traffic;
         run(&mut agents, &mut net, &config, |t, nodes| {
-            for (i, n) in nodes.iter().enumerate() {
-                traffic[i] = (n.stats().bytes_sent, n.stats().bytes_received);
+            let now: Vec<(u64, u64)> =
+                nodes.iter().map(|n| (n.stats().bytes_sent, n.stats().bytes_received)).collect();
+            let t = t as usize;
+            if traffic.len() <= t {
+                let last = traffic.last().cloned().unwrap_or_else(|| vec![(0, 0); now.len()]);
+                traffic.resize(t + 1, last);
             }
-            progress(t.min(steps), steps);
+            traffic[t] = now;
+            progress((t as u64).min(steps), steps);
         })
     };
-    for (a, tr) in agents.iter_mut().zip(&traffic) {
-        a.bytes = *tr;
-        if let Some(last) = a.timeline.last_mut() {
-            last.bytes_sent = tr.0;
-            last.bytes_received = tr.1;
+    let total = traffic.last().cloned().unwrap_or_else(|| vec![(0, 0); names.len()]);
+    for (i, a) in agents.iter_mut().enumerate() {
+        a.bytes = total[i];
+        // Each sample takes the bytes at the end of its tick (the final one, after the last
+        // tick, the totals).
+        for s in &mut a.timeline {
+            let at = traffic.get(s.tick as usize).unwrap_or(&total);
+            (s.bytes_sent, s.bytes_received) = at[i];
         }
     }
     let finals: Vec<Option<MergeResult>> = agents.iter().map(|a| a.global.clone()).collect();
