@@ -380,6 +380,49 @@ pub(super) fn merge_by_substitution_from(
     solve_substituted(maps, shared, options, (released, test), polish_step_tol, Some(start))
 }
 
+/// What the score tests of association rejection solve with: the substituted problem of `maps`
+/// (the copies in `released` on their own) linearised at `at`, its normal equations `H = AᵀA`
+/// loaded for one factorisation.
+struct ScoreSystem<'a> {
+    plan: MergePlan<'a>,
+    values: Values,
+    fixed: BTreeSet<Key>,
+    linear: factorgraph::GaussianFactorGraph,
+    /// Per robot, its linearised factors (indices into `linear`).
+    of_robot: Vec<Vec<usize>>,
+    normal: factorgraph::sparse::SparseNormalEquations,
+    /// `Aᵀb`: its solution is the Gauss-Newton step `H⁻¹ g` (0 at an optimum).
+    gradient: factorgraph::VectorValues,
+}
+
+impl<'a> ScoreSystem<'a> {
+    fn new(
+        maps: &'a [ContributedMap],
+        shared: Option<&SharedFile>,
+        options: &MergeOptions,
+        released: &BTreeSet<(String, u64)>,
+        at: &Values,
+    ) -> Result<Self> {
+        let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
+        problem.start_from(at);
+        let SubstitutedProblem { plan, graph, values, fixed, owner } = problem;
+        let mut linear = factorgraph::GaussianFactorGraph::new();
+        let mut of_robot: Vec<Vec<usize>> = vec![Vec::new(); plan.robots.len()];
+        for (f, who) in graph.factors().iter().zip(&owner) {
+            if let Some(l) = f.linearize(&values, &fixed)? {
+                if let Some(r) = who {
+                    of_robot[*r].push(linear.len());
+                }
+                linear.add(l);
+            }
+        }
+        let mut normal = factorgraph::sparse::SparseNormalEquations::new();
+        normal.load(&linear)?;
+        let gradient = linear.gradient(&factorgraph::VectorValues::new()).scaled(-1.0);
+        Ok(ScoreSystem { plan, values, fixed, linear, of_robot, normal, gradient })
+    }
+}
+
 /// The score test of releasing each of `candidates` (robot, landmark) from the merge solved at
 /// `at` (the merge's values with the copies in `released` on their own): how much the merge's
 /// objective `χ²` would drop, to second order, if that copy were its own variable. Releasing a
@@ -401,24 +444,9 @@ pub(super) fn release_drops(
     at: &Values,
     candidates: &[(String, u64)],
 ) -> Result<Vec<f64>> {
-    let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
-    problem.start_from(at);
-    let SubstitutedProblem { plan, graph, values, fixed, owner } = problem;
-    let mut linear = factorgraph::GaussianFactorGraph::new();
-    // Per robot, its linearised factors (indices into `linear`).
-    let mut of_robot: Vec<Vec<usize>> = vec![Vec::new(); plan.robots.len()];
-    for (f, who) in graph.factors().iter().zip(&owner) {
-        if let Some(l) = f.linearize(&values, &fixed)? {
-            if let Some(r) = who {
-                of_robot[*r].push(linear.len());
-            }
-            linear.add(l);
-        }
-    }
-    let mut normal = factorgraph::sparse::SparseNormalEquations::new();
-    normal.load(&linear)?;
-    // `Aᵀb`: its solution is the Gauss-Newton step `H⁻¹ g` (0 at an optimum).
-    let mut rhs = vec![linear.gradient(&factorgraph::VectorValues::new()).scaled(-1.0)];
+    let ScoreSystem { plan, linear, of_robot, mut normal, gradient, .. } =
+        ScoreSystem::new(maps, shared, options, released, at)?;
+    let mut rhs = vec![gradient];
     // Per candidate: J_uᵀJ_u, J_uᵀ b_u and the two columns of B.
     let mut parts = Vec::with_capacity(candidates.len());
     for (robot, j) in candidates {
@@ -496,13 +524,9 @@ pub(super) fn tie_increases(
     at: &Values,
     candidates: &[(String, u64)],
 ) -> Result<Vec<Option<f64>>> {
-    let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
-    problem.start_from(at);
-    let SubstitutedProblem { plan, graph, values, fixed, .. } = problem;
-    let linear = graph.linearize(&values, &fixed)?;
-    let mut normal = factorgraph::sparse::SparseNormalEquations::new();
-    normal.load(&linear)?;
-    let mut rhs = vec![linear.gradient(&factorgraph::VectorValues::new()).scaled(-1.0)];
+    let ScoreSystem { plan, values, fixed, mut normal, gradient, .. } =
+        ScoreSystem::new(maps, shared, options, released, at)?;
+    let mut rhs = vec![gradient];
     // Per candidate: e and where its two columns of Jᵀ start in `rhs`.
     let mut parts = Vec::with_capacity(candidates.len());
     for (robot, j) in candidates {
