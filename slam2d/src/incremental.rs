@@ -23,7 +23,8 @@ pub struct IncrementalOptions {
     /// Poses added between re-optimisations (default 25).
     pub window: usize,
     /// Poses (the latest) free in each re-optimisation (default 100); older poses are held at
-    /// their estimates, so each window costs about the same however long the run.
+    /// their estimates, and so are the landmarks only they observe (those observations drop out
+    /// of the window's solve), so each window costs about the same however long the run.
     pub horizon: usize,
     /// The optimiser after each window (default: at most 8 iterations, relative tolerance 1e-4,
     /// sparse Cholesky).
@@ -140,13 +141,28 @@ pub fn incremental_estimate(robot: &RobotFile, options: &IncrementalOptions) -> 
         sub.fix = if poses.contains_key(&robot.fix) { robot.fix } else { ids[0] };
         // Odometry among held poses carries nothing for this solve.
         let cutoff = end.saturating_sub(options.horizon.max(options.window));
+        let r = |id: &u64| rank.get(id).copied().unwrap_or(usize::MAX);
+        // Landmarks a free pose observes; the others, seen from held poses only, are held
+        // too, and their observations carry nothing for this solve.
+        let free_landmarks: BTreeSet<u64> = sub
+            .measurements
+            .iter()
+            .filter_map(|m| match m {
+                RobotMeasurement::PointInPose { i, l, .. } | RobotMeasurement::BearingRange { i, l, .. }
+                    if r(i) >= cutoff =>
+                {
+                    Some(*l)
+                }
+                _ => None,
+            })
+            .collect();
         let mut active = sub.clone();
         active.measurements.retain(|m| match m {
-            RobotMeasurement::Between { i, j, .. } => {
-                let r = |id: &u64| rank.get(id).copied().unwrap_or(usize::MAX);
-                r(i).max(r(j)) >= cutoff
+            RobotMeasurement::Between { i, j, .. } => r(i).max(r(j)) >= cutoff,
+            RobotMeasurement::PointInPose { l, .. } | RobotMeasurement::BearingRange { l, .. } => {
+                free_landmarks.contains(l)
             }
-            _ => true,
+            RobotMeasurement::PosePrior { .. } => true,
         });
         let (graph, mut values, fix) = crate::graph::local_graph(&active, &factors)?;
         // Poses no factor touches yet stay as placed.
