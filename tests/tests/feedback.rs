@@ -54,16 +54,23 @@ fn feedback_rounds_converge_to_the_centralized_optimum() {
 
 /// A feedback round is one Gauss-Newton step of the centralized problem: from the state the
 /// round linearised at (the previous global map, each robot's poses re-solved with its landmarks
-/// held, placed by its base frame), one Gauss-Newton step of the centralized graph gives the
-/// round's map. Measured: equal to 1.0e-14 (box) and 9.7e-14 m (hallway), where the rounds
-/// themselves move it by 1.4e-2 and 1.2e-1 m; asserted to 1e-10.
+/// held, or as its Bayes net back-substitutes them without
+/// [`slam2d::distributed::LocalOptions::resolve_poses`], placed by its base frame), one
+/// Gauss-Newton step of the centralized graph gives the round's map. Measured: equal to 6.4e-14
+/// (box) and 2.5e-11 m (hallway) with the poses re-solved, 1.8e-12 and 3.1e-12 m without, where
+/// the rounds themselves move it by 1.4e-2 and 1.2e-1 m; asserted to 1e-10.
 #[test]
 fn a_feedback_round_is_one_centralized_gauss_newton_step() {
     use factorgraph::{GaussNewton, LmParams, NonlinearFactorGraph, Values};
     use slam2d::Pose2;
     use slam2d::graph::{FactorOptions, PriorFrame, landmark_key, pose_key, robot_factors, robot_label};
     use std::collections::{BTreeMap, BTreeSet};
-    for kind in [ScenarioKind::Box, ScenarioKind::Hallway] {
+    for (kind, resolve_poses) in [
+        (ScenarioKind::Box, true),
+        (ScenarioKind::Hallway, true),
+        (ScenarioKind::Box, false),
+        (ScenarioKind::Hallway, false),
+    ] {
         let scenario = simulate(kind, &SimParams::for_kind(kind), 6).unwrap();
         let mut graph = NonlinearFactorGraph::new();
         for (r, robot) in scenario.robots.iter().enumerate() {
@@ -74,7 +81,9 @@ fn a_feedback_round_is_one_centralized_gauss_newton_step() {
             }
         }
         let fixed: BTreeSet<_> = [pose_key(robot_label(0).unwrap(), scenario.robots[0].fix).unwrap()].into();
-        let dist = solve_distributed(&scenario, &tight_distributed(1)).unwrap();
+        let mut options = tight_distributed(1);
+        options.local.resolve_poses = resolve_poses;
+        let dist = solve_distributed(&scenario, &options).unwrap();
         let (before, after) = (&dist.history[0], &dist.history[1]);
         let mut state = Values::new();
         for (r, (robot, c)) in scenario.robots.iter().zip(&dist.condensations).enumerate() {
@@ -103,7 +112,9 @@ fn a_feedback_round_is_one_centralized_gauss_newton_step() {
             after.landmarks.keys().map(|j| (*j, *stepped.get(landmark_key(*j).unwrap()).unwrap())).collect();
         let moved = raw_difference(&after.landmarks, &before.landmarks).0;
         let d = raw_difference(&after.landmarks, &gn).0;
-        eprintln!("{kind:?}: round moved the map {moved:.2e} m; round vs Gauss-Newton step {d:.2e} m");
+        eprintln!(
+            "{kind:?} (poses re-solved: {resolve_poses}): round moved the map {moved:.2e} m; round vs Gauss-Newton step {d:.2e} m"
+        );
         assert!(moved > 1e-3, "{kind:?}: {moved:e}");
         assert!(d < 1e-10, "{kind:?}: {d:e}");
     }
@@ -223,6 +234,47 @@ fn refitted_rounds_reach_the_same_optimum() {
                 b.history.len() - 1
             );
             assert!(kept > 0, "{kind:?} {keyframes}: no round refitted");
+            assert!(apart < 1e-8, "{kind:?} {keyframes}: {apart:e} m apart");
+            assert!(off < 1e-6, "{kind:?} {keyframes}: {off:e} m from the optimum");
+        }
+    }
+}
+
+/// Rounds that linearise at the poses the Bayes net back-substitutes (the defaults, without
+/// [`slam2d::distributed::LocalOptions::resolve_poses`]) end where rounds that solve the poses
+/// with the landmarks held end: at the centralized optimum. Every round condenses anew here
+/// (no refits), with dense maps, keyframes every 10 poses and auto ones.
+#[test]
+fn rounds_without_the_local_solve_reach_the_same_optimum() {
+    use slam2d::distributed::Keyframes;
+    for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::City] {
+        let params = match kind {
+            ScenarioKind::City => {
+                SimParams { robots: 3, steps: 200, landmarks: 80, ..SimParams::for_kind(kind) }
+            }
+            _ => SimParams::for_kind(kind),
+        };
+        let scenario = simulate(kind, &params, 6).unwrap();
+        let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
+        for keyframes in [Keyframes::None, Keyframes::Every(10), Keyframes::Auto] {
+            let mut stepped = DistributedOptions::default();
+            stepped.local.partition.keyframes = keyframes;
+            stepped.local.refit_below = None;
+            assert!(!stepped.local.resolve_poses, "the defaults linearise at the back-substituted poses");
+            let solved = DistributedOptions {
+                local: slam2d::distributed::LocalOptions { resolve_poses: true, ..stepped.local.clone() },
+                ..stepped.clone()
+            };
+            let a = solve_distributed(&scenario, &stepped).unwrap();
+            let b = solve_distributed(&scenario, &solved).unwrap();
+            let apart = raw_difference(&a.merged.map.landmarks, &b.merged.map.landmarks).0;
+            let off = raw_difference(&a.merged.map.landmarks, &central.map.landmarks).0;
+            eprintln!(
+                "{kind:?} {keyframes}: {} rounds stepping the poses, {} solving them; {apart:.1e} m apart, {off:.1e} m from the optimum",
+                a.history.len() - 1,
+                b.history.len() - 1
+            );
+            assert!(a.history.len() > 2, "{kind:?} {keyframes}: no feedback round taken");
             assert!(apart < 1e-8, "{kind:?} {keyframes}: {apart:e} m apart");
             assert!(off < 1e-6, "{kind:?} {keyframes}: {off:e} m from the optimum");
         }

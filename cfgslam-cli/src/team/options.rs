@@ -50,7 +50,8 @@ impl Default for AsyncOptions {
     /// substitution, and up to 50 feedback rounds after the mission; a segment linearised anew
     /// keeps its information while its shape holds ([`KEEP_INFORMATION`]), so that it travels as
     /// its right-hand side; feedback rounds near the end refit the previous condensation
-    /// ([`REFIT_BELOW`]): the centralized optimum at the end.
+    /// ([`REFIT_BELOW`]) and the others linearise at the poses their Bayes net gives, without a
+    /// local solve: the centralized optimum at the end.
     /// [`AsyncOptions::paper`] is the paper's method.
     fn default() -> Self {
         let paper = AsyncOptions::paper();
@@ -61,6 +62,7 @@ impl Default for AsyncOptions {
         local.warm_start = true;
         local.keep_information = Some(KEEP_INFORMATION);
         local.refit_below = Some(REFIT_BELOW);
+        local.resolve_poses = false;
         AsyncOptions {
             local,
             merge: MergeOptions {
@@ -107,6 +109,7 @@ impl AsyncOptions {
                 factors: self.local.factors,
                 init: self.local.init.clone(),
                 refit_below: self.local.refit_below,
+                resolve_poses: self.local.resolve_poses,
                 ..defaults.local.clone()
             },
             merge: MergeOptions { covariance_limit: defaults.merge.covariance_limit, ..self.merge.clone() },

@@ -29,7 +29,9 @@ use std::time::Instant;
 /// converges to the centralized optimum. Once `global` moves the robot's landmarks by at most
 /// [`LocalOptions::refit_below`], the round refits `previous` instead (its information kept,
 /// the gradient of the new point: a quasi-Newton step to the same fixed point), without the
-/// local solve and the partial elimination ([`Condensation::refitted`]).
+/// local solve and the partial elimination ([`Condensation::refitted`]). Without
+/// [`LocalOptions::resolve_poses`] and without a robust kernel, a round that condenses anew does
+/// so at the back-substituted poses, without the local solve.
 ///
 /// # Errors
 /// [`Slam2dError::Unplaced`] if `global` has no base frame for this robot; factor-graph
@@ -109,6 +111,14 @@ pub fn recondense_releasing(
     let (point, (mut map, bayes_net, mut supports)) = if refitted {
         let linear = graph.linearize(&start_point, &fixed)?;
         let condensed = refit_at(robot, &linear, &start_point, previous, version, &raw)?;
+        (start_point, condensed)
+    } else if !options.resolve_poses && released.is_empty() && options.factors.kernel().is_none() {
+        // Linearised where the Bayes net puts the poses for the landmarks' move: the merge's
+        // Gauss-Newton step starts from this point as well as from a solved one. (Under a robust
+        // kernel the rounds contract only linearly, and solved poses make each round count.)
+        let linear = graph.linearize(&start_point, &fixed)?;
+        let condensed =
+            condense_at(robot, &linear, &start_point, &previous.map.variables, version, sparse, &raw)?;
         (start_point, condensed)
     } else {
         // With its landmarks held at the team's estimate, the robot's poses (keyframes too) are

@@ -82,6 +82,16 @@ pub struct LocalOptions {
     /// the new gradient (quasi-Newton; the same fixed point). `None` (the paper's): every round
     /// condenses anew. [`REFIT_BELOW`] is the distributed defaults'.
     pub refit_below: Option<f64>,
+    /// In feedback rounds that condense anew, solve the robot's poses again with its landmarks
+    /// held at the team's estimate before linearising (`true`, the default here and the
+    /// paper's), or linearise at the poses the previous condensation's Bayes net gives for the
+    /// merge's move (`false`, the distributed defaults). Either way the merge of the maps is a
+    /// Gauss-Newton step of the whole team's problem from the point linearised at, so the
+    /// rounds end at the same fixed point; without the solve a round costs about half. The
+    /// poses are solved in any case under a robust kernel (the rounds then contract only
+    /// linearly, and solved poses make each count: MRCLAM set 6 with Cauchy still moved 2e-6 m
+    /// after 50 rounds without) and in a round whose merge released some of the robot's copies.
+    pub resolve_poses: bool,
 }
 
 /// The thresholds under which a segment keeps its information
@@ -115,6 +125,7 @@ impl Default for LocalOptions {
             feedback_keep: None,
             keep_information: None,
             refit_below: None,
+            resolve_poses: true,
         }
     }
 }
@@ -300,6 +311,7 @@ impl Default for DistributedOptions {
         let mut local = LocalOptions::default();
         local.partition.keyframes = Keyframes::Auto;
         local.refit_below = Some(REFIT_BELOW);
+        local.resolve_poses = false;
         DistributedOptions {
             local,
             merge: MergeOptions {
