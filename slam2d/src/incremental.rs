@@ -26,6 +26,10 @@ pub struct IncrementalOptions {
     /// their estimates, and so are the landmarks only they observe (those observations drop out
     /// of the window's solve), so each window costs about the same however long the run.
     pub horizon: usize,
+    /// Observations from held poses kept per free landmark in each re-optimisation, the latest
+    /// (default 20): they tie the window to the map behind it, and a landmark seen all along
+    /// does not bring every one of its sightings into every window.
+    pub held_observations: usize,
     /// The optimiser after each window (default: at most 8 iterations, relative tolerance 1e-4,
     /// sparse Cholesky).
     pub lm: LmParams,
@@ -38,6 +42,7 @@ impl Default for IncrementalOptions {
         IncrementalOptions {
             window: 25,
             horizon: 100,
+            held_observations: 20,
             lm: LmParams::default()
                 .with_max_iterations(8)
                 .with_tolerances(1e-4, 1e-6)
@@ -156,14 +161,32 @@ pub fn incremental_estimate(robot: &RobotFile, options: &IncrementalOptions) -> 
                 _ => None,
             })
             .collect();
+        // Of a free landmark's observations from held poses, the latest `held_observations`.
+        let mut held_seen: BTreeMap<u64, usize> = BTreeMap::new();
+        let mut keep: Vec<bool> = sub
+            .measurements
+            .iter()
+            .rev()
+            .map(|m| match m {
+                RobotMeasurement::Between { i, j, .. } => r(i).max(r(j)) >= cutoff,
+                RobotMeasurement::PointInPose { i, l, .. } | RobotMeasurement::BearingRange { i, l, .. } => {
+                    if r(i) >= cutoff {
+                        true
+                    } else if free_landmarks.contains(l) {
+                        let seen = held_seen.entry(*l).or_insert(0);
+                        *seen += 1;
+                        *seen <= options.held_observations
+                    } else {
+                        false
+                    }
+                }
+                RobotMeasurement::PosePrior { .. } => true,
+            })
+            .collect();
+        keep.reverse();
         let mut active = sub.clone();
-        active.measurements.retain(|m| match m {
-            RobotMeasurement::Between { i, j, .. } => r(i).max(r(j)) >= cutoff,
-            RobotMeasurement::PointInPose { l, .. } | RobotMeasurement::BearingRange { l, .. } => {
-                free_landmarks.contains(l)
-            }
-            RobotMeasurement::PosePrior { .. } => true,
-        });
+        let mut kept = keep.into_iter();
+        active.measurements.retain(|_| kept.next().unwrap_or(false));
         let (graph, mut values, fix) = crate::graph::local_graph(&active, &factors)?;
         // Poses no factor touches yet stay as placed.
         let used = graph.keys();

@@ -14,7 +14,9 @@ fn rmse(map: &slam2d::GlobalMap, scenario: &slam2d::Scenario) -> f64 {
 /// Odometry whose heading drifts by 0.1 rad a step (σ), a 120° field of view: on seed 2 the
 /// batch solve from dead reckoning settles in a wrong minimum (the map 32 m off, error 952),
 /// growing windows in time order find the better one (0.27 m, error 798). On every seed the
-/// incremental start ends at an error no higher (to 1e-3) than the start from the file.
+/// incremental start ends at an error no higher (to 1e-3) than the start from the file, and at
+/// the same error (to 1e-6) whether its windows keep every observation from held poses or the
+/// latest 20 per landmark.
 #[test]
 fn incremental_initialisation_survives_heading_drift() {
     let kind = ScenarioKind::City;
@@ -45,7 +47,26 @@ fn incremental_initialisation_survives_heading_drift() {
             },
         )
         .unwrap();
+        // Every observation from held poses in every window, against the default's latest 20 per
+        // landmark: the same optimum.
+        let every = solve_centralized(
+            &scenario,
+            &CentralizedOptions {
+                factors,
+                init: Initialisation::Incremental(IncrementalOptions {
+                    held_observations: usize::MAX,
+                    ..IncrementalOptions::default()
+                }),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let e_every = every.report.final_error;
         let (e_file, e_inc) = (from_file.report.final_error, incremental.report.final_error);
+        assert!(
+            (e_every - e_inc).abs() <= 1e-6 * e_inc,
+            "seed {seed}: {e_every} with every observation, {e_inc}"
+        );
         let (r_file, r_inc) = (rmse(&from_file.map, &scenario), rmse(&incremental.map, &scenario));
         eprintln!(
             "seed {seed}: from file {r_file:.3} m (error {e_file:.1}), incremental {r_inc:.3} m ({e_inc:.1})"
