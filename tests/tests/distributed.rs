@@ -445,7 +445,7 @@ fn a_robot_given_twice_is_refused() {
 /// degree of freedom above [`slam2d::graph::Fit::WRONG_BASIN_PER_DOF`]) is solved again from the
 /// incremental start, and the better optimum kept: on city 16 x 2000 seed 3 one such robot sent
 /// the defaults' map 1.2 m from the centralized optimum, where the feedback rounds diverged after
-/// three. About a minute (`cargo test --release -p tests -- --ignored a_wrong_basin --nocapture`).
+/// three. About 20 s (`cargo test --release -p tests -- --ignored a_wrong_basin --nocapture`).
 #[test]
 #[ignore = "a minute: a city of 16 robots x 2,000 steps"]
 fn a_wrong_basin_of_dead_reckoning_is_left_for_the_incremental_start() {

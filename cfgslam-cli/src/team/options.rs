@@ -50,8 +50,7 @@ impl Default for AsyncOptions {
     /// substitution, and up to 50 feedback rounds after the mission; a segment linearised anew
     /// keeps its information while its shape holds ([`KEEP_INFORMATION`]), so that it travels as
     /// its right-hand side; feedback rounds near the end refit the previous condensation
-    /// ([`REFIT_BELOW`]) and the others linearise at the poses their Bayes net gives, without a
-    /// local solve: the centralized optimum at the end.
+    /// ([`REFIT_BELOW`]): the centralized optimum at the end.
     /// [`AsyncOptions::paper`] is the paper's method.
     fn default() -> Self {
         let paper = AsyncOptions::paper();
@@ -62,7 +61,10 @@ impl Default for AsyncOptions {
         local.warm_start = true;
         local.keep_information = Some(KEEP_INFORMATION);
         local.refit_below = Some(REFIT_BELOW);
-        local.resolve_poses = false;
+        // Rounds that condense anew solve the poses again here (unlike the offline defaults):
+        // linearised at the back-substituted poses, the factors sent after the mission of city
+        // 8 x 1000 took 6% more bytes (20.5 against 19.3 MB) for 25% less feedback work.
+        local.resolve_poses = true;
         AsyncOptions {
             local,
             merge: MergeOptions {
@@ -180,7 +182,10 @@ mod tests {
 
     #[test]
     fn a_run_and_its_offline_solve_share_the_pipeline() {
-        assert_eq!(AsyncOptions::default().offline(), DistributedOptions::default());
+        // The one difference: a run's feedback rounds solve the poses again (fewer bytes).
+        let mut offline_defaults = DistributedOptions::default();
+        offline_defaults.local.resolve_poses = true;
+        assert_eq!(AsyncOptions::default().offline(), offline_defaults);
         assert_eq!(AsyncOptions::paper().offline(), DistributedOptions::paper());
     }
 }

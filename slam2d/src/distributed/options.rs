@@ -83,14 +83,16 @@ pub struct LocalOptions {
     /// condenses anew. [`REFIT_BELOW`] is the distributed defaults'.
     pub refit_below: Option<f64>,
     /// In feedback rounds that condense anew, solve the robot's poses again with its landmarks
-    /// held at the team's estimate before linearising (`true`, the default here and the
-    /// paper's), or linearise at the poses the previous condensation's Bayes net gives for the
-    /// merge's move (`false`, the distributed defaults). Either way the merge of the maps is a
-    /// Gauss-Newton step of the whole team's problem from the point linearised at, so the
-    /// rounds end at the same fixed point; without the solve a round costs about half. The
-    /// poses are solved in any case under a robust kernel (the rounds then contract only
-    /// linearly, and solved poses make each count: MRCLAM set 6 with Cauchy still moved 2e-6 m
-    /// after 50 rounds without) and in a round whose merge released some of the robot's copies.
+    /// held at the team's estimate before linearising (`true`, the default here, with the
+    /// paper's options, and the asynchronous run's, where the factors then travel in fewer
+    /// bytes), or linearise at the poses the previous condensation's Bayes net gives for the
+    /// merge's move (`false`, the offline distributed defaults). Either way the merge of the maps
+    /// is a Gauss-Newton step of the whole team's problem from the point linearised at, so the
+    /// rounds end at the same fixed point; without the solve a round costs about half (with
+    /// dense maps and the SQP merge the rounds then contract somewhat more slowly). The poses are
+    /// solved in any case under a robust kernel (the rounds then contract only linearly, and
+    /// solved poses make each count: MRCLAM set 6 with Cauchy still moved 2e-6 m after 50 rounds
+    /// without) and in a round whose merge released some of the robot's copies.
     pub resolve_poses: bool,
 }
 
