@@ -8,6 +8,17 @@ pub fn reference_dir(name: &str) -> PathBuf {
     data_dir("reference").join(name)
 }
 
+/// The simulation parameters of `kind` that the feedback and merge tests share: the kind's own,
+/// but a city of 3 robots x 200 steps and 80 landmarks (small enough for many solves).
+pub fn small_params(kind: slam2d::ScenarioKind) -> slam2d::SimParams {
+    match kind {
+        slam2d::ScenarioKind::City => {
+            slam2d::SimParams { robots: 3, steps: 200, landmarks: 80, ..slam2d::SimParams::for_kind(kind) }
+        }
+        _ => slam2d::SimParams::for_kind(kind),
+    }
+}
+
 /// This crate's test data folder `name` (`tests/data/`).
 pub fn data_dir(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data").join(name)

@@ -229,12 +229,7 @@ fn sqp_merge_equals_merge_by_substitution() {
     use slam2d::distributed::{Keyframes, merge_by_substitution};
     for keyframes in [Keyframes::None, Keyframes::Every(10)] {
         for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::City] {
-            let params = match kind {
-                ScenarioKind::City => {
-                    SimParams { robots: 3, steps: 200, landmarks: 80, ..SimParams::for_kind(kind) }
-                }
-                _ => SimParams::for_kind(kind),
-            };
+            let params = tests::small_params(kind);
             let scenario = simulate(kind, &params, 7).unwrap();
             let mut local = LocalOptions::default();
             local.partition.keyframes = keyframes;

@@ -35,12 +35,7 @@ fn differences_per_round(scenario: &Scenario, options: &DistributedOptions, labe
 #[test]
 fn feedback_rounds_converge_to_the_centralized_optimum() {
     for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::Tracking, ScenarioKind::City] {
-        let params = match kind {
-            ScenarioKind::City => {
-                SimParams { robots: 3, steps: 200, landmarks: 80, ..SimParams::for_kind(kind) }
-            }
-            _ => SimParams::for_kind(kind),
-        };
+        let params = tests::small_params(kind);
         let scenario = simulate(kind, &params, 6).unwrap();
         let diffs = differences_per_round(&scenario, &tight_distributed(4), &format!("{kind:?}"));
         assert!(diffs[3] < 1e-6, "{kind:?}: {diffs:?}");
@@ -210,12 +205,7 @@ fn feedback_rounds_stop_when_the_map_stops_moving() {
 fn refitted_rounds_reach_the_same_optimum() {
     use slam2d::distributed::Keyframes;
     for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::City] {
-        let params = match kind {
-            ScenarioKind::City => {
-                SimParams { robots: 3, steps: 200, landmarks: 80, ..SimParams::for_kind(kind) }
-            }
-            _ => SimParams::for_kind(kind),
-        };
+        let params = tests::small_params(kind);
         let scenario = simulate(kind, &params, 6).unwrap();
         let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
         for keyframes in [Keyframes::Every(10), Keyframes::Auto] {
@@ -248,12 +238,7 @@ fn refitted_rounds_reach_the_same_optimum() {
 fn rounds_without_the_local_solve_reach_the_same_optimum() {
     use slam2d::distributed::Keyframes;
     for kind in [ScenarioKind::Box, ScenarioKind::Hallway, ScenarioKind::City] {
-        let params = match kind {
-            ScenarioKind::City => {
-                SimParams { robots: 3, steps: 200, landmarks: 80, ..SimParams::for_kind(kind) }
-            }
-            _ => SimParams::for_kind(kind),
-        };
+        let params = tests::small_params(kind);
         let scenario = simulate(kind, &params, 6).unwrap();
         let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
         for keyframes in [Keyframes::None, Keyframes::Every(10), Keyframes::Auto] {
