@@ -103,8 +103,10 @@ pub fn recondense_releasing(
     // Sightings travel as measured, whatever the linearisation point.
     let raw = raw_landmarks(previous);
     // Near the fixed point a round refits the previous condensation (quasi-Newton), where it
-    // covers the same graph and the merge moved every copy.
+    // covers the same graph and the merge moved every copy. Under a robust kernel the weights
+    // change from round to round and the kept information contracts too slowly.
     let refitted = options.refit_below.is_some_and(|t| shift <= t)
+        && options.factors.kernel().is_none()
         && released.is_empty()
         && keyframes.is_some()
         && can_refit(previous, robot);

@@ -80,7 +80,9 @@ pub struct LocalOptions {
     /// instead of solving its graph with them held and condensing it anew: one linearisation at
     /// the new point and one pass over the previous Bayes net, the previous information with
     /// the new gradient (quasi-Newton; the same fixed point). `None` (the paper's): every round
-    /// condenses anew. [`REFIT_BELOW`] is the distributed defaults'.
+    /// condenses anew. [`REFIT_BELOW`] is the distributed defaults'. Under a robust kernel every
+    /// round condenses anew: refitted rounds contracted too slowly (MRCLAM set 6 with Cauchy
+    /// still moved 1.4e-7 m after 50 rounds, against 42 rounds to 1e-9 m condensing anew).
     pub refit_below: Option<f64>,
     /// In feedback rounds that condense anew, solve the robot's poses again with its landmarks
     /// held at the team's estimate before linearising (`true`, the default here, with the
