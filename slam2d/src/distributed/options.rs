@@ -93,8 +93,9 @@ pub struct LocalOptions {
     /// rounds end at the same fixed point; without the solve a round costs about half (with
     /// dense maps and the SQP merge the rounds then contract somewhat more slowly). The poses are
     /// solved in any case under a robust kernel (the rounds then contract only linearly, and
-    /// solved poses make each count: MRCLAM set 6 with Cauchy still moved 2e-6 m after 50 rounds
-    /// without) and in a round whose merge released some of the robot's copies.
+    /// solved poses make each count: MRCLAM set 6 with Cauchy still moved 8e-7 m after 50 rounds
+    /// without, against 42 rounds to 1e-9 m with) and in a round whose merge released some of
+    /// the robot's copies.
     pub resolve_poses: bool,
 }
 
