@@ -102,22 +102,23 @@ pub fn recondense_releasing(
         && previous.map.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_)));
     // Sightings travel as measured, whatever the linearisation point.
     let raw = raw_landmarks(previous);
+    // The shortcuts below need a plain round: the merge moved every copy, and no robust kernel,
+    // whose weights change from round to round (the rounds then contract only linearly, and
+    // with kept information or unsolved poses too slowly).
+    let plain = released.is_empty() && options.factors.kernel().is_none();
     // Near the fixed point a round refits the previous condensation (quasi-Newton), where it
-    // covers the same graph and the merge moved every copy. Under a robust kernel the weights
-    // change from round to round and the kept information contracts too slowly.
-    let refitted = options.refit_below.is_some_and(|t| shift <= t)
-        && options.factors.kernel().is_none()
-        && released.is_empty()
+    // covers the same graph.
+    let refitted = plain
+        && options.refit_below.is_some_and(|t| shift <= t)
         && keyframes.is_some()
         && can_refit(previous, robot);
     let (point, (mut map, bayes_net, mut supports)) = if refitted {
         let linear = graph.linearize(&start_point, &fixed)?;
         let condensed = refit_at(robot, &linear, &start_point, previous, version, &raw)?;
         (start_point, condensed)
-    } else if !options.resolve_poses && released.is_empty() && options.factors.kernel().is_none() {
+    } else if plain && !options.resolve_poses {
         // Linearised where the Bayes net puts the poses for the landmarks' move: the merge's
-        // Gauss-Newton step starts from this point as well as from a solved one. (Under a robust
-        // kernel the rounds contract only linearly, and solved poses make each round count.)
+        // Gauss-Newton step starts from this point as well as from a solved one.
         let linear = graph.linearize(&start_point, &fixed)?;
         let condensed =
             condense_at(robot, &linear, &start_point, &previous.map.variables, version, sparse, &raw)?;
