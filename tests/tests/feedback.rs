@@ -197,6 +197,21 @@ fn feedback_rounds_stop_when_the_map_stops_moving() {
     assert_eq!(solve_distributed(&scenario, &loose).unwrap().history.len(), 2);
 }
 
+/// `first` and `second` solved on `scenario`: both solutions, how far apart their maps are, and
+/// how far the first is from `central`'s (largest raw landmark differences).
+fn both_ways(
+    scenario: &Scenario,
+    central: &slam2d::CentralizedSolution,
+    first: &DistributedOptions,
+    second: &DistributedOptions,
+) -> (slam2d::DistributedSolution, slam2d::DistributedSolution, f64, f64) {
+    let a = solve_distributed(scenario, first).unwrap();
+    let b = solve_distributed(scenario, second).unwrap();
+    let apart = raw_difference(&a.merged.map.landmarks, &b.merged.map.landmarks).0;
+    let off = raw_difference(&a.merged.map.landmarks, &central.map.landmarks).0;
+    (a, b, apart, off)
+}
+
 /// Rounds that refit the previous condensation near the fixed point (the defaults,
 /// [`slam2d::distributed::LocalOptions::refit_below`]: quasi-Newton steps) end where rounds that
 /// condense anew every time do (Gauss-Newton steps): at the centralized optimum. Sparse maps
@@ -213,11 +228,8 @@ fn refitted_rounds_reach_the_same_optimum() {
             refitted.local.partition.keyframes = keyframes;
             let mut condensed = refitted.clone();
             condensed.local.refit_below = None;
-            let a = solve_distributed(&scenario, &refitted).unwrap();
-            let b = solve_distributed(&scenario, &condensed).unwrap();
+            let (a, b, apart, off) = both_ways(&scenario, &central, &refitted, &condensed);
             let kept = a.condensations.iter().filter(|c| c.refitted).count();
-            let apart = raw_difference(&a.merged.map.landmarks, &b.merged.map.landmarks).0;
-            let off = raw_difference(&a.merged.map.landmarks, &central.map.landmarks).0;
             eprintln!(
                 "{kind:?} {keyframes}: {} rounds refitting ({kept} robots refitted in the last round), {} condensing; {apart:.1e} m apart, {off:.1e} m from the optimum",
                 a.history.len() - 1,
@@ -250,10 +262,7 @@ fn rounds_without_the_local_solve_reach_the_same_optimum() {
                 local: slam2d::distributed::LocalOptions { resolve_poses: true, ..stepped.local.clone() },
                 ..stepped.clone()
             };
-            let a = solve_distributed(&scenario, &stepped).unwrap();
-            let b = solve_distributed(&scenario, &solved).unwrap();
-            let apart = raw_difference(&a.merged.map.landmarks, &b.merged.map.landmarks).0;
-            let off = raw_difference(&a.merged.map.landmarks, &central.map.landmarks).0;
+            let (a, b, apart, off) = both_ways(&scenario, &central, &stepped, &solved);
             eprintln!(
                 "{kind:?} {keyframes}: {} rounds stepping the poses, {} solving them; {apart:.1e} m apart, {off:.1e} m from the optimum",
                 a.history.len() - 1,
