@@ -662,10 +662,6 @@ mod tests {
         ab.transpose() * &ab
     }
 
-    /// The blocked QR of a step without hard rows gives the conditional of the column-by-column
-    /// path up to the signs of its rows, and a new factor with the same information, with and
-    /// without damping, on steps of every shape (fewer rows than columns, separators that the
-    /// step leaves rank deficient, several frontals).
     /// Random steps: 2-10 keys of width 1-3, 2-8 factors over most of them with 1-5 rows each,
     /// 1-3 frontals.
     fn random_steps() -> Vec<(Vec<JacobianFactor>, Vec<Key>)> {
@@ -703,8 +699,8 @@ mod tests {
     }
 
     /// The blocked QR of a step without hard rows gives the conditional of the column-by-column
-    /// path up to the signs of its rows, and a new factor with the same information, with and
-    /// without damping, on steps of every shape (fewer rows than columns, separators that the
+    /// path up to the signs of its rows, and a new factor with the same information (up to the
+    /// error's constant), with and without damping, on steps of every shape (fewer rows than columns, separators that the
     /// step leaves rank deficient, several frontals).
     #[test]
     fn blocked_qr_equals_the_column_by_column_path() {
