@@ -51,8 +51,9 @@ pub(crate) struct FrontWorkspace {
 struct QrBuffers {
     matrix: Mat<f64>,
     leads: Vec<usize>,
-    /// `(first nonzero column, row as stacked)`, sorted; then `dest`: each stacked row's place.
+    /// `(first nonzero column, row as stacked)` of every row, sorted.
     order: Vec<(usize, usize)>,
+    /// Each row's place in `matrix`, by its place in the stack.
     dest: Vec<usize>,
     /// The first column of each block of the factor being stacked.
     block_cols: Vec<usize>,
@@ -568,11 +569,12 @@ fn eliminate_by_columns(
 }
 
 /// [`eliminate_front`] for a step without hard rows: one Householder QR (faer's blocked QR, by
-/// panels over the rows they reach) of the whole stack `[A_f A_s | b]`, whose first rows are the conditional and the next ones the new
-/// factor. The conditional is the column-by-column path's up to the signs of its rows. Where the
-/// separator columns are rank deficient (information on them comes from later steps) the new
-/// factor's rows are another square root of the same information `[A_s b]ᵀ[A_s b]`: the rows
-/// with a negligible separator part are dropped, as the column-by-column path drops them.
+/// panels over the rows they reach) of the whole stack `[A_f A_s | b]`, whose first rows are the
+/// conditional and the next ones the new factor. The conditional is the column-by-column path's
+/// up to the signs of its rows. Where the separator columns are rank deficient (information on
+/// them comes from later steps) the new factor's rows are another square root of the same
+/// information `[A_s b]ᵀ[A_s b]`: the rows with a negligible separator part are dropped, as the
+/// column-by-column path drops them.
 fn eliminate_soft(
     ws: &mut FrontWorkspace,
     factors: &[&JacobianFactor],
