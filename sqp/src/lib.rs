@@ -35,7 +35,11 @@
 //! along the QP step, `∇fᵀd − μ‖c‖₁`, is negative whenever the QP Hessian is positive definite, so
 //! a descent step always exists. When the line search fails, Levenberg-Marquardt damping `μ_d` is
 //! added to the QP objective and raised tenfold until a step is accepted; it decays after full
-//! steps.
+//! steps. Near the solution the merit's change falls below its round-off, which the penalty term
+//! dominates (`μ` times the round-off of every constraint); between points feasible to
+//! `feasibility_tol`, a full step is then accepted when the objective's predicted and actual
+//! changes are within the objective's own round-off, so the iteration goes on to the last digits
+//! instead of stalling.
 //!
 //! **Stopping.** Converged when `‖c(x)‖_∞ ≤ feasibility_tol` and the KKT stationarity
 //! `‖∇f + J_cᵀλ‖_∞ ≤ stationarity_tol · max(1, ‖∇f‖_∞)`, with `λ` the least-squares multipliers at

@@ -201,13 +201,30 @@ fn linearize(problem: &ConstrainedFactorGraph, x: &Values) -> Result<Linearizati
     Ok(Linearization { objective, constraints, f, c_l1, c_inf })
 }
 
-fn merit(problem: &ConstrainedFactorGraph, x: &Values, mu: f64) -> Result<f64> {
-    let f = 2.0 * problem.soft.error(x)?;
-    let mut c = 0.0;
-    for k in &problem.constraints {
-        c += k.evaluate(x, false)?.0.iter().map(|v| v.abs()).sum::<f64>();
+/// The objective `f` at `x` and its constraints' violation, in the l1 and the ∞ norm.
+struct Merit {
+    f: f64,
+    c_l1: f64,
+    c_inf: f64,
+}
+
+impl Merit {
+    fn at(problem: &ConstrainedFactorGraph, x: &Values) -> Result<Self> {
+        let f = 2.0 * problem.soft.error(x)?;
+        let (mut c_l1, mut c_inf) = (0.0, 0.0f64);
+        for k in &problem.constraints {
+            for v in k.evaluate(x, false)?.0.iter() {
+                c_l1 += v.abs();
+                c_inf = c_inf.max(v.abs());
+            }
+        }
+        Ok(Merit { f, c_l1, c_inf })
     }
-    Ok(f + mu * c)
+
+    /// The l1 merit function with penalty `mu`.
+    fn phi(&self, mu: f64) -> f64 {
+        self.f + mu * self.c_l1
+    }
 }
 
 /// Sequential Quadratic Programming over a constrained factor graph.
@@ -295,16 +312,26 @@ impl Sqp {
                 let mut found = None;
                 while alpha >= p.min_step_length {
                     let candidate = x.retract(&sol.step.scaled(alpha))?;
-                    if let Ok(phi) = merit(problem, &candidate, mu)
+                    if let Ok(m) = Merit::at(problem, &candidate)
+                        && let phi = m.phi(mu)
                         && phi.is_finite()
                         && (phi <= phi0 + p.armijo * alpha * directional.min(0.0)
                             // Near the solution the merit's change is below its round-off
                             // (f is a sum of many squares): a full step whose predicted
                             // decrease is that small cannot be judged by the merit, so it is
-                            // accepted when the merit does not grow beyond round-off.
+                            // accepted when the merit does not grow beyond round-off ...
                             || (alpha == 1.0
                                 && -directional <= MERIT_ROUNDOFF * phi0.abs().max(1.0)
-                                && phi <= phi0 + MERIT_ROUNDOFF * phi0.abs().max(1.0)))
+                                && phi <= phi0 + MERIT_ROUNDOFF * phi0.abs().max(1.0))
+                            // ... or, between points feasible to the tolerance, where the
+                            // penalty's change is the round-off of the constraints times `mu`
+                            // (on a hallway, 354 · 3e-13, above the objective's own), when the
+                            // objective's predicted and actual changes are within its round-off.
+                            || (alpha == 1.0
+                                && lin.c_inf <= p.feasibility_tol
+                                && m.c_inf <= p.feasibility_tol
+                                && grad.dot(&sol.step).abs() <= MERIT_ROUNDOFF * lin.f.abs().max(1.0)
+                                && m.f <= lin.f + MERIT_ROUNDOFF * lin.f.abs().max(1.0)))
                     {
                         found = Some((candidate, phi));
                         break;

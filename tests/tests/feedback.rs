@@ -162,16 +162,13 @@ fn feedback_rounds_by_substitution_take_the_same_steps() {
                 gaps.iter().map(|d| format!("{d:.1e}")).collect::<Vec<_>>()
             );
             assert_eq!(a.history.len(), b.history.len());
-            // The first merges differ by where each solver stopped. On the hallway SQP's line
-            // search stalls once the merit (115) changes by its round-off, at a stationarity of
-            // 1e-7 to 7e-7 whose place depends on the last bits of the maps: measured 5.6e-8 m
-            // and, with other bits of the same maps, 2.3e-7 m (SQP with tolerances of 1e-15 ends
-            // 5.6e-10 m from the substitution). The rounds are Gauss-Newton steps to the same
-            // fixed point; the substitution solves in a frame centred on the landmarks, a chart of
-            // the base frames that changes a step at second order, so a round differs from SQP's
-            // by a small fraction of its distance from the optimum (measured: at most 0.05 of
-            // it), and the last rounds agree.
-            assert!(gaps[0] < 1e-6, "{label}: the first merges differ by {:e} m", gaps[0]);
+            // The first merges solve the same problem to the solvers' tolerances: measured
+            // 7.1e-15 m (box) and 1.2e-13 m (hallway). The rounds are Gauss-Newton steps to the
+            // same fixed point; the substitution solves in a frame centred on the landmarks, a
+            // chart of the base frames that changes a step at second order, so a round differs
+            // from SQP's by a small fraction of its distance from the optimum (measured: at most
+            // 0.05 of it), and the last rounds agree.
+            assert!(gaps[0] < 1e-9, "{label}: the first merges differ by {:e} m", gaps[0]);
             let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
             for (round, (d, x)) in gaps.iter().zip(&a.history).enumerate().skip(1) {
                 let distance = raw_difference(&x.landmarks, &central.map.landmarks).0;
