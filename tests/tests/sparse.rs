@@ -52,11 +52,11 @@ fn sparse_maps_merge_to_the_same_map_as_dense_ones() {
             );
             let sighted: usize = sparse.condensations.iter().map(|c| c.map.sightings.len()).sum();
             if sighted == 0 {
-                // Measured (sequential): shape 4e-15 to 1.3e-9 (hallway) after alignment,
-                // placement up to 1.4e-8 (the weak rigid mode about the anchor, which the SQP's
-                // step tolerance of 1e-13 leaves loosest). Bounds: 1e-8 on shape, 1e-7 on
-                // placement.
-                assert!(aligned < 1e-8 && diff < 1e-7, "{kind:?} {k:?}: {aligned} aligned, {diff} raw");
+                // Measured (sequential): shape 7e-15 to 3.5e-12 (city) after alignment,
+                // placement up to 1.0e-11 (box; the weak rigid mode about the anchor). Before
+                // SQP judged its last full steps by the objective, its line search stalled at
+                // the merit's round-off and left up to 1.3e-9 and 1.4e-8. Bounds: 1e-9 on both.
+                assert!(aligned < 1e-9 && diff < 1e-9, "{kind:?} {k:?}: {aligned} aligned, {diff} raw");
             } else {
                 // Tracking's stationary robots see every target once, from their FIX pose:
                 // Auto sends those sightings as measured, so the merge holds the measurements
