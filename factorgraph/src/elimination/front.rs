@@ -10,7 +10,7 @@ use faer::linalg::householder::{
     apply_block_householder_sequence_transpose_on_the_left_in_place_with_conj,
 };
 use faer::linalg::qr::no_pivoting::factor::{qr_in_place, qr_in_place_scratch, recommended_block_size};
-use faer::{Conj, Mat, Par};
+use faer::{Conj, Mat, MatRef, Par};
 use std::collections::HashMap;
 
 /// A hard row's pivot must be at least this fraction of the row's largest entry.
@@ -55,8 +55,8 @@ struct QrBuffers {
     order: Vec<(usize, usize)>,
     /// Each row's place in `matrix`, by its place in the stack.
     dest: Vec<usize>,
-    /// The first column of each block of the factor being stacked.
-    block_cols: Vec<usize>,
+    /// `(first column, block)` of each block of the factor being stacked.
+    block_cols: Vec<(usize, usize)>,
     coeff: Mat<f64>,
     scratch: Option<(MemBuffer, usize)>,
 }
@@ -90,19 +90,28 @@ impl QrBuffers {
     ) -> usize {
         self.order.clear();
         for f in factors {
+            let a = f.matrix();
+            let first = self.order.len();
+            self.order.extend((first..first + f.rows()).map(|stacked| (ncols, stacked)));
+            // The blocks in column order, each column in turn: the first nonzero found in a row
+            // is its leading one.
             self.block_cols.clear();
-            self.block_cols.extend(f.keys().iter().map(|k| col_of[k]));
-            for r in 0..f.rows() {
-                let mut lead = ncols;
-                for (i, &c0) in self.block_cols.iter().enumerate() {
-                    if c0 < lead {
-                        let block = f.block(i);
-                        if let Some(c) = (0..block.ncols()).find(|&c| block[(r, c)] != 0.0) {
-                            lead = lead.min(c0 + c);
+            self.block_cols.extend(f.keys().iter().enumerate().map(|(i, k)| (col_of[k], i)));
+            self.block_cols.sort_unstable();
+            let mut unset = f.rows();
+            'blocks: for &(c0, i) in &self.block_cols {
+                for c in 0..f.block_dim(i) {
+                    let column = column_slice(a, f.block_offset(i) + c);
+                    for (r, lead) in self.order[first..].iter_mut().enumerate() {
+                        if lead.0 == ncols && column[r] != 0.0 {
+                            lead.0 = c0 + c;
+                            unset -= 1;
                         }
                     }
+                    if unset == 0 {
+                        break 'blocks;
+                    }
                 }
-                self.order.push((lead, self.order.len()));
             }
         }
         for c in 0..damping_rows {
@@ -122,13 +131,14 @@ impl QrBuffers {
         let mut r0 = 0;
         for f in factors {
             let dest = &self.dest[r0..r0 + f.rows()];
+            let a = f.matrix();
             for (i, k) in f.keys().iter().enumerate() {
                 let c0 = col_of[k];
-                let block = f.block(i);
-                for c in 0..block.ncols() {
-                    let column = self.matrix.col_as_slice_mut(c0 + c);
-                    for (r, &to) in dest.iter().enumerate() {
-                        column[to] = block[(r, c)];
+                for c in 0..f.block_dim(i) {
+                    let from = column_slice(a, f.block_offset(i) + c);
+                    let to = self.matrix.col_as_slice_mut(c0 + c);
+                    for (&at, &v) in dest.iter().zip(from) {
+                        to[at] = v;
                     }
                 }
             }
@@ -389,6 +399,15 @@ impl FrontWorkspace {
             self.hard.push(false);
         }
         rows
+    }
+}
+
+/// Column `j` of a factor's matrix as a slice: a `Mat`'s columns are contiguous.
+fn column_slice(a: MatRef<'_, f64>, j: usize) -> &[f64] {
+    let column = a.col(j);
+    match column.try_as_col_major() {
+        Some(c) => c.as_slice(),
+        None => unreachable!("a JacobianFactor's matrix is a Mat, whose columns are contiguous"),
     }
 }
 
