@@ -308,6 +308,7 @@ impl Sqp {
                 let phi0 = lin.f + mu * lin.c_l1;
                 let directional = grad.dot(&sol.step) - mu * lin.c_l1;
                 let step_norm = sol.step.norm_inf();
+                let f_roundoff = MERIT_ROUNDOFF * lin.f.abs().max(1.0);
                 let mut alpha = 1.0;
                 let mut found = None;
                 while alpha >= p.min_step_length {
@@ -330,10 +331,10 @@ impl Sqp {
                             || (alpha == 1.0
                                 && lin.c_inf <= p.feasibility_tol
                                 && m.c_inf <= p.feasibility_tol
-                                && grad.dot(&sol.step).abs() <= MERIT_ROUNDOFF * lin.f.abs().max(1.0)
-                                && m.f <= lin.f + MERIT_ROUNDOFF * lin.f.abs().max(1.0)))
+                                && grad.dot(&sol.step).abs() <= f_roundoff
+                                && m.f <= lin.f + f_roundoff))
                     {
-                        found = Some((candidate, phi));
+                        found = Some((candidate, phi, m.c_inf));
                         break;
                     }
                     alpha *= 0.5;
@@ -342,7 +343,7 @@ impl Sqp {
                     trace.push((qp, sol));
                 }
                 match found {
-                    Some((candidate, phi)) => break Some((candidate, phi, alpha, step_norm)),
+                    Some((candidate, phi, c_inf)) => break Some((candidate, phi, c_inf, alpha, step_norm)),
                     None if step_norm <= p.step_tol => break None,
                     None => {
                         damping = if damping == 0.0 { 1e-6 } else { damping * p.damping_factor };
@@ -352,7 +353,7 @@ impl Sqp {
                     }
                 }
             };
-            let Some((candidate, phi, alpha, step_norm)) = accepted else {
+            let Some((candidate, phi, c_inf, alpha, step_norm)) = accepted else {
                 iterations.push(record);
                 status = if lin.c_inf <= p.feasibility_tol {
                     SqpStatus::StepBelowTolerance
@@ -374,7 +375,7 @@ impl Sqp {
                     damping = 0.0;
                 }
             }
-            if alpha * step_norm <= p.step_tol && problem.constraint_violation(&x)? <= p.feasibility_tol {
+            if alpha * step_norm <= p.step_tol && c_inf <= p.feasibility_tol {
                 status = SqpStatus::StepBelowTolerance;
                 break;
             }

@@ -721,8 +721,8 @@ mod tests {
 
     /// The blocked QR of a step without hard rows gives the conditional of the column-by-column
     /// path up to the signs of its rows, and a new factor with the same information (up to the
-    /// error's constant), with and without damping, on steps of every shape (fewer rows than columns, separators that the
-    /// step leaves rank deficient, several frontals).
+    /// error's constant), with and without damping, on steps of every shape (fewer rows than
+    /// columns, separators that the step leaves rank deficient, several frontals).
     #[test]
     fn blocked_qr_equals_the_column_by_column_path() {
         let mut compared = 0;
@@ -780,16 +780,15 @@ mod tests {
 
     /// The QR by panels over the rows they reach keeps the information `AᵀA` of staircase
     /// matrices (rows sorted by their first nonzero column), with whole columns of zeros among
-    /// them, of every shape from one row to more rows than columns and panels of 1 to 32
+    /// them, of every shape from one row to more rows than columns and panels of 1 to 8
     /// columns.
     #[test]
     fn staircase_qr_keeps_the_information() {
         let mut state = 3u64;
         for case in 0..200 {
             let (rows, cols) = (1 + case % 41, 1 + (case / 3) % 37);
-            let leads: Vec<usize> =
+            let mut leads: Vec<usize> =
                 (0..rows).map(|i| (i * 7 + case) % (cols + 1)).map(|l| l.min(cols - 1)).collect();
-            let mut leads = leads;
             leads.sort_unstable();
             let a = Mat::from_fn(rows, cols, |r, c| {
                 if c >= leads[r] && (c + case) % 4 != 1 { draw(&mut state) } else { 0.0 }
