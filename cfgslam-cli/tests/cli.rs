@@ -548,6 +548,47 @@ fn wrong_associations_are_injected_then_released() {
     assert_eq!(bad.status.code(), Some(1));
 }
 
+/// `--information double` keeps the maps' information in 64-bit floats: larger maps, the same
+/// map after feedback; it applies to distributed solves only.
+#[test]
+fn information_precision_changes_the_bytes_not_the_map() {
+    let dir = tmp("precision");
+    let scen = dir.join("scenario");
+    assert!(cfgslam(&["simulate", "box", "--seed", "2", "--out", s(&scen)]).status.success());
+    let mut solved = Vec::new();
+    for precision in ["single", "double"] {
+        let (map, report) = (dir.join(format!("{precision}.g2o")), dir.join(format!("{precision}.json")));
+        let out = cfgslam(&[
+            "solve",
+            s(&scen),
+            "--information",
+            precision,
+            "--out",
+            s(&map),
+            "--report",
+            s(&report),
+        ]);
+        assert!(out.status.success(), "{precision}: {}", String::from_utf8_lossy(&out.stderr));
+        let floats = read_json(&report)["contributed_map_floats"].as_u64().unwrap();
+        solved.push((slam2d::format::read_map(&map).unwrap(), floats));
+    }
+    let (max, _, _) = slam2d::score::raw_difference(&solved[0].0.landmarks, &solved[1].0.landmarks);
+    assert!(max < 1e-9, "{max:e}");
+    assert!(solved[0].1 < solved[1].1, "single {} against double {} words", solved[0].1, solved[1].1);
+    let bad = cfgslam(&[
+        "solve",
+        s(&scen),
+        "--method",
+        "centralized",
+        "--information",
+        "double",
+        "--out",
+        s(&dir.join("x.g2o")),
+    ]);
+    assert_one_line_error(&bad, 1, "--information applies to --method distributed only");
+    assert_run_refuses(&scen, "--information", "half", &dir.join("run"), "half");
+}
+
 #[test]
 fn keyframes_give_the_same_map_in_sparse_form() {
     let dir = tmp("keyframes");

@@ -4,8 +4,9 @@ use crate::{CommsError, NodeId, Payload, Version};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
 
-/// The wire format's version; a message with another is rejected.
-pub const PROTOCOL_VERSION: u16 = 3;
+/// The wire format's version (the envelope's and its payloads' encoding; 4 since maps carry
+/// single-precision information); a message with another is rejected.
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// A slot's content on the wire: whole, or as a delta against an older version.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

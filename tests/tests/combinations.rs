@@ -1,6 +1,6 @@
 //! Every supported combination of the distributed solve's options runs, and they agree: the
-//! keyframes, the merge method and QP back end, feedback rounds and association rejection
-//! compose. Without feedback every combination gives the paper's merged map (the same density,
+//! keyframes, the merge method and QP back end, feedback rounds, association rejection and the
+//! information's precision compose. Without feedback every combination gives the paper's merged map (the same density,
 //! merged to each solver's stop); with feedback every one ends at the centralized optimum.
 
 use slam2d::distributed::{Keyframes, MergeMethod, association_threshold};
@@ -22,9 +22,9 @@ fn every_combination_of_options_runs_and_agrees() {
     for keyframes in [Keyframes::None, Keyframes::Every(10), Keyframes::Auto] {
         for (name, method, backend) in merges {
             for feedback in [0, 3] {
-                for reject in [false, true] {
+                for (reject, single) in [(false, false), (false, true), (true, false), (true, true)] {
                     // Clarabel's interior point is the slow cross-check: once per keyframes.
-                    if backend == QpBackend::Clarabel && (reject || feedback > 0) {
+                    if backend == QpBackend::Clarabel && (reject || feedback > 0 || single) {
                         continue;
                     }
                     let mut options = DistributedOptions::paper();
@@ -33,8 +33,10 @@ fn every_combination_of_options_runs_and_agrees() {
                     options.merge.sqp.backend = backend;
                     options.feedback_rounds = feedback;
                     options.merge.reject_associations = reject.then(|| association_threshold(1e-6));
-                    let label =
-                        format!("keyframes {keyframes}, {name}, feedback {feedback}, reject {reject}");
+                    options.local.single_precision = single;
+                    let label = format!(
+                        "keyframes {keyframes}, {name}, feedback {feedback}, reject {reject}, single {single}"
+                    );
                     let d = solve_distributed(&scenario, &options).unwrap_or_else(|e| panic!("{label}: {e}"));
                     assert!(d.merged.rejected.is_empty(), "{label}: clean data, nothing to release");
                     let gap = raw_difference(&d.merged.map.landmarks, &central.map.landmarks).0;
@@ -47,8 +49,8 @@ fn every_combination_of_options_runs_and_agrees() {
             }
         }
     }
-    // The paper's map, whichever keyframes and merge: to the SQP merge's default stop (its step
-    // tolerance leaves 1e-9 to 1e-7 m on box).
+    // The paper's map, whichever keyframes, merge and precision: to the SQP merge's default stop
+    // (its step tolerance leaves 1e-9 to 1e-7 m on box; single precision moves it by less).
     let (first, reference) = &paper_maps[0];
     for (label, map) in &paper_maps[1..] {
         let d = raw_difference(&map.landmarks, &reference.landmarks).0;
@@ -84,7 +86,8 @@ fn logmap_pose_errors_compose_with_the_distributed_defaults() {
 
 /// Every supported combination of the asynchronous run's options runs on box and ends where it
 /// should: keyframes, relinearisation with held segments (which need keyframes, and are refused
-/// without them), the merge, feedback rounds, kept information and association rejection. With
+/// without them), the merge, feedback rounds, kept information, association rejection and the
+/// information's precision. With
 /// feedback every combination ends at the centralized optimum (1e-6 m); without, at the paper's
 /// accuracy (a few centimetres on box); the robots agree, and on clean data nothing is released.
 #[test]
@@ -99,7 +102,7 @@ fn every_combination_of_run_options_runs() {
             for sqp in [false, true] {
                 for feedback in [0, 20] {
                     for keep in [false, true] {
-                        for reject in [false, true] {
+                        for (reject, single) in [(false, false), (false, true), (true, false), (true, true)] {
                             // The SQP merge is the slow cross-check: without rejection only.
                             if sqp && reject {
                                 continue;
@@ -114,9 +117,10 @@ fn every_combination_of_run_options_runs() {
                             o.feedback_rounds = feedback;
                             o.local.keep_information = keep.then_some(KEEP_INFORMATION);
                             o.merge.reject_associations = reject.then(|| association_threshold(1e-6));
+                            o.local.single_precision = single;
                             let label = format!(
                                 "keyframes {keyframes}, thresholds {thresholds}, sqp {sqp}, feedback {feedback}, \
-                                 keep information {keep}, reject {reject}"
+                                 keep information {keep}, reject {reject}, single {single}"
                             );
                             if thresholds && keyframes == Keyframes::None {
                                 assert!(o.validate().is_err(), "{label}: held segments need keyframes");
@@ -144,5 +148,5 @@ fn every_combination_of_run_options_runs() {
             }
         }
     }
-    assert_eq!(runs, 36);
+    assert_eq!(runs, 72);
 }

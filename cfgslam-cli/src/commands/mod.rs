@@ -68,6 +68,23 @@ pub enum Robust {
     Gnc,
 }
 
+/// The precision a contributed map's information travels in (`--information`).
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Precision {
+    /// Each factor's square-root information rounded to 32-bit floats, with the right-hand side
+    /// that keeps its gradient: 4 bytes a number, the same end point of the feedback rounds.
+    Single,
+    /// 64-bit floats throughout (the paper's).
+    Double,
+}
+
+impl Precision {
+    /// Whether this is single precision.
+    pub fn single(self) -> bool {
+        self == Precision::Single
+    }
+}
+
 /// How pose factors measure their error.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum PoseErrorArg {

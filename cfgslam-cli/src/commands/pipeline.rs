@@ -1,7 +1,7 @@
 //! The flags that choose a robot's pipeline (its contributed maps, merge and feedback), shared by
 //! `cfgslam run` and `cfgslam robot`.
 
-use super::{CliError, RobustArgs};
+use super::{CliError, Precision, RobustArgs};
 use cfgslam_cli::team::AsyncOptions;
 use clap::Args;
 use slam2d::distributed::{Keyframes, Relinearise, association_threshold};
@@ -61,6 +61,12 @@ pub struct PipelineArgs {
     /// rounds end at the centralized optimum either way.
     #[arg(long, value_name = "true|false")]
     warm_start: Option<bool>,
+    /// The precision each contributed map's square-root information travels in: single (the
+    /// default; with --paper, double) rounds it to 32-bit floats with the right-hand side that
+    /// keeps its gradient, so it takes half the bytes and the feedback rounds end at the same
+    /// map.
+    #[arg(long, value_enum)]
+    information: Option<Precision>,
 }
 
 impl PipelineArgs {
@@ -88,6 +94,9 @@ impl PipelineArgs {
         }
         if let Some(w) = self.warm_start {
             options.local.warm_start = w;
+        }
+        if let Some(p) = self.information {
+            options.local.single_precision = p.single();
         }
         // Held segments need keyframes: a user who asks for dense maps gets none held.
         if options.local.partition.keyframes == Keyframes::None && self.held_segments.is_none() {

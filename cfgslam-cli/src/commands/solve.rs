@@ -1,7 +1,7 @@
 //! `cfgslam solve`: a scenario solved offline by the distributed method (every robot condensed,
 //! all maps merged) or centrally; writes the global map, and optionally a JSON report and an SVG.
 
-use super::{CliError, InitArgs, RobustArgs, to_json, warn_wrong_basin, write_file};
+use super::{CliError, InitArgs, Precision, RobustArgs, to_json, warn_wrong_basin, write_file};
 use crate::figure::{LabeledMap, figure_for};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -74,6 +74,12 @@ pub struct SolveArgs {
     /// --paper, 0). Each round is one Gauss-Newton step of the centralized problem.
     #[arg(long)]
     feedback: Option<usize>,
+    /// The precision of each contributed map's square-root information (distributed only):
+    /// single (the default; with --paper, double) rounds it to 32-bit floats with the
+    /// right-hand side that keeps its gradient (half the bytes; the feedback rounds end at the
+    /// same map), double keeps 64-bit floats.
+    #[arg(long, value_enum)]
+    information: Option<Precision>,
     /// Levenberg-Marquardt iterations at most, of the centralized solve and of each robot's own
     /// solve (default 100, as GTSAM's). Long drifting trajectories (Victoria Park) need more.
     #[arg(long)]
@@ -201,6 +207,7 @@ impl SolveArgs {
                 ("--backend", self.backend.is_some()),
                 ("--keyframes", self.keyframes.is_some()),
                 ("--feedback", self.feedback.is_some()),
+                ("--information", self.information.is_some()),
                 ("--reject-associations", self.reject_associations),
             ];
             if let Some((flag, _)) = distributed_only.iter().find(|(_, set)| *set) {
@@ -220,6 +227,9 @@ impl SolveArgs {
         }
         if let Some(keyframes) = self.keyframes {
             options.local.partition.keyframes = keyframes;
+        }
+        if let Some(p) = self.information {
+            options.local.single_precision = p.single();
         }
         options.local.factors = factors;
         options.local.init = init.clone();

@@ -45,7 +45,8 @@ pub struct AsyncOptions {
 
 impl Default for AsyncOptions {
     /// The pipeline of [`DistributedOptions::default`](slam2d::distributed::DistributedOptions)
-    /// on a team: sparse contributed maps (`Keyframes::Auto`) relinearised with thresholds
+    /// on a team: sparse contributed maps (`Keyframes::Auto`, information in single precision)
+    /// relinearised with thresholds
     /// ([`Relinearise::default`]), two segments held back, optimisers warm-started, the merge by
     /// substitution, and up to 50 feedback rounds after the mission; a segment linearised anew
     /// keeps its information while its shape holds ([`KEEP_INFORMATION`]), so that it travels as
@@ -61,6 +62,7 @@ impl Default for AsyncOptions {
         local.warm_start = true;
         local.keep_information = Some(KEEP_INFORMATION);
         local.refit_below = Some(REFIT_BELOW);
+        local.single_precision = true;
         // Rounds that condense anew solve the poses again here (unlike the offline defaults):
         // linearised at the back-substituted poses, the factors sent after the mission of city
         // 8 x 1000 took 6% more bytes (20.5 against 19.3 MB) for 25% less feedback work.
@@ -112,6 +114,7 @@ impl AsyncOptions {
                 init: self.local.init.clone(),
                 refit_below: self.local.refit_below,
                 resolve_poses: self.local.resolve_poses,
+                single_precision: self.local.single_precision,
                 ..defaults.local.clone()
             },
             merge: MergeOptions { covariance_limit: defaults.merge.covariance_limit, ..self.merge.clone() },

@@ -9,6 +9,7 @@ use super::kept_information::keep_information;
 use super::keyframes::Keyframes;
 use super::map::SharedVariable;
 use super::options::LocalOptions;
+use super::single_precision::round_information;
 use crate::error::Result;
 use crate::format::RobotFile;
 use crate::geometry::{Point2, Pose2};
@@ -194,6 +195,9 @@ pub fn condense_after(
         && !supports.is_empty()
     {
         keep_information(&mut map, &mut supports, &point, p, r);
+    }
+    if options.single_precision {
+        round_information(&mut map);
     }
     Ok(Condensation {
         map,

@@ -10,6 +10,7 @@ use super::map::SharedVariable;
 use super::options::LocalOptions;
 use super::refit::{can_refit, keyframe_steps};
 use super::sighting::Sighting;
+use super::single_precision::round_information;
 use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, RobotFile};
 use crate::geometry::Point2;
@@ -153,6 +154,9 @@ pub fn recondense_releasing(
     // The others whose shape barely changed keep their information, with the new gradient.
     if let Some(r) = options.keep_information {
         keep_information(&mut map, &mut supports, &point, previous, r);
+    }
+    if options.single_precision {
+        round_information(&mut map);
     }
     Ok(Condensation {
         map,

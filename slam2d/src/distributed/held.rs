@@ -7,6 +7,7 @@ use super::kept_information::keep_information;
 use super::keyframes::Keyframes;
 use super::map::{ContributedMap, SharedVariable};
 use super::options::LocalOptions;
+use super::single_precision::round_information;
 use crate::error::Result;
 use crate::format::{RobotFile, RobotMeasurement};
 use crate::graph::{Fit, landmark_key, pose_key};
@@ -184,6 +185,9 @@ pub(super) fn condense_closed(
     }
     if let (Some(r), Some(p)) = (options.keep_information, previous) {
         keep_information(&mut map, &mut supports, &condensation.point, p, r);
+    }
+    if options.single_precision {
+        round_information(&mut map);
     }
     condensation.map = map;
     condensation.bayes_net = bayes_net;

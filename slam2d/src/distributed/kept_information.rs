@@ -121,7 +121,7 @@ pub(super) fn least_squares_rhs(r: &[f64], cols: usize, g: &[f64]) -> Vec<f64> {
 /// `f` (a new linearisation at `map`'s estimates) with the information `old_r` of an earlier
 /// version's factor on the same variables, [`MapFactor::regauged`] when free, and the
 /// right-hand side that keeps `f`'s gradient; `None` when there is none.
-fn with_information(f: &MapFactor, old_r: &[f64], map: &ContributedMap) -> Option<MapFactor> {
+pub(super) fn with_information(f: &MapFactor, old_r: &[f64], map: &ContributedMap) -> Option<MapFactor> {
     let cols = f.cols();
     if cols == 0 || !old_r.len().is_multiple_of(cols) {
         return None;

@@ -70,13 +70,24 @@ impl MapFactor {
         (0..self.rows()).all(|i| (0..i.min(cols)).all(|j| self.r[i * cols + j] == 0.0))
     }
 
-    /// Numbers that travel: `R` (from the diagonal on when upper trapezoidal), `d`, and the
-    /// variable indices.
-    pub fn floats(&self) -> usize {
+    /// Whether `R` travels in single precision: every entry is a 32-bit float
+    /// ([`LocalOptions::single_precision`](super::LocalOptions::single_precision)).
+    pub fn is_single(&self) -> bool {
+        self.r.iter().all(|&x| f64::from(x as f32) == x)
+    }
+
+    /// Entries of `R` that travel: from the diagonal on when upper trapezoidal, else all.
+    fn stored(&self) -> usize {
         let (rows, cols) = (self.rows(), self.cols());
-        let stored =
-            if self.is_upper() { (0..rows).map(|i| cols.saturating_sub(i)).sum() } else { rows * cols };
-        stored + rows + self.variables.len() + self.point.as_ref().map_or(0, |p| 1 + p.len())
+        if self.is_upper() { (0..rows).map(|i| cols.saturating_sub(i)).sum() } else { rows * cols }
+    }
+
+    /// Numbers that travel, in 8-byte words: `R` (from the diagonal on when upper trapezoidal;
+    /// two entries a word when [`single`](Self::is_single)), `d`, and the variable indices.
+    pub fn floats(&self) -> usize {
+        let stored = self.stored();
+        let r = if self.is_single() { stored.div_ceil(2) } else { stored };
+        r + self.rows() + self.variables.len() + self.point.as_ref().map_or(0, |p| 1 + p.len())
     }
 
     /// Where the factor, one of `map`'s, was linearised: its own [`MapFactor::point`], or else
@@ -145,7 +156,7 @@ struct WireFactor {
     variables: Vec<usize>,
     cols: usize,
     upper: bool,
-    r: Vec<f64>,
+    r: Entries,
     d: Vec<f64>,
     #[serde(default)]
     free: bool,
@@ -155,13 +166,42 @@ struct WireFactor {
     regauged: bool,
 }
 
+/// The entries of `R` as they travel: in 4 bytes each when they are all 32-bit floats.
+#[derive(serde::Serialize, serde::Deserialize)]
+enum Entries {
+    Double(Vec<f64>),
+    Single(Vec<f32>),
+}
+
+impl Entries {
+    fn len(&self) -> usize {
+        match self {
+            Entries::Double(r) => r.len(),
+            Entries::Single(r) => r.len(),
+        }
+    }
+
+    fn into_doubles(self) -> Vec<f64> {
+        match self {
+            Entries::Double(r) => r,
+            Entries::Single(r) => r.into_iter().map(f64::from).collect(),
+        }
+    }
+}
+
 impl From<MapFactor> for WireFactor {
     fn from(f: MapFactor) -> Self {
-        let (rows, cols, upper) = (f.rows(), f.cols(), f.is_upper());
-        let r = if upper {
+        let (rows, cols, upper, single) = (f.rows(), f.cols(), f.is_upper(), f.is_single());
+        let r: Vec<f64> = if upper {
             (0..rows).flat_map(|i| f.r[i * cols + i.min(cols)..(i + 1) * cols].iter().copied()).collect()
         } else {
             f.r
+        };
+        // Exact: every entry is a 32-bit float.
+        let r = if single {
+            Entries::Single(r.into_iter().map(|x| x as f32).collect())
+        } else {
+            Entries::Double(r)
         };
         WireFactor {
             variables: f.variables,
@@ -194,18 +234,19 @@ impl TryFrom<WireFactor> for MapFactor {
                 w.r.len()
             ));
         }
+        let stored = w.r.into_doubles();
         let r = if w.upper {
             let mut r = vec![0.0; rows * w.cols];
             let mut k = 0;
             for i in 0..rows {
                 for j in i.min(w.cols)..w.cols {
-                    r[i * w.cols + j] = w.r[k];
+                    r[i * w.cols + j] = stored[k];
                     k += 1;
                 }
             }
             r
         } else {
-            w.r
+            stored
         };
         Ok(MapFactor {
             variables: w.variables,
@@ -270,8 +311,9 @@ impl ContributedMap {
         self.origin.map(|(_, x)| Pose2::new(x[0], x[1], x[2]))
     }
 
-    /// Numbers that travel: the estimates and, per factor, its upper triangle (a dense factor's
-    /// lower part is zero) and right-hand side. Ids are counted too.
+    /// Numbers that travel, in 8-byte words: the estimates and, per factor, its upper triangle (a
+    /// dense factor's lower part is zero) and right-hand side ([`MapFactor::floats`]). Ids are
+    /// counted too.
     pub fn floats(&self) -> usize {
         let est: usize = self.estimates.iter().map(|e| e.len()).sum();
         let fac: usize = self.factors.iter().map(MapFactor::floats).sum();
@@ -280,7 +322,8 @@ impl ContributedMap {
         est + fac + self.variables.len() + sightings
     }
 
-    /// Size in bytes as it would travel (8 bytes a number, plus name and version).
+    /// Size in bytes as it would travel (8 bytes a word of [`floats`](Self::floats), plus name
+    /// and version).
     pub fn size_bytes(&self) -> usize {
         8 * self.floats() + self.robot.len() + 16
     }

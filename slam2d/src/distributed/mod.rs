@@ -29,6 +29,7 @@
 //! | `density` | partial elimination into dense or per-segment factors |
 //! | `kept_factors` | a previous version's factors reused where the point holds |
 //! | `kept_information` | a previous version's information with a new gradient |
+//! | `single_precision` | information rounded to 32-bit floats, gradients kept |
 //! | `held` | [`coverage`] and condensations that hold back the newest segments |
 //! | `condense` | [`condense`], [`condense_after`]: the local module (its graph: [`local_graph`]) |
 //! | `feedback` | [`recondense`]: relinearisation with global feedback |
@@ -63,6 +64,7 @@ mod plan;
 mod refit;
 mod relinearise;
 mod sighting;
+mod single_precision;
 mod solve;
 mod substitution;
 

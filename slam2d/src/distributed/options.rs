@@ -97,6 +97,15 @@ pub struct LocalOptions {
     /// without, against 42 rounds to 1e-9 m with) and in a round whose merge released some of
     /// the robot's copies.
     pub resolve_poses: bool,
+    /// Round each factor's square-root information `R` to single precision, with the
+    /// right-hand side (double) that keeps the factor's gradient exactly, so that `R` travels in
+    /// 4 bytes a number instead of 8 (`true` in the distributed and asynchronous defaults;
+    /// `false` here and in the paper's options). The rounded information (each entry within
+    /// 6e-8 of itself) sets how a merge weighs the maps, and how fast feedback rounds contract,
+    /// but not where they end: the gradients decide that, and they are kept. A factor whose
+    /// entries leave the range of 32-bit floats, or whose gradient no right-hand side keeps,
+    /// stays double.
+    pub single_precision: bool,
 }
 
 /// The thresholds under which a segment keeps its information
@@ -131,6 +140,7 @@ impl Default for LocalOptions {
             keep_information: None,
             refit_below: None,
             resolve_poses: true,
+            single_precision: false,
         }
     }
 }
@@ -288,7 +298,8 @@ pub fn association_threshold(p: f64) -> f64 {
 }
 
 /// Options of a whole distributed solve. The default is the best pipeline we know: sparse
-/// contributed maps ([`Keyframes::Auto`]), the merge by substitution, and feedback rounds until
+/// contributed maps ([`Keyframes::Auto`]) with their information in single precision
+/// ([`LocalOptions::single_precision`]), the merge by substitution, and feedback rounds until
 /// the map moves by at most 1e-9 m (at most 50): the centralized optimum, from maps no larger
 /// than the dense ones. [`DistributedOptions::paper`] is the paper's method.
 #[derive(Debug, Clone, PartialEq)]
@@ -317,6 +328,7 @@ impl Default for DistributedOptions {
         local.partition.keyframes = Keyframes::Auto;
         local.refit_below = Some(REFIT_BELOW);
         local.resolve_poses = false;
+        local.single_precision = true;
         DistributedOptions {
             local,
             merge: MergeOptions {

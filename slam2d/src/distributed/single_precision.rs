@@ -1,0 +1,102 @@
+//! Information in single precision: each factor's square-root information `R` rounded to 32-bit
+//! floats, so that it travels in 4 bytes a number instead of 8, with the right-hand side (in
+//! double precision) that keeps the factor's gradient at its linearisation point exactly
+//! ([`LocalOptions::single_precision`](super::LocalOptions::single_precision)).
+//!
+//! The rounded `R` is the information of a slightly different Gaussian (each entry off by at most
+//! 6e-8 of itself): it sets how a merge weighs the maps, and so how fast the feedback rounds
+//! contract, but not where they end, which only the gradients decide. A free factor's rounded `R`
+//! loses the exact null space of the rigid motions, so it is marked
+//! [`MapFactor::regauged`] and takes that null space back wherever it is used, as a factor that
+//! kept an earlier linearisation's information does.
+
+use super::kept_information::{information_at, kinds, with_information};
+use super::map::{ContributedMap, MapFactor};
+
+/// Rounds the information of every factor of `map` to single precision, each with the
+/// right-hand side that keeps its gradient; a factor stays as it is when it already is single,
+/// when an entry would leave the range of 32-bit floats (overflow, or an underflow that loses
+/// digits), or when no right-hand side gives its gradient (to the tolerance of kept
+/// information).
+pub(super) fn round_information(map: &mut ContributedMap) {
+    for k in 0..map.factors.len() {
+        let f = &map.factors[k];
+        if f.is_single() || !f.r.iter().all(|&x| representable(x)) {
+            continue;
+        }
+        let rounded: Vec<f64> = f.r.iter().map(|&x| f64::from(x as f32)).collect();
+        // The information the factor has where it is used (a regauged one's, projected).
+        let used = information_at(f, &kinds(f, map), &f.linearised_at(map));
+        let plain = MapFactor { r: used, regauged: false, ..f.clone() };
+        if let Some(single) = with_information(&plain, &rounded, map) {
+            map.factors[k] = single;
+        }
+    }
+}
+
+/// Whether `x` rounds to a 32-bit float with all its 24 bits: zero, or a normal float's range.
+fn representable(x: f64) -> bool {
+    x == 0.0 || (f64::from(f32::MIN_POSITIVE)..=f64::from(f32::MAX)).contains(&x.abs())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    /// The box scenario's first robot condensed with keyframes every 10 poses.
+    fn sparse_box() -> ContributedMap {
+        crate::distributed::refit::tests::sparse_box().1.map
+    }
+
+    /// The gradient `−Rᵀd` of each factor of `map` where it is used, at its linearisation point.
+    fn gradients(map: &ContributedMap) -> Vec<DVector<f64>> {
+        map.factors
+            .iter()
+            .map(|f| {
+                let r = information_at(f, &kinds(f, map), &f.linearised_at(map));
+                DMatrix::from_row_slice(f.rows(), f.cols(), &r).transpose() * DVector::from_column_slice(&f.d)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn rounded_information_keeps_every_gradient() {
+        let map = sparse_box();
+        let mut single = map.clone();
+        round_information(&mut single);
+        assert!(single.factors.iter().all(MapFactor::is_single), "every factor rounds");
+        for (f, (want, got)) in map.factors.iter().zip(gradients(&map).iter().zip(gradients(&single))) {
+            let scale = DMatrix::from_row_slice(f.rows(), f.cols(), &f.r).norm() * f.d.len().max(1) as f64;
+            assert!((got - want).norm() <= 1e-12 * scale * want.norm().max(1.0), "gradient changed");
+        }
+        for (f, s) in map.factors.iter().zip(&single.factors) {
+            assert_eq!(s.regauged, f.free, "a free factor takes its null space back where it is used");
+            let off = f.r.iter().zip(&s.r).map(|(a, b)| (a - b).abs() / a.abs().max(f64::MIN_POSITIVE));
+            assert!(off.fold(0.0, f64::max) <= 6e-8, "each entry within single precision");
+        }
+    }
+
+    #[test]
+    fn single_information_travels_in_four_bytes_and_comes_back_the_same() {
+        let map = sparse_box();
+        let mut single = map.clone();
+        round_information(&mut single);
+        let (double_bytes, single_bytes) =
+            (postcard::to_allocvec(&map).unwrap().len(), postcard::to_allocvec(&single).unwrap().len());
+        assert!(single_bytes * 10 < double_bytes * 7, "{single_bytes} bytes against {double_bytes}");
+        let back: ContributedMap = postcard::from_bytes(&postcard::to_allocvec(&single).unwrap()).unwrap();
+        assert_eq!(back, single);
+        assert!(single.floats() < map.floats());
+        // Rounding again changes nothing.
+        let mut again = single.clone();
+        round_information(&mut again);
+        assert_eq!(again, single);
+    }
+
+    #[test]
+    fn out_of_range_entries_stay_double() {
+        assert!(representable(0.0) && representable(-1e30) && representable(1e-30));
+        assert!(!representable(1e40) && !representable(1e-40) && !representable(f64::NAN));
+    }
+}
