@@ -1,7 +1,8 @@
 //! Information in single precision: each factor's square-root information `R` rounded to 32-bit
 //! floats, so that it travels in 4 bytes a number instead of 8, with the right-hand side (in
 //! double precision) that keeps the factor's gradient at its linearisation point exactly
-//! ([`LocalOptions::single_precision`](super::LocalOptions::single_precision)).
+//! ([`LocalOptions::single_precision`](super::LocalOptions::single_precision)); the part of the
+//! error that no value of the factor's variables explains stays as it was.
 //!
 //! The rounded `R` is the information of a slightly different Gaussian (each entry off by at most
 //! 6e-8 of itself): it sets how a merge weighs the maps, and so how fast the feedback rounds
@@ -12,6 +13,7 @@
 
 use super::kept_information::{information_at, kinds, with_information};
 use super::map::{ContributedMap, MapFactor};
+use nalgebra::{DMatrix, DVector};
 
 /// Rounds the information of every factor of `map` to single precision, each with the
 /// right-hand side that keeps its gradient; a factor stays as it is when it already is single,
@@ -28,9 +30,37 @@ pub(super) fn round_information(map: &mut ContributedMap) {
         // The information the factor has where it is used (a regauged one's, projected).
         let used = information_at(f, &kinds(f, map), &f.linearised_at(map));
         let plain = MapFactor { r: used, regauged: false, ..f.clone() };
-        if let Some(single) = with_information(&plain, &rounded, map) {
+        if let Some(mut single) = with_information(&plain, &rounded, map) {
+            keep_constant(&plain.d, &mut single, map);
             map.factors[k] = single;
         }
+    }
+}
+
+/// Puts back into `single` (a factor whose right-hand side explains only its gradient) the part
+/// of the error that no value of its variables explains, `d` outside the range of its
+/// information, as the original right-hand side `d` had it: a merge's objective, and so its
+/// relative stopping rule, stays that of the double maps. That part lies in the left null space
+/// of the information, where it changes no gradient.
+fn keep_constant(d: &[f64], single: &mut MapFactor, map: &ContributedMap) {
+    let norm2 = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
+    let lost = norm2(d) - norm2(&single.d);
+    if lost <= 1e-12 * norm2(d) {
+        return;
+    }
+    let r = information_at(single, &kinds(single, map), &single.linearised_at(map));
+    let svd = DMatrix::from_row_slice(single.rows(), single.cols(), &r).svd(true, false);
+    let (Some(u), largest) = (svd.u, svd.singular_values.max()) else { return };
+    let d = DVector::from_column_slice(d);
+    let mut outside = d.clone();
+    for (k, &s) in svd.singular_values.iter().enumerate() {
+        if s > 1e-12 * largest {
+            let column = u.column(k);
+            outside -= column * column.dot(&d);
+        }
+    }
+    for (x, o) in single.d.iter_mut().zip(outside.iter()) {
+        *x += o;
     }
 }
 
@@ -42,7 +72,6 @@ fn representable(x: f64) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{DMatrix, DVector};
 
     /// The box scenario's first robot condensed with keyframes every 10 poses.
     fn sparse_box() -> ContributedMap {
@@ -71,6 +100,11 @@ mod tests {
             assert!((got - want).norm() <= 1e-12 * scale * want.norm().max(1.0), "gradient changed");
         }
         for (f, s) in map.factors.iter().zip(&single.factors) {
+            // The error at the linearisation point, the constant no value explains included: to
+            // the rounding of R (each d that explains a gradient moves with it).
+            let norm2 = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
+            let (want, got) = (norm2(&f.d), norm2(&s.d));
+            assert!((got - want).abs() <= 1e-6 * want, "‖d‖² {got} against {want}");
             assert_eq!(s.regauged, f.free, "a free factor takes its null space back where it is used");
             let off = f.r.iter().zip(&s.r).map(|(a, b)| (a - b).abs() / a.abs().max(f64::MIN_POSITIVE));
             assert!(off.fold(0.0, f64::max) <= 6e-8, "each entry within single precision");
