@@ -128,18 +128,20 @@ fn error_paths_exit_1_with_one_line() {
     assert!(cfgslam(&["simulate", "box", "--out", s(&good)]).status.success());
     let out = cfgslam(&["solve", s(&good), "--anchor", "nobody", "--out", s(&dir.join("m.g2o"))]);
     assert_one_line_error(&out, 1, "nobody");
-    // Conflicting flags.
-    let out = cfgslam(&[
-        "solve",
-        s(&good),
-        "--method",
-        "centralized",
-        "--backend",
-        "clarabel",
-        "--out",
-        s(&dir.join("m.g2o")),
-    ]);
-    assert_one_line_error(&out, 1, "--backend");
+    // Conflicting flags: the distributed method's, given to a centralized solve.
+    for (flag, value) in [("--backend", "clarabel"), ("--information", "double")] {
+        let out = cfgslam(&[
+            "solve",
+            s(&good),
+            "--method",
+            "centralized",
+            flag,
+            value,
+            "--out",
+            s(&dir.join("m.g2o")),
+        ]);
+        assert_one_line_error(&out, 1, &format!("{flag} applies to --method distributed only"));
+    }
     // An empty directory.
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
@@ -549,7 +551,7 @@ fn wrong_associations_are_injected_then_released() {
 }
 
 /// `--information double` keeps the maps' information in 64-bit floats: larger maps, the same
-/// map after feedback; it applies to distributed solves only.
+/// map after feedback (a centralized solve refuses the flag: `error_paths_exit_1_with_one_line`).
 #[test]
 fn information_precision_changes_the_bytes_not_the_map() {
     let dir = tmp("precision");
@@ -575,17 +577,6 @@ fn information_precision_changes_the_bytes_not_the_map() {
     let (max, _, _) = slam2d::score::raw_difference(&solved[0].0.landmarks, &solved[1].0.landmarks);
     assert!(max < 1e-9, "{max:e}");
     assert!(solved[0].1 < solved[1].1, "single {} against double {} words", solved[0].1, solved[1].1);
-    let bad = cfgslam(&[
-        "solve",
-        s(&scen),
-        "--method",
-        "centralized",
-        "--information",
-        "double",
-        "--out",
-        s(&dir.join("x.g2o")),
-    ]);
-    assert_one_line_error(&bad, 1, "--information applies to --method distributed only");
     assert_run_refuses(&scen, "--information", "half", &dir.join("run"), "half");
 }
 

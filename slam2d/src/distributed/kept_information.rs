@@ -15,7 +15,7 @@ use std::collections::BTreeMap;
 /// `‖R‖_F ‖d‖` of the new factor (which bounds the gradient): far above round-off (1e-16 times
 /// the size), far below what a wrong gauge leaves (the gradient times the angle between two
 /// gauges, some 1e-4 of it).
-const GRADIENT_TOLERANCE: f64 = 1e-10;
+pub(super) const GRADIENT_TOLERANCE: f64 = 1e-10;
 
 /// The information a factor over `variables` (with these kinds, in column order) has at `point`
 /// (2 numbers a landmark, 3 a pose): its `r` (row-major, `cols` columns) when it is not free or
@@ -40,7 +40,7 @@ pub(crate) fn information_at(f: &MapFactor, kinds: &[SharedVariable], point: &[f
 /// The rigid motions of variables of `kinds` at `point` as tangent vectors (`cols x 3`: a
 /// translation along x, along y, a turn about the frame's origin). A landmark `l` moves by `δl`
 /// itself; a pose `p` (whose chart is `p ∘ δ`) by `Ad(p⁻¹)`, i.e. the motion seen from the pose.
-fn rigid_motions(kinds: &[SharedVariable], point: &[f64], cols: usize) -> DMatrix<f64> {
+pub(super) fn rigid_motions(kinds: &[SharedVariable], point: &[f64], cols: usize) -> DMatrix<f64> {
     let mut n = DMatrix::zeros(cols, 3);
     let mut row = 0;
     for v in kinds {

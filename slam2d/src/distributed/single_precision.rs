@@ -11,7 +11,7 @@
 //! [`MapFactor::regauged`] and takes that null space back wherever it is used, as a factor that
 //! kept an earlier linearisation's information does.
 
-use super::kept_information::{information_at, kinds, with_information};
+use super::kept_information::{GRADIENT_TOLERANCE, information_at, kinds, rigid_motions, with_information};
 use super::map::{ContributedMap, MapFactor};
 use nalgebra::{DMatrix, DVector};
 
@@ -27,14 +27,89 @@ pub(super) fn round_information(map: &mut ContributedMap) {
             continue;
         }
         let rounded: Vec<f64> = f.r.iter().map(|&x| f64::from(x as f32)).collect();
+        let (kinds, point) = (kinds(f, map), f.linearised_at(map));
         // The information the factor has where it is used (a regauged one's, projected).
-        let used = information_at(f, &kinds(f, map), &f.linearised_at(map));
+        let used = information_at(f, &kinds, &point);
         let plain = MapFactor { r: used, regauged: false, ..f.clone() };
-        if let Some(mut single) = with_information(&plain, &rounded, map) {
+        let gradient = DMatrix::from_row_slice(f.rows(), f.cols(), &plain.r).transpose()
+            * DVector::from_column_slice(&plain.d);
+        if let Some(d) = free_trapezoid_rhs(&plain, &rounded, &kinds, &point, &gradient) {
+            map.factors[k] = MapFactor { r: rounded, d, regauged: true, ..plain };
+        } else if let Some(mut single) = with_information(&plain, &rounded, map) {
             keep_constant(&plain.d, &mut single, map);
             map.factors[k] = single;
         }
     }
+}
+
+/// The right-hand side of the most common factor, a free segment's: `R` upper trapezoidal, its
+/// leading `cols − 3` rows of full rank (a leading triangle `R₁` nonsingular, then the three
+/// columns of the rigid motions `N`), any rows below them (round-off: the free density has no
+/// more rank) holding constants of the error, which stay. Regauged, `R` is used as `R (I − P)`,
+/// `P` the projection onto `N`, so any `d` with `Rᵀd = g + N c` gives the gradient `g` (which is
+/// orthogonal to `N`): `d₁ = R₁⁻ᵀ(g₁ − … + N₁c)`, with the 3 x 3 system of the last three columns
+/// for `c`. Substitutions alone, no factorisation; `None` when `f` is not such a factor or the
+/// gradient is not kept to [`GRADIENT_TOLERANCE`].
+fn free_trapezoid_rhs(
+    f: &MapFactor,
+    rounded: &[f64],
+    kinds: &[super::map::SharedVariable],
+    point: &[f64],
+    g: &DVector<f64>,
+) -> Option<Vec<f64>> {
+    let (rows, cols) = (f.rows(), f.cols());
+    let rank = cols.checked_sub(3).filter(|&r| r > 0 && r <= rows)?;
+    let upper = (0..rank)
+        .all(|i| rounded[i * cols + i] != 0.0 && (0..i).all(|j| rounded[i * cols + j] == 0.0))
+        && (rank..rows).all(|i| (0..rank).all(|j| rounded[i * cols + j] == 0.0));
+    if !f.free || !upper {
+        return None;
+    }
+    let n = rigid_motions(kinds, point, cols);
+    // The gradient the leading rows must give: g less that of the rows below, whose d stays.
+    let mut target = g.clone();
+    for i in rank..rows {
+        for j in 0..cols {
+            target[j] -= rounded[i * cols + j] * f.d[i];
+        }
+    }
+    // Solves R₁ᵀ x = b in place (R₁ᵀ is lower triangular).
+    let forward = |b: &mut [f64]| {
+        for i in 0..rank {
+            let mut acc = b[i];
+            for j in 0..i {
+                acc -= rounded[j * cols + i] * b[j];
+            }
+            b[i] = acc / rounded[i * cols + i];
+        }
+    };
+    let mut a: Vec<f64> = target.as_slice()[..rank].to_vec();
+    forward(&mut a);
+    let mut b: Vec<Vec<f64>> = (0..3).map(|k| (0..rank).map(|i| n[(i, k)]).collect()).collect();
+    for column in &mut b {
+        forward(column);
+    }
+    // The last three equations: R₂ᵀ(a + B c) = target₂ + N₂ c.
+    let mut m = nalgebra::Matrix3::<f64>::zeros();
+    let mut rhs = nalgebra::Vector3::<f64>::zeros();
+    for e in 0..3 {
+        let col = rank + e;
+        let r2 = |i: usize| rounded[i * cols + col];
+        rhs[e] = target[col] - (0..rank).map(|i| r2(i) * a[i]).sum::<f64>();
+        for k in 0..3 {
+            m[(e, k)] = (0..rank).map(|i| r2(i) * b[k][i]).sum::<f64>() - n[(col, k)];
+        }
+    }
+    let c = m.lu().solve(&rhs)?;
+    let mut d: Vec<f64> = (0..rank).map(|i| a[i] + (0..3).map(|k| b[k][i] * c[k]).sum::<f64>()).collect();
+    d.extend_from_slice(&f.d[rank..]);
+    // Rᵀd − g must be a rigid motion: N c.
+    let r = DMatrix::from_row_slice(rows, cols, rounded);
+    let scale = DMatrix::from_row_slice(rows, cols, &f.r).norm() * DVector::from_column_slice(&f.d).norm();
+    let off =
+        (r.transpose() * DVector::from_column_slice(&d) - g - &n * DVector::from_column_slice(c.as_slice()))
+            .norm();
+    (d.iter().all(|x| x.is_finite()) && off <= GRADIENT_TOLERANCE * scale).then_some(d)
 }
 
 /// Puts back into `single` (a factor whose right-hand side explains only its gradient) the part
@@ -44,8 +119,10 @@ pub(super) fn round_information(map: &mut ContributedMap) {
 /// of the information, where it changes no gradient.
 fn keep_constant(d: &[f64], single: &mut MapFactor, map: &ContributedMap) {
     let norm2 = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
+    // A right-hand side that explains a gradient moves by the rounding of R (some 1e-7 of
+    // itself): only a loss well above that is a constant.
     let lost = norm2(d) - norm2(&single.d);
-    if lost <= 1e-12 * norm2(d) {
+    if lost <= 1e-6 * norm2(d) {
         return;
     }
     let r = information_at(single, &kinds(single, map), &single.linearised_at(map));
@@ -95,6 +172,19 @@ mod tests {
         let mut single = map.clone();
         round_information(&mut single);
         assert!(single.factors.iter().all(MapFactor::is_single), "every factor rounds");
+        // Free segments take the substitutions, not the factorisation.
+        let by_substitution = map
+            .factors
+            .iter()
+            .filter(|f| {
+                let (kinds, point) = (kinds(f, &map), f.linearised_at(&map));
+                let rounded: Vec<f64> = f.r.iter().map(|&x| f64::from(x as f32)).collect();
+                let g = DMatrix::from_row_slice(f.rows(), f.cols(), &f.r).transpose()
+                    * DVector::from_column_slice(&f.d);
+                free_trapezoid_rhs(f, &rounded, &kinds, &point, &g).is_some()
+            })
+            .count();
+        assert!(by_substitution > 0, "no free segment took the substitutions");
         for (f, (want, got)) in map.factors.iter().zip(gradients(&map).iter().zip(gradients(&single))) {
             let scale = DMatrix::from_row_slice(f.rows(), f.cols(), &f.r).norm() * f.d.len().max(1) as f64;
             assert!((got - want).norm() <= 1e-12 * scale * want.norm().max(1.0), "gradient changed");
