@@ -31,10 +31,22 @@ pub(crate) fn information_at(f: &MapFactor, kinds: &[SharedVariable], point: &[f
     }
     let n = rigid_motions(kinds, point, cols);
     let Some(gram) = (n.transpose() * &n).try_inverse() else { return f.r.clone() };
-    let r = DMatrix::from_row_slice(f.rows(), cols, &f.r);
-    let projected = &r - (&r * &n) * gram * n.transpose();
-    // Row-major again.
-    projected.transpose().as_slice().to_vec()
+    // Row by row, R − (R N) (NᵀN)⁻¹ Nᵀ in place: no matrix but the result is allocated (merges
+    // do this for every regauged factor).
+    let mut r = f.r.clone();
+    for row in r.chunks_exact_mut(cols) {
+        let mut v = [0.0; 3];
+        for (j, x) in row.iter().enumerate() {
+            for (k, vk) in v.iter_mut().enumerate() {
+                *vk += x * n[(j, k)];
+            }
+        }
+        let w: [f64; 3] = std::array::from_fn(|k| (0..3).map(|l| v[l] * gram[(l, k)]).sum());
+        for (j, x) in row.iter_mut().enumerate() {
+            *x -= (0..3).map(|k| w[k] * n[(j, k)]).sum::<f64>();
+        }
+    }
+    r
 }
 
 /// The rigid motions of variables of `kinds` at `point` as tangent vectors (`cols x 3`: a
