@@ -47,8 +47,8 @@ pub(super) fn round_information(map: &mut ContributedMap) {
 /// columns of the rigid motions `N`), any rows below them (round-off: the free density has no
 /// more rank) holding constants of the error, which stay. Regauged, `R` is used as `R (I − P)`,
 /// `P` the projection onto `N`, so any `d` with `Rᵀd = g + N c` gives the gradient `g` (which is
-/// orthogonal to `N`): `d₁ = R₁⁻ᵀ(g₁ − … + N₁c)`, with the 3 x 3 system of the last three columns
-/// for `c`. Substitutions alone, no factorisation; `None` when `f` is not such a factor or the
+/// orthogonal to `N`): with `t` the gradient left to the leading rows (`g` less the rows below's
+/// share), `d₁ = R₁⁻ᵀ(t₁ + N₁c)`, and the 3 x 3 system of the last three columns gives `c`. Substitutions alone, no factorisation; `None` when `f` is not such a factor or the
 /// gradient is not kept to [`GRADIENT_TOLERANCE`].
 fn free_trapezoid_rhs(
     f: &MapFactor,
