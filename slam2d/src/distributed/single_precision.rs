@@ -104,12 +104,16 @@ fn free_trapezoid_rhs(
     let mut d: Vec<f64> = (0..rank).map(|i| a[i] + (0..3).map(|k| b[k][i] * c[k]).sum::<f64>()).collect();
     d.extend_from_slice(&f.d[rank..]);
     // Rᵀd − g must be a rigid motion: N c.
-    let r = DMatrix::from_row_slice(rows, cols, rounded);
-    let scale = DMatrix::from_row_slice(rows, cols, &f.r).norm() * DVector::from_column_slice(&f.d).norm();
-    let off =
-        (r.transpose() * DVector::from_column_slice(&d) - g - &n * DVector::from_column_slice(c.as_slice()))
-            .norm();
-    (d.iter().all(|x| x.is_finite()) && off <= GRADIENT_TOLERANCE * scale).then_some(d)
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let off = (0..cols)
+        .map(|j| {
+            let rt_d: f64 = (0..rows).map(|i| rounded[i * cols + j] * d[i]).sum();
+            rt_d - g[j] - (0..3).map(|k| n[(j, k)] * c[k]).sum::<f64>()
+        })
+        .map(|x| x * x)
+        .sum::<f64>()
+        .sqrt();
+    (d.iter().all(|x| x.is_finite()) && off <= GRADIENT_TOLERANCE * norm(&f.r) * norm(&f.d)).then_some(d)
 }
 
 /// Puts back into `single` (a factor whose right-hand side explains only its gradient) the part
