@@ -90,6 +90,19 @@ fn right_hand_side(r: &[f64], cols: usize, g: &DVector<f64>, scale: f64) -> Opti
     (d.iter().all(|x| x.is_finite()) && off <= GRADIENT_TOLERANCE * scale).then(|| d.as_slice().to_vec())
 }
 
+/// Solves `R₁ᵀ x = b` in place, `R₁` the leading `n x n` triangle of the upper trapezoidal `r`
+/// (row-major, `cols` columns), by forward substitution (`R₁ᵀ` is lower triangular); `b` holds
+/// at least `n` numbers, and only its first `n` change.
+pub(super) fn solve_leading_transposed(r: &[f64], cols: usize, n: usize, b: &mut [f64]) {
+    for i in 0..n {
+        let mut acc = b[i];
+        for j in 0..i {
+            acc -= r[j * cols + i] * b[j];
+        }
+        b[i] = acc / r[i * cols + i];
+    }
+}
+
 /// The right-hand side `d` closest to `Rᵀ d = g` (least squares) for the information `r`
 /// (row-major, `cols` columns): by substitution when `R` is upper triangular, else by a QR of
 /// `Rᵀ` with column pivoting that leaves out the rows of `R` that depend on others (a free
@@ -99,15 +112,8 @@ pub(super) fn least_squares_rhs(r: &[f64], cols: usize, g: &[f64]) -> Vec<f64> {
     let upper_square =
         rows == cols && (0..rows).all(|i| r[i * cols + i] != 0.0 && (0..i).all(|j| r[i * cols + j] == 0.0));
     if upper_square {
-        // Rᵀ is lower triangular.
         let mut d = g.to_vec();
-        for i in 0..rows {
-            let mut acc = d[i];
-            for j in 0..i {
-                acc -= r[j * cols + i] * d[j];
-            }
-            d[i] = acc / r[i * cols + i];
-        }
+        solve_leading_transposed(r, cols, rows, &mut d);
         return d;
     }
     // Rᵀ P = Q T, the pivots of T in decreasing size: d = P y with T y = Qᵀ g on the rank.

@@ -11,7 +11,9 @@
 //! [`MapFactor::regauged`] and takes that null space back wherever it is used, as a factor that
 //! kept an earlier linearisation's information does.
 
-use super::kept_information::{GRADIENT_TOLERANCE, information_at, kinds, rigid_motions, with_information};
+use super::kept_information::{
+    GRADIENT_TOLERANCE, information_at, kinds, rigid_motions, solve_leading_transposed, with_information,
+};
 use super::map::{ContributedMap, MapFactor};
 use nalgebra::{DMatrix, DVector};
 
@@ -28,9 +30,12 @@ pub(super) fn round_information(map: &mut ContributedMap) {
         }
         let rounded: Vec<f64> = f.r.iter().map(|&x| f64::from(x as f32)).collect();
         let (kinds, point) = (kinds(f, map), f.linearised_at(map));
-        // The information the factor has where it is used (a regauged one's, projected).
-        let used = information_at(f, &kinds, &point);
-        let plain = MapFactor { r: used, regauged: false, ..f.clone() };
+        // The factor with the information it has where it is used (a regauged one's, projected).
+        let mut plain = f.clone();
+        if f.regauged {
+            plain.r = information_at(f, &kinds, &point);
+            plain.regauged = false;
+        }
         let gradient = DMatrix::from_row_slice(f.rows(), f.cols(), &plain.r).transpose()
             * DVector::from_column_slice(&plain.d);
         if let Some(d) = free_trapezoid_rhs(&plain, &rounded, &kinds, &point, &gradient) {
@@ -73,21 +78,11 @@ fn free_trapezoid_rhs(
             target[j] -= rounded[i * cols + j] * f.d[i];
         }
     }
-    // Solves R₁ᵀ x = b in place (R₁ᵀ is lower triangular).
-    let forward = |b: &mut [f64]| {
-        for i in 0..rank {
-            let mut acc = b[i];
-            for j in 0..i {
-                acc -= rounded[j * cols + i] * b[j];
-            }
-            b[i] = acc / rounded[i * cols + i];
-        }
-    };
     let mut a: Vec<f64> = target.as_slice()[..rank].to_vec();
-    forward(&mut a);
+    solve_leading_transposed(rounded, cols, rank, &mut a);
     let mut b: Vec<Vec<f64>> = (0..3).map(|k| (0..rank).map(|i| n[(i, k)]).collect()).collect();
     for column in &mut b {
-        forward(column);
+        solve_leading_transposed(rounded, cols, rank, column);
     }
     // The last three equations: R₂ᵀ(a + B c) = target₂ + N₂ c.
     let mut m = nalgebra::Matrix3::<f64>::zeros();
