@@ -112,12 +112,12 @@ pub use linear::{BayesNet, GaussianConditional, GaussianFactorGraph, JacobianFac
 pub use manifold::{Manifold, Variable};
 pub use noise::{NoiseModel, RobustKernel};
 pub use optimize::{
-    GaussNewton, IterationRecord, LevenbergMarquardt, LinearSolverKind, LmParams, OptimizationReport, Status,
-    Workspace,
+    GaussNewton, IterationRecord, LevenbergMarquardt, LinearSolverKind, LmParams, OptimizationReport, Stall,
+    Status, Workspace,
 };
 pub use ordering::Ordering;
 pub use residual::{Out, Residual};
-pub use threads::{set_threads, threads};
+pub use threads::{on_this_thread, set_threads, threads};
 pub use values::{Values, VectorValues};
 
 /// The traits and types most users need: `use factorgraph::prelude::*;`.

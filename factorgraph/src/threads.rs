@@ -8,12 +8,18 @@
 #[cfg(not(feature = "parallel"))]
 use crate::FactorGraphError;
 use crate::Result;
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Factors per chunk of work.
 pub(crate) const CHUNK: usize = 1024;
 
 static THREADS: AtomicUsize = AtomicUsize::new(1);
+
+thread_local! {
+    /// Set within [`on_this_thread`]: this thread's factor work stays on it.
+    static ALONE: Cell<bool> = const { Cell::new(false) };
+}
 
 #[cfg(feature = "parallel")]
 static POOL: std::sync::Mutex<Option<std::sync::Arc<rayon::ThreadPool>>> = std::sync::Mutex::new(None);
@@ -57,6 +63,22 @@ pub fn threads() -> usize {
     THREADS.load(Ordering::Relaxed)
 }
 
+/// `work()`, with the factor work it does (linearisation, error evaluation) on the calling
+/// thread alone, whatever [`set_threads`] said. For callers that already run independent jobs
+/// side by side on every core: each job then runs as it would on a machine of its own, and
+/// does not wait on the pool that the others keep busy. The results are the same bits.
+pub fn on_this_thread<R>(work: impl FnOnce() -> R) -> R {
+    /// Puts the flag back as it was, also when `work` panics.
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            ALONE.set(self.0);
+        }
+    }
+    let _restore = Restore(ALONE.replace(true));
+    work()
+}
+
 /// `work` on each chunk of `items` with the matching chunk of `slots` (which must be as long),
 /// on the library's threads; the results in chunk order.
 pub(crate) fn for_chunks<T, S, R>(
@@ -71,7 +93,7 @@ where
 {
     debug_assert_eq!(items.len(), slots.len());
     #[cfg(feature = "parallel")]
-    if threads() > 1 && items.len() > CHUNK {
+    if threads() > 1 && items.len() > CHUNK && !ALONE.get() {
         let pool = POOL.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
         if let Some(pool) = pool {
             use rayon::prelude::*;

@@ -6,7 +6,7 @@ use factorgraph::testing::fixtures::VectorPrior;
 use factorgraph::testing::{assert_jacobians_match, check_manifold_laws};
 use factorgraph::{
     Evaluation, Factor, FactorGraphError, GaussNewton, Key, LevenbergMarquardt, LinearSolverKind, LmParams,
-    NoiseModel, NonlinearFactorGraph, RobustKernel, Values,
+    NoiseModel, NonlinearFactorGraph, RobustKernel, Stall, Status, Values,
 };
 use nalgebra::{DMatrix, DVector, Vector2};
 
@@ -124,6 +124,45 @@ fn lm_solves_rosenbrock_from_the_classic_start() {
     for it in &report.iterations {
         assert!(it.error <= last + 1e-15);
         last = it.error;
+    }
+}
+
+/// Rosenbrock's valley is slow going: with a stall rule, LM gives up there, after the first two
+/// steps in a row that each lowered the error by less than half while it stayed above the
+/// bound, and its iterates until then are the full solve's.
+#[test]
+fn a_stall_rule_gives_up_in_a_slow_valley() {
+    let mut g = NonlinearFactorGraph::new();
+    g.add(Rosenbrock { keys: [p(0)], noise: NoiseModel::unit(2).unwrap() });
+    let mut v = Values::new();
+    v.insert(p(0), P2::new(-1.2, 1.0));
+    let params = LmParams::tight().with_max_iterations(200);
+    let full = LevenbergMarquardt::new(params.clone()).optimize(&g, v.clone()).unwrap();
+    let stall = Stall { above: 1e-3, relative_tol: 0.5, steps: 2 };
+    let stalled = LevenbergMarquardt::new(params.clone().with_stall(stall)).optimize(&g, v.clone()).unwrap();
+    assert_eq!(stalled.status, Status::Stalled);
+    assert!(!stalled.status.converged());
+    let n = stalled.iterations.len();
+    assert!(n < full.iterations.len(), "{n} of {} iterations", full.iterations.len());
+    assert_eq!(stalled.iterations[..], full.iterations[..n], "the same iterates until the stall");
+    let errors: Vec<f64> =
+        std::iter::once(full.initial_error).chain(full.iterations.iter().map(|i| i.error)).collect();
+    let slow = |k: usize| errors[k] > 1e-3 && errors[k - 1] - errors[k] < 0.5 * errors[k - 1];
+    assert!(n >= 2 && slow(n) && slow(n - 1), "the last two steps were slow");
+    assert!((2..n).all(|k| !(slow(k) && slow(k - 1))), "no two slow steps in a row before");
+    // No step of the full solve is slow above an error bound of 1e3: the same solve.
+    let loose = Stall { above: 1e3, relative_tol: 0.5, steps: 2 };
+    let same = LevenbergMarquardt::new(params.clone().with_stall(loose)).optimize(&g, v.clone()).unwrap();
+    assert_eq!(same.iterations, full.iterations);
+    for bad in [
+        Stall { above: f64::NAN, relative_tol: 0.5, steps: 2 },
+        Stall { above: 1.0, relative_tol: 1.0, steps: 2 },
+        Stall { above: 1.0, relative_tol: 0.5, steps: 0 },
+    ] {
+        assert!(matches!(
+            LevenbergMarquardt::new(params.clone().with_stall(bad)).optimize(&g, v.clone()),
+            Err(FactorGraphError::InvalidParameter(m)) if m.contains("stall")
+        ));
     }
 }
 

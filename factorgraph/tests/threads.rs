@@ -48,7 +48,12 @@ fn the_thread_count_changes_no_bit() {
             .collect();
         runs.push((bits(&free), free.len(), bits(&held), held.len(), error, solves));
     }
+    // Two threads set, but the work kept on the calling thread (as a job among side-by-side
+    // jobs runs): the same bits again.
+    set_threads(2).unwrap();
+    let alone = factorgraph::on_this_thread(|| bits(&graph.linearize(&values, &fixed).unwrap()));
     set_threads(1).unwrap();
+    assert_eq!(alone, runs[0].2, "on this thread against one thread");
     assert!(runs[0].1 > 1, "the graph spans several chunks");
     assert_eq!(runs[0].3, runs[0].1 - 1, "the factor on the fixed key alone is dropped");
     assert_eq!(runs[0], runs[1], "one thread against two");

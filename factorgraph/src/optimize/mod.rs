@@ -52,6 +52,23 @@ pub struct LmParams {
     pub min_model_fidelity: f64,
     /// The linear solver (default elimination).
     pub linear_solver: LinearSolverKind,
+    /// Give up on a solve that stalls far from any plausible optimum (default: never).
+    pub stall: Option<Stall>,
+}
+
+/// When a solve has stalled: `steps` accepted steps in a row each lowered the error by less than
+/// `relative_tol` of it while the error stayed above `above`. The caller knows what error a
+/// plausible optimum has (e.g. about half the degrees of freedom for a right noise model), and
+/// that a solve crawling far above it is in a wrong basin: its time is better spent on another
+/// start. The solve then ends with [`Status::Stalled`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stall {
+    /// The error above which a slow step counts.
+    pub above: f64,
+    /// The relative decrease below which a step is slow.
+    pub relative_tol: f64,
+    /// Slow steps in a row that make a stall (at least 1).
+    pub steps: usize,
 }
 
 impl Default for LmParams {
@@ -68,6 +85,7 @@ impl Default for LmParams {
             lambda_lower_bound: 0.0,
             min_model_fidelity: 1e-3,
             linear_solver: LinearSolverKind::Elimination,
+            stall: None,
         }
     }
 }
@@ -104,6 +122,12 @@ impl LmParams {
         self
     }
 
+    /// Sets when the solve gives up as stalled ([`Stall`]).
+    pub fn with_stall(mut self, stall: Stall) -> Self {
+        self.stall = Some(stall);
+        self
+    }
+
     /// Checks ranges.
     ///
     /// # Errors
@@ -131,6 +155,14 @@ impl LmParams {
                 self.lambda_factor
             )));
         }
+        if let Some(Stall { above, relative_tol, steps }) = self.stall
+            && !(above.is_finite() && above >= 0.0 && (0.0..1.0).contains(&relative_tol) && steps >= 1)
+        {
+            return Err(FactorGraphError::InvalidParameter(format!(
+                "a stall needs a finite error bound >= 0, a relative decrease in [0, 1) and at least one \
+                 step, got {above}, {relative_tol} and {steps}"
+            )));
+        }
         if self.lambda_upper_bound.is_nan() || self.lambda_upper_bound < self.lambda_initial {
             return Err(FactorGraphError::InvalidParameter(
                 "lambda_upper_bound must be >= lambda_initial".into(),
@@ -156,6 +188,8 @@ pub enum Status {
     MaxIterations,
     /// Levenberg-Marquardt's damping exceeded its upper bound without an accepted step.
     LambdaExceeded,
+    /// The error decreased too slowly far above a plausible optimum ([`LmParams::stall`]).
+    Stalled,
 }
 
 impl Status {
@@ -235,7 +269,9 @@ fn check_inputs(graph: &NonlinearFactorGraph, values: &Values, fixed: &BTreeSet<
     Ok(())
 }
 
-fn convergence(params: &LmParams, old: f64, new: f64, step: f64) -> Option<Status> {
+/// Why the solve stops after an accepted step from error `old` to `new` (`‖δ‖_∞ = step`), if it
+/// does; `slow` counts the slow steps in a row of [`LmParams::stall`].
+fn convergence(params: &LmParams, old: f64, new: f64, step: f64, slow: &mut usize) -> Option<Status> {
     if new <= params.error_tol {
         return Some(Status::ErrorBelowTolerance);
     }
@@ -243,6 +279,12 @@ fn convergence(params: &LmParams, old: f64, new: f64, step: f64) -> Option<Statu
         return Some(Status::StepBelowTolerance);
     }
     let decrease = old - new;
+    if let Some(stall) = params.stall {
+        *slow = if new > stall.above && decrease < stall.relative_tol * old { *slow + 1 } else { 0 };
+        if *slow >= stall.steps {
+            return Some(Status::Stalled);
+        }
+    }
     if params.absolute_error_tol > 0.0 && decrease <= params.absolute_error_tol {
         return Some(Status::AbsoluteDecrease);
     }
@@ -306,6 +348,7 @@ impl LevenbergMarquardt {
         let mut lambda = p.lambda_initial;
         let (backend, linear) = workspace.parts(p.linear_solver);
         let mut iterations = Vec::new();
+        let mut slow = 0;
         let mut status = Status::MaxIterations;
         // The trial point, rewritten in place at every step tried.
         let mut candidate = values.clone();
@@ -350,7 +393,7 @@ impl LevenbergMarquardt {
                         let old = error;
                         error = new_error;
                         lambda = (lambda / p.lambda_factor).max(p.lambda_lower_bound);
-                        if let Some(s) = convergence(p, old, new_error, step_norm) {
+                        if let Some(s) = convergence(p, old, new_error, step_norm, &mut slow) {
                             status = s;
                             break 'outer;
                         }
@@ -420,6 +463,7 @@ impl GaussNewton {
         let mut error = initial_error;
         let (backend, linear) = workspace.parts(p.linear_solver);
         let mut iterations = Vec::new();
+        let mut slow = 0;
         let mut status = Status::MaxIterations;
         for _ in 0..p.max_iterations {
             if error <= p.error_tol {
@@ -435,7 +479,7 @@ impl GaussNewton {
             iterations.push(IterationRecord { error: new_error, lambda: 0.0, step_norm, solves: 1 });
             let old = error;
             error = new_error;
-            if let Some(s) = convergence(p, old, new_error, step_norm) {
+            if let Some(s) = convergence(p, old, new_error, step_norm, &mut slow) {
                 status = s;
                 break;
             }
