@@ -46,8 +46,9 @@ fn every_core() -> usize {
 #[derive(Parser)]
 #[command(name = "cfgslam", version, about = "Fully distributed multi-robot SLAM with constrained factor graphs", long_about = None)]
 struct Cli {
-    /// Threads for linearising and evaluating factor graphs (default: every core); the results
-    /// are the same bits whatever the count, and the factorisations run on one thread.
+    /// Threads (default: every core) for the robots' condensations side by side, and for
+    /// linearising and evaluating a factor graph; the results are the same bits whatever the
+    /// count, and the factorisations run on one thread.
     #[arg(long, global = true, default_value_t = every_core(), value_parser = parse_threads)]
     threads: usize,
     #[command(subcommand)]

@@ -580,6 +580,26 @@ fn information_precision_changes_the_bytes_not_the_map() {
     assert_run_refuses(&scen, "--information", "half", &dir.join("run"), "half");
 }
 
+/// `--threads` sets how many robots condense side by side too: one, two and three threads
+/// write the same map file, byte for byte.
+#[test]
+fn the_thread_count_changes_no_byte_of_the_map() {
+    let dir = tmp("threads");
+    let scen = dir.join("scenario");
+    assert!(cfgslam(&["simulate", "box", "--seed", "3", "--out", s(&scen)]).status.success());
+    let maps: Vec<String> = ["1", "2", "3"]
+        .iter()
+        .map(|threads| {
+            let map = dir.join(format!("{threads}.g2o"));
+            let out = cfgslam(&["--threads", threads, "solve", s(&scen), "--out", s(&map)]);
+            assert!(out.status.success(), "{threads}: {}", String::from_utf8_lossy(&out.stderr));
+            std::fs::read_to_string(&map).unwrap()
+        })
+        .collect();
+    assert_eq!(maps[0], maps[1], "one thread against two");
+    assert_eq!(maps[0], maps[2], "one thread against three");
+}
+
 #[test]
 fn keyframes_give_the_same_map_in_sparse_form() {
     let dir = tmp("keyframes");

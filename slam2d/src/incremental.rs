@@ -52,6 +52,18 @@ impl Default for IncrementalOptions {
     }
 }
 
+impl IncrementalOptions {
+    /// The settings of the second start that a condensation solves when dead reckoning left its
+    /// first in a wrong basin: the defaults with a horizon of 50 poses. That start need only lie
+    /// in the right basin. Measured on the 76 robots of eight simulated cities (4 x 500 to
+    /// 16 x 2000): 0.69 of the defaults' time (the estimate and the solve from it), every solve
+    /// from it at the defaults' optimum, and starts as good (at most 5.3 times the noise's error
+    /// per degree of freedom, against 6.3). Windows of 50 poses left starts at 300.
+    pub fn second_start() -> Self {
+        IncrementalOptions { horizon: 50, ..Self::default() }
+    }
+}
+
 /// How a solver initialises a robot's poses and landmarks.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub enum Initialisation {

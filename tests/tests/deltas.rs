@@ -491,7 +491,8 @@ fn a_warm_start_reaches_the_same_optimum_in_fewer_iterations() {
 /// the trajectory turned half a circle about its first pose) ends with an error the previous
 /// fit does not admit, so the condensation solves the cold start too and ends with its optimum;
 /// a cold start from a file turned the same way falls back on the warm start; and, as a first
-/// condensation, on the incremental start, its own fit saying it is in a wrong basin.
+/// condensation, on the incremental start, once its solve crawls where its fit says it is in a
+/// wrong basin.
 #[test]
 fn a_start_in_a_wrong_basin_is_caught_and_the_other_start_kept() {
     let (robot, options) = city_robot_400();
@@ -543,19 +544,24 @@ fn a_start_in_a_wrong_basin_is_caught_and_the_other_start_kept() {
     // basin: the incremental start is solved too.
     let first = condense_after(&turned, 2, &options, None).unwrap();
     eprintln!(
-        "turned file: cold alone {:.3}; checked {:.3} (retried {}); warm {:.3}; first condensation {:.3} (retried {})",
+        "turned file: cold alone {:.3} ({} iterations); checked {:.3} (retried {}); warm {:.3}; first condensation {:.3} (retried {}, {} iterations)",
         offline.fit.normalised(),
+        offline.iterations,
         kept.fit.normalised(),
         kept.retried,
         warmed.fit.normalised(),
         first.fit.normalised(),
-        first.retried
+        first.retried,
+        first.iterations
     );
     assert!(offline.fit.error > 2.0 * warmed.fit.error, "the turned file ends in a wrong basin");
     assert!(offline.fit.likely_wrong_basin());
     assert!(kept.retried && !warmed.retried);
     assert_eq!(kept.fit, warmed.fit);
     assert!(first.retried);
+    // Dead reckoning's solve crawls in its wrong basin: it gives up there (a stall), and the
+    // incremental start's solve added to it takes fewer iterations than the crawl to its end.
+    assert!(first.iterations < offline.iterations, "{} against {}", first.iterations, offline.iterations);
     assert!(
         (first.fit.error - warmed.fit.error).abs() < 1e-6 * warmed.fit.error,
         "{:?} {:?}",

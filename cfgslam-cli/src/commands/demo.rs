@@ -33,10 +33,10 @@ pub fn exec(args: DemoArgs) -> Result<(), CliError> {
     let scenario = simulate(kind, &SimParams::for_kind(kind), seed)?;
     say!("cfgslam demo: the paper's box scenario (4 robots x 80 steps, 24 landmarks, seed {seed})\n");
     let t = Instant::now();
-    let dist = solve_distributed(&scenario, &DistributedOptions::default())?;
+    let dist = solve_distributed(&scenario, &super::on_threads(DistributedOptions::default()))?;
     let dist_time = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let paper = solve_distributed(&scenario, &DistributedOptions::paper())?;
+    let paper = solve_distributed(&scenario, &super::on_threads(DistributedOptions::paper()))?;
     let paper_time = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let central = solve_centralized(&scenario, &CentralizedOptions::default())?;

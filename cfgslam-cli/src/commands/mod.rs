@@ -39,6 +39,11 @@ pub fn read_file(path: &Path) -> Result<String, CliError> {
     std::fs::read_to_string(path).map_err(|e| CliError::Input(format!("{}: {e}", path.display())))
 }
 
+/// `options` with its robots condensed side by side on the threads `--threads` gave.
+pub fn on_threads(options: slam2d::DistributedOptions) -> slam2d::DistributedOptions {
+    slam2d::DistributedOptions { threads: factorgraph::threads(), ..options }
+}
+
 /// The duration of `--FLAG SECONDS`.
 pub fn seconds(flag: &str, s: f64) -> Result<std::time::Duration, CliError> {
     std::time::Duration::try_from_secs_f64(s)

@@ -36,7 +36,7 @@ pub fn exec(args: PlotArgs) -> Result<(), CliError> {
     let mut loaded = Vec::new();
     match solve {
         Some(Method::Distributed) => {
-            let d = solve_distributed(&scenario, &DistributedOptions::default())?;
+            let d = solve_distributed(&scenario, &super::on_threads(DistributedOptions::default()))?;
             let trajectories = d.trajectories();
             loaded.push(LabeledMap {
                 label: "distributed (solved now), 95% ellipses".into(),

@@ -252,7 +252,7 @@ impl SolveArgs {
         };
         options.merge.method = method;
         options.merge.sqp.backend = backend;
-        options
+        super::on_threads(options)
     }
 }
 

@@ -81,7 +81,7 @@ pub fn exec(args: TeamArgs) -> Result<(), CliError> {
         None
     } else {
         match RobotPipeline::try_parse_from(&args.robot_args) {
-            Ok(p) => Some(p.pipeline.options()?.offline()),
+            Ok(p) => Some(super::on_threads(p.pipeline.options()?.offline())),
             Err(_) => {
                 eprintln!(
                     "note: the flags after -- are not all the pipeline's: no offline solve to compare with"

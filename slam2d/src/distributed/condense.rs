@@ -14,8 +14,8 @@ use crate::error::Result;
 use crate::format::RobotFile;
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{FactorOptions, Fit, landmark_key, local_graph, optimize_graph, pose_key};
-use crate::incremental::Initialisation;
-use factorgraph::{Key, NonlinearFactorGraph, Values};
+use crate::incremental::{IncrementalOptions, Initialisation};
+use factorgraph::{Key, LevenbergMarquardt, LmParams, NonlinearFactorGraph, Stall, Status, Values};
 use std::collections::BTreeSet;
 use std::time::Instant;
 
@@ -45,8 +45,10 @@ pub fn condense(robot: &RobotFile, version: u64, options: &LocalOptions) -> Resu
 /// error rose far more than the added data explain: the optimiser stopped in a wrong basin),
 /// the other start is solved too and the optimum of lower error kept. A first condensation from
 /// the file's dead reckoning whose own fit says it stopped in a wrong basin
-/// ([`Fit::likely_wrong_basin`], without robust kernels) is solved from the incremental start
-/// too ([`Initialisation::Incremental`]), and the lower error kept.
+/// ([`Fit::likely_wrong_basin`], without robust kernels), or that crawls towards one (a stall:
+/// five steps in a row that each lower the error by less than 1% while the fit says so), is
+/// solved from the incremental start too ([`IncrementalOptions::second_start`]), and the lower
+/// error kept; a stalled solve whose error is still the lower goes on from where it stopped.
 ///
 /// # Errors
 /// As [`condense`].
@@ -74,7 +76,16 @@ pub fn condense_after(
         (true, Some(w)) => (w, Some(cold)),
         (_, w) => (cold, w),
     };
-    let mut solved = solve_local(&first, options)?;
+    // A first condensation from the file's dead reckoning (without robust kernels) may stop in
+    // a wrong basin: its fit then says so. It gives up as soon as it crawls above that bound
+    // ([`Stall`]), and the incremental start, which does not depend on how far dead reckoning
+    // drifts, is solved too; should that optimum be worse, the first solve goes on from where
+    // it gave up.
+    let second_start = previous.is_none()
+        && options.retry
+        && options.init == Initialisation::FromFile
+        && options.factors.kernel().is_none();
+    let mut solved = solve_local(&first, options, second_start)?;
     let mut initialised = first;
     let mut retried = false;
     if let (Some(p), Some(other), true) = (previous, other, options.retry)
@@ -83,18 +94,14 @@ pub fn condense_after(
         retried = true;
         solve_other(&mut solved, &mut initialised, other, options);
     }
-    // A first condensation whose optimum explains the data far worse than its noise says
-    // (without robust kernels) stopped in a wrong basin of dead reckoning: the incremental
-    // start, which does not depend on how far dead reckoning drifts, is solved too.
-    if previous.is_none()
-        && options.retry
-        && options.init == Initialisation::FromFile
-        && options.factors.kernel().is_none()
-        && solved.fit.likely_wrong_basin()
-    {
+    if second_start && (solved.report.status == Status::Stalled || solved.fit.likely_wrong_basin()) {
         retried = true;
-        let incremental = Initialisation::Incremental(Default::default()).apply(robot)?;
+        let incremental = Initialisation::Incremental(IncrementalOptions::second_start()).apply(robot)?;
+        let stalled = solved.report.status == Status::Stalled;
         solve_other(&mut solved, &mut initialised, incremental, options);
+        if stalled && solved.report.status == Status::Stalled {
+            solve_on(&mut solved, &options.lm)?;
+        }
     }
     let robot = &initialised;
     let LocalSolve { graph, report, iterations, fit, fixed } = solved;
@@ -234,7 +241,7 @@ fn solve_other(
     other: RobotFile,
     options: &LocalOptions,
 ) {
-    if let Ok(second) = solve_local(&other, options) {
+    if let Ok(second) = solve_local(&other, options, false) {
         let iterations = solved.iterations + second.iterations;
         if second.fit.error < solved.fit.error {
             *solved = second;
@@ -244,13 +251,43 @@ fn solve_other(
     }
 }
 
-fn solve_local(robot: &RobotFile, options: &LocalOptions) -> Result<LocalSolve> {
-    let (_, values, fix) = local_graph(robot, &FactorOptions::default())?;
+/// Solves `robot`'s graph from its initial values. With `stall` (for a graph without robust
+/// kernels), the solve gives up ([`Status::Stalled`]) after [`STALL_STEPS`] steps in a row that
+/// each lowered the error by less than [`STALL_DECREASE`] of it while the fit stayed a likely
+/// wrong basin ([`Fit::WRONG_BASIN_PER_DOF`]).
+fn solve_local(robot: &RobotFile, options: &LocalOptions, stall: bool) -> Result<LocalSolve> {
+    let (plain, values, fix) = local_graph(robot, &FactorOptions::default())?;
     let fixed: BTreeSet<Key> = [fix].into();
+    let mut lm = options.lm.clone();
+    if stall {
+        let dof = Fit::of(&plain, &values, &fixed, 0.0)?.dof;
+        let above = 0.5 * Fit::WRONG_BASIN_PER_DOF * dof as f64;
+        lm = lm.with_stall(Stall { above, relative_tol: STALL_DECREASE, steps: STALL_STEPS });
+    }
     let (graph, report, iterations) =
-        optimize_graph(|f| Ok(local_graph(robot, f)?.0), &options.factors, values, &fixed, &options.lm)?;
+        optimize_graph(|f| Ok(local_graph(robot, f)?.0), &options.factors, values, &fixed, &lm)?;
     let fit = Fit::of(&graph, &report.values, &fixed, report.final_error)?;
     Ok(LocalSolve { graph, report, iterations, fit, fixed })
+}
+
+/// The relative decrease below which a step far above a plausible optimum is slow.
+const STALL_DECREASE: f64 = 0.01;
+
+/// Slow steps in a row that make a stall. Measured on the 100 robots of ten simulated cities
+/// (4 x 500 to 16 x 2000, seeds 1 to 5): the starts that end at a plausible fit took at most
+/// three slow steps in a row on their way down; the two that end in a wrong basin (city
+/// 16 x 2000 seed 3) crawl from their eighth or ninth step on, 16 and 27 slow steps in a row.
+const STALL_STEPS: usize = 5;
+
+/// Goes on with a solve that gave up as stalled, from where it stopped, to the usual tolerances.
+fn solve_on(solved: &mut LocalSolve, lm: &LmParams) -> Result<()> {
+    let start = solved.report.values.clone();
+    let report =
+        LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&solved.graph, start, &solved.fixed)?;
+    solved.iterations += report.iterations.len();
+    solved.fit = Fit::of(&solved.graph, &report.values, &solved.fixed, report.final_error)?;
+    solved.report = report;
+    Ok(())
 }
 
 /// Starts `robot`'s poses and landmarks from `optimum`, a previous condensation's optimum of an

@@ -6,7 +6,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// `work(i)` for every `i` in `0..count`, on at most `threads` threads, in index order. Each item
 /// is computed by one call on one thread, so the results do not depend on `threads`; the error
-/// returned is that of the first failing index.
+/// returned is that of the first failing index. With more than one thread, each item's factor
+/// work stays on its thread ([`factorgraph::on_this_thread`]): a robot's condensation then takes
+/// about the time it would on a machine of its own, which is what its reported seconds mean.
 ///
 /// # Errors
 /// The first (by index) error of `work`.
@@ -30,7 +32,7 @@ pub(super) fn each<T: Send>(
                         if i >= count {
                             break mine;
                         }
-                        mine.push((i, work(i)));
+                        mine.push((i, factorgraph::on_this_thread(|| work(i))));
                     }
                 })
             })
