@@ -10,11 +10,13 @@ use crate::{FactorGraphError, Key, Result};
 use faer::Side;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::perm::PermRef;
 use faer::prelude::*;
+use faer::sparse::linalg::amd;
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
 };
-use faer::sparse::{Pair, SparseColMatRef, SymbolicSparseColMat};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, Par};
 use std::collections::BTreeMap;
 
@@ -104,6 +106,44 @@ fn for_each_product(f: &JacobianFactor, starts: &[usize], mut visit: impl FnMut(
     }
 }
 
+/// The AMD ordering of the keys (block `b` meets the blocks `rows_of[b]` in a factor; `blocks`
+/// gives each one's first column and dimension), each key's columns kept together: the forward
+/// and inverse permutation of the columns. Ordering keys instead of columns gives the same
+/// fill for keys whose columns always meet, at a fraction of the work.
+fn block_ordering(rows_of: &[Vec<usize>], blocks: &[(usize, usize)]) -> Result<(Vec<usize>, Vec<usize>)> {
+    let count = blocks.len();
+    let mut col_ptr = Vec::with_capacity(count + 1);
+    col_ptr.push(0);
+    let mut row_idx = Vec::new();
+    for rows in rows_of {
+        row_idx.extend_from_slice(rows);
+        col_ptr.push(row_idx.len());
+    }
+    let nnz = row_idx.len();
+    let pattern = SymbolicSparseColMat::new_checked(count, count, col_ptr, None, row_idx);
+    let (mut order, mut order_inv) = (vec![0usize; count], vec![0usize; count]);
+    let mut scratch = MemBuffer::new(amd::order_scratch::<usize>(count, nnz));
+    amd::order(
+        &mut order,
+        &mut order_inv,
+        pattern.as_ref(),
+        amd::Control::default(),
+        MemStack::new(&mut scratch),
+    )
+    .map_err(|e| FactorGraphError::SparseCholesky(format!("{e:?}")))?;
+    let n = blocks.iter().map(|b| b.1).sum();
+    let mut forward = Vec::with_capacity(n);
+    for &b in &order {
+        let (first, dim) = blocks[b];
+        forward.extend(first..first + dim);
+    }
+    let mut inverse = vec![0; n];
+    for (at, &col) in forward.iter().enumerate() {
+        inverse[col] = at;
+    }
+    Ok((forward, inverse))
+}
+
 impl SparseNormalEquations {
     /// No system loaded yet.
     pub fn new() -> Self {
@@ -142,46 +182,124 @@ impl SparseNormalEquations {
         })
     }
 
-    /// The pattern of `AᵀA + λI` for `graph`'s structure, its symbolic Cholesky factorisation
-    /// (AMD ordering), and where each product lands in it.
+    /// The pattern of `AᵀA + λI` for `graph`'s structure, its symbolic Cholesky factorisation,
+    /// and where each product lands in it. Built key by key, not entry by entry: the pattern of
+    /// which keys meet in a factor, its AMD ordering (each key's columns kept together), and
+    /// the scalar pattern expanded from it, sorted as built.
     fn build_symbolic(&mut self, graph: &GaussianFactorGraph) -> Result<()> {
         let dims = graph.dims()?;
         self.layout.clear();
+        // Each key's block of columns, in column order: its first column and its dimension.
+        let mut blocks: Vec<(usize, usize)> = Vec::with_capacity(dims.len());
+        let mut block_of: BTreeMap<Key, usize> = BTreeMap::new();
         let mut n = 0;
         for (k, d) in dims {
             self.layout.insert(k, (n, d));
+            block_of.insert(k, blocks.len());
+            blocks.push((n, d));
             n += d;
         }
         self.n = n;
         self.structure.clear();
         self.structure_ends.clear();
         self.starts.clear();
+        let mut factor_blocks = Vec::new();
         for f in graph.factors() {
             self.structure.extend_from_slice(f.keys());
             self.structure_ends.push(self.structure.len());
             self.starts.extend(f.keys().iter().map(|k| self.layout[k].0));
+            factor_blocks.extend(f.keys().iter().map(|k| block_of[k]));
         }
-        let mut pairs = Vec::new();
-        self.for_each_entry(graph, |r, c, _| pairs.push(Pair::new(r, c)));
-        pairs.extend((0..n).map(|i| Pair::new(i, i)));
+        // Per block column, the blocks of its rows in the upper triangle, sorted (itself last).
+        let mut rows_of: Vec<Vec<usize>> = (0..blocks.len()).map(|b| vec![b]).collect();
+        let mut begin = 0;
+        for &end in &self.structure_ends {
+            let keys = &factor_blocks[begin..end];
+            for &a in keys {
+                for &b in keys {
+                    if a < b {
+                        rows_of[b].push(a);
+                    }
+                }
+            }
+            begin = end;
+        }
+        for rows in &mut rows_of {
+            rows.sort_unstable();
+            rows.dedup();
+        }
+        let order = block_ordering(&rows_of, &blocks)?;
+        // The scalar pattern: a column holds its off-diagonal row blocks whole, then its own
+        // block's rows down to the diagonal. `slots[b][i]`: where row block `rows_of[b][i]`
+        // starts within each of `b`'s columns.
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        col_ptr.push(0);
+        let mut row_idx = Vec::new();
+        let mut slots: Vec<Vec<usize>> = Vec::with_capacity(blocks.len());
+        for (b, rows) in rows_of.iter().enumerate() {
+            let (first, dim) = blocks[b];
+            let mut at = 0;
+            let mut slot = Vec::with_capacity(rows.len());
+            for &r in rows {
+                slot.push(at);
+                if r != b {
+                    at += blocks[r].1;
+                }
+            }
+            for j in 0..dim {
+                for &r in &rows[..rows.len() - 1] {
+                    let (rf, rd) = blocks[r];
+                    row_idx.extend(rf..rf + rd);
+                }
+                row_idx.extend(first..=first + j);
+                col_ptr.push(row_idx.len());
+            }
+            slots.push(slot);
+        }
+        // Where each product lands, in the order `load` visits them.
+        self.positions.clear();
+        let mut begin = 0;
+        for (f, &end) in graph.factors().iter().zip(&self.structure_ends) {
+            let (starts, keys) = (&self.starts[begin..end], &factor_blocks[begin..end]);
+            for (i, &ga) in starts.iter().enumerate() {
+                for (j, &gb) in starts.iter().enumerate() {
+                    if ga > gb {
+                        continue;
+                    }
+                    let (row_block, col_block) = (keys[i], keys[j]);
+                    let found = rows_of[col_block].binary_search(&row_block).map_err(|_| {
+                        FactorGraphError::SparseCholesky("a product outside the pattern".into())
+                    })?;
+                    let slot = slots[col_block][found];
+                    for p in 0..f.block_dim(i) {
+                        for q in 0..f.block_dim(j) {
+                            let (row, col) = (ga + p, gb + q);
+                            if row <= col {
+                                self.positions.push(col_ptr[col] + slot + p);
+                            }
+                        }
+                    }
+                }
+            }
+            begin = end;
+        }
+        self.diagonal.clear();
+        for (b, &(first, dim)) in blocks.iter().enumerate() {
+            let own = slots[b][rows_of[b].len() - 1];
+            self.diagonal.extend((0..dim).map(|j| col_ptr[first + j] + own + j));
+        }
+        let nnz = row_idx.len();
+        let sym = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
         let err = |e: &dyn std::fmt::Debug| FactorGraphError::SparseCholesky(format!("{e:?}"));
-        let (sym, _) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs).map_err(|e| err(&e))?;
+        let (forward, inverse) = order;
         let cholesky = factorize_symbolic_cholesky(
             sym.as_ref(),
             Side::Upper,
-            SymmetricOrdering::Amd,
+            SymmetricOrdering::Custom(PermRef::new_checked(&forward, &inverse, n)),
             CholeskySymbolicParams::default(),
         )
         .map_err(|e| err(&e))?;
-        let place = |row: usize, col: usize| -> usize {
-            let (begin, end) = (sym.col_ptr()[col], sym.col_ptr()[col + 1]);
-            begin + sym.row_idx()[begin..end].partition_point(|&r| r < row)
-        };
-        // The products were visited in the order `load` visits them, before the diagonal.
-        let positions = pairs[..pairs.len() - n].iter().map(|p| place(p.row, p.col)).collect();
-        self.diagonal = (0..n).map(|i| place(i, i)).collect();
-        self.positions = positions;
-        self.values = vec![0.0; sym.row_idx().len()];
+        self.values = vec![0.0; nnz];
         let factor_scratch =
             MemBuffer::new(cholesky.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()));
         let solve_scratch = MemBuffer::new(cholesky.solve_in_place_scratch::<f64>(1, Par::Seq));
