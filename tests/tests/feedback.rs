@@ -275,3 +275,41 @@ fn rounds_without_the_local_solve_reach_the_same_optimum() {
         }
     }
 }
+
+/// The first merge by substitution and the rounds' steps share one structure: with one
+/// workspace ([`slam2d::distributed::merge_in`], then
+/// [`slam2d::distributed::merge_step_in`]), the symbolic factorisation is built once, and the
+/// maps are the same bits as with a fresh workspace for each.
+#[test]
+fn the_first_merge_and_the_rounds_share_one_symbolic_factorisation() {
+    use slam2d::distributed::{condense, merge, merge_in, merge_step, merge_step_in, recondense};
+    let kind = ScenarioKind::Hallway;
+    let scenario = simulate(kind, &SimParams::for_kind(kind), 6).unwrap();
+    let options = DistributedOptions::default();
+    let condensed: Vec<_> = scenario.robots.iter().map(|r| condense(r, 1, &options.local).unwrap()).collect();
+    let maps: Vec<_> = condensed.iter().map(|c| c.map.clone()).collect();
+    let merge_options = slam2d::distributed::MergeOptions {
+        shared_frame: Some(scenario.robots[0].name.clone()),
+        ..options.merge.clone()
+    };
+    let mut workspace = factorgraph::Workspace::new();
+    let first = merge_in(&maps, None, &merge_options, &mut workspace).unwrap();
+    assert_eq!(first.map, merge(&maps, None, &merge_options).unwrap().map);
+    assert_eq!(workspace.symbolic_builds(), 1);
+    let mut at = first.map.clone();
+    for round in 0..3 {
+        let version = 2 + round;
+        let maps: Vec<_> = scenario
+            .robots
+            .iter()
+            .zip(&condensed)
+            .map(|(r, c)| recondense(r, c, &at, version, &options.local).unwrap().map)
+            .collect();
+        let none = std::collections::BTreeSet::new();
+        let shared = merge_step_in(&maps, None, &merge_options, &at, &none, &mut workspace).unwrap();
+        let fresh = merge_step(&maps, None, &merge_options, &at, &none).unwrap();
+        assert_eq!(shared.map, fresh.map, "round {round}");
+        at = shared.map;
+    }
+    assert_eq!(workspace.symbolic_builds(), 1, "one symbolic factorisation for the merge and three steps");
+}

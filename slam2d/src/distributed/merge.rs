@@ -5,7 +5,7 @@ use super::global_graph::{Solve, merge_releasing};
 use super::map::ContributedMap;
 use super::merge_result::MergeResult;
 use super::options::{MergeMethod, MergeOptions};
-use super::substitution::{merge_by_substitution, step_by_substitution, substituted_covariances};
+use super::substitution::{merge_by_substitution_in, step_by_substitution, substituted_covariances};
 use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, SharedFile};
 use crate::graph::SolutionCovariances;
@@ -24,6 +24,21 @@ pub fn merge(
     shared: Option<&SharedFile>,
     options: &MergeOptions,
 ) -> Result<MergeResult> {
+    merge_in(maps, shared, options, &mut Workspace::new())
+}
+
+/// [`merge`], keeping the linear back end's symbolic work in `workspace` for the next merge or
+/// [`merge_step_in`] of the same structure, as feedback rounds take: the same result as
+/// [`merge`]'s. Only the merge by substitution (without association rejection) uses it.
+///
+/// # Errors
+/// As [`merge`].
+pub fn merge_in(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    workspace: &mut Workspace,
+) -> Result<MergeResult> {
     options.validate()?;
     if !options.allow_double_counting {
         refuse_double_counting(maps)?;
@@ -33,7 +48,7 @@ pub fn merge(
         return merge_rejecting(maps, shared, options, threshold, start);
     }
     if let MergeMethod::Substitution { polish_step_tol } = options.method {
-        return merge_by_substitution(maps, shared, options, polish_step_tol);
+        return merge_by_substitution_in(maps, shared, options, polish_step_tol, workspace);
     }
     {
         let (mut result, _) =

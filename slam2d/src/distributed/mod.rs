@@ -78,7 +78,7 @@ pub use global_graph::{map_factors, origin_key};
 pub use held::coverage;
 pub use keyframes::{Keyframes, Partition};
 pub use map::{ContributedMap, MapFactor, SharedVariable};
-pub use merge::{merge, merge_covariances, merge_step, merge_step_in};
+pub use merge::{merge, merge_covariances, merge_in, merge_step, merge_step_in};
 pub use merge_result::{CopyTest, MergeReport, MergeResult};
 pub use options::{
     COARSE_FIRST_MERGE, DistributedOptions, FEEDBACK_KEEP, KEEP_INFORMATION, LocalOptions, MergeMethod,

@@ -4,7 +4,7 @@ use super::condensation::Condensation;
 use super::condense::condense;
 use super::feedback::{condense_in_place, recondense_releasing};
 use super::map::ContributedMap;
-use super::merge::{merge, merge_step_in};
+use super::merge::{merge_in, merge_step_in};
 use super::merge_result::MergeResult;
 use super::options::DistributedOptions;
 use super::options::{COARSE_FIRST_MERGE, MergeMethod, MergeOptions};
@@ -128,7 +128,10 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     } else {
         merge_options.clone()
     };
-    let mut merged = merge(&maps, scenario.shared.as_ref(), &first_options)?;
+    // The first merge and the rounds' steps share one structure: one symbolic factorisation
+    // serves them all.
+    let mut workspace = factorgraph::Workspace::new();
+    let mut merged = merge_in(&maps, scenario.shared.as_ref(), &first_options, &mut workspace)?;
     let mut history = vec![merged.map.clone()];
     let slowest = |cs: &[Condensation]| cs.iter().map(|c| c.seconds).fold(0.0, f64::max);
     let mut rounds =
@@ -136,8 +139,6 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
     let mut condensations = condensations;
     // How far the last round moved the map (none yet).
     let mut last_move: Option<f64> = None;
-    // The rounds' merges share one structure: one symbolic factorisation serves them all.
-    let mut workspace = factorgraph::Workspace::new();
     for round in 0..options.feedback_rounds {
         // Stop once the last round moved the map by no more than the tolerance.
         if last_move.is_some_and(|m| m <= options.feedback_tol) {

@@ -167,8 +167,24 @@ pub fn merge_by_substitution(
     options: &MergeOptions,
     polish_step_tol: f64,
 ) -> Result<MergeResult> {
+    merge_by_substitution_in(maps, shared, options, polish_step_tol, &mut Workspace::new())
+}
+
+/// [`merge_by_substitution`], keeping the linear back end's symbolic work in `workspace` for the
+/// next solve of the same structure (the feedback rounds' steps): the same bits as a fresh
+/// merge's.
+///
+/// # Errors
+/// As [`merge_by_substitution`].
+pub(super) fn merge_by_substitution_in(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    polish_step_tol: f64,
+    workspace: &mut Workspace,
+) -> Result<MergeResult> {
     let none = BTreeSet::new();
-    Ok(solve_substituted(maps, shared, options, (&none, None), polish_step_tol, None)?.0)
+    Ok(solve_substituted(maps, shared, options, (&none, None), (polish_step_tol, None), workspace)?.0)
 }
 
 /// [`merge_by_substitution`] with the copies in `released` not tied to their global landmark,
@@ -185,7 +201,7 @@ pub(super) fn merge_by_substitution_releasing(
     test: Option<&Marginals>,
     polish_step_tol: f64,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
-    solve_substituted(maps, shared, options, (released, test), polish_step_tol, None)
+    solve_substituted(maps, shared, options, (released, test), (polish_step_tol, None), &mut Workspace::new())
 }
 
 /// [`super::merge_step`] by substitution: one full Gauss-Newton step of the substituted problem
@@ -323,17 +339,18 @@ impl<'a> SubstitutedProblem<'a> {
     }
 }
 
-/// The substituted graph of `maps` with the copies in `released` on their own, solved as
-/// `solve` says, from `start_values` where given (a solution of these maps with fewer copies
-/// released) wherever they have the variable; with marginals, the statistic of every kept copy
+/// The substituted graph of `maps` with the copies in `released` on their own, solved (and
+/// polished to `polish_step_tol`, if above 0) from `start_values` where given (a solution of
+/// these maps with fewer copies released) wherever they have the variable, the linear back
+/// end's symbolic work kept in `workspace`; with marginals, the statistic of every kept copy
 /// too.
 fn solve_substituted(
     maps: &[ContributedMap],
     shared: Option<&SharedFile>,
     options: &MergeOptions,
     (released, test): (&BTreeSet<(String, u64)>, Option<&Marginals>),
-    polish_step_tol: f64,
-    start_values: Option<&Values>,
+    (polish_step_tol, start_values): (f64, Option<&Values>),
+    workspace: &mut Workspace,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
     let start = std::time::Instant::now();
     let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
@@ -343,7 +360,7 @@ fn solve_substituted(
     let SubstitutedProblem { plan, graph, values, fixed, .. } = problem;
     let lm = LmParams { relative_error_tol: options.relative_tol, ..LmParams::tight() }
         .with_linear_solver(LinearSolverKind::SparseCholesky);
-    let mut report = LevenbergMarquardt::new(lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
+    let mut report = LevenbergMarquardt::new(lm.clone()).optimize_in(&graph, values, &fixed, workspace)?;
     if polish_step_tol > 0.0 {
         let gn = LmParams {
             relative_error_tol: 0.0,
@@ -352,7 +369,7 @@ fn solve_substituted(
             max_iterations: 30,
             ..lm
         };
-        report = factorgraph::GaussNewton::new(gn).optimize_with_fixed(&graph, report.values, &fixed)?;
+        report = factorgraph::GaussNewton::new(gn).optimize_in(&graph, report.values, &fixed, workspace)?;
     }
     let tests = match test {
         Some(all) => plan.copy_tests(&report.values, all, released)?,
@@ -377,7 +394,14 @@ pub(super) fn merge_by_substitution_from(
     polish_step_tol: f64,
     start: &Values,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
-    solve_substituted(maps, shared, options, (released, test), polish_step_tol, Some(start))
+    solve_substituted(
+        maps,
+        shared,
+        options,
+        (released, test),
+        (polish_step_tol, Some(start)),
+        &mut Workspace::new(),
+    )
 }
 
 /// What the score tests of association rejection solve with: the substituted problem of `maps`
