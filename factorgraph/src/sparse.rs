@@ -1,8 +1,8 @@
 //! The sparse-Cholesky linear back end: normal equations `(AᵀA + λI) δ = Aᵀb` factored by faer's
-//! supernodal/simplicial Cholesky, with the symbolic factorisation (AMD ordering, elimination
-//! tree, pattern of L) computed once and reused while the graph's structure stays the same, and
-//! the numeric factorisation written into buffers kept across loads, on one thread (`Par::Seq`:
-//! the same numbers for every thread count).
+//! supernodal/simplicial Cholesky, with the symbolic factorisation (AMD ordering of the keys,
+//! elimination tree, pattern of L) computed once and reused while the graph's structure stays
+//! the same, and the numeric factorisation written into buffers kept across loads, on one thread
+//! (`Par::Seq`: the same numbers for every thread count).
 
 use crate::linear::{GaussianFactorGraph, JacobianFactor};
 use crate::values::VectorValues;

@@ -93,7 +93,7 @@ pub fn placed_trajectories(
 /// than the one before (round-off or divergence; the map before that round is kept).
 ///
 /// # Errors
-/// As [`condense`] and [`merge`].
+/// As [`condense`] and [`merge`](super::merge()).
 pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> Result<DistributedSolution> {
     options.validate()?;
     let robots = &scenario.robots;
