@@ -1,12 +1,16 @@
 //! One linearise + solve of a 2D point chain with loop closures (1k, 10k, 100k variables), for
-//! each linear back end, and the elimination with its plan made once (as LM keeps it).
+//! each linear back end, and the elimination with its plan made once (as LM keeps it); and the
+//! sparse Cholesky's first load of a structure (its symbolic factorisation) against a reload,
+//! on the chain and on a merge of contributed maps (dense factors over tens of landmarks).
 //! Run: `cargo bench -p factorgraph --bench elimination`.
 #![allow(clippy::expect_used, missing_docs)]
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use factorgraph::sparse::SparseNormalEquations;
 use factorgraph::testing::fixtures::point_chain;
-use factorgraph::{EliminationPlan, Ordering, eliminate_sequential};
+use factorgraph::{
+    EliminationPlan, GaussianFactorGraph, JacobianFactor, Key, Ordering, eliminate_sequential,
+};
 use std::collections::BTreeSet;
 use std::hint::black_box;
 use std::time::Duration;
@@ -43,6 +47,51 @@ fn bench(c: &mut Criterion) {
         });
     }
     group.finish();
+
+    let mut group = c.benchmark_group("sparse_symbolic");
+    let (graph, values) = point_chain(10_000, 1);
+    let chain = graph.linearize(&values, &BTreeSet::new()).expect("linearize");
+    for (name, linear) in [("chain_10k", chain), ("merge_16_maps", merge_like(16, 40, 2_000))] {
+        group.bench_function(BenchmarkId::new("first_load", name), |b| {
+            b.iter(|| SparseNormalEquations::new().load(black_box(&linear)).expect("load"))
+        });
+        let mut sparse = SparseNormalEquations::new();
+        sparse.load(&linear).expect("load");
+        group.bench_function(BenchmarkId::new("reload", name), |b| {
+            b.iter(|| sparse.load(black_box(&linear)).expect("load"))
+        });
+    }
+    group.finish();
+}
+
+/// The shape of a merge of sparse contributed maps: `robots` base frames (3 columns) and
+/// `landmarks` points (2 columns); each robot contributes `factors` dense factors, each over its
+/// base frame and 20 landmarks of a stretch of the map (43 columns, as many rows), the
+/// stretches of neighbouring factors and robots overlapping. Entries are a fixed pseudo-random
+/// sequence.
+fn merge_like(robots: usize, factors: usize, landmarks: usize) -> GaussianFactorGraph {
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let mut graph = GaussianFactorGraph::new();
+    for r in 0..robots {
+        for f in 0..factors {
+            let first = (r * landmarks / robots + f * 15) % (landmarks - 20);
+            let mut keys: Vec<(Key, usize)> = vec![(Key::symbol('t', r as u64), 3)];
+            keys.extend((first..first + 20).map(|j| (Key::symbol('l', j as u64), 2)));
+            let cols: usize = keys.iter().map(|k| k.1).sum();
+            let a = faer::Mat::from_fn(cols, cols, |i, j| {
+                if i <= j { next() + if i == j { 2.0 } else { 0.0 } } else { 0.0 }
+            });
+            let b = (0..cols).map(|_| next()).collect();
+            graph.add(JacobianFactor::from_matrix(&keys, a, b, vec![false; cols]).expect("factor"));
+        }
+    }
+    graph
 }
 
 criterion_group! {

@@ -16,7 +16,7 @@ use faer::sparse::linalg::amd;
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
 };
-use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMat, SymbolicSparseColMatRef};
 use faer::{Conj, Par};
 use std::collections::BTreeMap;
 
@@ -106,31 +106,83 @@ fn for_each_product(f: &JacobianFactor, starts: &[usize], mut visit: impl FnMut(
     }
 }
 
-/// The AMD ordering of the keys (block `b` meets the blocks `rows_of[b]` in a factor; `blocks`
-/// gives each one's first column and dimension), each key's columns kept together: the forward
-/// and inverse permutation of the columns. Ordering keys instead of columns gives the same
-/// fill for keys whose columns always meet, at a fraction of the work.
-fn block_ordering(rows_of: &[Vec<usize>], blocks: &[(usize, usize)]) -> Result<(Vec<usize>, Vec<usize>)> {
-    let count = blocks.len();
-    let mut col_ptr = Vec::with_capacity(count + 1);
-    col_ptr.push(0);
-    let mut row_idx = Vec::new();
-    for rows in rows_of {
-        row_idx.extend_from_slice(rows);
-        col_ptr.push(row_idx.len());
+/// Which keys meet in a factor, upper triangle, as compressed columns: column `b` holds the
+/// blocks `rows[ptr[b]..ptr[b + 1]]`, sorted, `b` itself last.
+struct KeyPattern {
+    ptr: Vec<usize>,
+    rows: Vec<usize>,
+}
+
+impl KeyPattern {
+    /// The pattern of `count` blocks met by factors whose blocks are `factor_blocks`, flat, each
+    /// factor's ending at its entry of `ends`.
+    fn new(count: usize, factor_blocks: &[usize], ends: &[usize]) -> Self {
+        // Every (row, column) meeting with duplicates, by a counting sort on the column.
+        let mut ptr = vec![0usize; count + 1];
+        let each_meeting = |visit: &mut dyn FnMut(usize, usize)| {
+            let mut begin = 0;
+            for &end in ends {
+                let keys = &factor_blocks[begin..end];
+                for &a in keys {
+                    for &b in keys {
+                        if a < b {
+                            visit(a, b);
+                        }
+                    }
+                }
+                begin = end;
+            }
+            for b in 0..count {
+                visit(b, b);
+            }
+        };
+        each_meeting(&mut |_, b| ptr[b + 1] += 1);
+        for b in 0..count {
+            ptr[b + 1] += ptr[b];
+        }
+        let mut fill = ptr.clone();
+        let mut rows = vec![0usize; ptr[count]];
+        each_meeting(&mut |a, b| {
+            rows[fill[b]] = a;
+            fill[b] += 1;
+        });
+        // Sorted and without duplicates, compacted in place.
+        let mut at = 0;
+        for b in 0..count {
+            let (begin, end) = (ptr[b], ptr[b + 1]);
+            rows[begin..end].sort_unstable();
+            ptr[b] = at;
+            let mut last = None;
+            for i in begin..end {
+                if last != Some(rows[i]) {
+                    last = Some(rows[i]);
+                    rows[at] = rows[i];
+                    at += 1;
+                }
+            }
+        }
+        ptr[count] = at;
+        rows.truncate(at);
+        KeyPattern { ptr, rows }
     }
-    let nnz = row_idx.len();
-    let pattern = SymbolicSparseColMat::new_checked(count, count, col_ptr, None, row_idx);
+
+    /// The blocks of column `b`.
+    fn rows(&self, b: usize) -> &[usize] {
+        &self.rows[self.ptr[b]..self.ptr[b + 1]]
+    }
+}
+
+/// The AMD ordering of the keys (the blocks that block `b` meets in a factor are
+/// `keys.rows(b)`; `blocks` gives each one's first column and dimension), each key's columns kept
+/// together: the forward and inverse permutation of the columns. Ordering keys instead of
+/// columns gives the same fill for keys whose columns always meet, at a fraction of the work.
+fn block_ordering(keys: &KeyPattern, blocks: &[(usize, usize)]) -> Result<(Vec<usize>, Vec<usize>)> {
+    let count = blocks.len();
+    let pattern = SymbolicSparseColMatRef::new_checked(count, count, &keys.ptr, None, &keys.rows);
     let (mut order, mut order_inv) = (vec![0usize; count], vec![0usize; count]);
-    let mut scratch = MemBuffer::new(amd::order_scratch::<usize>(count, nnz));
-    amd::order(
-        &mut order,
-        &mut order_inv,
-        pattern.as_ref(),
-        amd::Control::default(),
-        MemStack::new(&mut scratch),
-    )
-    .map_err(|e| FactorGraphError::SparseCholesky(format!("{e:?}")))?;
+    let mut scratch = MemBuffer::new(amd::order_scratch::<usize>(count, keys.rows.len()));
+    amd::order(&mut order, &mut order_inv, pattern, amd::Control::default(), MemStack::new(&mut scratch))
+        .map_err(|e| FactorGraphError::SparseCholesky(format!("{e:?}")))?;
     let n = blocks.iter().map(|b| b.1).sum();
     let mut forward = Vec::with_capacity(n);
     for &b in &order {
@@ -207,54 +259,39 @@ impl SparseNormalEquations {
         for f in graph.factors() {
             self.structure.extend_from_slice(f.keys());
             self.structure_ends.push(self.structure.len());
-            self.starts.extend(f.keys().iter().map(|k| self.layout[k].0));
-            factor_blocks.extend(f.keys().iter().map(|k| block_of[k]));
+            for k in f.keys() {
+                let b = block_of[k];
+                self.starts.push(blocks[b].0);
+                factor_blocks.push(b);
+            }
         }
         // Per block column, the blocks of its rows in the upper triangle, sorted (itself last).
-        let mut rows_of: Vec<Vec<usize>> = (0..blocks.len()).map(|b| vec![b]).collect();
-        let mut begin = 0;
-        for &end in &self.structure_ends {
-            let keys = &factor_blocks[begin..end];
-            for &a in keys {
-                for &b in keys {
-                    if a < b {
-                        rows_of[b].push(a);
-                    }
-                }
-            }
-            begin = end;
-        }
-        for rows in &mut rows_of {
-            rows.sort_unstable();
-            rows.dedup();
-        }
-        let order = block_ordering(&rows_of, &blocks)?;
+        let meets = KeyPattern::new(blocks.len(), &factor_blocks, &self.structure_ends);
+        let order = block_ordering(&meets, &blocks)?;
         // The scalar pattern: a column holds its off-diagonal row blocks whole, then its own
-        // block's rows down to the diagonal. `slots[b][i]`: where row block `rows_of[b][i]`
-        // starts within each of `b`'s columns.
+        // block's rows down to the diagonal. `slots[i]`: where row block `meets.rows[i]` starts
+        // within each column of its block column.
         let mut col_ptr = Vec::with_capacity(n + 1);
         col_ptr.push(0);
         let mut row_idx = Vec::new();
-        let mut slots: Vec<Vec<usize>> = Vec::with_capacity(blocks.len());
-        for (b, rows) in rows_of.iter().enumerate() {
-            let (first, dim) = blocks[b];
+        let mut slots = vec![0usize; meets.rows.len()];
+        for (b, &(first, dim)) in blocks.iter().enumerate() {
+            let (begin, end) = (meets.ptr[b], meets.ptr[b + 1]);
             let mut at = 0;
-            let mut slot = Vec::with_capacity(rows.len());
-            for &r in rows {
-                slot.push(at);
-                if r != b {
-                    at += blocks[r].1;
+            for i in begin..end {
+                slots[i] = at;
+                if meets.rows[i] != b {
+                    at += blocks[meets.rows[i]].1;
                 }
             }
             for j in 0..dim {
-                for &r in &rows[..rows.len() - 1] {
+                for &r in &meets.rows[begin..end - 1] {
                     let (rf, rd) = blocks[r];
                     row_idx.extend(rf..rf + rd);
                 }
                 row_idx.extend(first..=first + j);
                 col_ptr.push(row_idx.len());
             }
-            slots.push(slot);
         }
         // Where each product lands, in the order `load` visits them.
         self.positions.clear();
@@ -267,10 +304,10 @@ impl SparseNormalEquations {
                         continue;
                     }
                     let (row_block, col_block) = (keys[i], keys[j]);
-                    let found = rows_of[col_block].binary_search(&row_block).map_err(|_| {
+                    let found = meets.rows(col_block).binary_search(&row_block).map_err(|_| {
                         FactorGraphError::SparseCholesky("a product outside the pattern".into())
                     })?;
-                    let slot = slots[col_block][found];
+                    let slot = slots[meets.ptr[col_block] + found];
                     for p in 0..f.block_dim(i) {
                         for q in 0..f.block_dim(j) {
                             let (row, col) = (ga + p, gb + q);
@@ -285,7 +322,7 @@ impl SparseNormalEquations {
         }
         self.diagonal.clear();
         for (b, &(first, dim)) in blocks.iter().enumerate() {
-            let own = slots[b][rows_of[b].len() - 1];
+            let own = slots[meets.ptr[b + 1] - 1];
             self.diagonal.extend((0..dim).map(|j| col_ptr[first + j] + own + j));
         }
         let nnz = row_idx.len();
