@@ -107,13 +107,18 @@ fn factor_jacobians_match_numerical_differentiation() {
     check_manifold_laws(&[1.5f64, -2.0], 1e-12);
 }
 
-#[test]
-fn lm_solves_rosenbrock_from_the_classic_start() {
+/// Rosenbrock's function from the classic start (-1.2, 1), and LM's settings for it.
+fn rosenbrock() -> (NonlinearFactorGraph, Values, LmParams) {
     let mut g = NonlinearFactorGraph::new();
     g.add(Rosenbrock { keys: [p(0)], noise: NoiseModel::unit(2).unwrap() });
     let mut v = Values::new();
     v.insert(p(0), P2::new(-1.2, 1.0));
-    let params = LmParams::tight().with_max_iterations(200);
+    (g, v, LmParams::tight().with_max_iterations(200))
+}
+
+#[test]
+fn lm_solves_rosenbrock_from_the_classic_start() {
+    let (g, v, params) = rosenbrock();
     let report = LevenbergMarquardt::new(params).optimize(&g, v).unwrap();
     assert!(report.status.converged(), "{:?}", report.status);
     let x: &P2 = report.values.get(p(0)).unwrap();
@@ -132,11 +137,7 @@ fn lm_solves_rosenbrock_from_the_classic_start() {
 /// bound, and its iterates until then are the full solve's.
 #[test]
 fn a_stall_rule_gives_up_in_a_slow_valley() {
-    let mut g = NonlinearFactorGraph::new();
-    g.add(Rosenbrock { keys: [p(0)], noise: NoiseModel::unit(2).unwrap() });
-    let mut v = Values::new();
-    v.insert(p(0), P2::new(-1.2, 1.0));
-    let params = LmParams::tight().with_max_iterations(200);
+    let (g, v, params) = rosenbrock();
     let full = LevenbergMarquardt::new(params.clone()).optimize(&g, v.clone()).unwrap();
     let stall = Stall { above: 1e-3, relative_tol: 0.5, steps: 2 };
     let stalled = LevenbergMarquardt::new(params.clone().with_stall(stall)).optimize(&g, v.clone()).unwrap();
