@@ -241,13 +241,13 @@ impl SparseNormalEquations {
     fn build_symbolic(&mut self, graph: &GaussianFactorGraph) -> Result<()> {
         let dims = graph.dims()?;
         self.layout.clear();
-        // Each key's block of columns, in column order: its first column and its dimension.
+        // Each key's block of columns, in key (and column) order: its first column and its
+        // dimension; a key's block is its place among `block_keys`.
         let mut blocks: Vec<(usize, usize)> = Vec::with_capacity(dims.len());
-        let mut block_of: BTreeMap<Key, usize> = BTreeMap::new();
+        let block_keys: Vec<Key> = dims.keys().copied().collect();
         let mut n = 0;
         for (k, d) in dims {
             self.layout.insert(k, (n, d));
-            block_of.insert(k, blocks.len());
             blocks.push((n, d));
             n += d;
         }
@@ -260,7 +260,7 @@ impl SparseNormalEquations {
             self.structure.extend_from_slice(f.keys());
             self.structure_ends.push(self.structure.len());
             for k in f.keys() {
-                let b = block_of[k];
+                let b = block_keys.binary_search(k).map_err(|_| FactorGraphError::KeyNotFound(*k))?;
                 self.starts.push(blocks[b].0);
                 factor_blocks.push(b);
             }

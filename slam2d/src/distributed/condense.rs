@@ -76,11 +76,8 @@ pub fn condense_after(
         (true, Some(w)) => (w, Some(cold)),
         (_, w) => (cold, w),
     };
-    // A first condensation from the file's dead reckoning (without robust kernels) may stop in
-    // a wrong basin: its fit then says so. It gives up as soon as it crawls above that bound
-    // ([`Stall`]), and the incremental start, which does not depend on how far dead reckoning
-    // drifts, is solved too; should that optimum be worse, the first solve goes on from where
-    // it gave up.
+    // A first condensation from dead reckoning may end in a wrong basin: it may stall, and then
+    // takes the incremental start too (see the doc above).
     let second_start = previous.is_none()
         && options.retry
         && options.init == Initialisation::FromFile
@@ -97,9 +94,9 @@ pub fn condense_after(
     if second_start && (solved.report.status == Status::Stalled || solved.fit.likely_wrong_basin()) {
         retried = true;
         let incremental = Initialisation::Incremental(IncrementalOptions::second_start()).apply(robot)?;
-        let stalled = solved.report.status == Status::Stalled;
         solve_other(&mut solved, &mut initialised, incremental, options);
-        if stalled && solved.report.status == Status::Stalled {
+        // Still the stalled solve (the incremental start's optimum was worse): it goes on.
+        if solved.report.status == Status::Stalled {
             solve_on(&mut solved, &options.lm)?;
         }
     }
