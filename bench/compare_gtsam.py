@@ -6,8 +6,8 @@ For each scenario directory (docs/FORMAT.md) this script
      exactly as cfgslam builds it (same factors, noise, anchor FIX and initial values, one file),
   2. builds the same graph in GTSAM from that file and runs its LevenbergMarquardtOptimizer with
      the settings cfgslam uses (relative error tol 1e-10, absolute 1e-12, at most 100
-     iterations, initial lambda 1e-5, lambda factor 10; GTSAM's defaults otherwise: COLAMD,
-     multifrontal Cholesky),
+     iterations or --max-iterations N, initial lambda 1e-5, lambda factor 10; GTSAM's defaults
+     otherwise: COLAMD, multifrontal Cholesky),
   3. times GTSAM's optimize() and cfgslam's optimiser ("optimize_seconds" of its JSON report),
      several repetitions, and prints the medians, the ratio (ours / GTSAM), both final errors and
      the largest landmark difference between the two solutions,
@@ -47,6 +47,8 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # How cfgslam's and the peers' pose factors measure their errors (--pose-error).
 POSE_ERROR = "logmap"
+# Every library's iteration cap (--max-iterations).
+MAX_ITERATIONS = 100
 VENV = os.path.join(ROOT, "bench", ".venv")
 
 
@@ -131,7 +133,7 @@ def run_gtsam(graph, initial, reps):
         p = gtsam.LevenbergMarquardtParams()
         p.setRelativeErrorTol(1e-10)
         p.setAbsoluteErrorTol(1e-12)
-        p.setMaxIterations(100)
+        p.setMaxIterations(MAX_ITERATIONS)
         p.setlambdaInitial(1e-5)
         p.setlambdaFactor(10.0)
         opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, p)
@@ -210,7 +212,8 @@ def run_peer(library, g2o, graph, reps, tmp, threads):
     walls, reports = [], []
     for _ in range(reps):
         logmap = ["--logmap"] if POSE_ERROR == "logmap" else []
-        wall, out = timed([peers_binary(), library, g2o, "--solution", sol, *logmap], env)
+        wall, out = timed([peers_binary(), library, g2o, "--solution", sol, "--max-iterations", str(MAX_ITERATIONS), *logmap],
+                          env)
         walls.append(wall)
         reports.append(json.loads(out))
     r = reports[-1]
@@ -230,7 +233,8 @@ def compare(scenario, reps, tmp, peers=False, original_g2o=None):
     g2o = os.path.join(tmp, "graph.g2o")
     traj = os.path.join(tmp, "trajectories")
     shutil.rmtree(traj, ignore_errors=True)
-    cfgslam("solve", scenario, "--method", "centralized", "--pose-error", POSE_ERROR, "--out", os.path.join(tmp, "map.g2o"),
+    cfgslam("solve", scenario, "--method", "centralized", "--pose-error", POSE_ERROR, "--max-iterations", str(MAX_ITERATIONS),
+            "--out", os.path.join(tmp, "map.g2o"),
             "--export-graph", g2o, "--trajectories", traj)
     exe = os.path.join(ROOT, "target", "release", "cfgslam")
     # One thread (the comparison's rows) and two (cfgslam's own rows: it linearises on both cores
@@ -239,6 +243,7 @@ def compare(scenario, reps, tmp, peers=False, original_g2o=None):
     for _ in range(reps):
         for threads, times, walls in ((1, ours_times, ours_walls), (2, ours2_times, ours2_walls)):
             wall, _ = timed([exe, "solve", scenario, "--method", "centralized", "--pose-error", POSE_ERROR, "--threads", str(threads),
+                             "--max-iterations", str(MAX_ITERATIONS),
                              "--out", os.path.join(tmp, "map.g2o"), "--report", os.path.join(tmp, "r.json")])
             report = json.load(open(os.path.join(tmp, "r.json")))
             times.append(report["optimize_seconds"])
@@ -365,9 +370,12 @@ def main():
     ap.add_argument("--peers", action="store_true", help="factrs 0.3 and tiny-solver 0.18 too (bench/peers)")
     ap.add_argument("--pose-error", choices=["logmap", "coordinates"], default="logmap",
                     help="how cfgslam and the peers measure pose factors' errors (default logmap: GTSAM's objective)")
+    ap.add_argument("--max-iterations", type=int, default=100,
+                    help="every library's iteration cap (default 100); a larger one lets each run to its own stopping rule")
     a = ap.parse_args()
-    global POSE_ERROR
+    global POSE_ERROR, MAX_ITERATIONS
     POSE_ERROR = a.pose_error
+    MAX_ITERATIONS = a.max_iterations
     dirs = [(d, None) for d in a.dirs]
     tmp = tempfile.mkdtemp(prefix="compare_gtsam_")
     seed = ["--seed", str(a.seed)]

@@ -2,12 +2,12 @@
 //! `bench/compare_gtsam.py --peers`:
 //!
 //! ```text
-//! cargo run --release --manifest-path bench/peers/Cargo.toml -- factrs|tiny-solver GRAPH [--solution FILE] [--logmap]
+//! cargo run --release --manifest-path bench/peers/Cargo.toml -- factrs|tiny-solver GRAPH [--solution FILE] [--logmap] [--max-iterations N]
 //! ```
 //!
 //! `GRAPH` is what `cfgslam solve DIR --method centralized --export-graph GRAPH` writes. Both
 //! peers minimise cfgslam's own residuals (`objective.rs`) from the same start with the same
-//! stopping rule (relative decrease 1e-10, absolute 1e-12, at most 100 iterations), each with
+//! stopping rule (relative decrease 1e-10, absolute 1e-12, at most 100 iterations or N), each with
 //! its own differentiation and linear algebra. One line of JSON goes to standard output: the
 //! seconds spent reading, building and optimising, the iterations (with what the library calls
 //! one), and cfgslam's objective at the start and at the library's solution. `--solution` writes
@@ -67,9 +67,20 @@ fn write_solution(path: &str, run: &Run) -> std::io::Result<()> {
 }
 
 fn run(args: &[String]) -> Result<(), String> {
-    let usage = "usage: cfgslam-peers factrs|tiny-solver GRAPH [--solution FILE] [--logmap]";
+    let usage =
+        "usage: cfgslam-peers factrs|tiny-solver GRAPH [--solution FILE] [--logmap] [--max-iterations N]";
     let logmap = args.iter().any(|a| a == "--logmap");
-    let args: Vec<&String> = args.iter().filter(|a| *a != "--logmap").collect();
+    let mut args: Vec<&String> = args.iter().filter(|a| *a != "--logmap").collect();
+    let mut max_iterations = 100;
+    if let Some(i) = args.iter().position(|a| *a == "--max-iterations") {
+        let n = args.get(i + 1).ok_or_else(|| format!("--max-iterations needs a count; {usage}"))?;
+        max_iterations = n
+            .parse()
+            .ok()
+            .filter(|&n: &usize| n > 0)
+            .ok_or_else(|| format!("--max-iterations: `{n}` is not a positive count"))?;
+        args.drain(i..i + 2);
+    }
     let (library, path, solution) = match args.as_slice() {
         [l, g] => (l.as_str(), g.as_str(), None),
         [l, g, flag, s] if *flag == "--solution" => (l.as_str(), g.as_str(), Some(s.as_str())),
@@ -80,7 +91,7 @@ fn run(args: &[String]) -> Result<(), String> {
     graph.logmap = logmap;
     let white = Whitening::of(&graph).map_err(|e| format!("{path}: {e}"))?;
     let read_seconds = start.elapsed().as_secs_f64();
-    let stopping = Stopping { relative: 1e-10, absolute: 1e-12, max_iterations: 100 };
+    let stopping = Stopping { relative: 1e-10, absolute: 1e-12, max_iterations };
     let run = match library {
         "factrs" => with_factrs::solve(&graph, &white, &stopping)?,
         "tiny-solver" => with_tiny_solver::solve(&graph, &white, &stopping)?,
