@@ -1,8 +1,10 @@
 //! What the local module returns: a robot's contributed map and what it keeps for itself.
 
 use super::map::ContributedMap;
+use super::own_graph::OwnGraph;
 use crate::graph::Fit;
 use factorgraph::Values;
+use std::sync::Arc;
 
 /// A robot's condensation: its contributed map plus what the robot keeps for itself.
 #[derive(Debug, Clone)]
@@ -42,6 +44,8 @@ pub struct Condensation {
     /// [`LocalOptions::refit_below`](super::LocalOptions::refit_below)) instead of condensing
     /// anew.
     pub refitted: bool,
+    /// The robot's own graph as the feedback rounds linearise it, kept for the next round.
+    pub(crate) own_graph: Option<Arc<OwnGraph>>,
 }
 
 /// What one factor of a sparse map summarises: the robot keeps it to decide whether the factor

@@ -9,6 +9,7 @@ use super::kept_information::keep_information;
 use super::keyframes::Keyframes;
 use super::map::SharedVariable;
 use super::options::LocalOptions;
+use super::own_graph::OwnGraph;
 use super::single_precision::round_information;
 use crate::error::Result;
 use crate::format::RobotFile;
@@ -218,6 +219,12 @@ pub fn condense_after(
         fit,
         retried,
         refitted: false,
+        // Without graduated non-convexity the graph solved is the one the feedback rounds
+        // linearise.
+        own_graph: match options.factors.gnc {
+            None => Some(OwnGraph::built(robot, &options.factors, graph)?),
+            Some(_) => None,
+        },
     })
 }
 

@@ -8,6 +8,7 @@ use super::kept_information::keep_information;
 use super::keyframes::Keyframes;
 use super::map::SharedVariable;
 use super::options::LocalOptions;
+use super::own_graph::OwnGraph;
 use super::refit::{can_refit, keyframe_steps};
 use super::sighting::Sighting;
 use super::single_precision::round_information;
@@ -15,7 +16,6 @@ use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, RobotFile};
 use crate::geometry::Point2;
 use crate::graph::landmark_key;
-use crate::graph::local_graph;
 use factorgraph::{Key, LevenbergMarquardt};
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Instant;
@@ -97,8 +97,9 @@ pub fn recondense_releasing(
     }
     let full = previous.bayes_net.back_substitute_given(delta)?;
     let start_point = previous.point.retract(&full)?;
-    let (graph, _, fix) = local_graph(robot, &options.factors)?;
-    let fixed: BTreeSet<Key> = [fix].into();
+    let own = OwnGraph::of(robot, &options.factors, previous.own_graph.as_ref())?;
+    let graph = &own.graph;
+    let fixed: BTreeSet<Key> = [own.fix].into();
     let sparse = options.partition.keyframes != Keyframes::None
         && previous.map.variables.iter().any(|v| matches!(v, SharedVariable::Pose(_)));
     // Sightings travel as measured, whatever the linearisation point.
@@ -113,17 +114,18 @@ pub fn recondense_releasing(
         && options.refit_below.is_some_and(|t| shift <= t)
         && keyframes.is_some()
         && can_refit(previous, robot);
-    let (point, (mut map, bayes_net, mut supports)) = if refitted {
+    // Without a robust kernel, the error at the point is that of the graph linearised there.
+    let (point, local_error, (mut map, bayes_net, mut supports)) = if refitted {
         let linear = graph.linearize(&start_point, &fixed)?;
         let condensed = refit_at(robot, &linear, &start_point, previous, version, &raw)?;
-        (start_point, condensed)
+        (start_point, linear.error_at_zero(), condensed)
     } else if plain && !options.resolve_poses {
         // Linearised where the Bayes net puts the poses for the landmarks' move: the merge's
         // Gauss-Newton step starts from this point as well as from a solved one.
         let linear = graph.linearize(&start_point, &fixed)?;
         let condensed =
             condense_at(robot, &linear, &start_point, &previous.map.variables, version, sparse, &raw)?;
-        (start_point, condensed)
+        (start_point, linear.error_at_zero(), condensed)
     } else {
         // With its landmarks held at the team's estimate, the robot's poses (keyframes too) are
         // solved exactly, not just stepped: the fixed point is the same, and the state is then
@@ -140,11 +142,12 @@ pub fn recondense_releasing(
             held.insert(landmark_key(*j)?);
         }
         let point = LevenbergMarquardt::new(options.lm.clone())
-            .optimize_with_fixed(&graph, start_point, &held)?
+            .optimize_with_fixed(graph, start_point, &held)?
             .values;
         let linear = graph.linearize(&point, &fixed)?;
         let condensed = condense_at(robot, &linear, &point, &previous.map.variables, version, sparse, &raw)?;
-        (point, condensed)
+        let error = graph.error(&point)?;
+        (point, error, condensed)
     };
     // Segments that have barely moved since the previous round keep their factor (and travel
     // as nothing in a delta).
@@ -160,7 +163,7 @@ pub fn recondense_releasing(
     }
     Ok(Condensation {
         map,
-        local_error: graph.error(&point)?,
+        local_error,
         point,
         optimum: previous.optimum.clone(),
         bayes_net,
@@ -173,6 +176,7 @@ pub fn recondense_releasing(
         fit: previous.fit,
         retried: false,
         refitted,
+        own_graph: Some(own),
     })
 }
 
@@ -186,12 +190,12 @@ pub(super) fn condense_in_place(
     c: &Condensation,
     options: &LocalOptions,
 ) -> Result<Condensation> {
-    let (graph, _, fix) = local_graph(robot, &options.factors)?;
+    let own = OwnGraph::of(robot, &options.factors, c.own_graph.as_ref())?;
     let sparse = !c.supports.is_empty();
-    let linear = graph.linearize(&c.point, &[fix].into())?;
+    let linear = own.graph.linearize(&c.point, &[own.fix].into())?;
     let (map, bayes_net, supports) =
         condense_at(robot, &linear, &c.point, &c.map.variables, c.map.version, sparse, &raw_landmarks(c))?;
-    Ok(Condensation { map, bayes_net, supports, refitted: false, ..c.clone() })
+    Ok(Condensation { map, bayes_net, supports, refitted: false, own_graph: Some(own), ..c.clone() })
 }
 
 /// The landmarks `previous` sends as their sightings.

@@ -164,6 +164,7 @@ pub(super) fn condense_closed(
         fit: Fit { error: 0.0, dof: 0 },
         retried: false,
         refitted: false,
+        own_graph: None,
     };
     if last.is_none() || covered == 0 {
         return Ok(condensation);

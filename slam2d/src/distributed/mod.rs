@@ -59,6 +59,7 @@ mod map;
 mod merge;
 mod merge_result;
 mod options;
+mod own_graph;
 mod parallel;
 mod plan;
 mod refit;
