@@ -51,7 +51,11 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("sparse_symbolic");
     let (graph, values) = point_chain(10_000, 1);
     let chain = graph.linearize(&values, &BTreeSet::new()).expect("linearize");
-    for (name, linear) in [("chain_10k", chain), ("merge_16_maps", merge_like(16, 40, 2_000))] {
+    for (name, linear) in [
+        ("chain_10k", chain),
+        ("merge_16_maps", merge_like(16, 40, 2_000)),
+        ("landmarks_20k", landmark_slam_like(20_000, 2_000, 10)),
+    ] {
         group.bench_function(BenchmarkId::new("first_load", name), |b| {
             b.iter(|| SparseNormalEquations::new().load(black_box(&linear)).expect("load"))
         });
@@ -89,6 +93,40 @@ fn merge_like(robots: usize, factors: usize, landmarks: usize) -> GaussianFactor
             });
             let b = (0..cols).map(|_| next()).collect();
             graph.add(JacobianFactor::from_matrix(&keys, a, b, vec![false; cols]).expect("factor"));
+        }
+    }
+    graph
+}
+
+/// The shape of one robot's landmark SLAM graph: a chain of `poses` (3 columns, odometry
+/// between consecutive ones) that each see `seen` of `landmarks` points (2 columns) along a
+/// corridor of the map, a factor of 2 rows per sighting. Entries are a fixed pseudo-random
+/// sequence.
+fn landmark_slam_like(poses: usize, landmarks: usize, seen: usize) -> GaussianFactorGraph {
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let mut factor = |keys: &[(Key, usize)], rows: usize| {
+        let cols: usize = keys.iter().map(|k| k.1).sum();
+        let a = faer::Mat::from_fn(rows, cols, |_, _| next());
+        let b = (0..rows).map(|_| next()).collect();
+        JacobianFactor::from_matrix(keys, a, b, vec![false; rows]).expect("factor")
+    };
+    let mut graph = GaussianFactorGraph::new();
+    for i in 0..poses {
+        let x = (Key::symbol('x', i as u64), 3);
+        if i > 0 {
+            graph.add(factor(&[(Key::symbol('x', i as u64 - 1), 3), x], 3));
+        }
+        // The corridor wraps around the map a few times, so that landmarks are seen again.
+        let near = i * landmarks / (poses / 4).max(1) % landmarks;
+        for s in 0..seen {
+            let j = (near + s * 7) % landmarks;
+            graph.add(factor(&[x, (Key::symbol('l', j as u64), 2)], 2));
         }
     }
     graph

@@ -337,19 +337,28 @@ impl GaussianFactorGraph {
     /// # Errors
     /// [`FactorGraphError::DimensionMismatch`] if two factors give a key different widths.
     pub fn dims(&self) -> Result<BTreeMap<Key, usize>> {
-        let mut dims = BTreeMap::new();
+        // Sorted by key, then by place (every key of every factor), and packed: a graph's keys
+        // recur in many factors, and one sort costs less than a map lookup per key.
+        let mut all: Vec<(Key, usize, usize)> =
+            Vec::with_capacity(self.factors.iter().map(|f| f.keys().len()).sum());
         for f in &self.factors {
             for (i, k) in f.keys().iter().enumerate() {
-                let d = f.block_dim(i);
-                match dims.insert(*k, d) {
-                    Some(old) if old != d => {
-                        return Err(FactorGraphError::DimensionMismatch { key: *k, expected: old, found: d });
-                    }
-                    _ => {}
-                }
+                all.push((*k, all.len(), f.block_dim(i)));
             }
         }
-        Ok(dims)
+        all.sort_unstable_by_key(|&(k, at, _)| (k, at));
+        let mut dims: Vec<(Key, usize)> = Vec::new();
+        for (k, _, d) in all {
+            match dims.last() {
+                Some(&(last, expected)) if last == k => {
+                    if expected != d {
+                        return Err(FactorGraphError::DimensionMismatch { key: k, expected, found: d });
+                    }
+                }
+                _ => dims.push((k, d)),
+            }
+        }
+        Ok(dims.into_iter().collect())
     }
 
     /// `½ Σ ‖A_i x − b_i‖²` over soft rows.

@@ -32,8 +32,9 @@ pub struct SparseNormalEquations {
     starts: Vec<usize>,
     pattern: Option<Pattern>,
     /// For each upper-triangle product a factor contributes, in visiting order, its place among
-    /// the pattern's values; and the place of each diagonal entry.
-    positions: Vec<usize>,
+    /// the pattern's values (32 bits: the reload of every iteration reads them all); and the
+    /// place of each diagonal entry.
+    positions: Vec<u32>,
     diagonal: Vec<usize>,
     /// `AᵀA` on the pattern, and `AᵀA + λI` as last factored.
     values: Vec<f64>,
@@ -104,6 +105,19 @@ fn for_each_product(f: &JacobianFactor, starts: &[usize], mut visit: impl FnMut(
             }
         }
     }
+}
+
+/// How many upper-triangle products the factors of `graph` contribute: per factor, the entries
+/// `(row, col)`, `row <= col`, of its blocks that [`for_each_product`] visits.
+fn upper_products(graph: &GaussianFactorGraph) -> usize {
+    graph
+        .factors()
+        .iter()
+        .map(|f| {
+            let cols = f.matrix().ncols();
+            cols * (cols + 1) / 2
+        })
+        .sum()
 }
 
 /// Which keys meet in a factor, upper triangle, as compressed columns: column `b` holds the
@@ -273,7 +287,20 @@ impl SparseNormalEquations {
         // within each column of its block column.
         let mut col_ptr = Vec::with_capacity(n + 1);
         col_ptr.push(0);
-        let mut row_idx = Vec::new();
+        let nnz: usize = blocks
+            .iter()
+            .enumerate()
+            .map(|(b, &(_, dim))| {
+                let above: usize = meets.rows(b).iter().filter(|&&r| r != b).map(|&r| blocks[r].1).sum();
+                dim * above + dim * (dim + 1) / 2
+            })
+            .sum();
+        if u32::try_from(nnz).is_err() {
+            return Err(FactorGraphError::SparseCholesky(format!(
+                "{nnz} nonzeros in the normal equations, more than 32-bit places address"
+            )));
+        }
+        let mut row_idx = Vec::with_capacity(nnz);
         let mut slots = vec![0usize; meets.rows.len()];
         for (b, &(first, dim)) in blocks.iter().enumerate() {
             let (begin, end) = (meets.ptr[b], meets.ptr[b + 1]);
@@ -295,6 +322,7 @@ impl SparseNormalEquations {
         }
         // Where each product lands, in the order `load` visits them.
         self.positions.clear();
+        self.positions.reserve(upper_products(graph));
         let mut begin = 0;
         for (f, &end) in graph.factors().iter().zip(&self.structure_ends) {
             let (starts, keys) = (&self.starts[begin..end], &factor_blocks[begin..end]);
@@ -312,7 +340,8 @@ impl SparseNormalEquations {
                         for q in 0..f.block_dim(j) {
                             let (row, col) = (ga + p, gb + q);
                             if row <= col {
-                                self.positions.push(col_ptr[col] + slot + p);
+                                // Below `nnz`, checked above.
+                                self.positions.push((col_ptr[col] + slot + p) as u32);
                             }
                         }
                     }
@@ -383,7 +412,7 @@ impl SparseNormalEquations {
         values.fill(0.0);
         let mut e = 0;
         self.for_each_entry(graph, |_, _, v| {
-            values[self.positions[e]] += v;
+            values[self.positions[e] as usize] += v;
             e += 1;
         });
         self.values = values;
