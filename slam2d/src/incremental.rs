@@ -131,15 +131,14 @@ pub fn incremental_estimate(robot: &RobotFile, options: &IncrementalOptions) -> 
     let factors = FactorOptions { robust: options.kernel, ..FactorOptions::default() };
     let mut poses: BTreeMap<u64, Pose2> = BTreeMap::new();
     let mut landmarks = robot.landmarks.clone();
-    let mut next_measurement = 0;
-    let mut sub = RobotFile {
-        name: robot.name.clone(),
-        poses: BTreeMap::new(),
-        landmarks: BTreeMap::new(),
-        fix: ids[0],
-        measurements: Vec::new(),
-        times: BTreeMap::new(),
-    };
+    // The measurements available so far, in the order they became available (`order`), with
+    // when each did; by landmark, where its sightings are among them; where the priors are.
+    // Each window then touches only what it solves: the cost of a window does not grow with
+    // the run.
+    let mut known: Vec<&RobotMeasurement> = Vec::new();
+    let mut known_at: Vec<usize> = Vec::new();
+    let mut sightings: BTreeMap<u64, Vec<usize>> = BTreeMap::new();
+    let mut priors: Vec<usize> = Vec::new();
     let mut end = 0;
     while end < ids.len() {
         let new_end = (end + options.window).min(ids.len());
@@ -148,57 +147,56 @@ pub fn incremental_estimate(robot: &RobotFile, options: &IncrementalOptions) -> 
             poses.insert(id, place_pose(robot, &edges, id, r, &ids, &poses));
         }
         end = new_end;
-        while next_measurement < order.len() && order[next_measurement].0 < end {
-            sub.measurements.push(robot.measurements[order[next_measurement].1].clone());
-            next_measurement += 1;
+        while let Some(&(at, n)) = order.get(known.len())
+            && at < end
+        {
+            let m = &robot.measurements[n];
+            match m.landmark() {
+                Some(l) => sightings.entry(l).or_default().push(known.len()),
+                None if matches!(m, RobotMeasurement::PosePrior { .. }) => priors.push(known.len()),
+                None => {}
+            }
+            known.push(m);
+            known_at.push(at);
         }
-        sub.poses = poses.clone();
-        sub.landmarks = landmarks.clone();
-        // The gauge: the robot's FIX pose once it is in, else the first pose.
-        sub.fix = if poses.contains_key(&robot.fix) { robot.fix } else { ids[0] };
-        // Odometry among held poses carries nothing for this solve.
+        // Odometry among held poses carries nothing for this solve: what became available from
+        // the cutoff on (a free pose's sightings and odometry) is the window's.
         let cutoff = end.saturating_sub(options.horizon.max(options.window));
+        let free = known_at.partition_point(|&at| at < cutoff);
         let r = |id: &u64| rank.get(id).copied().unwrap_or(usize::MAX);
         // Landmarks a free pose observes; the others, seen from held poses only, are held
-        // too, and their observations carry nothing for this solve.
-        let free_landmarks: BTreeSet<u64> = sub
-            .measurements
-            .iter()
-            .filter_map(|m| match m {
-                RobotMeasurement::PointInPose { i, l, .. } | RobotMeasurement::BearingRange { i, l, .. }
-                    if r(i) >= cutoff =>
-                {
-                    Some(*l)
+        // too, and their observations carry nothing for this solve. Of a free landmark's
+        // observations from held poses, the latest `held_observations`; and every prior.
+        let free_landmarks: BTreeSet<u64> = known[free..].iter().filter_map(|m| m.landmark()).collect();
+        let mut kept: Vec<usize> = (free..known.len()).collect();
+        for l in &free_landmarks {
+            let seen = &sightings[l];
+            let held = &seen[..seen.partition_point(|&n| n < free)];
+            kept.extend(&held[held.len().saturating_sub(options.held_observations)..]);
+        }
+        kept.extend(priors.iter().filter(|&&n| n < free));
+        kept.sort_unstable();
+        // The window's measurements in the order they became available, with the estimates of
+        // the poses and landmarks they touch. The gauge: the robot's FIX pose once it is in,
+        // else the first pose.
+        let mut active = RobotFile {
+            name: robot.name.clone(),
+            poses: BTreeMap::new(),
+            landmarks: BTreeMap::new(),
+            fix: if poses.contains_key(&robot.fix) { robot.fix } else { ids[0] },
+            measurements: kept.iter().map(|&n| known[n].clone()).collect(),
+            times: BTreeMap::new(),
+        };
+        for m in &active.measurements {
+            for i in m.poses() {
+                if let Some(p) = poses.get(&i) {
+                    active.poses.insert(i, *p);
                 }
-                _ => None,
-            })
-            .collect();
-        // Of a free landmark's observations from held poses, the latest `held_observations`.
-        let mut held_seen: BTreeMap<u64, usize> = BTreeMap::new();
-        let mut keep: Vec<bool> = sub
-            .measurements
-            .iter()
-            .rev()
-            .map(|m| match m {
-                RobotMeasurement::Between { i, j, .. } => r(i).max(r(j)) >= cutoff,
-                RobotMeasurement::PointInPose { i, l, .. } | RobotMeasurement::BearingRange { i, l, .. } => {
-                    if r(i) >= cutoff {
-                        true
-                    } else if free_landmarks.contains(l) {
-                        let seen = held_seen.entry(*l).or_insert(0);
-                        *seen += 1;
-                        *seen <= options.held_observations
-                    } else {
-                        false
-                    }
-                }
-                RobotMeasurement::PosePrior { .. } => true,
-            })
-            .collect();
-        keep.reverse();
-        let mut active = sub.clone();
-        let mut kept = keep.into_iter();
-        active.measurements.retain(|_| kept.next().unwrap_or(false));
+            }
+            if let Some(p) = m.landmark().and_then(|l| landmarks.get(&l).map(|p| (l, *p))) {
+                active.landmarks.insert(p.0, p.1);
+            }
+        }
         let (graph, mut values, fix) = crate::graph::local_graph(&active, &factors)?;
         // Poses no factor touches yet stay as placed.
         let used = graph.keys();
@@ -215,24 +213,25 @@ pub fn incremental_estimate(robot: &RobotFile, options: &IncrementalOptions) -> 
         if used.contains(&fix) {
             fixed.insert(fix);
         }
-        for &id in &ids[..cutoff] {
-            let k = pose_key(0, id)?;
-            if used.contains(&k) {
+        for id in active.poses.keys() {
+            let k = pose_key(0, *id)?;
+            if r(id) < cutoff && used.contains(&k) {
                 fixed.insert(k);
             }
         }
         let report =
             LevenbergMarquardt::new(options.lm.clone()).optimize_with_fixed(&graph, values, &fixed)?;
-        for (id, p) in poses.iter_mut() {
+        for (id, p) in &mut active.poses {
             if let Ok(v) = report.values.get::<Pose2>(pose_key(0, *id)?) {
                 *p = *v;
             }
         }
-        for j in sub.landmark_ids() {
+        for j in active.landmark_ids() {
             if let Ok(v) = report.values.get(landmark_key(j)?) {
                 landmarks.insert(j, *v);
             }
         }
+        poses.extend(active.poses);
     }
     // Re-express in the robot's frame: its FIX pose at its file value.
     let to_file = match (robot.poses.get(&robot.fix), poses.get(&robot.fix)) {
