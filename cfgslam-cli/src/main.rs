@@ -18,7 +18,9 @@ macro_rules! say {
 
 /// The solvers allocate many small blocks (a factor's Jacobians, elimination fronts); mimalloc
 /// serves them faster than the system allocator (city 16 x 2000: the distributed solve spent a
-/// quarter of its time in glibc's malloc and free).
+/// quarter of its time in glibc's malloc and free). Built without its transparent huge pages
+/// (feature `no_thp`): asking the kernel for them made every first touch of a 2 MiB region zero
+/// the whole of it, a system time of 1.6 s in a 5.8 s distributed solve of city 16 x 2000.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
