@@ -68,19 +68,24 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
+/// A fixed pseudo-random sequence (xorshift) in [-0.5, 0.5) from `seed`.
+fn uniform(seed: u64) -> impl FnMut() -> f64 {
+    let mut state = seed;
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    }
+}
+
 /// The shape of a merge of sparse contributed maps: `robots` base frames (3 columns) and
 /// `landmarks` points (2 columns); each robot contributes `factors` dense factors, each over its
 /// base frame and 20 landmarks of a stretch of the map (43 columns, as many rows), the
 /// stretches of neighbouring factors and robots overlapping. Entries are a fixed pseudo-random
 /// sequence.
 fn merge_like(robots: usize, factors: usize, landmarks: usize) -> GaussianFactorGraph {
-    let mut state = 0x2545_f491_4f6c_dd1du64;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
+    let mut next = uniform(0x2545_f491_4f6c_dd1d);
     let mut graph = GaussianFactorGraph::new();
     for r in 0..robots {
         for f in 0..factors {
@@ -103,13 +108,7 @@ fn merge_like(robots: usize, factors: usize, landmarks: usize) -> GaussianFactor
 /// corridor of the map, a factor of 2 rows per sighting. Entries are a fixed pseudo-random
 /// sequence.
 fn landmark_slam_like(poses: usize, landmarks: usize, seen: usize) -> GaussianFactorGraph {
-    let mut state = 0x9e37_79b9_7f4a_7c15u64;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
+    let mut next = uniform(0x9e37_79b9_7f4a_7c15);
     let mut factor = |keys: &[(Key, usize)], rows: usize| {
         let cols: usize = keys.iter().map(|k| k.1).sum();
         let a = faer::Mat::from_fn(rows, cols, |_, _| next());
