@@ -110,7 +110,7 @@ pub fn local_graph(
 /// # Errors
 /// The builder's and the optimiser's errors.
 pub fn optimize_graph(
-    build: impl Fn(&FactorOptions) -> Result<NonlinearFactorGraph>,
+    mut build: impl FnMut(&FactorOptions) -> Result<NonlinearFactorGraph>,
     options: &FactorOptions,
     values: Values,
     fixed: &BTreeSet<Key>,

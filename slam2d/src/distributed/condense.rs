@@ -268,8 +268,18 @@ fn solve_local(robot: &RobotFile, options: &LocalOptions, stall: bool) -> Result
         let above = 0.5 * Fit::WRONG_BASIN_PER_DOF * dof as f64;
         lm = lm.with_stall(Stall { above, relative_tol: STALL_DECREASE, steps: STALL_STEPS });
     }
-    let (graph, report, iterations) =
-        optimize_graph(|f| Ok(local_graph(robot, f)?.0), &options.factors, values, &fixed, &lm)?;
+    // The graph built for the start is the one to solve, unless the factor options differ.
+    let mut built = (options.factors == FactorOptions::default()).then_some(plain);
+    let (graph, report, iterations) = optimize_graph(
+        |f| match built.take() {
+            Some(g) if *f == FactorOptions::default() => Ok(g),
+            _ => Ok(local_graph(robot, f)?.0),
+        },
+        &options.factors,
+        values,
+        &fixed,
+        &lm,
+    )?;
     let fit = Fit::of(&graph, &report.values, &fixed, report.final_error)?;
     Ok(LocalSolve { graph, report, iterations, fit, fixed })
 }
