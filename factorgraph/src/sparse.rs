@@ -1,5 +1,5 @@
 //! The sparse-Cholesky linear back end: normal equations `(AᵀA + λI) δ = Aᵀb` factored by faer's
-//! supernodal/simplicial Cholesky, with the symbolic factorisation (AMD ordering of the keys,
+//! supernodal Cholesky, with the symbolic factorisation (AMD ordering of the keys,
 //! elimination tree, pattern of L) computed once and reused while the graph's structure stays
 //! the same, and the numeric factorisation written into buffers kept across loads, on one thread
 //! (`Par::Seq`: the same numbers for every thread count).
@@ -12,10 +12,10 @@ use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::perm::PermRef;
 use faer::prelude::*;
-use faer::sparse::linalg::amd;
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
 };
+use faer::sparse::linalg::{SupernodalThreshold, amd};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat, SymbolicSparseColMatRef};
 use faer::{Conj, Par};
 use std::collections::BTreeMap;
@@ -362,7 +362,13 @@ impl SparseNormalEquations {
             sym.as_ref(),
             Side::Upper,
             SymmetricOrdering::Custom(PermRef::new_checked(&forward, &inverse, n)),
-            CholeskySymbolicParams::default(),
+            // Supernodal always: faer's flop-ratio rule picks the simplicial factorisation for
+            // these graphs, which the supernodal one beats by 10-26% on the cities and the
+            // one-robot problems and equals on the pose graphs (docs/RESULTS.md).
+            CholeskySymbolicParams {
+                supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+                ..Default::default()
+            },
         )
         .map_err(|e| err(&e))?;
         self.values = vec![0.0; nnz];
