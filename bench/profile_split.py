@@ -18,7 +18,10 @@ import tempfile
 
 # First match wins: (category, regex on the symbol).
 CATEGORIES = [
-    ("numeric factorisation", r"factorize_simplicial_numeric|factorize_supernodal_numeric|ereach|permute_self_adjoint"),
+    # The supernodal factorisation's dense kernels too (faer's matmul and Cholesky of a supernode,
+    # pulp's SIMD loops, gemm's microkernels): a centralized solve uses them nowhere else.
+    ("numeric factorisation", r"factorize_simplicial_numeric|factorize_supernodal_numeric|ereach|permute_self_adjoint"
+                              r"|pulp::|gemm|faer::linalg::(matmul|cholesky|triangular)"),
     ("symbolic factorisation", r"factorize_simplicial_symbolic|factorize_supernodal_symbolic|prefactorize|etree|column_counts|try_new_from_indices|SymbolicLlt|factorize_symbolic"),
     ("ordering", r"amd::|colamd|Ordering::amd"),
     ("solve", r"solve_in_place|SimplicialLltRef|SupernodalLltRef|back_substitute|unpack"),
