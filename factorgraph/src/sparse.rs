@@ -354,7 +354,7 @@ impl SparseNormalEquations {
             let own = slots[meets.ptr[b + 1] - 1];
             self.diagonal.extend((0..dim).map(|j| col_ptr[first + j] + own + j));
         }
-        let nnz = row_idx.len();
+        debug_assert_eq!(row_idx.len(), nnz);
         let sym = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
         let err = |e: &dyn std::fmt::Debug| FactorGraphError::SparseCholesky(format!("{e:?}"));
         let (forward, inverse) = order;

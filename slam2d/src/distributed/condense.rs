@@ -268,13 +268,11 @@ fn solve_local(robot: &RobotFile, options: &LocalOptions, stall: bool) -> Result
         let above = 0.5 * Fit::WRONG_BASIN_PER_DOF * dof as f64;
         lm = lm.with_stall(Stall { above, relative_tol: STALL_DECREASE, steps: STALL_STEPS });
     }
-    // The graph built for the start is the one to solve, unless the factor options differ.
+    // The graph built for the start is the one to solve, unless the factor options differ
+    // (then, and for each stage of graduated non-convexity, a graph is built for them).
     let mut built = (options.factors == FactorOptions::default()).then_some(plain);
     let (graph, report, iterations) = optimize_graph(
-        |f| match built.take() {
-            Some(g) if *f == FactorOptions::default() => Ok(g),
-            _ => Ok(local_graph(robot, f)?.0),
-        },
+        |f| built.take().map_or_else(|| Ok(local_graph(robot, f)?.0), Ok),
         &options.factors,
         values,
         &fixed,
