@@ -88,6 +88,7 @@ pub mod error;
 pub mod factor;
 pub mod gnc;
 pub mod key;
+mod key_map;
 pub mod linalg;
 pub mod linear;
 pub mod manifold;
