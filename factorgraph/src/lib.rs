@@ -88,7 +88,6 @@ pub mod error;
 pub mod factor;
 pub mod gnc;
 pub mod key;
-mod key_map;
 pub mod linalg;
 pub mod linear;
 pub mod manifold;

@@ -2,7 +2,6 @@
 //! soft rows and direct elimination on the hard ones (the method is described in
 //! [`crate::elimination`]).
 
-use crate::key_map::KeyMap;
 use crate::linear::{GaussianConditional, JacobianFactor};
 use crate::{FactorGraphError, Key, Result};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
@@ -12,6 +11,7 @@ use faer::linalg::householder::{
 };
 use faer::linalg::qr::no_pivoting::factor::{qr_in_place, qr_in_place_scratch, recommended_block_size};
 use faer::{Conj, Mat, MatRef, Par};
+use std::collections::HashMap;
 
 /// A hard row's pivot must be at least this fraction of the row's largest entry.
 const HARD_PIVOT_TOL: f64 = 1e-10;
@@ -39,7 +39,7 @@ pub(crate) struct FrontWorkspace {
     /// Every key of the step with its width: frontals first, then separators.
     columns: Vec<(Key, usize)>,
     /// Key to its first column (during setup: to its place in `columns`).
-    col_of: KeyMap<usize>,
+    col_of: HashMap<Key, usize>,
     /// What the last step left out of the system: the squared norm of the residual rows it
     /// dropped (`None` after a step with hard rows, which does not track it).
     pub(crate) discarded: Option<f64>,
@@ -83,7 +83,7 @@ impl QrBuffers {
     fn stack_by_leading_column(
         &mut self,
         factors: &[&JacobianFactor],
-        col_of: &KeyMap<usize>,
+        col_of: &HashMap<Key, usize>,
         ncols: usize,
         damping_rows: usize,
         damping: f64,
@@ -416,14 +416,14 @@ fn column_slice(a: MatRef<'_, f64>, j: usize) -> &[f64] {
 pub(crate) struct Layout<'a> {
     /// Every key's width (a frontal that no remaining factor involves still gets its columns,
     /// which damping rows may determine).
-    pub dims: Option<&'a KeyMap<usize>>,
+    pub dims: Option<&'a HashMap<Key, usize>>,
     /// Position in the elimination order: separators are laid out in it (keys without a rank
     /// last, by key; `None`: by key). Sequential elimination passes its ordering so that each
     /// new factor is upper triangular in the order its variables will be eliminated: the next
     /// elimination then finds the frontal column in the factor's first rows only, and the QR
     /// that compresses the separator touches only the few new rows (O(s²) per step instead of
     /// O(s³) for a dense separator of width s).
-    pub rank: Option<&'a KeyMap<usize>>,
+    pub rank: Option<&'a HashMap<Key, usize>>,
 }
 
 /// Eliminates `frontals` from `factors` (all of which should involve at least one frontal),

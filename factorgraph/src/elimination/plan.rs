@@ -1,11 +1,10 @@
 //! The symbolic part of sequential elimination, computed once and reused.
 
 use super::front::{FrontWorkspace, Layout, eliminate_front};
-use crate::key_map::KeyMap;
 use crate::linear::{BayesNet, GaussianFactorGraph, JacobianFactor};
 use crate::ordering::Ordering;
 use crate::{FactorGraphError, Key, Result};
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, HashMap};
 
 /// Group keys into one elimination step while the separator is at least this wide ...
 const SUPERNODE_MIN_SEPARATOR: usize = 12;
@@ -40,9 +39,9 @@ pub struct EliminationPlan {
     /// The keys of the graph's factors, flattened (`factor_ends[i]` ends factor `i`'s).
     factor_keys: Vec<Key>,
     factor_ends: Vec<usize>,
-    dims: KeyMap<usize>,
+    dims: HashMap<Key, usize>,
     /// Position of each eliminated key in the order.
-    rank: KeyMap<usize>,
+    rank: HashMap<Key, usize>,
     /// Step `s` eliminates `frontals[frontal_ends[s-1]..frontal_ends[s]]` from the factors in
     /// the slots `inputs[input_ends[s-1]..input_ends[s]]`. Slots `0..n` are the graph's factors;
     /// slot `n + s` is the factor step `s` produces.
@@ -92,12 +91,12 @@ impl EliminationPlan {
         Self::build(graph, order, dims.into_iter().collect())
     }
 
-    fn build(graph: &GaussianFactorGraph, order: &[Key], dims: KeyMap<usize>) -> Result<Self> {
+    fn build(graph: &GaussianFactorGraph, order: &[Key], dims: HashMap<Key, usize>) -> Result<Self> {
         let factors = graph.factors();
         let n = factors.len();
         let mut factor_keys = Vec::new();
         let mut factor_ends = Vec::with_capacity(n);
-        let mut involved: KeyMap<Vec<usize>> = KeyMap::default();
+        let mut involved: HashMap<Key, Vec<usize>> = HashMap::new();
         for (i, f) in factors.iter().enumerate() {
             factor_keys.extend_from_slice(f.keys());
             factor_ends.push(factor_keys.len());
@@ -121,19 +120,21 @@ impl EliminationPlan {
             workspace: FrontWorkspace::default(),
             discarded: None,
         };
-        let take =
-            |key: Key, involved: &mut KeyMap<Vec<usize>>, ids: &mut Vec<usize>, taken: &mut Vec<bool>| {
-                for i in involved.remove(&key).unwrap_or_default() {
-                    if !taken[i] {
-                        taken[i] = true;
-                        ids.push(i);
-                    }
+        let take = |key: Key,
+                    involved: &mut HashMap<Key, Vec<usize>>,
+                    ids: &mut Vec<usize>,
+                    taken: &mut Vec<bool>| {
+            for i in involved.remove(&key).unwrap_or_default() {
+                if !taken[i] {
+                    taken[i] = true;
+                    ids.push(i);
                 }
-            };
+            }
+        };
         let mut pos = 0;
         let mut separator: Vec<Key> = Vec::new();
         // The step in which a key was last put in `separator` (so that each goes in once).
-        let mut in_separator: KeyMap<usize> = KeyMap::default();
+        let mut in_separator: HashMap<Key, usize> = HashMap::new();
         let mut stamp = 0;
         while pos < order.len() {
             let key = order[pos];
