@@ -12,11 +12,17 @@ For each city size (robots x steps, landmarks) and seed this script simulates th
 It prints one row per run: wall time, the team's critical path (over all rounds, the slowest
 robot's condensation plus the merge), both against the centralized wall time, contributed bytes
 against raw, the largest landmark difference from the reference map, and the landmark RMSE.
-Times are of single runs on the machine it runs on.
+Times are of single runs on the machine it runs on, or with --reps N the medians of N runs.
+
+The centralized solve and the defaults then run again with `--threads 1`, and these two rows'
+ratios are to the one-thread centralized solve: each robot's condensation in the critical path
+runs on one thread, as if on a core of its own, while the plain centralized solve linearises on
+every core, so the one-thread rows compare like with like.
 
     python3 bench/pipeline.py                                  # 4x500, 8x1500, 16x2000, seed 1
     python3 bench/pipeline.py --sizes 4x500x200 --seeds 1 2 3  # ROBOTSxSTEPSxLANDMARKS
     python3 bench/pipeline.py --compare OLD_BINARY             # also the defaults of another build
+    python3 bench/pipeline.py --reps 3                         # each solve run 3 times, medians
 
 With --compare, the defaults of the other binary (e.g. a build of an older commit) run on the
 same scenario right after this one's, and are measured against the same reference.
@@ -25,6 +31,7 @@ import argparse
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -54,11 +61,23 @@ def largest_difference(a, b):
     return max(math.dist(a[k], b[k]) for k in common)
 
 
+REPS = 1
+
+
 def solve(scenario, out, name, *flags, binary=None):
+    """The map and report of `cfgslam solve`, run REPS times: the report's times are the medians
+    (the map is the same bits every time)."""
     m, r = os.path.join(out, name + ".g2o"), os.path.join(out, name + ".json")
-    cfgslam("solve", scenario, *flags, "--out", m, "--report", r, binary=binary)
-    with open(r) as f:
-        return read_map(m), json.load(f)
+    reports = []
+    for _ in range(REPS):
+        cfgslam("solve", scenario, *flags, "--out", m, "--report", r, binary=binary)
+        with open(r) as f:
+            reports.append(json.load(f))
+    report = reports[-1]
+    for key in ("solve_seconds", "critical_path_seconds"):
+        if key in report:
+            report[key] = statistics.median(x[key] for x in reports)
+    return read_map(m), report
 
 
 def main():
@@ -67,7 +86,10 @@ def main():
     p.add_argument("--seeds", nargs="+", type=int, default=[1])
     p.add_argument("--paper-up-to", type=int, default=4000, help="robots x steps up to which --paper runs")
     p.add_argument("--compare", help="another cfgslam binary whose defaults run too")
+    p.add_argument("--reps", type=int, default=1, help="runs of each solve; times are their medians")
     a = p.parse_args()
+    global REPS
+    REPS = max(1, a.reps)
     if not os.path.exists(BIN):
         sys.exit(f"{BIN} is missing: run `cargo build --release` first")
     print("| city | seed | run | wall time | x centralized | critical path | x centralized | rounds (refitted) | bytes / raw | from reference | landmark RMSE |")
@@ -82,19 +104,25 @@ def main():
                 rows = []
                 central, c = solve(scenario, out, "central", "--method", "centralized")
                 baseline = c["solve_seconds"]
-                rows.append(("centralized", central, c))
+                rows.append(("centralized", central, c, baseline))
                 reference = central
                 if c.get("error_per_dof", 1.0) > 2.0:
                     inc, ci = solve(scenario, out, "incremental", "--method", "centralized", "--init", "incremental")
-                    rows.append(("centralized --init incremental", inc, ci))
+                    rows.append(("centralized --init incremental", inc, ci, baseline))
                     if ci["final_error"] < c["final_error"]:
                         reference = inc
-                rows.append(("defaults",) + solve(scenario, out, "defaults"))
+                rows.append(("defaults",) + solve(scenario, out, "defaults") + (baseline,))
                 if a.compare:
-                    rows.append(("defaults, --compare",) + solve(scenario, out, "other", binary=a.compare))
+                    rows.append(("defaults, --compare",) + solve(scenario, out, "other", binary=a.compare) + (baseline,))
                 if robots * steps <= a.paper_up_to:
-                    rows.append(("--paper",) + solve(scenario, out, "paper", "--paper"))
-                for name, m, r in rows:
+                    rows.append(("--paper",) + solve(scenario, out, "paper", "--paper") + (baseline,))
+                # Like for like: a robot's work in the critical path runs on one core, so does the
+                # centralized solve of these rows (their ratios are to it).
+                central1, c1 = solve(scenario, out, "central1", "--method", "centralized", "--threads", "1")
+                one_core = c1["solve_seconds"]
+                rows.append(("centralized, --threads 1", central1, c1, one_core))
+                rows.append(("defaults, --threads 1",) + solve(scenario, out, "defaults1", "--threads", "1") + (one_core,))
+                for name, m, r, baseline in rows:
                     wall = r["solve_seconds"]
                     cp = r.get("critical_path_seconds")
                     cp_text = f"{cp:.2f} s | {cp / baseline:.2f}" if cp is not None else " | "
