@@ -20,15 +20,20 @@ use nalgebra::{DMatrix, DVector};
 /// Rounds the information of every factor of `map` to single precision, each with the
 /// right-hand side that keeps its gradient; a factor stays as it is when it already is single,
 /// when an entry would leave the range of 32-bit floats (overflow, or an underflow that loses
-/// digits), or when no right-hand side gives its gradient (to the tolerance of kept
-/// information).
+/// digits of an entry that counts), or when no right-hand side gives its gradient (to the
+/// tolerance of kept information). An entry below double precision's round-off of the factor's
+/// largest one is noise of the elimination, and becomes zero.
 pub(super) fn round_information(map: &mut ContributedMap) {
     for k in 0..map.factors.len() {
         let f = &map.factors[k];
-        if f.is_single() || !f.r.iter().all(|&x| representable(x)) {
+        if f.is_single() {
             continue;
         }
-        let rounded: Vec<f64> = f.r.iter().map(|&x| f64::from(x as f32)).collect();
+        let negligible = f64::EPSILON * f.r.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let Some(rounded) = f.r.iter().map(|&x| to_single(x, negligible)).collect::<Option<Vec<f64>>>()
+        else {
+            continue;
+        };
         let (kinds, point) = (kinds(f, map), f.linearised_at(map));
         // The factor with the information it has where it is used (a regauged one's, projected).
         let mut plain = f.clone();
@@ -145,6 +150,18 @@ fn representable(x: f64) -> bool {
     x == 0.0 || (f64::from(f32::MIN_POSITIVE)..=f64::from(f32::MAX)).contains(&x.abs())
 }
 
+/// `x` rounded to single precision; zero when it is not [`representable`] but at most
+/// `negligible`; `None` when it is neither.
+fn to_single(x: f64, negligible: f64) -> Option<f64> {
+    if representable(x) {
+        Some(f64::from(x as f32))
+    } else if x.abs() <= negligible {
+        Some(0.0)
+    } else {
+        None
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -215,6 +232,38 @@ mod tests {
         let mut again = single.clone();
         round_information(&mut again);
         assert_eq!(again, single);
+    }
+
+    #[test]
+    fn round_off_below_the_single_range_becomes_zero_and_tiny_information_stays_double() {
+        let map = sparse_box();
+        let mut single = map.clone();
+        round_information(&mut single);
+        let k = map
+            .factors
+            .iter()
+            .position(|f| f.rows() > 1 && f.cols() > 1 && f.r[f.cols()] == 0.0)
+            .expect("a factor with a zero below its diagonal");
+        // The elimination's round-off below the diagonal, far below f32's range and far below
+        // the factor's own entries: it rounds to zero, and the factor rounds as without it.
+        let mut noisy = map.clone();
+        let cols = noisy.factors[k].cols();
+        noisy.factors[k].r[cols] = 1.2e-43;
+        round_information(&mut noisy);
+        let (got, want) = (&noisy.factors[k], &single.factors[k]);
+        assert!(got.is_single());
+        assert_eq!(got.r, want.r);
+        for (a, b) in got.d.iter().zip(&want.d) {
+            assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "d {a} against {b}");
+        }
+        // A factor whose information is itself that small keeps its digits in double.
+        let mut tiny = map.clone();
+        for x in &mut tiny.factors[k].r {
+            *x *= 1e-40;
+        }
+        let before = tiny.factors[k].clone();
+        round_information(&mut tiny);
+        assert_eq!(tiny.factors[k], before);
     }
 
     #[test]
