@@ -1,6 +1,7 @@
 //! The work over a graph's factors that every iteration repeats: the lookup of each factor's
 //! variables in `Values`, linearising every factor (afresh, and into the last linearisation's
-//! storage as an optimiser does) and evaluating the error at a trial point; on 2D point chains
+//! storage as an optimiser does, and with the error from the same evaluation) and evaluating the
+//! error at a trial point; on 2D point chains
 //! with loop closures of 10k and 100k variables. Run: `cargo bench -p factorgraph --bench
 //! linearize`.
 #![allow(clippy::expect_used, missing_docs)]
@@ -32,6 +33,12 @@ fn bench(c: &mut Criterion) {
         let mut linear = graph.linearize(&values, &fixed).expect("linearize");
         group.bench_with_input(BenchmarkId::new("relinearize", n), &n, |b, _| {
             b.iter(|| graph.linearize_into(black_box(&values), &fixed, &mut linear).expect("linearize"))
+        });
+        // As an optimiser linearises the point it tries: the error from the same evaluation.
+        group.bench_with_input(BenchmarkId::new("relinearize_with_error", n), &n, |b, _| {
+            b.iter(|| {
+                graph.linearize_with_error_into(black_box(&values), &fixed, &mut linear).expect("linearize")
+            })
         });
         group.bench_with_input(BenchmarkId::new("error", n), &n, |b, _| {
             b.iter(|| graph.error(black_box(&values)).expect("error"))

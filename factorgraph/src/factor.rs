@@ -140,6 +140,24 @@ pub trait Factor: Send + Sync {
         out.check_finite()?;
         Ok(true)
     }
+
+    /// [`Factor::linearize_into`] and [`Factor::error`] at the same `values`: whether there is a
+    /// linear factor, and the error. The default does one after the other; a typed factor
+    /// ([`crate::residual::Residual`]) evaluates its residual once for both. A factor that
+    /// overrides either overrides this too.
+    ///
+    /// # Errors
+    /// As [`Factor::linearize`].
+    fn linearize_with_error_into(
+        &self,
+        values: &Values,
+        fixed: &BTreeSet<Key>,
+        scratch: &mut Evaluation,
+        out: &mut JacobianFactor,
+    ) -> Result<(bool, f64)> {
+        let linear = self.linearize_into(values, fixed, scratch, out)?;
+        Ok((linear, self.error_into(values, scratch)?))
+    }
 }
 
 fn check_residual(keys: &[Key], r: &DVector<f64>, dim: usize) -> Result<()> {
@@ -268,6 +286,54 @@ impl NonlinearFactorGraph {
             .filter(|f| !f.keys().iter().all(|k| fixed.contains(k)))
             .collect();
         threads::for_chunks(&factors, slots, |f, s| linearize(f, s, values, fixed)).into_iter().collect()
+    }
+
+    /// [`NonlinearFactorGraph::linearize_into`] and [`NonlinearFactorGraph::error`] at the same
+    /// `values`, evaluating each factor once: the error returned is the same bits as `error`'s
+    /// (the same chunks, summed in the same order). An optimiser that linearises at the point it
+    /// tries needs no separate error pass once the step is accepted.
+    ///
+    /// # Errors
+    /// As [`Factor::linearize`].
+    pub fn linearize_with_error_into(
+        &self,
+        values: &Values,
+        fixed: &BTreeSet<Key>,
+        out: &mut GaussianFactorGraph,
+    ) -> Result<f64> {
+        let all_fixed = |f: &dyn Factor| f.keys().iter().all(|k| fixed.contains(k));
+        let slots = out.factors_mut();
+        let kept = self.factors.iter().filter(|f| !all_fixed(f.as_ref())).count();
+        slots.resize_with(kept, JacobianFactor::empty);
+        // Each chunk of factors with the slots of its factors that have a linear factor.
+        let mut parts = Vec::with_capacity(self.factors.len().div_ceil(threads::CHUNK));
+        let mut rest = &mut slots[..];
+        for chunk in self.factors.chunks(threads::CHUNK) {
+            let n = chunk.iter().filter(|f| !all_fixed(f.as_ref())).count();
+            let (mine, others) = std::mem::take(&mut rest).split_at_mut(n);
+            parts.push((chunk, mine));
+            rest = others;
+        }
+        let sums = threads::map_parts(parts, |(chunk, slots)| -> Result<f64> {
+            let mut scratch = Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() };
+            let mut slots = slots.iter_mut();
+            let mut total = 0.0;
+            for f in chunk {
+                total += if all_fixed(f.as_ref()) {
+                    f.error_into(values, &mut scratch)?
+                } else {
+                    // The chunk has a slot for each of its factors with a free key.
+                    let Some(slot) = slots.next() else {
+                        return Err(FactorGraphError::InvalidParameter(
+                            "fewer linear slots than factors".into(),
+                        ));
+                    };
+                    f.linearize_with_error_into(values, fixed, &mut scratch, slot)?.1
+                };
+            }
+            Ok(total)
+        });
+        sums.into_iter().sum()
     }
 }
 

@@ -105,6 +105,20 @@ where
     items.chunks(CHUNK).zip(slots.chunks_mut(CHUNK)).map(|(i, s)| work(i, s)).collect()
 }
 
+/// `work` on each of `parts` (one per chunk of [`CHUNK`] items, made by the caller), on the
+/// library's threads; the results in order.
+pub(crate) fn map_parts<P: Send, R: Send>(parts: Vec<P>, work: impl Fn(P) -> R + Sync + Send) -> Vec<R> {
+    #[cfg(feature = "parallel")]
+    if threads() > 1 && parts.len() > 1 && !ALONE.get() {
+        let pool = POOL.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
+        if let Some(pool) = pool {
+            use rayon::prelude::*;
+            return pool.install(|| parts.into_par_iter().map(work).collect());
+        }
+    }
+    parts.into_iter().map(work).collect()
+}
+
 /// `work` on each chunk of `items`, on the library's threads; the results in chunk order.
 pub(crate) fn map_chunks<T: Sync, R: Send>(items: &[T], work: impl Fn(&[T]) -> R + Sync) -> Vec<R> {
     let mut none = vec![(); items.len()];

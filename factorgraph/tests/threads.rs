@@ -20,8 +20,9 @@ fn bits(graph: &factorgraph::GaussianFactorGraph) -> Vec<u64> {
 }
 
 /// A chain of 5,000 points (many chunks of factors), one thread against two: the same
-/// linearisation (with and without a fixed key, which drops a factor), the same error, the same
-/// Levenberg-Marquardt iterates with either linear back end.
+/// linearisation (with and without a fixed key, which drops a factor), the same error (also
+/// from a linearisation that computes it), the same Levenberg-Marquardt iterates with either
+/// linear back end.
 #[test]
 fn the_thread_count_changes_no_bit() {
     let (graph, values) = point_chain(5_000, 3);
@@ -33,6 +34,15 @@ fn the_thread_count_changes_no_bit() {
         let free = graph.linearize(&values, &BTreeSet::new()).unwrap();
         let held = graph.linearize(&values, &fixed).unwrap();
         let error = graph.error(&values).unwrap().to_bits();
+        // Linearising with the error (as the optimisers linearise the point they try), into
+        // storage of another shape: the bits of both passes it replaces, the factor on the fixed
+        // key counted in the error alone.
+        for (keys, alone) in [(BTreeSet::new(), &free), (fixed.clone(), &held)] {
+            let mut linear = graph.linearize(&values, &fixed).unwrap();
+            let with = graph.linearize_with_error_into(&values, &keys, &mut linear).unwrap();
+            assert_eq!(with.to_bits(), error, "{count} threads");
+            assert_eq!(bits(&linear), bits(alone), "{count} threads");
+        }
         let solves: Vec<Vec<u64>> = [LinearSolverKind::SparseCholesky, LinearSolverKind::Elimination]
             .into_iter()
             .map(|kind| {

@@ -11,6 +11,7 @@
 mod workspace;
 
 use crate::factor::NonlinearFactorGraph;
+use crate::linear::GaussianFactorGraph;
 use crate::values::Values;
 use crate::{FactorGraphError, Key, Result};
 use std::collections::BTreeSet;
@@ -240,16 +241,33 @@ impl OptimizationReport {
     }
 }
 
-/// Checks the settings and the inputs, and returns the error at `initial`.
+/// Checks the settings and the inputs, and returns the error at `initial` with whether `linear`
+/// now holds the linearisation there (it does unless linearising fails where the error does
+/// not; the first iteration then linearises, and reports the failure, as it always did).
 fn prepare(
     p: &LmParams,
     graph: &NonlinearFactorGraph,
     initial: &Values,
     fixed: &BTreeSet<Key>,
-) -> Result<f64> {
+    linear: &mut GaussianFactorGraph,
+) -> Result<(f64, bool)> {
     p.validate()?;
     check_inputs(graph, initial, fixed)?;
-    graph.error(initial)
+    linearize_with_error(graph, initial, fixed, linear)
+}
+
+/// The error at `values` and whether `linear` holds the linearisation there: both from one
+/// evaluation of each factor, or, if linearising fails, the error alone.
+fn linearize_with_error(
+    graph: &NonlinearFactorGraph,
+    values: &Values,
+    fixed: &BTreeSet<Key>,
+    linear: &mut GaussianFactorGraph,
+) -> Result<(f64, bool)> {
+    match graph.linearize_with_error_into(values, fixed, linear) {
+        Ok(error) => Ok((error, true)),
+        Err(_) => Ok((graph.error(values)?, false)),
+    }
 }
 
 fn check_inputs(graph: &NonlinearFactorGraph, values: &Values, fixed: &BTreeSet<Key>) -> Result<()> {
@@ -342,22 +360,28 @@ impl LevenbergMarquardt {
         workspace: &mut Workspace,
     ) -> Result<OptimizationReport> {
         let p = &self.params;
-        let initial_error = prepare(p, graph, &initial, fixed)?;
+        let (backend, linear, trial) = workspace.parts(p.linear_solver);
+        let (initial_error, mut linearized) = prepare(p, graph, &initial, fixed, linear)?;
         let mut values = initial;
         let mut error = initial_error;
         let mut lambda = p.lambda_initial;
-        let (backend, linear) = workspace.parts(p.linear_solver);
         let mut iterations = Vec::new();
         let mut slow = 0;
         let mut status = Status::MaxIterations;
         // The trial point, rewritten in place at every step tried.
         let mut candidate = values.clone();
+        // A point tried after an accepted step is linearised as its error is evaluated (into
+        // `trial`): accepted too, as it mostly is, its linearisation is done. After a rejection
+        // only the error is evaluated, since a rejected point's Jacobians are wasted.
+        let mut linearize_trial = true;
         'outer: for _ in 0..p.max_iterations {
             if error <= p.error_tol {
                 status = Status::ErrorBelowTolerance;
                 break;
             }
-            graph.linearize_into(&values, fixed, linear)?;
+            if !linearized {
+                graph.linearize_into(&values, fixed, linear)?;
+            }
             let model_error_at_zero = linear.error_at_zero();
             backend.load(linear)?;
             let mut solves = 0;
@@ -374,10 +398,18 @@ impl LevenbergMarquardt {
                 };
                 if let Some(delta) = step {
                     candidate.retract_from(&values, &delta)?;
-                    let new_error = graph.error(&candidate).unwrap_or(f64::INFINITY);
                     let predicted = match backend.predicted_decrease(&delta, lambda, model_error_at_zero) {
                         Some(p) => p,
                         None => model_error_at_zero - linear.error(&delta),
+                    };
+                    // A back end that holds the loaded system solves again without the linear
+                    // graph, which can then take the trial point's linearisation.
+                    let in_place = backend.holds_system();
+                    let (new_error, trial_linearized) = if linearize_trial {
+                        let into = if in_place { &mut *linear } else { &mut *trial };
+                        linearize_with_error(graph, &candidate, fixed, into).unwrap_or((f64::INFINITY, false))
+                    } else {
+                        (graph.error(&candidate).unwrap_or(f64::INFINITY), false)
                     };
                     let actual = error - new_error;
                     let accepted = new_error.is_finite()
@@ -390,6 +422,11 @@ impl LevenbergMarquardt {
                         let step_norm = delta.norm_inf();
                         iterations.push(IterationRecord { error: new_error, lambda, step_norm, solves });
                         std::mem::swap(&mut values, &mut candidate);
+                        if trial_linearized && !in_place {
+                            std::mem::swap(linear, trial);
+                        }
+                        linearized = trial_linearized;
+                        linearize_trial = true;
                         let old = error;
                         error = new_error;
                         lambda = (lambda / p.lambda_factor).max(p.lambda_lower_bound);
@@ -399,6 +436,9 @@ impl LevenbergMarquardt {
                         }
                         continue 'outer;
                     }
+                    // `linear` may hold the rejected point's linearisation now: the back end
+                    // holds the system, and the next accepted step linearises again.
+                    linearize_trial = false;
                 }
                 lambda =
                     if lambda == 0.0 { 1e-12f64.max(p.lambda_initial) } else { lambda * p.lambda_factor };
@@ -458,10 +498,10 @@ impl GaussNewton {
         workspace: &mut Workspace,
     ) -> Result<OptimizationReport> {
         let p = &self.params;
-        let initial_error = prepare(p, graph, &initial, fixed)?;
+        let (backend, linear, _) = workspace.parts(p.linear_solver);
+        let (initial_error, mut linearized) = prepare(p, graph, &initial, fixed, linear)?;
         let mut values = initial;
         let mut error = initial_error;
-        let (backend, linear) = workspace.parts(p.linear_solver);
         let mut iterations = Vec::new();
         let mut slow = 0;
         let mut status = Status::MaxIterations;
@@ -470,11 +510,15 @@ impl GaussNewton {
                 status = Status::ErrorBelowTolerance;
                 break;
             }
-            graph.linearize_into(&values, fixed, linear)?;
+            if !linearized {
+                graph.linearize_into(&values, fixed, linear)?;
+            }
             backend.load(linear)?;
             let delta = backend.solve(linear, 0.0)?;
             values.retract_in_place(&delta)?;
-            let new_error = graph.error(&values)?;
+            // Every step is taken: the new point's error comes with its linearisation.
+            let new_error;
+            (new_error, linearized) = linearize_with_error(graph, &values, fixed, linear)?;
             let step_norm = delta.norm_inf();
             iterations.push(IterationRecord { error: new_error, lambda: 0.0, step_norm, solves: 1 });
             let old = error;

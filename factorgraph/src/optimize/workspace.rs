@@ -14,13 +14,18 @@ use super::LinearSolverKind;
 /// [`GaussNewton::optimize_in`](super::GaussNewton::optimize_in) keep between solves: the linear
 /// back end with its symbolic work (the sparse Cholesky's AMD ordering and pattern, or the
 /// elimination plan), made again only when a linearisation's structure (the keys of each
-/// factor) changes, and the storage of the linear graph. Solving a sequence of graphs of one
+/// factor) changes, and the storage of the linear graphs (the current linearisation and the
+/// one at the point a step tries). Solving a sequence of graphs of one
 /// structure (a feedback round's merge after another's) in one workspace skips the symbolic
 /// work after the first; the numbers are those of a fresh solve.
 #[derive(Default)]
 pub struct Workspace {
     backend: Option<Backend>,
     linear: GaussianFactorGraph,
+    /// The linearisation at the point tried, which becomes `linear` when the step is accepted
+    /// (for a back end that needs the linear graph for every solve; the sparse Cholesky holds
+    /// its loaded system, and the point tried is linearised into `linear` itself).
+    trial: GaussianFactorGraph,
 }
 
 impl Workspace {
@@ -38,14 +43,17 @@ impl Workspace {
         }
     }
 
-    /// The back end of `kind` (a new one when the kept one is of another kind) and the linear
-    /// graph's storage.
-    pub(super) fn parts(&mut self, kind: LinearSolverKind) -> (&mut Backend, &mut GaussianFactorGraph) {
+    /// The back end of `kind` (a new one when the kept one is of another kind), the linear
+    /// graph's storage and that of the linearisation at a trial point.
+    pub(super) fn parts(
+        &mut self,
+        kind: LinearSolverKind,
+    ) -> (&mut Backend, &mut GaussianFactorGraph, &mut GaussianFactorGraph) {
         if self.backend.as_ref().is_none_or(|b| b.kind() != kind) {
             self.backend = None;
         }
         let backend = self.backend.get_or_insert_with(|| Backend::new(kind));
-        (backend, &mut self.linear)
+        (backend, &mut self.linear, &mut self.trial)
     }
 }
 
@@ -81,6 +89,13 @@ impl Backend {
             }
             Backend::Sparse(s) => s.load(g),
         }
+    }
+
+    /// Whether [`Backend::solve`] and [`Backend::predicted_decrease`] use the loaded system
+    /// alone, not the linear graph (which may then be overwritten between solves), and the
+    /// predicted decrease of a step it solved is always known.
+    pub(super) fn holds_system(&self) -> bool {
+        matches!(self, Backend::Sparse(_))
     }
 
     /// Solves the loaded system `g` with damping `lambda`.
