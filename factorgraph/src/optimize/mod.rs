@@ -371,10 +371,11 @@ impl LevenbergMarquardt {
         // The trial point, rewritten in place at every step tried.
         let mut candidate = values.clone();
         // A point tried after an accepted step is linearised as its error is evaluated (into
-        // `trial`): accepted too, as it mostly is, its linearisation is done. After a rejection
-        // only the error is evaluated, since a rejected point's Jacobians are wasted.
+        // `trial`): accepted too, as it mostly is, its linearisation is done. After a rejection,
+        // and in the last iteration allowed, only the error is evaluated, since a rejected
+        // point's Jacobians, and the last point's, are wasted.
         let mut linearize_trial = true;
-        'outer: for _ in 0..p.max_iterations {
+        'outer: for iteration in 0..p.max_iterations {
             if error <= p.error_tol {
                 status = Status::ErrorBelowTolerance;
                 break;
@@ -405,7 +406,8 @@ impl LevenbergMarquardt {
                     // A back end that holds the loaded system solves again without the linear
                     // graph, which can then take the trial point's linearisation.
                     let in_place = backend.holds_system();
-                    let (new_error, trial_linearized) = if linearize_trial {
+                    let (new_error, trial_linearized) = if linearize_trial && iteration + 1 < p.max_iterations
+                    {
                         let into = if in_place { &mut *linear } else { &mut *trial };
                         linearize_with_error(graph, &candidate, fixed, into).unwrap_or((f64::INFINITY, false))
                     } else {
@@ -505,7 +507,7 @@ impl GaussNewton {
         let mut iterations = Vec::new();
         let mut slow = 0;
         let mut status = Status::MaxIterations;
-        for _ in 0..p.max_iterations {
+        for iteration in 0..p.max_iterations {
             if error <= p.error_tol {
                 status = Status::ErrorBelowTolerance;
                 break;
@@ -516,9 +518,14 @@ impl GaussNewton {
             backend.load(linear)?;
             let delta = backend.solve(linear, 0.0)?;
             values.retract_in_place(&delta)?;
-            // Every step is taken: the new point's error comes with its linearisation.
+            // Every step is taken: the new point's error comes with its linearisation, but
+            // for the last step allowed (a single step's, as a merge step's).
             let new_error;
-            (new_error, linearized) = linearize_with_error(graph, &values, fixed, linear)?;
+            (new_error, linearized) = if iteration + 1 < p.max_iterations {
+                linearize_with_error(graph, &values, fixed, linear)?
+            } else {
+                (graph.error(&values)?, false)
+            };
             let step_norm = delta.norm_inf();
             iterations.push(IterationRecord { error: new_error, lambda: 0.0, step_norm, solves: 1 });
             let old = error;
