@@ -387,15 +387,6 @@ impl SparseNormalEquations {
         Ok(())
     }
 
-    /// Visits the upper-triangle entries contributed by each factor, in a fixed order.
-    fn for_each_entry(&self, graph: &GaussianFactorGraph, mut visit: impl FnMut(usize, usize, f64)) {
-        let mut begin = 0;
-        for (f, &end) in graph.factors().iter().zip(&self.structure_ends) {
-            for_each_product(f, &self.starts[begin..end], &mut visit);
-            begin = end;
-        }
-    }
-
     /// Loads the normal equations of `graph`, rebuilding the symbolic factorisation only when
     /// its structure (the keys of each factor) changed.
     ///
@@ -416,18 +407,20 @@ impl SparseNormalEquations {
         }
         let mut values = std::mem::take(&mut self.values);
         values.fill(0.0);
-        let mut e = 0;
-        self.for_each_entry(graph, |_, _, v| {
-            values[self.positions[e] as usize] += v;
-            e += 1;
-        });
-        self.values = values;
         self.rhs.clear();
         self.rhs.resize(self.n, 0.0);
+        // One pass over the factors: each one's products and its part of `Aᵀb` while its
+        // numbers are at hand.
+        let mut e = 0;
         let mut begin = 0;
         for (f, &end) in graph.factors().iter().zip(&self.structure_ends) {
+            let starts = &self.starts[begin..end];
+            for_each_product(f, starts, |_, _, v| {
+                values[self.positions[e] as usize] += v;
+                e += 1;
+            });
             let a = f.matrix();
-            for (i, &g0) in self.starts[begin..end].iter().enumerate() {
+            for (i, &g0) in starts.iter().enumerate() {
                 for c in 0..f.block_dim(i) {
                     let col = a.col(f.block_offset(i) + c);
                     let mut s = 0.0;
@@ -439,6 +432,7 @@ impl SparseNormalEquations {
             }
             begin = end;
         }
+        self.values = values;
         Ok(())
     }
 
