@@ -6,7 +6,7 @@
 
 use crate::values::VectorValues;
 use crate::{FactorGraphError, Key, Result};
-use faer::{Mat, MatRef};
+use faer::{Mat, MatMut, MatRef};
 use std::collections::BTreeMap;
 
 /// A linear factor `A x − b` with one dense block per key and a hard flag per row.
@@ -14,7 +14,10 @@ use std::collections::BTreeMap;
 pub struct JacobianFactor {
     keys: Vec<Key>,
     offsets: Vec<usize>,
-    a: Mat<f64>,
+    /// `A`, column-major with a column stride of its rows: a factor has a few rows, and a
+    /// column padded to the SIMD alignment (as `faer::Mat` pads them, to 8 doubles) would take
+    /// two to four times the memory that linearisation and assembly sweep through.
+    a: Vec<f64>,
     b: Vec<f64>,
     hard: Vec<bool>,
 }
@@ -52,11 +55,12 @@ impl JacobianFactor {
                 found: hard.len(),
             });
         }
-        let cols = offsets[offsets.len() - 1];
-        let a = Mat::from_fn(rows, cols, |i, j| {
-            let blk = offsets.partition_point(|&o| o <= j) - 1;
-            blocks[blk].1[(i, j - offsets[blk])]
-        });
+        let mut a = Vec::with_capacity(rows * offsets[offsets.len() - 1]);
+        for (_, m) in &blocks {
+            for j in 0..m.ncols() {
+                a.extend((0..rows).map(|i| m[(i, j)]));
+            }
+        }
         let f = JacobianFactor { keys, offsets, a, b, hard };
         f.check_finite()?;
         Ok(f)
@@ -99,6 +103,10 @@ impl JacobianFactor {
                 found: hard.len(),
             });
         }
+        let a = (0..a.ncols())
+            .flat_map(|j| (0..a.nrows()).map(move |i| (i, j)))
+            .map(|(i, j)| a[(i, j)])
+            .collect();
         let f = JacobianFactor { keys: ks, offsets, a, b, hard };
         f.check_finite()?;
         Ok(f)
@@ -121,8 +129,10 @@ impl JacobianFactor {
             for (_, d) in columns {
                 self.offsets.push(self.offsets[self.offsets.len() - 1] + d);
             }
-            self.a = Mat::zeros(rows, self.offsets[self.offsets.len() - 1]);
-            self.b = vec![0.0; rows];
+            self.a.clear();
+            self.a.resize(rows * self.offsets[self.offsets.len() - 1], 0.0);
+            self.b.clear();
+            self.b.resize(rows, 0.0);
         }
         self.hard.clear();
         self.hard.resize(rows, false);
@@ -146,24 +156,18 @@ impl JacobianFactor {
 
     /// `A`, `b` and the hard flags to write into.
     pub(crate) fn parts_mut(&mut self) -> (faer::MatMut<'_, f64>, &mut [f64], &mut [bool]) {
-        (self.a.as_mut(), &mut self.b, &mut self.hard)
+        let (rows, cols) = (self.b.len(), self.offsets[self.offsets.len() - 1]);
+        (MatMut::from_column_major_slice_mut(&mut self.a, rows, cols), &mut self.b, &mut self.hard)
     }
 
     /// An empty factor to [`JacobianFactor::reshape`].
     pub(crate) fn empty() -> Self {
-        JacobianFactor {
-            keys: Vec::new(),
-            offsets: vec![0],
-            a: Mat::zeros(0, 0),
-            b: Vec::new(),
-            hard: Vec::new(),
-        }
+        JacobianFactor { keys: Vec::new(), offsets: vec![0], a: Vec::new(), b: Vec::new(), hard: Vec::new() }
     }
 
     /// Refuses non-finite entries, naming the keys.
     pub(crate) fn check_finite(&self) -> Result<()> {
-        let bad_a = (0..self.a.ncols()).any(|j| (0..self.a.nrows()).any(|i| !self.a[(i, j)].is_finite()));
-        if bad_a || self.b.iter().any(|v| !v.is_finite()) {
+        if self.a.iter().any(|v| !v.is_finite()) || self.b.iter().any(|v| !v.is_finite()) {
             return Err(FactorGraphError::NonFinite { what: format!("linear factor on {:?}", self.keys) });
         }
         Ok(())
@@ -186,12 +190,12 @@ impl JacobianFactor {
 
     /// Block `i` of `A`.
     pub fn block(&self, i: usize) -> MatRef<'_, f64> {
-        self.a.as_ref().get(.., self.offsets[i]..self.offsets[i + 1])
+        self.matrix().get(.., self.offsets[i]..self.offsets[i + 1])
     }
 
     /// The whole `A`.
     pub fn matrix(&self) -> MatRef<'_, f64> {
-        self.a.as_ref()
+        MatRef::from_column_major_slice(&self.a, self.b.len(), self.offsets[self.offsets.len() - 1])
     }
 
     /// The right-hand side `b`.
