@@ -10,7 +10,6 @@ use crate::{FactorGraphError, Key, Result};
 use faer::Side;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::perm::PermRef;
 use faer::prelude::*;
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
@@ -120,17 +119,18 @@ fn upper_products(graph: &GaussianFactorGraph) -> usize {
         .sum()
 }
 
-/// Which keys meet in a factor, upper triangle, as compressed columns: column `b` holds the
-/// blocks `rows[ptr[b]..ptr[b + 1]]`, sorted, `b` itself last.
+/// Which keys meet in a factor, one triangle, as compressed columns: column `b` holds the
+/// blocks `rows[ptr[b]..ptr[b + 1]]`, sorted; `b` itself last in the upper triangle, first in
+/// the lower.
 struct KeyPattern {
     ptr: Vec<usize>,
     rows: Vec<usize>,
 }
 
 impl KeyPattern {
-    /// The pattern of `count` blocks met by factors whose blocks are `factor_blocks`, flat, each
-    /// factor's ending at its entry of `ends`.
-    fn new(count: usize, factor_blocks: &[usize], ends: &[usize]) -> Self {
+    /// The pattern (the `upper` triangle, or the lower) of `count` blocks met by factors whose
+    /// blocks are `factor_blocks`, flat, each factor's ending at its entry of `ends`.
+    fn new(count: usize, factor_blocks: &[usize], ends: &[usize], upper: bool) -> Self {
         // Every (row, column) meeting with duplicates, by a counting sort on the column.
         let mut ptr = vec![0usize; count + 1];
         let each_meeting = |visit: &mut dyn FnMut(usize, usize)| {
@@ -139,7 +139,7 @@ impl KeyPattern {
                 let keys = &factor_blocks[begin..end];
                 for &a in keys {
                     for &b in keys {
-                        if a < b {
+                        if (a < b) == upper && a != b {
                             visit(a, b);
                         }
                     }
@@ -187,27 +187,36 @@ impl KeyPattern {
 }
 
 /// The AMD ordering of the keys (the blocks that block `b` meets in a factor are
-/// `keys.rows(b)`; `blocks` gives each one's first column and dimension), each key's columns kept
-/// together: the forward and inverse permutation of the columns. Ordering keys instead of
-/// columns gives the same fill for keys whose columns always meet, at a fraction of the work.
-fn block_ordering(keys: &KeyPattern, blocks: &[(usize, usize)]) -> Result<(Vec<usize>, Vec<usize>)> {
-    let count = blocks.len();
+/// `keys.rows(b)`, upper triangle): the blocks in elimination order, each key's columns to be
+/// kept together. Ordering keys instead of columns gives the same fill for keys whose columns
+/// always meet, at a fraction of the work.
+fn block_ordering(keys: &KeyPattern, count: usize) -> Result<Vec<usize>> {
     let pattern = SymbolicSparseColMatRef::new_checked(count, count, &keys.ptr, None, &keys.rows);
     let (mut order, mut order_inv) = (vec![0usize; count], vec![0usize; count]);
     let mut scratch = MemBuffer::new(amd::order_scratch::<usize>(count, keys.rows.len()));
     amd::order(&mut order, &mut order_inv, pattern, amd::Control::default(), MemStack::new(&mut scratch))
         .map_err(|e| FactorGraphError::SparseCholesky(format!("{e:?}")))?;
-    let n = blocks.iter().map(|b| b.1).sum();
-    let mut forward = Vec::with_capacity(n);
-    for &b in &order {
-        let (first, dim) = blocks[b];
-        forward.extend(first..first + dim);
+    Ok(order)
+}
+
+/// The pattern of the transpose of the `n × n` pattern `(col_ptr, row_idx)`, rows sorted.
+fn transposed(n: usize, col_ptr: &[usize], row_idx: &[usize]) -> SymbolicSparseColMat<usize> {
+    let mut ptr = vec![0usize; n + 1];
+    for &r in row_idx {
+        ptr[r + 1] += 1;
     }
-    let mut inverse = vec![0; n];
-    for (at, &col) in forward.iter().enumerate() {
-        inverse[col] = at;
+    for i in 0..n {
+        ptr[i + 1] += ptr[i];
     }
-    Ok((forward, inverse))
+    let mut fill = ptr.clone();
+    let mut rows = vec![0usize; row_idx.len()];
+    for c in 0..n {
+        for &r in &row_idx[col_ptr[c]..col_ptr[c + 1]] {
+            rows[fill[r]] = c;
+            fill[r] += 1;
+        }
+    }
+    SymbolicSparseColMat::new_checked(n, n, ptr, None, rows)
 }
 
 impl SparseNormalEquations {
@@ -250,49 +259,62 @@ impl SparseNormalEquations {
 
     /// The pattern of `AᵀA + λI` for `graph`'s structure, its symbolic Cholesky factorisation,
     /// and where each product lands in it. Built key by key, not entry by entry: the pattern of
-    /// which keys meet in a factor, its AMD ordering (each key's columns kept together), and
-    /// the scalar pattern expanded from it, sorted as built.
+    /// which keys meet in a factor and its AMD ordering, then the keys' columns laid out in that
+    /// order (each key's columns together) and the lower triangle's scalar pattern expanded from
+    /// the keys', sorted as built. The matrix so assembled is the permuted one the supernodal
+    /// factorisation takes as it is: no permutation, nor transposition, at each factorisation.
     fn build_symbolic(&mut self, graph: &GaussianFactorGraph) -> Result<()> {
         let dims = graph.dims()?;
-        self.layout.clear();
-        // Each key's block of columns, in key (and column) order: its first column and its
-        // dimension; a key's block is its place among `block_keys`.
-        let mut blocks: Vec<(usize, usize)> = Vec::with_capacity(dims.len());
         let block_keys: Vec<Key> = dims.keys().copied().collect();
-        let mut n = 0;
-        for (k, d) in dims {
-            self.layout.insert(k, (n, d));
-            blocks.push((n, d));
-            n += d;
-        }
-        self.n = n;
+        let count = block_keys.len();
         self.structure.clear();
         self.structure_ends.clear();
-        self.starts.clear();
+        // Each factor's keys as blocks, in key order for the ordering.
         let mut factor_blocks = Vec::new();
         for f in graph.factors() {
             self.structure.extend_from_slice(f.keys());
             self.structure_ends.push(self.structure.len());
             for k in f.keys() {
-                let b = block_keys.binary_search(k).map_err(|_| FactorGraphError::KeyNotFound(*k))?;
-                self.starts.push(blocks[b].0);
-                factor_blocks.push(b);
+                factor_blocks
+                    .push(block_keys.binary_search(k).map_err(|_| FactorGraphError::KeyNotFound(*k))?);
             }
         }
-        // Per block column, the blocks of its rows in the upper triangle, sorted (itself last).
-        let meets = KeyPattern::new(blocks.len(), &factor_blocks, &self.structure_ends);
-        let order = block_ordering(&meets, &blocks)?;
-        // The scalar pattern: a column holds its off-diagonal row blocks whole, then its own
-        // block's rows down to the diagonal. `slots[i]`: where row block `meets.rows[i]` starts
-        // within each column of its block column.
+        let order =
+            block_ordering(&KeyPattern::new(count, &factor_blocks, &self.structure_ends, true), count)?;
+        // From here on a block is its place in the elimination order: its first column and
+        // dimension are `blocks[b]`.
+        let mut place = vec![0usize; count];
+        for (at, &b) in order.iter().enumerate() {
+            place[b] = at;
+        }
+        for b in &mut factor_blocks {
+            *b = place[*b];
+        }
+        self.layout.clear();
+        let mut blocks: Vec<(usize, usize)> = Vec::with_capacity(count);
+        let mut n = 0;
+        for &b in &order {
+            let d = dims[&block_keys[b]];
+            self.layout.insert(block_keys[b], (n, d));
+            blocks.push((n, d));
+            n += d;
+        }
+        self.n = n;
+        self.starts.clear();
+        self.starts.extend(factor_blocks.iter().map(|&b| blocks[b].0));
+        // Per block column, the blocks of its rows in the lower triangle, sorted (itself first).
+        let meets = KeyPattern::new(count, &factor_blocks, &self.structure_ends, false);
+        // The scalar pattern: a column holds its own block's rows from the diagonal down, then
+        // its row blocks below whole. `slots[i]`: where row block `meets.rows[i]` starts among
+        // the row blocks below, within each column of its block column.
         let mut col_ptr = Vec::with_capacity(n + 1);
         col_ptr.push(0);
         let nnz: usize = blocks
             .iter()
             .enumerate()
             .map(|(b, &(_, dim))| {
-                let above: usize = meets.rows(b).iter().filter(|&&r| r != b).map(|&r| blocks[r].1).sum();
-                dim * above + dim * (dim + 1) / 2
+                let below: usize = meets.rows(b).iter().filter(|&&r| r != b).map(|&r| blocks[r].1).sum();
+                dim * below + dim * (dim + 1) / 2
             })
             .sum();
         if u32::try_from(nnz).is_err() {
@@ -303,24 +325,24 @@ impl SparseNormalEquations {
         let mut row_idx = Vec::with_capacity(nnz);
         let mut slots = vec![0usize; meets.rows.len()];
         for (b, &(first, dim)) in blocks.iter().enumerate() {
-            let (begin, end) = (meets.ptr[b], meets.ptr[b + 1]);
+            // The block itself is its column's first row block.
+            let (own, end) = (meets.ptr[b], meets.ptr[b + 1]);
             let mut at = 0;
-            for i in begin..end {
+            for i in own + 1..end {
                 slots[i] = at;
-                if meets.rows[i] != b {
-                    at += blocks[meets.rows[i]].1;
-                }
+                at += blocks[meets.rows[i]].1;
             }
             for j in 0..dim {
-                for &r in &meets.rows[begin..end - 1] {
+                row_idx.extend(first + j..first + dim);
+                for &r in &meets.rows[own + 1..end] {
                     let (rf, rd) = blocks[r];
                     row_idx.extend(rf..rf + rd);
                 }
-                row_idx.extend(first..=first + j);
                 col_ptr.push(row_idx.len());
             }
         }
-        // Where each product lands, in the order `load` visits them.
+        // Where each product lands, in the order `load` visits them: a product `(row, col)`,
+        // `row <= col`, of the upper triangle is the entry `(col, row)` of the lower.
         self.positions.clear();
         self.positions.reserve(upper_products(graph));
         let mut begin = 0;
@@ -331,18 +353,24 @@ impl SparseNormalEquations {
                     if ga > gb {
                         continue;
                     }
-                    let (row_block, col_block) = (keys[i], keys[j]);
+                    let (col_block, row_block) = (keys[i], keys[j]);
+                    let (di, dj) = (f.block_dim(i), f.block_dim(j));
+                    if col_block == row_block {
+                        for p in 0..di {
+                            for q in p..dj {
+                                // Below `nnz`, checked above.
+                                self.positions.push((col_ptr[ga + p] + q - p) as u32);
+                            }
+                        }
+                        continue;
+                    }
                     let found = meets.rows(col_block).binary_search(&row_block).map_err(|_| {
                         FactorGraphError::SparseCholesky("a product outside the pattern".into())
                     })?;
                     let slot = slots[meets.ptr[col_block] + found];
-                    for p in 0..f.block_dim(i) {
-                        for q in 0..f.block_dim(j) {
-                            let (row, col) = (ga + p, gb + q);
-                            if row <= col {
-                                // Below `nnz`, checked above.
-                                self.positions.push((col_ptr[col] + slot + p) as u32);
-                            }
+                    for p in 0..di {
+                        for q in 0..dj {
+                            self.positions.push((col_ptr[ga + p] + di - p + slot + q) as u32);
                         }
                     }
                 }
@@ -350,18 +378,16 @@ impl SparseNormalEquations {
             begin = end;
         }
         self.diagonal.clear();
-        for (b, &(first, dim)) in blocks.iter().enumerate() {
-            let own = slots[meets.ptr[b + 1] - 1];
-            self.diagonal.extend((0..dim).map(|j| col_ptr[first + j] + own + j));
-        }
+        self.diagonal.extend(col_ptr[..n].iter().copied());
         debug_assert_eq!(row_idx.len(), nnz);
+        // faer's symbolic factorisation without an ordering reads the upper triangle.
+        let upper = transposed(n, &col_ptr, &row_idx);
         let sym = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
         let err = |e: &dyn std::fmt::Debug| FactorGraphError::SparseCholesky(format!("{e:?}"));
-        let (forward, inverse) = order;
         let cholesky = factorize_symbolic_cholesky(
-            sym.as_ref(),
+            upper.as_ref(),
             Side::Upper,
-            SymmetricOrdering::Custom(PermRef::new_checked(&forward, &inverse, n)),
+            SymmetricOrdering::Identity,
             // Supernodal always: faer's flop-ratio rule picks the simplicial factorisation for
             // these graphs, which the supernodal one beats by 10-26% on the cities and the
             // one-robot problems and equals on the pose graphs (docs/RESULTS.md).
@@ -521,7 +547,7 @@ impl SparseNormalEquations {
             .factorize_numeric_llt(
                 &mut p.factor,
                 h,
-                Side::Upper,
+                Side::Lower,
                 LltRegularization::default(),
                 Par::Seq,
                 MemStack::new(&mut p.factor_scratch),
