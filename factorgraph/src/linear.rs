@@ -193,6 +193,12 @@ impl JacobianFactor {
         self.matrix().get(.., self.offsets[i]..self.offsets[i + 1])
     }
 
+    /// Column `c` of `A`.
+    pub(crate) fn column(&self, c: usize) -> &[f64] {
+        let rows = self.b.len();
+        &self.a[c * rows..(c + 1) * rows]
+    }
+
     /// The whole `A`.
     pub fn matrix(&self) -> MatRef<'_, f64> {
         MatRef::from_column_major_slice(&self.a, self.b.len(), self.offsets[self.offsets.len() - 1])

@@ -4,7 +4,7 @@
 //! the same, and the numeric factorisation written into buffers kept across loads, on one thread
 //! (`Par::Seq`: the same numbers for every thread count).
 
-use crate::linear::{GaussianFactorGraph, JacobianFactor};
+use crate::linear::GaussianFactorGraph;
 use crate::values::VectorValues;
 use crate::{FactorGraphError, Key, Result};
 use faer::Side;
@@ -34,6 +34,10 @@ pub struct SparseNormalEquations {
     /// the pattern's values (32 bits: the reload of every iteration reads them all); and the
     /// place of each diagonal entry.
     positions: Vec<u32>,
+    /// For each of those products, the two columns of its factor's `A` it takes, and where each
+    /// factor's products end.
+    columns: Vec<[u32; 2]>,
+    product_ends: Vec<usize>,
     diagonal: Vec<usize>,
     /// `AᵀA` on the pattern, and `AᵀA + λI` as last factored.
     values: Vec<f64>,
@@ -66,48 +70,9 @@ impl Default for SparseNormalEquations {
 /// maps have tens of columns.
 const GRAM_COLUMNS: usize = 16;
 
-/// Visits the upper-triangle products `(row, col, Σ_r a_ri a_rj)` of one factor whose blocks
-/// start at the global columns `starts`, in a fixed order.
-fn for_each_product(f: &JacobianFactor, starts: &[usize], mut visit: impl FnMut(usize, usize, f64)) {
-    let a = f.matrix();
-    let rows = f.rows();
-    let gram = (a.ncols() >= GRAM_COLUMNS).then(|| {
-        let mut g = Mat::<f64>::zeros(a.ncols(), a.ncols());
-        faer::linalg::matmul::matmul(g.as_mut(), faer::Accum::Replace, a.transpose(), a, 1.0, Par::Seq);
-        g
-    });
-    for (i, &ga) in starts.iter().enumerate() {
-        for (j, &gb) in starts.iter().enumerate() {
-            if ga > gb {
-                continue;
-            }
-            let (la, lb) = (f.block_offset(i), f.block_offset(j));
-            for p in 0..f.block_dim(i) {
-                for q in 0..f.block_dim(j) {
-                    let (row, col) = (ga + p, gb + q);
-                    if row > col {
-                        continue;
-                    }
-                    let s = match &gram {
-                        Some(g) => g[(la + p, lb + q)],
-                        None => {
-                            let (ca, cb) = (a.col(la + p), a.col(lb + q));
-                            let mut s = 0.0;
-                            for r in 0..rows {
-                                s += ca[r] * cb[r];
-                            }
-                            s
-                        }
-                    };
-                    visit(row, col, s);
-                }
-            }
-        }
-    }
-}
-
 /// How many upper-triangle products the factors of `graph` contribute: per factor, the entries
-/// `(row, col)`, `row <= col`, of its blocks that [`for_each_product`] visits.
+/// `(row, col)`, `row <= col`, of its blocks (distinct keys' columns do not overlap, so the
+/// products of two blocks are all on one side of the diagonal).
 fn upper_products(graph: &GaussianFactorGraph) -> usize {
     graph
         .factors()
@@ -230,6 +195,8 @@ impl SparseNormalEquations {
             starts: Vec::new(),
             pattern: None,
             positions: Vec::new(),
+            columns: Vec::new(),
+            product_ends: Vec::new(),
             diagonal: Vec::new(),
             values: Vec::new(),
             damped: Vec::new(),
@@ -345,6 +312,13 @@ impl SparseNormalEquations {
         // `row <= col`, of the upper triangle is the entry `(col, row)` of the lower.
         self.positions.clear();
         self.positions.reserve(upper_products(graph));
+        self.columns.clear();
+        self.columns.reserve(upper_products(graph));
+        self.product_ends.clear();
+        // A factor's columns are counted in 32 bits.
+        let column = |c: usize| {
+            u32::try_from(c).map_err(|_| FactorGraphError::SparseCholesky(format!("a factor of {c} columns")))
+        };
         let mut begin = 0;
         for (f, &end) in graph.factors().iter().zip(&self.structure_ends) {
             let (starts, keys) = (&self.starts[begin..end], &factor_blocks[begin..end]);
@@ -356,10 +330,12 @@ impl SparseNormalEquations {
                     let (col_block, row_block) = (keys[i], keys[j]);
                     let (di, dj) = (f.block_dim(i), f.block_dim(j));
                     if col_block == row_block {
+                        let la = f.block_offset(i);
                         for p in 0..di {
                             for q in p..dj {
                                 // Below `nnz`, checked above.
                                 self.positions.push((col_ptr[ga + p] + q - p) as u32);
+                                self.columns.push([column(la + p)?, column(la + q)?]);
                             }
                         }
                         continue;
@@ -368,13 +344,16 @@ impl SparseNormalEquations {
                         FactorGraphError::SparseCholesky("a product outside the pattern".into())
                     })?;
                     let slot = slots[meets.ptr[col_block] + found];
+                    let (la, lb) = (f.block_offset(i), f.block_offset(j));
                     for p in 0..di {
                         for q in 0..dj {
                             self.positions.push((col_ptr[ga + p] + di - p + slot + q) as u32);
+                            self.columns.push([column(la + p)?, column(lb + q)?]);
                         }
                     }
                 }
             }
+            self.product_ends.push(self.positions.len());
             begin = end;
         }
         self.diagonal.clear();
@@ -439,20 +418,34 @@ impl SparseNormalEquations {
         // numbers are at hand.
         let mut e = 0;
         let mut begin = 0;
-        for (f, &end) in graph.factors().iter().zip(&self.structure_ends) {
+        for ((f, &end), &products) in graph.factors().iter().zip(&self.structure_ends).zip(&self.product_ends)
+        {
             let starts = &self.starts[begin..end];
-            for_each_product(f, starts, |_, _, v| {
-                values[self.positions[e] as usize] += v;
-                e += 1;
-            });
             let a = f.matrix();
+            let gram = (a.ncols() >= GRAM_COLUMNS).then(|| {
+                let mut g = Mat::<f64>::zeros(a.ncols(), a.ncols());
+                faer::linalg::matmul::matmul(
+                    g.as_mut(),
+                    faer::Accum::Replace,
+                    a.transpose(),
+                    a,
+                    1.0,
+                    Par::Seq,
+                );
+                g
+            });
+            for (&[p, q], &at) in self.columns[e..products].iter().zip(&self.positions[e..products]) {
+                let (p, q) = (p as usize, q as usize);
+                values[at as usize] += match &gram {
+                    Some(g) => g[(p, q)],
+                    None => f.column(p).iter().zip(f.column(q)).fold(0.0, |s, (x, y)| s + x * y),
+                };
+            }
+            e = products;
             for (i, &g0) in starts.iter().enumerate() {
+                let offset = f.block_offset(i);
                 for c in 0..f.block_dim(i) {
-                    let col = a.col(f.block_offset(i) + c);
-                    let mut s = 0.0;
-                    for (r, b) in f.rhs().iter().enumerate() {
-                        s += col[r] * b;
-                    }
+                    let s = f.column(offset + c).iter().zip(f.rhs()).fold(0.0, |s, (x, b)| s + x * b);
                     self.rhs[g0 + c] += s;
                 }
             }
