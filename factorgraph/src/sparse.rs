@@ -21,6 +21,7 @@ use std::collections::BTreeMap;
 
 /// Normal equations with a cached symbolic Cholesky factorisation.
 pub struct SparseNormalEquations {
+    /// Each key's first column and dimension, the keys laid out in their elimination order.
     layout: BTreeMap<Key, (usize, usize)>,
     n: usize,
     /// The keys of every factor, flat, and where each factor's keys end: the structure the
@@ -46,9 +47,9 @@ pub struct SparseNormalEquations {
     symbolic_builds: usize,
 }
 
-/// The pattern of `AᵀA + λI`, its symbolic Cholesky factorisation, and the buffers every numeric
-/// factorisation and solve reuse (the factor's values and the scratch of both): nothing is
-/// allocated per iteration.
+/// The pattern of `AᵀA + λI` (its lower triangle, the columns in elimination order), its
+/// symbolic Cholesky factorisation, and the buffers every numeric factorisation and solve reuse
+/// (the factor's values and the scratch of both): nothing is allocated per iteration.
 struct Pattern {
     matrix: SymbolicSparseColMat<usize>,
     cholesky: SymbolicCholesky<usize>,
