@@ -302,14 +302,16 @@ impl NonlinearFactorGraph {
         out: &mut GaussianFactorGraph,
     ) -> Result<f64> {
         let all_fixed = |f: &dyn Factor| f.keys().iter().all(|k| fixed.contains(k));
+        // Per chunk of factors, how many have a linear factor (a free key).
+        let chunks = self.factors.chunks(threads::CHUNK);
+        let kept: Vec<usize> =
+            chunks.clone().map(|c| c.iter().filter(|f| !all_fixed(f.as_ref())).count()).collect();
         let slots = out.factors_mut();
-        let kept = self.factors.iter().filter(|f| !all_fixed(f.as_ref())).count();
-        slots.resize_with(kept, JacobianFactor::empty);
+        slots.resize_with(kept.iter().sum(), JacobianFactor::empty);
         // Each chunk of factors with the slots of its factors that have a linear factor.
-        let mut parts = Vec::with_capacity(self.factors.len().div_ceil(threads::CHUNK));
+        let mut parts = Vec::with_capacity(kept.len());
         let mut rest = &mut slots[..];
-        for chunk in self.factors.chunks(threads::CHUNK) {
-            let n = chunk.iter().filter(|f| !all_fixed(f.as_ref())).count();
+        for (chunk, &n) in chunks.zip(&kept) {
             let (mine, others) = std::mem::take(&mut rest).split_at_mut(n);
             parts.push((chunk, mine));
             rest = others;

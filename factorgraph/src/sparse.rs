@@ -312,9 +312,10 @@ impl SparseNormalEquations {
         // Where each product lands, in the order `load` visits them: a product `(row, col)`,
         // `row <= col`, of the upper triangle is the entry `(col, row)` of the lower.
         self.positions.clear();
-        self.positions.reserve(upper_products(graph));
+        let products = upper_products(graph);
+        self.positions.reserve(products);
         self.columns.clear();
-        self.columns.reserve(upper_products(graph));
+        self.columns.reserve(products);
         self.product_ends.clear();
         // A factor's columns are counted in 32 bits.
         let column = |c: usize| {
