@@ -104,6 +104,12 @@ impl Keyframes {
                         }
                     }
                 }
+                // Every cost is at least the segment's factor with one boundary, which only
+                // grows as `a` moves back: once that alone reaches the best, no cut further
+                // back is cheaper.
+                if factor(1, distinct) + keyframe_cost(b) >= best[b] {
+                    break;
+                }
                 let boundaries = boundary(a) + 1;
                 let cost = best[a] + factor(boundaries, distinct) + keyframe_cost(b);
                 if cost < best[b] {
