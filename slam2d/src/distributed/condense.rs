@@ -1,12 +1,13 @@
 //! The local module (the paper's section II-C): optimise a robot's graph in its own frame,
 //! relinearise at the optimum and eliminate the private variables.
 
-use super::condensation::Condensation;
+use super::condensation::{Condensation, Support};
 use super::density::{condense_at, sighted_landmarks};
 use super::held::{condense_closed, kept_keyframes};
 use super::kept_factors::keep_factors;
 use super::kept_information::keep_information;
 use super::keyframes::Keyframes;
+use super::map::ContributedMap;
 use super::map::SharedVariable;
 use super::options::LocalOptions;
 use super::own_graph::OwnGraph;
@@ -16,7 +17,10 @@ use crate::format::RobotFile;
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{FactorOptions, Fit, landmark_key, local_graph, optimize_graph, pose_key};
 use crate::incremental::{IncrementalOptions, Initialisation};
-use factorgraph::{Key, LevenbergMarquardt, LmParams, NonlinearFactorGraph, Stall, Status, Values};
+use factorgraph::{
+    BayesNet, GaussianFactorGraph, Key, LevenbergMarquardt, LmParams, NonlinearFactorGraph, Stall, Status,
+    Values,
+};
 use std::collections::BTreeSet;
 use std::time::Instant;
 
@@ -122,15 +126,6 @@ pub fn condense_after(
     {
         shared.push(SharedVariable::Pose(last));
     }
-    let with_keyframes = |ids: Vec<u64>| -> Vec<SharedVariable> {
-        let mut s = shared.clone();
-        for id in ids {
-            if !s.contains(&SharedVariable::Pose(id)) {
-                s.push(SharedVariable::Pose(id));
-            }
-        }
-        s
-    };
     let point = report.values.clone();
     if options.held_segments > 0 {
         return condense_closed(robot, (&graph, &fixed), point, report.values, version, options, previous)
@@ -143,55 +138,12 @@ pub fn condense_after(
                 ..c
             });
     }
-    // One linearisation serves every candidate partition.
-    let linear = graph.linearize(&point, &fixed)?;
-    let (mut map, bayes_net, mut supports) = match options.partition.keyframes {
-        Keyframes::None => condense_at(robot, &linear, &point, &shared, version, false, &raw)?,
-        Keyframes::Every(n) => condense_at(
-            robot,
-            &linear,
-            &point,
-            &with_keyframes(Keyframes::ids(robot, n)),
-            version,
-            true,
-            &raw,
-        )?,
-        Keyframes::Auto => {
-            // With relinearisation the previous version's keyframes stay (so its segments can
-            // repeat) and only the new part of the trajectory is cut.
-            // So do those of a condensation that held back its open segment.
-            let kept: Vec<u64> = match previous {
-                Some(p)
-                    if (options.relinearise.is_some() || p.held_back) && !options.partition.latest_pose =>
-                {
-                    kept_keyframes(robot, Some(p))
-                }
-                _ => Vec::new(),
-            };
-            if let Some(&last) = kept.last() {
-                let mut ids = kept.clone();
-                ids.extend(Keyframes::smallest(robot, 1000, Some(last)).0);
-                condense_at(robot, &linear, &point, &with_keyframes(ids), version, true, &raw)?
-            } else {
-                // The model of the size picks the keyframes (it agreed with the measured sizes
-                // of every candidate tried: dense, the chosen cut, every 10 … 640 poses). The
-                // dense map is computed too only in a close call (within 20%), as it costs O(m³).
-                let (ids, cut, dense) = Keyframes::smallest(robot, 1000, None);
-                if ids.is_empty() {
-                    condense_at(robot, &linear, &point, &shared, version, false, &raw)?
-                } else {
-                    let sparse =
-                        condense_at(robot, &linear, &point, &with_keyframes(ids), version, true, &raw)?;
-                    if cut < 0.8 * dense {
-                        sparse
-                    } else {
-                        let full = condense_at(robot, &linear, &point, &shared, version, false, &raw)?;
-                        if full.0.floats() <= sparse.0.floats() { full } else { sparse }
-                    }
-                }
-            }
-        }
-    };
+    // One linearisation serves every candidate partition, in the storage the graph keeps for
+    // the feedback rounds.
+    let own = OwnGraph::built(robot, &options.factors, graph)?;
+    let (mut map, bayes_net, mut supports) = own.linearized(&point, |linear| {
+        partition(robot, linear, &point, (&shared, &raw), version, options, previous)
+    })?;
     if let (Some(r), Some(p)) = (options.relinearise, previous) {
         keep_factors(&mut map, &mut supports, p, r);
     }
@@ -221,10 +173,70 @@ pub fn condense_after(
         refitted: false,
         // Without graduated non-convexity the graph solved is the one the feedback rounds
         // linearise.
-        own_graph: match options.factors.gnc {
-            None => Some(OwnGraph::built(robot, &options.factors, graph)?),
-            Some(_) => None,
-        },
+        own_graph: options.factors.gnc.is_none().then_some(own),
+    })
+}
+
+/// The contributed map of `robot`'s graph linearised at `point` (`linear`), on its `shared`
+/// variables (without the landmarks in `raw`, sent as sighted) and the keyframes that
+/// [`LocalOptions::partition`] picks.
+fn partition(
+    robot: &RobotFile,
+    linear: &GaussianFactorGraph,
+    point: &Values,
+    (shared, raw): (&[SharedVariable], &BTreeSet<u64>),
+    version: u64,
+    options: &LocalOptions,
+    previous: Option<&Condensation>,
+) -> Result<(ContributedMap, BayesNet, Vec<Support>)> {
+    let with_keyframes = |ids: Vec<u64>| -> Vec<SharedVariable> {
+        let mut s = shared.to_vec();
+        for id in ids {
+            if !s.contains(&SharedVariable::Pose(id)) {
+                s.push(SharedVariable::Pose(id));
+            }
+        }
+        s
+    };
+    Ok(match options.partition.keyframes {
+        Keyframes::None => condense_at(robot, linear, point, shared, version, false, raw)?,
+        Keyframes::Every(n) => {
+            condense_at(robot, linear, point, &with_keyframes(Keyframes::ids(robot, n)), version, true, raw)?
+        }
+        Keyframes::Auto => {
+            // With relinearisation the previous version's keyframes stay (so its segments can
+            // repeat) and only the new part of the trajectory is cut.
+            // So do those of a condensation that held back its open segment.
+            let kept: Vec<u64> = match previous {
+                Some(p)
+                    if (options.relinearise.is_some() || p.held_back) && !options.partition.latest_pose =>
+                {
+                    kept_keyframes(robot, Some(p))
+                }
+                _ => Vec::new(),
+            };
+            if let Some(&last) = kept.last() {
+                let mut ids = kept.clone();
+                ids.extend(Keyframes::smallest(robot, 1000, Some(last)).0);
+                condense_at(robot, linear, point, &with_keyframes(ids), version, true, raw)?
+            } else {
+                // The model of the size picks the keyframes (it agreed with the measured sizes
+                // of every candidate tried: dense, the chosen cut, every 10 … 640 poses). The
+                // dense map is computed too only in a close call (within 20%), as it costs O(m³).
+                let (ids, cut, dense) = Keyframes::smallest(robot, 1000, None);
+                if ids.is_empty() {
+                    condense_at(robot, linear, point, shared, version, false, raw)?
+                } else {
+                    let sparse = condense_at(robot, linear, point, &with_keyframes(ids), version, true, raw)?;
+                    if cut < 0.8 * dense {
+                        sparse
+                    } else {
+                        let full = condense_at(robot, linear, point, shared, version, false, raw)?;
+                        if full.0.floats() <= sparse.0.floats() { full } else { sparse }
+                    }
+                }
+            }
+        }
     })
 }
 

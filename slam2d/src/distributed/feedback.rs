@@ -116,16 +116,21 @@ pub fn recondense_releasing(
         && can_refit(previous, robot);
     // Without a robust kernel, the error at the point is that of the graph linearised there.
     let (point, local_error, (mut map, bayes_net, mut supports)) = if refitted {
-        let linear = graph.linearize(&start_point, &fixed)?;
-        let condensed = refit_at(robot, &linear, &start_point, previous, version, &raw)?;
-        (start_point, linear.error_at_zero(), condensed)
+        let (error, condensed) = own.linearized(&start_point, |linear| {
+            Ok((linear.error_at_zero(), refit_at(robot, linear, &start_point, previous, version, &raw)?))
+        })?;
+        (start_point, error, condensed)
     } else if plain && !options.resolve_poses {
         // Linearised where the Bayes net puts the poses for the landmarks' move: the merge's
         // Gauss-Newton step starts from this point as well as from a solved one.
-        let linear = graph.linearize(&start_point, &fixed)?;
-        let condensed =
-            condense_at(robot, &linear, &start_point, &previous.map.variables, version, sparse, &raw)?;
-        (start_point, linear.error_at_zero(), condensed)
+        let variables = &previous.map.variables;
+        let (error, condensed) = own.linearized(&start_point, |linear| {
+            Ok((
+                linear.error_at_zero(),
+                condense_at(robot, linear, &start_point, variables, version, sparse, &raw)?,
+            ))
+        })?;
+        (start_point, error, condensed)
     } else {
         // With its landmarks held at the team's estimate, the robot's poses (keyframes too) are
         // solved exactly, not just stepped: the fixed point is the same, and the state is then
@@ -144,8 +149,9 @@ pub fn recondense_releasing(
         let point = LevenbergMarquardt::new(options.lm.clone())
             .optimize_with_fixed(graph, start_point, &held)?
             .values;
-        let linear = graph.linearize(&point, &fixed)?;
-        let condensed = condense_at(robot, &linear, &point, &previous.map.variables, version, sparse, &raw)?;
+        let condensed = own.linearized(&point, |linear| {
+            condense_at(robot, linear, &point, &previous.map.variables, version, sparse, &raw)
+        })?;
         let error = graph.error(&point)?;
         (point, error, condensed)
     };
@@ -192,9 +198,9 @@ pub(super) fn condense_in_place(
 ) -> Result<Condensation> {
     let own = OwnGraph::of(robot, &options.factors, c.own_graph.as_ref())?;
     let sparse = !c.supports.is_empty();
-    let linear = own.graph.linearize(&c.point, &[own.fix].into())?;
-    let (map, bayes_net, supports) =
-        condense_at(robot, &linear, &c.point, &c.map.variables, c.map.version, sparse, &raw_landmarks(c))?;
+    let (map, bayes_net, supports) = own.linearized(&c.point, |linear| {
+        condense_at(robot, linear, &c.point, &c.map.variables, c.map.version, sparse, &raw_landmarks(c))
+    })?;
     Ok(Condensation { map, bayes_net, supports, refitted: false, own_graph: Some(own), ..c.clone() })
 }
 

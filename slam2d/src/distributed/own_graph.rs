@@ -4,8 +4,8 @@
 use crate::error::Result;
 use crate::format::{RobotFile, RobotMeasurement};
 use crate::graph::{FactorOptions, local_graph, pose_key};
-use factorgraph::{Key, NonlinearFactorGraph};
-use std::sync::Arc;
+use factorgraph::{GaussianFactorGraph, Key, NonlinearFactorGraph, Values};
+use std::sync::{Arc, Mutex};
 
 /// The graph [`local_graph`] builds for a robot with some factor options, and what it was built
 /// from: its factors depend on the robot's measurements, its `FIX` pose and the options only,
@@ -19,6 +19,9 @@ pub(crate) struct OwnGraph {
     fix_id: u64,
     measurements: Vec<RobotMeasurement>,
     options: FactorOptions,
+    /// The last linearisation's storage, which the next one reuses (a round relinearises the
+    /// same factors).
+    linear: Mutex<GaussianFactorGraph>,
 }
 
 impl OwnGraph {
@@ -57,7 +60,29 @@ impl OwnGraph {
             fix_id: robot.fix,
             measurements: robot.measurements.clone(),
             options: *options,
+            linear: Mutex::new(GaussianFactorGraph::new()),
         }))
+    }
+
+    /// `f` of the graph linearised at `point` with the `FIX` pose held: the same graph as
+    /// [`NonlinearFactorGraph::linearize`] gives, in the storage of the last linearisation
+    /// (afresh if another thread holds it).
+    ///
+    /// # Errors
+    /// Linearisation errors, and `f`'s.
+    pub(crate) fn linearized<T>(
+        &self,
+        point: &Values,
+        f: impl FnOnce(&GaussianFactorGraph) -> Result<T>,
+    ) -> Result<T> {
+        let fixed = [self.fix].into();
+        match self.linear.try_lock() {
+            Ok(mut linear) => {
+                self.graph.linearize_into(point, &fixed, &mut linear)?;
+                f(&linear)
+            }
+            Err(_) => f(&self.graph.linearize(point, &fixed)?),
+        }
     }
 }
 
@@ -101,5 +126,24 @@ mod tests {
         let fresh = recondense(&robot, &bare, &global, 2, &options).unwrap();
         assert_eq!(fresh.map, next.map);
         assert_eq!(fresh.local_error.to_bits(), next.local_error.to_bits());
+    }
+
+    #[test]
+    fn a_linearisation_into_the_kept_storage_is_a_fresh_one() {
+        let (_, c) = crate::distributed::refit::tests::sparse_box();
+        let own = c.own_graph.as_ref().unwrap();
+        let fixed = [own.fix].into();
+        let mut moved = c.point.clone();
+        let step: Vec<(Key, Vec<f64>)> =
+            moved.keys().map(|k| (k, vec![0.01; moved.dim(k).unwrap()])).collect();
+        moved = moved.retract(&step.into_iter().collect()).unwrap();
+        for at in [&c.point, &moved, &c.point] {
+            let kept = own.linearized(at, |linear| Ok(linear.clone())).unwrap();
+            assert_eq!(kept, own.graph.linearize(at, &fixed).unwrap());
+        }
+        // Held elsewhere, the storage is passed by: the graph is linearised afresh.
+        let _held = own.linear.lock().unwrap();
+        let fresh = own.linearized(&moved, |linear| Ok(linear.clone())).unwrap();
+        assert_eq!(fresh, own.graph.linearize(&moved, &fixed).unwrap());
     }
 }
