@@ -58,56 +58,96 @@ impl Factor for SubstitutedMapFactor {
         &self.noise
     }
     fn evaluate(&self, values: &Values, jacobians: bool) -> factorgraph::Result<factorgraph::Evaluation> {
-        let has_base = self.blocks.iter().any(|b| matches!(b, SubstitutedBlock::Landmark(_)));
-        let first = usize::from(has_base);
+        let mut out = factorgraph::Evaluation { residual: DVector::zeros(0), jacobians: Vec::new() };
+        self.evaluate_into(values, jacobians, &mut out)?;
+        Ok(out)
+    }
+    /// `R δ − d` and its Jacobians into `out`'s storage, column block by column block: a merge
+    /// relinearises every map factor each iteration, and its shapes do not change.
+    fn evaluate_into(
+        &self,
+        values: &Values,
+        jacobians: bool,
+        out: &mut factorgraph::Evaluation,
+    ) -> factorgraph::Result<()> {
+        let has_base = self.keys.len() > self.blocks.len();
         let t = if has_base { Some(*values.get::<Pose2>(self.keys[0])?) } else { None };
         let rows = self.r.nrows();
-        let mut delta = DVector::zeros(self.r.ncols());
-        let mut jt = DMatrix::zeros(rows, 3);
-        let mut out = Vec::with_capacity(self.keys.len());
-        if has_base && jacobians {
-            out.push(DMatrix::zeros(rows, 3));
+        let residual = &mut out.residual;
+        if residual.len() != rows {
+            *residual = DVector::zeros(rows);
+        } else {
+            residual.fill(0.0);
+        }
+        let jacobian_count = if jacobians { self.keys.len() } else { 0 };
+        out.jacobians.truncate(jacobian_count);
+        let first = usize::from(has_base);
+        if jacobians {
+            let widths =
+                has_base.then_some(3).into_iter().chain(self.blocks.iter().map(SubstitutedBlock::dim));
+            for (i, width) in widths.enumerate() {
+                match out.jacobians.get_mut(i) {
+                    Some(j) if j.shape() == (rows, width) => {}
+                    Some(j) => *j = DMatrix::zeros(rows, width),
+                    None => out.jacobians.push(DMatrix::zeros(rows, width)),
+                }
+            }
+            if has_base {
+                out.jacobians[0].fill(0.0);
+            }
         }
         let mut col = 0;
-        for (block, key) in self.blocks.iter().zip(&self.keys[first..]) {
-            let cols = self.r.columns(col, block.dim());
+        for (b, (block, key)) in self.blocks.iter().zip(&self.keys[first..]).enumerate() {
+            let width = block.dim();
+            let cols = self.r.columns(col, width);
+            let mut delta = [0.0; 3];
             match (block, t) {
                 (SubstitutedBlock::Landmark(e), Some(t)) => {
                     let l: &Point2 = values.get(*key)?;
                     let (p, dt, dl) = frame_transform(&t, l);
-                    delta[col] = p.x - e.x;
-                    delta[col + 1] = p.y - e.y;
+                    delta[..2].copy_from_slice(&[p.x - e.x, p.y - e.y]);
                     if jacobians {
-                        jt += cols * dt;
-                        let jl = cols * dl;
-                        out.push(DMatrix::from_column_slice(rows, 2, jl.as_slice()));
+                        let (base, rest) = out.jacobians.split_at_mut(1);
+                        base[0].gemm(1.0, &cols, &dt, 1.0);
+                        rest[b].gemm(1.0, &cols, &dl, 0.0);
                     }
                 }
                 (SubstitutedBlock::Released(e), _) => {
                     let l: &Point2 = values.get(*key)?;
-                    delta[col] = l.x - e.x;
-                    delta[col + 1] = l.y - e.y;
+                    delta[..2].copy_from_slice(&[l.x - e.x, l.y - e.y]);
                     if jacobians {
-                        out.push(cols.into_owned());
+                        out.jacobians[first + b].copy_from(&cols);
                     }
                 }
                 (SubstitutedBlock::Pose(e), _) => {
                     let x: &Pose2 = values.get(*key)?;
-                    let local = factorgraph::Manifold::local(e, x);
-                    delta.rows_mut(col, 3).copy_from_slice(&local);
+                    delta.copy_from_slice(&factorgraph::Manifold::local(e, x));
                     if jacobians {
-                        out.push(cols.into_owned());
+                        out.jacobians[first + b].copy_from(&cols);
                     }
                 }
                 (SubstitutedBlock::Landmark(_), None) => unreachable!("a landmark block implies a base key"),
             }
-            col += block.dim();
+            for (c, v) in delta[..width].iter().enumerate() {
+                out.residual.axpy(*v, &cols.column(c), 1.0);
+            }
+            col += width;
         }
-        if has_base && jacobians {
-            out[0] = jt;
+        out.residual -= &self.d;
+        Ok(())
+    }
+    /// One evaluation for both: the residual the linearisation evaluated gives the error.
+    fn linearize_with_error_into(
+        &self,
+        values: &Values,
+        fixed: &BTreeSet<Key>,
+        scratch: &mut factorgraph::Evaluation,
+        out: &mut factorgraph::JacobianFactor,
+    ) -> factorgraph::Result<(bool, f64)> {
+        if !self.linearize_into(values, fixed, scratch, out)? {
+            return Ok((false, self.error_into(values, scratch)?));
         }
-        let residual = &self.r * delta - &self.d;
-        Ok(factorgraph::Evaluation { residual, jacobians: if jacobians { out } else { vec![] } })
+        Ok((true, self.noise.loss(&scratch.residual)))
     }
 }
 
@@ -714,6 +754,26 @@ mod tests {
             noise: NoiseModel::unit(7).unwrap(),
         };
         assert_jacobians_match(&f, &values, 1e-6, 1e-6);
+
+        // Into storage of another factor's shape, then of its own at another point: the
+        // same numbers as a fresh evaluation, and the error of one evaluation is the error's.
+        let mut moved = values.clone();
+        moved.insert(t_key, Pose2::new(0.6, -1.0, 1.1));
+        moved.insert(l2, Point2::new(-2.5, 1.0));
+        let mut scratch = factorgraph::Evaluation {
+            residual: DVector::zeros(3),
+            jacobians: vec![DMatrix::from_element(2, 2, 7.0)],
+        };
+        for at in [&values, &moved] {
+            f.evaluate_into(at, true, &mut scratch).unwrap();
+            assert_eq!(scratch, f.evaluate(at, true).unwrap());
+            let mut linear = f.linearize(&values, &BTreeSet::new()).unwrap().unwrap();
+            let (kept, error) =
+                f.linearize_with_error_into(at, &BTreeSet::new(), &mut scratch, &mut linear).unwrap();
+            assert!(kept);
+            assert_eq!(error, f.error(at).unwrap());
+            assert_eq!(Some(linear), f.linearize(at, &BTreeSet::new()).unwrap());
+        }
         let copy = Key::labeled('l', 1, 1);
         let origin = (Key::labeled('x', 1, 0), Pose2::new(0.2, 0.1, 0.3));
         for sighting in [
