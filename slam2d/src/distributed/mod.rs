@@ -82,8 +82,8 @@ pub use map::{ContributedMap, MapFactor, SharedVariable};
 pub use merge::{merge, merge_covariances, merge_in, merge_step, merge_step_in};
 pub use merge_result::{CopyTest, MergeReport, MergeResult};
 pub use options::{
-    COARSE_FIRST_MERGE, DistributedOptions, FEEDBACK_KEEP, KEEP_INFORMATION, LocalOptions, MergeMethod,
-    MergeOptions, REFIT_BELOW, association_threshold,
+    COARSE_FIRST_MERGE, COARSE_FIRST_SOLVE, DistributedOptions, FEEDBACK_KEEP, KEEP_INFORMATION,
+    LocalOptions, MergeMethod, MergeOptions, REFIT_BELOW, association_threshold,
 };
 pub use relinearise::Relinearise;
 pub use sighting::Sighting;

@@ -240,6 +240,14 @@ pub struct MergeOptions {
 /// 12, and the rounds end 1.6e-11 m from the same map after as many rounds.
 pub const COARSE_FIRST_MERGE: f64 = 1e-5;
 
+/// The relative tolerance of each robot's own solve before the first condensation of a
+/// distributed solve with feedback rounds, without robust kernels (the local
+/// [`LmParams::relative_error_tol`]): the rounds relinearise every robot at the team's estimate,
+/// so the point of the first condensation need not be its optimum to the last digit. On city
+/// 8 x 1500 s3 the robots' solves take one or two iterations fewer and the rounds end at the
+/// same map (the same moves to 7 digits, 1e-9 m of each other), after as many rounds.
+pub const COARSE_FIRST_SOLVE: f64 = 1e-3;
+
 impl Default for MergeOptions {
     fn default() -> Self {
         MergeOptions {

@@ -7,7 +7,7 @@ use super::map::ContributedMap;
 use super::merge::{merge_in, merge_step_in};
 use super::merge_result::MergeResult;
 use super::options::DistributedOptions;
-use super::options::{COARSE_FIRST_MERGE, MergeMethod, MergeOptions};
+use super::options::{COARSE_FIRST_MERGE, COARSE_FIRST_SOLVE, MergeMethod, MergeOptions};
 use super::parallel;
 use super::substitution::substituted_covariances;
 use crate::error::{Result, Slam2dError};
@@ -104,8 +104,14 @@ pub fn solve_distributed(scenario: &Scenario, options: &DistributedOptions) -> R
                 .into(),
         ));
     }
+    // The rounds relinearise every robot at the team's estimate: without robust kernels (whose
+    // weights the local optimum sets), the robots' own solves need not converge tightly first.
+    let mut first_local = options.local.clone();
+    if options.feedback_rounds > 0 && first_local.factors.kernel().is_none() {
+        first_local.lm.relative_error_tol = first_local.lm.relative_error_tol.max(COARSE_FIRST_SOLVE);
+    }
     let condensations: Vec<Condensation> =
-        parallel::each(robots.len(), options.threads, |i| condense(&robots[i], 1, &options.local))?;
+        parallel::each(robots.len(), options.threads, |i| condense(&robots[i], 1, &first_local))?;
     let maps: Vec<ContributedMap> = condensations.iter().map(|c| c.map.clone()).collect();
     let mut merge_options = options.merge.clone();
     if merge_options.shared_frame.is_none() {
