@@ -102,7 +102,8 @@ mod threads;
 pub mod values;
 
 pub use elimination::{
-    DenseFactor, EliminationPlan, eliminate, eliminate_partial, eliminate_sequential, marginal_covariance,
+    DenseFactor, EliminationPlan, FrontFactorization, eliminate, eliminate_partial, eliminate_sequential,
+    marginal_covariance,
 };
 pub use error::{FactorGraphError, Result};
 pub use factor::{Evaluation, Factor, LinearizedFactor, NonlinearFactorGraph};

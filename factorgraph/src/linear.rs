@@ -112,6 +112,24 @@ impl JacobianFactor {
         Ok(f)
     }
 
+    /// A factor of soft rows over `keys` (with their widths, in block order) from `a`,
+    /// column-major with a column stride of `b.len()`: what an elimination step lays out.
+    ///
+    /// # Errors
+    /// [`FactorGraphError::NonFinite`].
+    pub(crate) fn from_column_major(keys: &[(Key, usize)], a: Vec<f64>, b: Vec<f64>) -> Result<Self> {
+        let mut offsets = Vec::with_capacity(keys.len() + 1);
+        offsets.push(0);
+        for (_, d) in keys {
+            offsets.push(offsets[offsets.len() - 1] + d);
+        }
+        debug_assert_eq!(a.len(), b.len() * offsets[offsets.len() - 1]);
+        let hard = vec![false; b.len()];
+        let f = JacobianFactor { keys: keys.iter().map(|(k, _)| *k).collect(), offsets, a, b, hard };
+        f.check_finite()?;
+        Ok(f)
+    }
+
     /// Makes this factor an all-zero one of `rows` rows over `columns` (soft rows), keeping its
     /// storage where the shape is the same: what an in-place relinearisation writes into.
     /// Returns whether the shape changed.

@@ -2,6 +2,8 @@
 //! soft rows and direct elimination on the hard ones (the method is described in
 //! [`crate::elimination`]).
 
+use super::FrontFactorization;
+use super::normal::{NormalBuffers, eliminate_normal};
 use crate::linear::{GaussianConditional, JacobianFactor};
 use crate::{FactorGraphError, Key, Result};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
@@ -28,7 +30,7 @@ pub(crate) struct FrontWorkspace {
     data: Vec<f64>,
     cols: usize,
     hard: Vec<bool>,
-    col_scale: Vec<f64>,
+    pub(super) col_scale: Vec<f64>,
     row_scale: Vec<f64>,
     soft: Vec<usize>,
     /// The blocked path's rows of the new factor.
@@ -36,10 +38,12 @@ pub(crate) struct FrontWorkspace {
     hard_rows: Vec<usize>,
     pivots: Vec<(usize, bool)>,
     scratch: Vec<f64>,
+    /// The normal equations of a step by Cholesky.
+    pub(super) normal: NormalBuffers,
     /// Every key of the step with its width: frontals first, then separators.
-    columns: Vec<(Key, usize)>,
+    pub(super) columns: Vec<(Key, usize)>,
     /// Key to its first column (during setup: to its place in `columns`).
-    col_of: HashMap<Key, usize>,
+    pub(super) col_of: HashMap<Key, usize>,
     /// What the last step left out of the system: the squared norm of the residual rows it
     /// dropped (`None` after a step with hard rows, which does not track it).
     pub(crate) discarded: Option<f64>,
@@ -291,7 +295,7 @@ impl FrontWorkspace {
     }
 
     /// The key of column `c`.
-    fn key_of_col(&self, c: usize) -> Key {
+    pub(super) fn key_of_col(&self, c: usize) -> Key {
         let mut acc = 0;
         for (k, d) in &self.columns {
             acc += d;
@@ -428,20 +432,28 @@ pub(crate) struct Layout<'a> {
 
 /// Eliminates `frontals` from `factors` (all of which should involve at least one frontal),
 /// with the columns laid out by `layout` and, when `damping > 0`, the Levenberg-Marquardt rows
-/// `√damping · I` on every frontal variable. Returns the conditional on the frontals and the new
-/// factor on the separator (`None` when nothing is left on it).
+/// `√damping · I` on every frontal variable; a step without hard rows by `factorization` (by
+/// Cholesky unless its normal equations cannot resolve a frontal pivot: then by QR).
+/// Returns the conditional on the frontals and the new factor on the separator (`None` when
+/// nothing is left on it).
 pub(crate) fn eliminate_front(
     ws: &mut FrontWorkspace,
     factors: &[&JacobianFactor],
     frontals: &[Key],
     layout: &Layout,
     damping: f64,
+    factorization: FrontFactorization,
 ) -> Result<(GaussianConditional, Option<JacobianFactor>)> {
     if frontals.is_empty() {
         return Err(FactorGraphError::InvalidOrdering("no frontal variables to eliminate".into()));
     }
     let (nf, ns) = ws.lay_out(factors, frontals, layout)?;
     if !factors.iter().any(|f| f.has_hard_rows()) {
+        if factorization == FrontFactorization::Cholesky
+            && let Some(step) = eliminate_normal(ws, factors, frontals.len(), nf, ns, damping)?
+        {
+            return Ok(step);
+        }
         return eliminate_soft(ws, factors, frontals.len(), nf, ns, damping);
     }
     ws.discarded = None;
@@ -776,6 +788,66 @@ mod tests {
         }
         assert!(compared >= 100, "only {compared} of 122 steps compared");
         assert!(deficient >= 2, "only {deficient} steps left their separator rank deficient");
+    }
+
+    /// The Cholesky of a step's normal equations gives the QR's conditional (up to the signs of
+    /// its rows) and a new factor of the same information, on every random step, also where
+    /// the separator is left rank deficient; a step the QR finds rank deficient it leaves to the
+    /// QR.
+    #[test]
+    fn normal_equations_give_the_qr_step() {
+        let (mut compared, mut left_to_qr) = (0, 0);
+        for (case, (factors, frontals)) in random_steps().iter().enumerate() {
+            let refs: Vec<&JacobianFactor> = factors.iter().collect();
+            for damping in [0.0, 0.3] {
+                let mut ws = FrontWorkspace::default();
+                let (nf, ns) = ws.lay_out(&refs, frontals, &Layout::default()).unwrap();
+                let qr = eliminate_soft(&mut ws, &refs, frontals.len(), nf, ns, damping);
+                let qr_discarded = ws.discarded.unwrap_or(0.0);
+                let normal = eliminate_normal(&mut ws, &refs, frontals.len(), nf, ns, damping);
+                let (qr, normal) = match (qr, normal.unwrap()) {
+                    (Ok(a), Some(b)) => (a, b),
+                    (_, None) => {
+                        left_to_qr += 1;
+                        continue;
+                    }
+                    (a, b) => panic!("case {case}: {a:?} against {b:?}"),
+                };
+                let (c_a, c_b) = (&qr.0, &normal.0);
+                assert_eq!(c_a.frontals, c_b.frontals);
+                assert_eq!(c_a.separators, c_b.separators);
+                assert!((0..nf).all(|i| c_b.r[(i, i)] > 0.0), "case {case}");
+                let rs = |c: &GaussianConditional| {
+                    Mat::from_fn(nf, nf + ns, |i, j| if j < nf { c.r[(i, j)] } else { c.s[(i, j - nf)] })
+                };
+                let scale = c_a.r.norm_max().max(1.0);
+                let worst = equal_up_to_row_signs(&rs(c_a), &rs(c_b), &c_a.d, &c_b.d);
+                assert!(worst < 1e-10 * scale, "case {case}: {worst}");
+                let information_of = |f: &Option<JacobianFactor>| f.as_ref().map(information);
+                match (information_of(&qr.1), information_of(&normal.1)) {
+                    (None, None) => {}
+                    (Some(i_a), Some(i_b)) => {
+                        assert_eq!(qr.1.as_ref().unwrap().keys(), normal.1.as_ref().unwrap().keys());
+                        let scale = (0..i_a.nrows()).map(|i| i_a[(i, i)]).fold(1.0f64, f64::max);
+                        // Without the error's constant `b_sᵀb_s`, which the QR keeps in rows
+                        // the normal equations leave in the residual.
+                        let n = i_a.nrows() - 1;
+                        let worst = (0..n)
+                            .flat_map(|i| (0..=n).map(move |j| (i, j)))
+                            .map(|(i, j)| (i_a[(i, j)] - i_b[(i, j)]).abs())
+                            .fold(0.0, f64::max);
+                        assert!(worst < 1e-10 * scale, "case {case}: {worst}");
+                        let total = |i: &Mat<f64>, discarded: f64| i[(n, n)] + discarded;
+                        let (t_a, t_b) = (total(&i_a, qr_discarded), total(&i_b, ws.discarded.unwrap()));
+                        assert!((t_a - t_b).abs() < 1e-10 * t_a.max(1.0), "case {case}: {t_a} against {t_b}");
+                    }
+                    (a, b) => panic!("case {case}: {a:?} against {b:?}"),
+                }
+                compared += 1;
+            }
+        }
+        assert!(compared >= 100, "only {compared} of 122 steps compared");
+        assert!(left_to_qr >= 1, "no step was left to the QR");
     }
 
     /// The QR by panels over the rows they reach keeps the information `AᵀA` of staircase

@@ -32,6 +32,7 @@
 
 mod dense;
 mod front;
+mod normal;
 mod plan;
 
 pub use dense::DenseFactor;
@@ -65,7 +66,29 @@ pub fn eliminate(
     factors: &[&JacobianFactor],
     frontals: &[Key],
 ) -> Result<(GaussianConditional, Option<JacobianFactor>)> {
-    eliminate_front(&mut FrontWorkspace::default(), factors, frontals, &Layout::default(), 0.0)
+    eliminate_front(
+        &mut FrontWorkspace::default(),
+        factors,
+        frontals,
+        &Layout::default(),
+        0.0,
+        FrontFactorization::Qr,
+    )
+}
+
+/// How a step of elimination without hard rows factors the system of its factors (a step with
+/// hard rows eliminates them directly and reflects the rest, whichever is chosen).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum FrontFactorization {
+    /// Householder QR of the stacked rows (square-root SAM): the default, and the most accurate.
+    #[default]
+    Qr,
+    /// Cholesky of the step's normal equations `[A b]ᵀ[A b]`, summed factor by factor: on wide
+    /// steps of factors with few rows (the supernodes of a robot's trajectory), a fraction of
+    /// the QR's arithmetic. It squares the step's condition number, as a sparse Cholesky does.
+    /// The same density up to round-off; the conditionals' rows have positive diagonals where
+    /// the QR's have either sign.
+    Cholesky,
 }
 
 /// Eliminates every variable in `ordering`, which must list each key of `graph` once. To

@@ -1,5 +1,6 @@
 //! The symbolic part of sequential elimination, computed once and reused.
 
+use super::FrontFactorization;
 use super::front::{FrontWorkspace, Layout, eliminate_front};
 use crate::linear::{BayesNet, GaussianFactorGraph, JacobianFactor};
 use crate::ordering::Ordering;
@@ -52,6 +53,8 @@ pub struct EliminationPlan {
     /// The slots no step takes: what a partial elimination leaves.
     remaining: Vec<usize>,
     workspace: FrontWorkspace,
+    /// How the steps without hard rows factor their systems.
+    factorization: FrontFactorization,
     /// See [`EliminationPlan::discarded`].
     discarded: Option<f64>,
 }
@@ -118,6 +121,7 @@ impl EliminationPlan {
             input_ends: Vec::new(),
             remaining: Vec::new(),
             workspace: FrontWorkspace::default(),
+            factorization: FrontFactorization::Qr,
             discarded: None,
         };
         let take = |key: Key,
@@ -188,6 +192,12 @@ impl EliminationPlan {
         }
         plan.remaining = (0..taken.len()).filter(|&i| !taken[i]).collect();
         Ok(plan)
+    }
+
+    /// The plan, its steps without hard rows factored by `factorization` (the default: QR).
+    pub fn with_factorization(mut self, factorization: FrontFactorization) -> Self {
+        self.factorization = factorization;
+        self
     }
 
     /// Whether `graph` has the structure this plan was made for (the same factors' keys in the
@@ -278,7 +288,7 @@ impl EliminationPlan {
                 return Err(FactorGraphError::RankDeficient { near: frontals[0] });
             }
             let (conditional, new_factor) =
-                eliminate_front(&mut self.workspace, &refs, frontals, &layout, damping)?;
+                eliminate_front(&mut self.workspace, &refs, frontals, &layout, damping, self.factorization)?;
             net.conditionals.push(conditional);
             generated.push(new_factor);
             discarded = discarded.zip(self.workspace.discarded).map(|(a, b)| a + b);

@@ -9,7 +9,9 @@ use crate::error::Result;
 use crate::format::RobotFile;
 use crate::geometry::{Point2, Pose2};
 use crate::graph::{landmark_key, pose_key};
-use factorgraph::{GaussianFactorGraph, JacobianFactor, Key, Values, eliminate_partial};
+use factorgraph::{
+    EliminationPlan, FrontFactorization, GaussianFactorGraph, JacobianFactor, Key, Values, eliminate_partial,
+};
 use std::collections::{BTreeMap, BTreeSet};
 
 pub(super) fn shared_key(v: &SharedVariable) -> Result<Key> {
@@ -173,7 +175,11 @@ fn sparse_factors(
                     graph.add((*f).clone());
                 }
                 let eliminated: Vec<Key> = eliminated.into_iter().collect();
-                let (part_net, rest) = eliminate_partial(&graph, &eliminated)?;
+                // A segment's steps are wide and their factors few-rowed: Cholesky on their
+                // normal equations does a fraction of the QR's work.
+                let (part_net, rest) = EliminationPlan::partial(&graph, &eliminated)?
+                    .with_factorization(FrontFactorization::Cholesky)
+                    .eliminate_partial(&graph)?;
                 let mut columns: Vec<Key> = rest.dims()?.into_keys().collect();
                 columns.sort_by_key(|k| index_of[k]);
                 let factor = if columns.is_empty() {

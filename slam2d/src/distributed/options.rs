@@ -236,9 +236,12 @@ pub struct MergeOptions {
 }
 
 /// The relative tolerance of the first merge of a distributed solve with feedback rounds
-/// ([`MergeOptions::relative_tol`]): on city 16 x 2000 it stops after 5 iterations instead of
-/// 12, and the rounds end 1.6e-11 m from the same map after as many rounds.
-pub const COARSE_FIRST_MERGE: f64 = 1e-5;
+/// ([`MergeOptions::relative_tol`]): on city 16 x 2000 it stops after 4-5 iterations instead of
+/// 12, and the rounds end within 3e-12 m of the same map after as many rounds. (A sparse map's
+/// segments are condensed by Cholesky, which leaves their least-squares residuals out of the
+/// factors: the merge's error holds no such constant, and 1e-4 of it stops where 1e-5 of the
+/// error with them did.)
+pub const COARSE_FIRST_MERGE: f64 = 1e-4;
 
 /// The relative tolerance of each robot's own solve before the first condensation of a
 /// distributed solve with feedback rounds, without robust kernels (the local

@@ -1,0 +1,164 @@
+//! One elimination step on the normal equations: the frontal variables out of the information
+//! `[A b]ᵀ[A b]` of the factors that touch them, by a partial Cholesky factorisation; what is
+//! left on the separator, factored on, is the new factor's square root.
+//!
+//! The information of a step's factors is the sum of each factor's own (a few rows over a few
+//! columns each, or one upper-triangular factor of an earlier step), where the QR of
+//! [`super::front`] stacks every row into one dense system and reduces all of it: on the
+//! supernodes of a robot's trajectory (8 poses and some 25 landmarks a step, 200 rows over 72
+//! columns) this does a tenth of the QR's arithmetic. It squares the condition number of the
+//! step, as the sparse Cholesky of Levenberg-Marquardt does.
+
+use super::front::FrontWorkspace;
+use crate::Result;
+use crate::linear::{GaussianConditional, JacobianFactor};
+use faer::Mat;
+
+/// A frontal pivot below this fraction of its column's norm is not resolved by the normal
+/// equations, whose round-off reaches `√ε ≈ 1.5e-8` of it: the step is left to the QR, which
+/// tells a small pivot from a rank deficiency down to 1e-10.
+const RESOLVED_PIVOT: f64 = 1e-6;
+
+/// A separator column whose squared pivot is at most this fraction of its information has no
+/// information of its own left (it is determined by the columns before it, or by nothing yet):
+/// it gets no row in the new factor. The pivot of a column without information is round-off of
+/// a few ulps of its diagonal; one this small that is real carries a relative 3e-7 of the
+/// column's square root, whose information is 1e-13 of it.
+const NEGLIGIBLE_PIVOT: f64 = 1e-13;
+
+/// The normal equations of a step, kept from step to step.
+#[derive(Default)]
+pub(super) struct NormalBuffers {
+    /// `[A b]ᵀ[A b]`, column-major, of which the lower triangle is used.
+    gram: Vec<f64>,
+    /// Each column of the factor being added: its place in the step, and its rows up to its
+    /// last nonzero.
+    place: Vec<usize>,
+    extent: Vec<usize>,
+    /// The separator columns that keep a row in the new factor.
+    pivots: Vec<usize>,
+}
+
+/// [`super::front::eliminate_front`] for a step without hard rows, by Cholesky on its normal
+/// equations (see the module): the conditional `R x_f + S x_s = d` with a positive diagonal, and
+/// the new factor, whose rows are upper trapezoidal in the separator's order, one for each
+/// separator column with information of its own left. `None` when a frontal pivot is too small
+/// for the normal equations to resolve ([`RESOLVED_PIVOT`]): the step is then the QR's.
+pub(super) fn eliminate_normal(
+    ws: &mut FrontWorkspace,
+    factors: &[&JacobianFactor],
+    num_frontals: usize,
+    nf: usize,
+    ns: usize,
+    damping: f64,
+) -> Result<Option<(GaussianConditional, Option<JacobianFactor>)>> {
+    let n = nf + ns;
+    let dim = n + 1;
+    let NormalBuffers { gram: g, place, extent, pivots } = &mut ws.normal;
+    g.clear();
+    g.resize(dim * dim, 0.0);
+    // Entry (row, column) of the lower triangle.
+    let at = |row: usize, col: usize| col * dim + row;
+    for f in factors {
+        place.clear();
+        extent.clear();
+        for (i, k) in f.keys().iter().enumerate() {
+            let c0 = ws.col_of[k];
+            place.extend(c0..c0 + f.block_dim(i));
+        }
+        // Each column's rows up to its last nonzero: a factor of an earlier step is upper
+        // trapezoidal, and its columns' products need only the rows above the diagonal.
+        extent.extend((0..place.len()).map(|p| {
+            let column = f.column(p);
+            column.iter().rposition(|v| *v != 0.0).map_or(0, |r| r + 1)
+        }));
+        let b = f.rhs();
+        for (p, &gp) in place.iter().enumerate() {
+            let column = f.column(p);
+            for (q, &gq) in place[..=p].iter().enumerate() {
+                let rows = extent[p].min(extent[q]);
+                g[at(gp.max(gq), gp.min(gq))] += dot(&column[..rows], &f.column(q)[..rows]);
+            }
+            g[at(n, gp)] += dot(&column[..extent[p]], &b[..extent[p]]);
+        }
+        g[at(n, n)] += dot(b, b);
+    }
+    for j in 0..nf {
+        g[at(j, j)] += damping;
+    }
+    ws.col_scale.clear();
+    ws.col_scale.extend((0..n).map(|c| g[at(c, c)].max(0.0).sqrt()));
+    for j in 0..nf {
+        let d = g[at(j, j)];
+        if d.is_nan() || d <= (RESOLVED_PIVOT * ws.col_scale[j]).powi(2) {
+            return Ok(None);
+        }
+        pivot(g, dim, j);
+    }
+    // The separator, factored on where it has information of its own.
+    pivots.clear();
+    for c in nf..n {
+        if g[at(c, c)] > NEGLIGIBLE_PIVOT * ws.col_scale[c].powi(2) {
+            pivot(g, dim, c);
+            pivots.push(c);
+        }
+    }
+    // What the step leaves out: the least-squares residual.
+    ws.discarded = Some(g[at(n, n)].max(0.0));
+    let separators = ws.columns[num_frontals..].to_vec();
+    let conditional = GaussianConditional {
+        frontals: ws.columns[..num_frontals].to_vec(),
+        separators: separators.clone(),
+        r: Mat::from_fn(nf, nf, |i, c| if c >= i { g[at(c, i)] } else { 0.0 }),
+        s: Mat::from_fn(nf, ns, |i, c| g[at(nf + c, i)]),
+        d: (0..nf).map(|i| g[at(n, i)]).collect(),
+        hard: vec![false; nf],
+    };
+    if pivots.is_empty() || ns == 0 {
+        return Ok(Some((conditional, None)));
+    }
+    let rows = pivots.len();
+    let mut a = vec![0.0; rows * ns];
+    for (c, column) in a.chunks_exact_mut(rows).enumerate() {
+        for (row, &p) in pivots.iter().enumerate().take_while(|(_, p)| **p <= nf + c) {
+            column[row] = g[at(nf + c, p)];
+        }
+    }
+    let b = pivots.iter().map(|&p| g[at(n, p)]).collect();
+    Ok(Some((conditional, Some(JacobianFactor::from_column_major(&separators, a, b)?))))
+}
+
+/// Column `j` of the lower triangle made the Cholesky factor's (its diagonal the square root,
+/// the rest divided by it) and taken out of the columns right of it.
+fn pivot(g: &mut [f64], dim: usize, j: usize) {
+    let l = g[j * dim + j].sqrt();
+    g[j * dim + j] = l;
+    for v in &mut g[j * dim + j + 1..(j + 1) * dim] {
+        *v /= l;
+    }
+    for p in j + 1..dim {
+        let (left, right) = g.split_at_mut(p * dim);
+        let lj = &left[j * dim..(j + 1) * dim];
+        let factor = lj[p];
+        if factor == 0.0 {
+            continue;
+        }
+        for (v, l) in right[p..dim].iter_mut().zip(&lj[p..]) {
+            *v -= l * factor;
+        }
+    }
+}
+
+/// `aᵀb`, in four running sums (one for each place modulo 4), which the compiler keeps in
+/// vector registers; the same order of additions on every run.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut sums = [0.0; 4];
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = a4.remainder().iter().zip(b4.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in a4.zip(b4) {
+        for l in 0..4 {
+            sums[l] += x[l] * y[l];
+        }
+    }
+    (sums[0] + sums[1]) + (sums[2] + sums[3]) + tail
+}
