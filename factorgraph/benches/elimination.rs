@@ -1,7 +1,9 @@
 //! One linearise + solve of a 2D point chain with loop closures (1k, 10k, 100k variables), for
 //! each linear back end, and the elimination with its plan made once (as LM keeps it); and the
 //! sparse Cholesky's first load of a structure (its symbolic factorisation) against a reload,
-//! on the chain and on a merge of contributed maps (dense factors over tens of landmarks).
+//! on the chain and on a merge of contributed maps (dense factors over tens of landmarks); and
+//! the partial elimination of a trajectory segment (its poses out, its two ends and its
+//! landmarks left) with QR and with Cholesky fronts.
 //! Run: `cargo bench -p factorgraph --bench elimination`.
 #![allow(clippy::expect_used, missing_docs)]
 
@@ -9,7 +11,8 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use factorgraph::sparse::SparseNormalEquations;
 use factorgraph::testing::fixtures::point_chain;
 use factorgraph::{
-    EliminationPlan, GaussianFactorGraph, JacobianFactor, Key, Ordering, eliminate_sequential,
+    EliminationPlan, FrontFactorization, GaussianFactorGraph, JacobianFactor, Key, Ordering,
+    eliminate_sequential,
 };
 use std::collections::BTreeSet;
 use std::hint::black_box;
@@ -63,6 +66,21 @@ fn bench(c: &mut Criterion) {
         sparse.load(&linear).expect("load");
         group.bench_function(BenchmarkId::new("reload", name), |b| {
             b.iter(|| sparse.load(black_box(&linear)).expect("load"))
+        });
+    }
+    group.finish();
+
+    // A segment of a robot's sparse map: 150 poses seeing 40 landmarks, every pose but the two
+    // ends eliminated (as `slam2d` condenses it), the plan made once.
+    let mut group = c.benchmark_group("segment_condensation");
+    let segment = landmark_slam_like(150, 40, 4);
+    let inner: Vec<Key> = (1..149).map(|i| Key::symbol('x', i)).collect();
+    for (name, factorization) in [("qr", FrontFactorization::Qr), ("cholesky", FrontFactorization::Cholesky)]
+    {
+        let mut plan =
+            EliminationPlan::partial(&segment, &inner).expect("plan").with_factorization(factorization);
+        group.bench_function(name, |b| {
+            b.iter(|| plan.eliminate_partial(black_box(&segment)).expect("eliminate"))
         });
     }
     group.finish();

@@ -1,18 +1,22 @@
 //! One elimination step on the normal equations: the frontal variables out of the information
-//! `[A b]ᵀ[A b]` of the factors that touch them, by a partial Cholesky factorisation; what is
-//! left on the separator, factored on, is the new factor's square root.
+//! `[A b]ᵀ[A b]` of the factors that touch them, by a Cholesky factorisation whose separator
+//! columns, factored on, give the new factor's square root.
 //!
 //! The information of a step's factors is the sum of each factor's own (a few rows over a few
-//! columns each, or one upper-triangular factor of an earlier step), where the QR of
-//! [`super::front`] stacks every row into one dense system and reduces all of it: on the
-//! supernodes of a robot's trajectory (8 poses and some 25 landmarks a step, 200 rows over 72
-//! columns) this does a tenth of the QR's arithmetic. It squares the condition number of the
-//! step, as the sparse Cholesky of Levenberg-Marquardt does.
+//! columns each, or one upper-trapezoidal factor of an earlier step), where the QR of
+//! [`super::front`] stacks every row into one dense system and reduces all of it. The sum,
+//! scaled to a unit diagonal, is factored whole by faer's blocked Cholesky; a separator column
+//! whose pivot is negligible gets no row. On the supernodes of a robot's trajectory (8 poses and
+//! some 25 landmarks a step, 200 rows over 72 columns) this is a fraction of the QR's
+//! arithmetic. It squares the step's condition number, as the sparse Cholesky of
+//! Levenberg-Marquardt does.
 
 use super::front::FrontWorkspace;
 use crate::Result;
 use crate::linear::{GaussianConditional, JacobianFactor};
-use faer::Mat;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::{LltRegularization, cholesky_in_place, cholesky_in_place_scratch};
+use faer::{Mat, MatMut, Par};
 
 /// A frontal pivot below this fraction of its column's norm is not resolved by the normal
 /// equations, whose round-off reaches `√ε ≈ 1.5e-8` of it: the step is left to the QR, which
@@ -26,6 +30,10 @@ const RESOLVED_PIVOT: f64 = 1e-6;
 /// column's square root, whose information is 1e-13 of it.
 const NEGLIGIBLE_PIVOT: f64 = 1e-13;
 
+/// The pivot that replaces a negligible one: its column's entries become negligible too, so that
+/// the column no longer enters the columns after it.
+const DROPPED: f64 = 1e150;
+
 /// The normal equations of a step, kept from step to step.
 #[derive(Default)]
 pub(super) struct NormalBuffers {
@@ -37,6 +45,10 @@ pub(super) struct NormalBuffers {
     extent: Vec<usize>,
     /// The separator columns that keep a row in the new factor.
     pivots: Vec<usize>,
+    /// Each column's norm (1 for a zero one), by which the system is scaled to a unit diagonal.
+    scale: Vec<f64>,
+    /// faer's scratch space for the factorisation, with its size in bytes.
+    buffer: Option<(MemBuffer, usize)>,
 }
 
 /// [`super::front::eliminate_front`] for a step without hard rows, by Cholesky on its normal
@@ -54,7 +66,7 @@ pub(super) fn eliminate_normal(
 ) -> Result<Option<(GaussianConditional, Option<JacobianFactor>)>> {
     let n = nf + ns;
     let dim = n + 1;
-    let NormalBuffers { gram: g, place, extent, pivots } = &mut ws.normal;
+    let NormalBuffers { gram: g, place, extent, pivots, scale, buffer } = &mut ws.normal;
     g.clear();
     g.resize(dim * dim, 0.0);
     // Entry (row, column) of the lower triangle.
@@ -88,23 +100,55 @@ pub(super) fn eliminate_normal(
     }
     ws.col_scale.clear();
     ws.col_scale.extend((0..n).map(|c| g[at(c, c)].max(0.0).sqrt()));
-    for j in 0..nf {
-        let d = g[at(j, j)];
-        if d.is_nan() || d <= (RESOLVED_PIVOT * ws.col_scale[j]).powi(2) {
-            return Ok(None);
+    let bb = g[at(n, n)];
+    // Scaled to a unit diagonal (a column without information keeps a zero one), factored by
+    // faer's blocked Cholesky; a pivot at most NEGLIGIBLE_PIVOT of its diagonal becomes
+    // DROPPED, which takes its column out of the rest: its variable has no information of its
+    // own left.
+    scale.clear();
+    scale.extend((0..dim).map(|c| g[at(c, c)].max(0.0).sqrt()).map(|d| if d > 0.0 { d } else { 1.0 }));
+    for (c, column) in g.chunks_exact_mut(dim).enumerate() {
+        for (r, v) in column.iter_mut().enumerate().skip(c) {
+            *v /= scale[r] * scale[c];
         }
-        pivot(g, dim, j);
     }
-    // The separator, factored on where it has information of its own.
+    let need = cholesky_in_place_scratch::<f64>(dim, Par::Seq, Default::default());
+    let stack_buffer = match buffer.take() {
+        Some((b, bytes)) if bytes >= need.size_bytes() => (b, bytes),
+        _ => (MemBuffer::new(need), need.size_bytes()),
+    };
+    let (mut stack_buffer, bytes) = stack_buffer;
+    let factored = cholesky_in_place(
+        MatMut::from_column_major_slice_mut(g, dim, dim),
+        LltRegularization {
+            dynamic_regularization_delta: DROPPED,
+            dynamic_regularization_epsilon: NEGLIGIBLE_PIVOT,
+        },
+        Par::Seq,
+        MemStack::new(&mut stack_buffer),
+        Default::default(),
+    );
+    *buffer = Some((stack_buffer, bytes));
+    if factored.is_err() {
+        return Ok(None);
+    }
+    // A frontal's scaled pivot is its pivot against its column's norm.
+    if (0..nf).any(|j| g[at(j, j)].is_nan() || g[at(j, j)] <= RESOLVED_PIVOT) {
+        return Ok(None);
+    }
+    // The columns whose pivot was kept: faer leaves a dropped one's (at most NEGLIGIBLE_PIVOT,
+    // before the square root) in place of the diagonal, a kept one has its square root.
     pivots.clear();
-    for c in nf..n {
-        if g[at(c, c)] > NEGLIGIBLE_PIVOT * ws.col_scale[c].powi(2) {
-            pivot(g, dim, c);
-            pivots.push(c);
+    pivots.extend((nf..n).filter(|&c| g[at(c, c)] > NEGLIGIBLE_PIVOT.sqrt() / 2.0));
+    // Back to the unscaled factor: row r of L times its scale.
+    for (c, column) in g.chunks_exact_mut(dim).enumerate() {
+        for (r, v) in column.iter_mut().enumerate().skip(c) {
+            *v *= scale[r];
         }
     }
-    // What the step leaves out: the least-squares residual.
-    ws.discarded = Some(g[at(n, n)].max(0.0));
+    // What the step leaves out: the least-squares residual, `bᵀb` less the right-hand sides kept.
+    let kept: f64 = (0..nf).chain(pivots.iter().copied()).map(|c| g[at(n, c)].powi(2)).sum();
+    ws.discarded = Some((bb - kept).max(0.0));
     let separators = ws.columns[num_frontals..].to_vec();
     let conditional = GaussianConditional {
         frontals: ws.columns[..num_frontals].to_vec(),
@@ -126,27 +170,6 @@ pub(super) fn eliminate_normal(
     }
     let b = pivots.iter().map(|&p| g[at(n, p)]).collect();
     Ok(Some((conditional, Some(JacobianFactor::from_column_major(&separators, a, b)?))))
-}
-
-/// Column `j` of the lower triangle made the Cholesky factor's (its diagonal the square root,
-/// the rest divided by it) and taken out of the columns right of it.
-fn pivot(g: &mut [f64], dim: usize, j: usize) {
-    let l = g[j * dim + j].sqrt();
-    g[j * dim + j] = l;
-    for v in &mut g[j * dim + j + 1..(j + 1) * dim] {
-        *v /= l;
-    }
-    for p in j + 1..dim {
-        let (left, right) = g.split_at_mut(p * dim);
-        let lj = &left[j * dim..(j + 1) * dim];
-        let factor = lj[p];
-        if factor == 0.0 {
-            continue;
-        }
-        for (v, l) in right[p..dim].iter_mut().zip(&lj[p..]) {
-            *v -= l * factor;
-        }
-    }
 }
 
 /// `aᵀb`, in four running sums (one for each place modulo 4), which the compiler keeps in
