@@ -850,6 +850,45 @@ mod tests {
         assert!(left_to_qr >= 1, "no step was left to the QR");
     }
 
+    /// A wide step (95 columns, past faer's blocked Cholesky threshold) whose separator has a
+    /// column with no information of its own in its middle (a copy of the one before it): the
+    /// normal equations drop it and keep the QR's information everywhere else.
+    #[test]
+    fn a_wide_step_drops_a_dependent_separator_column() {
+        let mut state = 11u64;
+        let frontal = Key::symbol('x', 0);
+        let separators: Vec<Key> = (0..46).map(|i| Key::symbol('l', i)).collect();
+        let rows = 120;
+        let mut blocks = vec![(frontal, Mat::from_fn(rows, 3, |_, _| draw(&mut state)))];
+        for k in &separators {
+            blocks.push((*k, Mat::from_fn(rows, 2, |_, _| draw(&mut state))));
+        }
+        // l20's first column is l19's second.
+        let copy = blocks[20].1.col(1).to_owned();
+        blocks[21].1.col_mut(0).copy_from(&copy);
+        let b = (0..rows).map(|_| draw(&mut state)).collect();
+        let factors = [JacobianFactor::new(blocks, b, vec![]).unwrap()];
+        let refs: Vec<&JacobianFactor> = factors.iter().collect();
+        let mut ws = FrontWorkspace::default();
+        let (nf, ns) = ws.lay_out(&refs, &[frontal], &Layout::default()).unwrap();
+        let (c_a, f_a) = eliminate_soft(&mut ws, &refs, 1, nf, ns, 0.0).unwrap();
+        let (c_b, f_b) = eliminate_normal(&mut ws, &refs, 1, nf, ns, 0.0).unwrap().expect("resolved");
+        let rs = |c: &GaussianConditional| {
+            Mat::from_fn(nf, nf + ns, |i, j| if j < nf { c.r[(i, j)] } else { c.s[(i, j - nf)] })
+        };
+        assert!(equal_up_to_row_signs(&rs(&c_a), &rs(&c_b), &c_a.d, &c_b.d) < 1e-10);
+        let (f_a, f_b) = (f_a.unwrap(), f_b.unwrap());
+        assert_eq!(f_b.rows(), ns - 1, "one separator column dropped");
+        let (i_a, i_b) = (information(&f_a), information(&f_b));
+        let n = i_a.nrows() - 1;
+        let scale = (0..n).map(|i| i_a[(i, i)]).fold(1.0f64, f64::max);
+        let worst = (0..n)
+            .flat_map(|i| (0..=n).map(move |j| (i, j)))
+            .map(|(i, j)| (i_a[(i, j)] - i_b[(i, j)]).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-10 * scale, "{worst}");
+    }
+
     /// The QR by panels over the rows they reach keeps the information `AᵀA` of staircase
     /// matrices (rows sorted by their first nonzero column), with whole columns of zeros among
     /// them, of every shape from one row to more rows than columns and panels of 1 to 8

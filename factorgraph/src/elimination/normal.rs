@@ -15,8 +15,13 @@ use super::front::FrontWorkspace;
 use crate::Result;
 use crate::linear::{GaussianConditional, JacobianFactor};
 use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::linalg::cholesky::llt::factor::{LltRegularization, cholesky_in_place, cholesky_in_place_scratch};
-use faer::{Mat, MatMut, Par};
+use faer::linalg::cholesky::llt::factor::{
+    LltParams, LltRegularization, cholesky_in_place, cholesky_in_place_scratch,
+};
+use faer::linalg::matmul::triangular::{self, BlockStructure};
+use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
+use faer::reborrow::{Reborrow, ReborrowMut};
+use faer::{Accum, Auto, Mat, MatMut, Par};
 
 /// A frontal pivot below this fraction of its column's norm is not resolved by the normal
 /// equations, whose round-off reaches `√ε ≈ 1.5e-8` of it: the step is left to the QR, which
@@ -113,27 +118,13 @@ pub(super) fn eliminate_normal(
         }
     }
     let need = cholesky_in_place_scratch::<f64>(dim, Par::Seq, Default::default());
-    let stack_buffer = match buffer.take() {
+    let (mut stack_buffer, bytes) = match buffer.take() {
         Some((b, bytes)) if bytes >= need.size_bytes() => (b, bytes),
         _ => (MemBuffer::new(need), need.size_bytes()),
     };
-    let (mut stack_buffer, bytes) = stack_buffer;
-    let factored = cholesky_in_place(
-        MatMut::from_column_major_slice_mut(g, dim, dim),
-        LltRegularization {
-            dynamic_regularization_delta: DROPPED,
-            dynamic_regularization_epsilon: NEGLIGIBLE_PIVOT,
-        },
-        Par::Seq,
-        MemStack::new(&mut stack_buffer),
-        Default::default(),
-    );
+    let factored = factor_scaled(g, dim, nf, MemStack::new(&mut stack_buffer));
     *buffer = Some((stack_buffer, bytes));
-    if factored.is_err() {
-        return Ok(None);
-    }
-    // A frontal's scaled pivot is its pivot against its column's norm.
-    if (0..nf).any(|j| g[at(j, j)].is_nan() || g[at(j, j)] <= RESOLVED_PIVOT) {
+    if !factored {
         return Ok(None);
     }
     // The columns whose pivot was kept: faer leaves a dropped one's (at most NEGLIGIBLE_PIVOT,
@@ -170,6 +161,42 @@ pub(super) fn eliminate_normal(
     }
     let b = pivots.iter().map(|&p| g[at(n, p)]).collect();
     Ok(Some((conditional, Some(JacobianFactor::from_column_major(&separators, a, b)?))))
+}
+
+/// Factors `g` (`dim` x `dim`, column-major, scaled to a unit diagonal) in place: its `nf`
+/// frontal columns by faer's blocked Cholesky, the rest taken out of the others by a blocked
+/// triangular solve and product, and the rest factored on by faer's unblocked Cholesky, in which
+/// a pivot at most [`NEGLIGIBLE_PIVOT`] becomes [`DROPPED`] (its blocked path would solve the
+/// rows below with the small pivot itself). Whether every frontal pivot (against its column's
+/// norm, 1) is above [`RESOLVED_PIVOT`] and the factorisation went through.
+fn factor_scaled(g: &mut [f64], dim: usize, nf: usize, stack: &mut MemStack) -> bool {
+    let m = MatMut::from_column_major_slice_mut(g, dim, dim);
+    let (mut frontal, _, mut below, mut rest) = m.split_at_mut(nf, nf);
+    let plain = LltRegularization::default();
+    if cholesky_in_place(frontal.rb_mut(), plain, Par::Seq, stack, Default::default()).is_err()
+        || (0..nf).any(|j| frontal[(j, j)].is_nan() || frontal[(j, j)] <= RESOLVED_PIVOT)
+    {
+        return false;
+    }
+    solve_lower_triangular_in_place(frontal.rb(), below.rb_mut().transpose_mut(), Par::Seq);
+    triangular::matmul(
+        rest.rb_mut(),
+        BlockStructure::TriangularLower,
+        Accum::Add,
+        below.rb(),
+        BlockStructure::Rectangular,
+        below.rb().transpose(),
+        BlockStructure::Rectangular,
+        -1.0,
+        Par::Seq,
+    );
+    let mut unblocked = <LltParams as Auto<f64>>::auto();
+    unblocked.recursion_threshold = usize::MAX;
+    let dropping = LltRegularization {
+        dynamic_regularization_delta: DROPPED,
+        dynamic_regularization_epsilon: NEGLIGIBLE_PIVOT,
+    };
+    cholesky_in_place(rest, dropping, Par::Seq, stack, unblocked.into()).is_ok()
 }
 
 /// `aᵀb`, in four running sums (one for each place modulo 4), which the compiler keeps in
