@@ -30,7 +30,7 @@ pub(crate) struct FrontWorkspace {
     data: Vec<f64>,
     cols: usize,
     hard: Vec<bool>,
-    pub(super) col_scale: Vec<f64>,
+    col_scale: Vec<f64>,
     row_scale: Vec<f64>,
     soft: Vec<usize>,
     /// The blocked path's rows of the new factor.
@@ -695,6 +695,21 @@ mod tests {
         ab.transpose() * &ab
     }
 
+    /// The largest difference between two factors' information `[A b]ᵀ[A b]`, leaving out the
+    /// error's constant `bᵀb` (the QR keeps some of it in rows that hold only a residual),
+    /// against the largest diagonal entry of the first's (at least 1).
+    fn information_gap(a: &JacobianFactor, b: &JacobianFactor) -> f64 {
+        let (i_a, i_b) = (information(a), information(b));
+        let scale = (0..i_a.nrows()).map(|i| i_a[(i, i)]).fold(1.0f64, f64::max);
+        let n = i_a.nrows() - 1;
+        let worst = (0..=n)
+            .flat_map(|i| (0..=n).map(move |j| (i, j)))
+            .filter(|&(i, j)| i < n || j < n)
+            .map(|(i, j)| (i_a[(i, j)] - i_b[(i, j)]).abs())
+            .fold(0.0, f64::max);
+        worst / scale
+    }
+
     /// Random steps: 2-10 keys of width 1-3, 2-8 factors over most of them with 1-5 rows each,
     /// 1-3 frontals.
     fn random_steps() -> Vec<(Vec<JacobianFactor>, Vec<Key>)> {
@@ -769,17 +784,10 @@ mod tests {
                         let stacked = factors.iter().map(|f| f.rows()).sum::<usize>()
                             + if damping > 0.0 { nf } else { 0 };
                         deficient += usize::from(f_b.rows() < stacked.min(nf + ns) - nf);
-                        let (i_a, i_b) = (information(f_a), information(f_b));
-                        let scale = (0..i_b.nrows()).map(|i| i_b[(i, i)]).fold(1.0f64, f64::max);
-                        // The error's constant, `b_sᵀb_s`, is left out: the column-by-column path
-                        // drops rows that only hold a residual, which the blocked one may keep.
-                        let n = i_a.nrows() - 1;
-                        let worst = (0..=n)
-                            .flat_map(|i| (0..=n).map(move |j| (i, j)))
-                            .filter(|&(i, j)| i < n || j < n)
-                            .map(|(i, j)| (i_a[(i, j)] - i_b[(i, j)]).abs())
-                            .fold(0.0, f64::max);
-                        assert!(worst < 1e-12 * scale, "case {case}: {worst}");
+                        // The column-by-column path drops rows that only hold a residual, which
+                        // the blocked one may keep.
+                        let gap = information_gap(f_b, f_a);
+                        assert!(gap < 1e-12, "case {case}: {gap}");
                     }
                     (a, b) => panic!("case {case}: {a:?} against {b:?}"),
                 }
@@ -823,22 +831,17 @@ mod tests {
                 let scale = c_a.r.norm_max().max(1.0);
                 let worst = equal_up_to_row_signs(&rs(c_a), &rs(c_b), &c_a.d, &c_b.d);
                 assert!(worst < 1e-10 * scale, "case {case}: {worst}");
-                let information_of = |f: &Option<JacobianFactor>| f.as_ref().map(information);
-                match (information_of(&qr.1), information_of(&normal.1)) {
+                match (&qr.1, &normal.1) {
                     (None, None) => {}
-                    (Some(i_a), Some(i_b)) => {
-                        assert_eq!(qr.1.as_ref().unwrap().keys(), normal.1.as_ref().unwrap().keys());
-                        let scale = (0..i_a.nrows()).map(|i| i_a[(i, i)]).fold(1.0f64, f64::max);
-                        // Without the error's constant `b_sᵀb_s`, which the QR keeps in rows
-                        // the normal equations leave in the residual.
-                        let n = i_a.nrows() - 1;
-                        let worst = (0..n)
-                            .flat_map(|i| (0..=n).map(move |j| (i, j)))
-                            .map(|(i, j)| (i_a[(i, j)] - i_b[(i, j)]).abs())
-                            .fold(0.0, f64::max);
-                        assert!(worst < 1e-10 * scale, "case {case}: {worst}");
-                        let total = |i: &Mat<f64>, discarded: f64| i[(n, n)] + discarded;
-                        let (t_a, t_b) = (total(&i_a, qr_discarded), total(&i_b, ws.discarded.unwrap()));
+                    (Some(f_a), Some(f_b)) => {
+                        assert_eq!(f_a.keys(), f_b.keys());
+                        let gap = information_gap(f_a, f_b);
+                        assert!(gap < 1e-10, "case {case}: {gap}");
+                        // The error's constant with what each step left out.
+                        let total = |f: &JacobianFactor, discarded: f64| {
+                            f.rhs().iter().map(|v| v * v).sum::<f64>() + discarded
+                        };
+                        let (t_a, t_b) = (total(f_a, qr_discarded), total(f_b, ws.discarded.unwrap()));
                         assert!((t_a - t_b).abs() < 1e-10 * t_a.max(1.0), "case {case}: {t_a} against {t_b}");
                     }
                     (a, b) => panic!("case {case}: {a:?} against {b:?}"),
@@ -879,14 +882,8 @@ mod tests {
         assert!(equal_up_to_row_signs(&rs(&c_a), &rs(&c_b), &c_a.d, &c_b.d) < 1e-10);
         let (f_a, f_b) = (f_a.unwrap(), f_b.unwrap());
         assert_eq!(f_b.rows(), ns - 1, "one separator column dropped");
-        let (i_a, i_b) = (information(&f_a), information(&f_b));
-        let n = i_a.nrows() - 1;
-        let scale = (0..n).map(|i| i_a[(i, i)]).fold(1.0f64, f64::max);
-        let worst = (0..n)
-            .flat_map(|i| (0..=n).map(move |j| (i, j)))
-            .map(|(i, j)| (i_a[(i, j)] - i_b[(i, j)]).abs())
-            .fold(0.0, f64::max);
-        assert!(worst < 1e-10 * scale, "{worst}");
+        let gap = information_gap(&f_a, &f_b);
+        assert!(gap < 1e-10, "{gap}");
     }
 
     /// The QR by panels over the rows they reach keeps the information `AᵀA` of staircase

@@ -103,8 +103,6 @@ pub(super) fn eliminate_normal(
     for j in 0..nf {
         g[at(j, j)] += damping;
     }
-    ws.col_scale.clear();
-    ws.col_scale.extend((0..n).map(|c| g[at(c, c)].max(0.0).sqrt()));
     let bb = g[at(n, n)];
     // Scaled to a unit diagonal (a column without information keeps a zero one), factored by
     // faer's blocked Cholesky; a pivot at most NEGLIGIBLE_PIVOT of its diagonal becomes
