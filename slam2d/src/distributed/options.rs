@@ -247,8 +247,8 @@ pub const COARSE_FIRST_MERGE: f64 = 1e-4;
 /// distributed solve with feedback rounds, without robust kernels (the local
 /// [`LmParams::relative_error_tol`]): the rounds relinearise every robot at the team's estimate,
 /// so the point of the first condensation need not be its optimum to the last digit. On city
-/// 8 x 1500 s3 the robots' solves take one or two iterations fewer and the rounds end at the
-/// same map (the same moves to 7 digits, 1e-9 m of each other), after as many rounds.
+/// 8 x 1500 s3 the robots' solves take one or two iterations fewer, and on five cities (4 x 500
+/// to 16 x 2000) the rounds end within 1.3e-12 m of the same map, after as many rounds.
 pub const COARSE_FIRST_SOLVE: f64 = 1e-3;
 
 impl Default for MergeOptions {
