@@ -142,9 +142,10 @@ pub trait Factor: Send + Sync {
     }
 
     /// [`Factor::linearize_into`] and [`Factor::error`] at the same `values`: whether there is a
-    /// linear factor, and the error. The default does one after the other; a typed factor
-    /// ([`crate::residual::Residual`]) evaluates its residual once for both. A factor that
-    /// overrides either overrides this too.
+    /// linear factor, and the error. The default evaluates once: the error is the loss of the
+    /// residual the linearisation left in `scratch` (a factor whose every key is fixed is only
+    /// evaluated for its error). A factor that overrides [`Factor::error_into`] or
+    /// [`Factor::linearize_into`] overrides this too.
     ///
     /// # Errors
     /// As [`Factor::linearize`].
@@ -155,8 +156,10 @@ pub trait Factor: Send + Sync {
         scratch: &mut Evaluation,
         out: &mut JacobianFactor,
     ) -> Result<(bool, f64)> {
-        let linear = self.linearize_into(values, fixed, scratch, out)?;
-        Ok((linear, self.error_into(values, scratch)?))
+        if !self.linearize_into(values, fixed, scratch, out)? {
+            return Ok((false, self.error_into(values, scratch)?));
+        }
+        Ok((true, self.noise_model().loss(&scratch.residual)))
     }
 }
 

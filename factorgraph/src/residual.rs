@@ -38,13 +38,11 @@
 //! ```
 
 use crate::factor::{Evaluation, Factor};
-use crate::linear::JacobianFactor;
 use crate::manifold::Manifold;
 use crate::noise::NoiseModel;
 use crate::values::Values;
 use crate::{FactorGraphError, Key, Result};
 use nalgebra::{DMatrix, DVector, SMatrix};
-use std::collections::BTreeSet;
 
 /// A factor written as a residual of typed variables. Every implementor is a [`Factor`].
 pub trait Residual: Send + Sync {
@@ -143,21 +141,6 @@ impl Out<'_> {
 impl<T: Residual> Factor for T {
     fn keys(&self) -> &[Key] {
         Residual::keys(self)
-    }
-
-    fn linearize_with_error_into(
-        &self,
-        values: &Values,
-        fixed: &BTreeSet<Key>,
-        scratch: &mut Evaluation,
-        out: &mut JacobianFactor,
-    ) -> Result<(bool, f64)> {
-        // A typed factor's linearisation and error are the trait's own: the residual the
-        // linearisation leaves in `scratch` is the one the error is taken of.
-        if !self.linearize_into(values, fixed, scratch, out)? {
-            return Ok((false, self.error_into(values, scratch)?));
-        }
-        Ok((true, Residual::noise_model(self).loss(&scratch.residual)))
     }
 
     fn noise_model(&self) -> &NoiseModel {

@@ -136,19 +136,6 @@ impl Factor for SubstitutedMapFactor {
         out.residual -= &self.d;
         Ok(())
     }
-    /// One evaluation for both: the residual the linearisation evaluated gives the error.
-    fn linearize_with_error_into(
-        &self,
-        values: &Values,
-        fixed: &BTreeSet<Key>,
-        scratch: &mut factorgraph::Evaluation,
-        out: &mut factorgraph::JacobianFactor,
-    ) -> factorgraph::Result<(bool, f64)> {
-        if !self.linearize_into(values, fixed, scratch, out)? {
-            return Ok((false, self.error_into(values, scratch)?));
-        }
-        Ok((true, self.noise.loss(&scratch.residual)))
-    }
 }
 
 /// A sighting with its frame constraint substituted: the measurement factor from the robot's
