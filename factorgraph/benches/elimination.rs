@@ -3,7 +3,8 @@
 //! sparse Cholesky's first load of a structure (its symbolic factorisation) against a reload,
 //! on the chain and on a merge of contributed maps (dense factors over tens of landmarks); and
 //! the partial elimination of a trajectory segment (its poses out, its two ends and its
-//! landmarks left) with QR and with Cholesky fronts.
+//! landmarks left) with QR and with Cholesky fronts; and the covariance of the dense factor of a
+//! merge (the joint marginal of its landmarks and base frames).
 //! Run: `cargo bench -p factorgraph --bench elimination`.
 #![allow(clippy::expect_used, missing_docs)]
 
@@ -97,6 +98,18 @@ fn uniform(seed: u64) -> impl FnMut() -> f64 {
     }
 }
 
+/// The joint covariance of a merge's dense factor: 4 base frames and 300 landmarks, 612
+/// columns.
+fn covariance(c: &mut Criterion) {
+    faer::set_global_parallelism(faer::Par::Seq);
+    let graph = merge_like(4, 12, 300);
+    let mut keys: Vec<Key> = graph.dims().expect("dims").into_keys().collect();
+    keys.sort();
+    let dense = graph.to_dense_factor(&keys).expect("dense");
+    c.benchmark_group("dense_covariance")
+        .bench_function("612_columns", |b| b.iter(|| black_box(&dense).covariance()));
+}
+
 /// The shape of a merge of sparse contributed maps: `robots` base frames (3 columns) and
 /// `landmarks` points (2 columns); each robot contributes `factors` dense factors, each over its
 /// base frame and 20 landmarks of a stretch of the map (43 columns, as many rows), the
@@ -153,6 +166,6 @@ criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(10).warm_up_time(Duration::from_millis(500))
         .measurement_time(Duration::from_secs(3)).without_plots();
-    targets = bench
+    targets = bench, covariance
 }
 criterion_main!(benches);

@@ -4,7 +4,9 @@
 use super::eliminate;
 use crate::linear::{GaussianFactorGraph, JacobianFactor};
 use crate::{FactorGraphError, Key, Result};
-use faer::Mat;
+use faer::linalg::matmul::matmul;
+use faer::linalg::triangular_solve::solve_upper_triangular_in_place;
+use faer::{Accum, Mat, Par};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// A dense factor `‖R x − d‖²` (plus hard rows) over keys in a fixed order.
@@ -45,30 +47,16 @@ impl DenseFactor {
     /// Covariance `R⁻¹ D R⁻ᵀ` (`D`: 1 on soft rows, 0 on hard rows).
     pub fn covariance(&self) -> Mat<f64> {
         let n = self.r.ncols();
-        // Columns of R⁻¹ D^{1/2}: solve R y = e_i for each soft row i.
+        // R⁻¹ D^{1/2}, by one blocked triangular solve; then its Gram matrix.
         let mut w = Mat::<f64>::zeros(n, n);
-        for i in 0..n {
-            if self.hard[i] {
-                continue;
-            }
-            for row in (0..=i).rev() {
-                let mut acc = if row == i { 1.0 } else { 0.0 };
-                for c in row + 1..=i {
-                    acc -= self.r[(row, c)] * w[(c, i)];
-                }
-                w[(row, i)] = acc / self.r[(row, row)];
+        for (i, hard) in self.hard.iter().enumerate().take(n) {
+            if !hard {
+                w[(i, i)] = 1.0;
             }
         }
+        solve_upper_triangular_in_place(self.r.as_ref().subrows(0, n), w.as_mut(), Par::Seq);
         let mut cov = Mat::zeros(n, n);
-        for a in 0..n {
-            for b in 0..n {
-                let mut s = 0.0;
-                for k in 0..n {
-                    s += w[(a, k)] * w[(b, k)];
-                }
-                cov[(a, b)] = s;
-            }
-        }
+        matmul(cov.as_mut(), Accum::Replace, w.as_ref(), w.transpose(), 1.0, Par::Seq);
         cov
     }
 }
