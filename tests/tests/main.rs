@@ -14,3 +14,4 @@ mod mrclam;
 mod reference;
 mod robust;
 mod sparse;
+mod window;

@@ -44,6 +44,11 @@ pub struct Condensation {
     /// [`LocalOptions::refit_below`](super::LocalOptions::refit_below)) instead of condensing
     /// anew.
     pub refitted: bool,
+    /// Whether this condensation solved only the robot's measurements new since the previous
+    /// version, the poses before them held ([`LocalOptions::window`](super::LocalOptions::window)):
+    /// its Bayes net and its new factors are of that part only, the previous version's factors
+    /// stay, and a feedback round from it solves the robot's whole graph.
+    pub windowed: bool,
     /// The robot's own graph as the feedback rounds linearise it, kept for the next round.
     pub(crate) own_graph: Option<Arc<OwnGraph>>,
 }

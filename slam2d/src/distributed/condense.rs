@@ -12,6 +12,7 @@ use super::map::SharedVariable;
 use super::options::LocalOptions;
 use super::own_graph::OwnGraph;
 use super::single_precision::round_information;
+use super::window::condense_window;
 use crate::error::Result;
 use crate::format::RobotFile;
 use crate::geometry::{Point2, Pose2};
@@ -81,6 +82,12 @@ pub fn condense_after(
         (true, Some(w)) => (w, Some(cold)),
         (_, w) => (cold, w),
     };
+    if let Some(p) = previous
+        && options.warm_start
+        && let Some(c) = condense_window(&first, version, options, p)?
+    {
+        return Ok(Condensation { seconds: start.elapsed().as_secs_f64(), ..c });
+    }
     // A first condensation from dead reckoning may end in a wrong basin: it may stall, and then
     // takes the incremental start too (see the doc above).
     let second_start = previous.is_none()
@@ -171,6 +178,7 @@ pub fn condense_after(
         fit,
         retried,
         refitted: false,
+        windowed: false,
         // Without graduated non-convexity the graph solved is the one the feedback rounds
         // linearise.
         own_graph: options.factors.gnc.is_none().then_some(own),

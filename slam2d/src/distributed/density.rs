@@ -296,7 +296,11 @@ fn sightings_of(
 }
 
 /// The linearisation point of the shared variables, as a map stores it.
-fn shared_estimates(keys: &[Key], shared: &[SharedVariable], point: &Values) -> Result<Vec<Vec<f64>>> {
+pub(super) fn shared_estimates(
+    keys: &[Key],
+    shared: &[SharedVariable],
+    point: &Values,
+) -> Result<Vec<Vec<f64>>> {
     Ok(keys
         .iter()
         .zip(shared)

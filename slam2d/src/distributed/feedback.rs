@@ -107,7 +107,8 @@ pub fn recondense_releasing(
     // The shortcuts below need a plain round: the merge moved every copy, and no robust kernel,
     // whose weights change from round to round (the rounds then contract only linearly, and
     // with kept information or unsolved poses too slowly).
-    let plain = released.is_empty() && options.factors.kernel().is_none();
+    // A windowed previous condensation has a Bayes net of its window only: the round solves.
+    let plain = released.is_empty() && options.factors.kernel().is_none() && !previous.windowed;
     // Near the fixed point a round refits the previous condensation (quasi-Newton), where it
     // covers the same graph.
     let refitted = plain
@@ -182,6 +183,7 @@ pub fn recondense_releasing(
         fit: previous.fit,
         retried: false,
         refitted,
+        windowed: false,
         own_graph: Some(own),
     })
 }

@@ -42,7 +42,7 @@ const DENSE_GROWTH: f64 = 4.0;
 /// The keyframes of a condensation of `robot` holding back segments
 /// ([`LocalOptions::held_segments`] > 0) after `previous`, and the last keyframe its map covers
 /// (`None`: none yet). They depend on the structure of the data only, not on its values.
-fn closed_keyframes(
+pub(super) fn closed_keyframes(
     robot: &RobotFile,
     options: &LocalOptions,
     previous: Option<&Condensation>,
@@ -74,8 +74,9 @@ fn closed_keyframes(
     keyframes.retain(|id| *id != robot.fix);
     // Where the automatic choice keeps the map dense (it is smaller so: few landmarks, as in
     // MRCLAM's room, or a short trajectory) there are no segments to hold back, and a dense map
-    // covering everything goes out once the data grew enough since the last one.
-    let last = if dense_pays {
+    // covering everything goes out once the data grew enough since the last one. Holding
+    // nothing back, a version covers everything.
+    let last = if dense_pays || options.held_segments == 0 {
         robot.poses.keys().next_back().copied()
     } else {
         keyframes.len().checked_sub(options.held_segments).map(|i| keyframes[i])
@@ -85,7 +86,7 @@ fn closed_keyframes(
 
 /// Whether a map that covers the poses up to keyframe `last` covers `m` (all its poses are at
 /// or before `last`; nothing when `last` is `None`).
-fn ends_by(m: &RobotMeasurement, last: Option<u64>) -> bool {
+pub(super) fn ends_by(m: &RobotMeasurement, last: Option<u64>) -> bool {
     m.poses().all(|i| Some(i) <= last)
 }
 
@@ -164,6 +165,7 @@ pub(super) fn condense_closed(
         fit: Fit { error: 0.0, dof: 0 },
         retried: false,
         refitted: false,
+        windowed: false,
         own_graph: None,
     };
     if last.is_none() || covered == 0 {

@@ -5,7 +5,9 @@ use super::global_graph::{Solve, merge_releasing};
 use super::map::ContributedMap;
 use super::merge_result::MergeResult;
 use super::options::{MergeMethod, MergeOptions};
-use super::substitution::{merge_by_substitution_in, step_by_substitution, substituted_covariances};
+use super::substitution::{
+    merge_by_substitution_after, merge_by_substitution_in, step_by_substitution, substituted_covariances,
+};
 use crate::error::{Result, Slam2dError};
 use crate::format::{GlobalMap, SharedFile};
 use crate::graph::SolutionCovariances;
@@ -55,6 +57,36 @@ pub fn merge_in(
             merge_releasing(maps, shared, options, &BTreeSet::new(), None, true, Solve::Converge)?;
         result.seconds = start.elapsed().as_secs_f64();
         Ok(result)
+    }
+}
+
+/// [`merge`], started from `previous`, a merge of earlier versions of (some of) these maps: its
+/// base frames and landmarks where it has them, its keyframes if it merged the same robots, the
+/// rest where [`merge`] starts them. Between a mission's merges the maps change little, so the
+/// solve takes fewer iterations to the same tolerance. Only the merge by substitution without
+/// association rejection starts so; any other merges as [`merge`] does. (A local solve from
+/// another start may end in another minimum: the merges after a mission, which the feedback
+/// rounds start from, are [`merge`]s.)
+///
+/// # Errors
+/// As [`merge`].
+pub fn merge_after(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    previous: &MergeResult,
+) -> Result<MergeResult> {
+    match options.method {
+        MergeMethod::Substitution { polish_step_tol }
+            if options.reject_associations.is_none() && previous.released().is_empty() =>
+        {
+            options.validate()?;
+            if !options.allow_double_counting {
+                refuse_double_counting(maps)?;
+            }
+            merge_by_substitution_after(maps, shared, options, polish_step_tol, previous)
+        }
+        _ => merge(maps, shared, options),
     }
 }
 

@@ -32,6 +32,7 @@
 //! | `single_precision` | information rounded to 32-bit floats, gradients kept |
 //! | `held` | [`coverage`] and condensations that hold back the newest segments |
 //! | `condense` | [`condense`], [`condense_after`]: the local module (its graph: [`local_graph`]) |
+//! | `window` | a mission's later versions solving and condensing only what is new |
 //! | `feedback` | [`recondense`]: relinearisation with global feedback |
 //! | `frame_constraint` | [`FrameConstraint`]: `T^r ⊕ l_j = l^r_j` (eq. 4) |
 //! | `merge_result` | [`MergeResult`], [`CopyTest`]: what the global module returns |
@@ -68,6 +69,7 @@ mod sighting;
 mod single_precision;
 mod solve;
 mod substitution;
+mod window;
 
 pub use crate::graph::local_graph;
 pub use associations::landmark_marginals;
@@ -79,7 +81,7 @@ pub use global_graph::{map_factors, origin_key};
 pub use held::coverage;
 pub use keyframes::{Keyframes, Partition};
 pub use map::{ContributedMap, MapFactor, SharedVariable};
-pub use merge::{merge, merge_covariances, merge_in, merge_step, merge_step_in};
+pub use merge::{merge, merge_after, merge_covariances, merge_in, merge_step, merge_step_in};
 pub use merge_result::{CopyTest, MergeReport, MergeResult};
 pub use options::{
     COARSE_FIRST_MERGE, COARSE_FIRST_SOLVE, DistributedOptions, FEEDBACK_KEEP, KEEP_INFORMATION,

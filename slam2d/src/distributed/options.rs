@@ -106,6 +106,17 @@ pub struct LocalOptions {
     /// entries leave the range of 32-bit floats, or whose gradient no right-hand side keeps,
     /// stays double.
     pub single_precision: bool,
+    /// In a mission, a version after the first solves only the measurements new since the
+    /// previous version (those with a pose after the last one it covered, with the older
+    /// sightings of the landmarks they see), the poses before them held at their estimate, and
+    /// condenses only the segments it adds; the previous version's factors stay as they were
+    /// ([`Condensation::windowed`](super::Condensation::windowed)). A version then costs what
+    /// the new part costs, however long the mission. Needs [`LocalOptions::warm_start`] and held
+    /// segments before it (a sparse map); a version where the window does not apply condenses the
+    /// whole graph. The map during the mission is then an estimate whose old poses do not move;
+    /// feedback rounds after it solve the whole graph and end at the same fixed point (`true` in
+    /// the asynchronous defaults, `false` here and in the paper's options).
+    pub window: bool,
 }
 
 /// The thresholds under which a segment keeps its information
@@ -141,6 +152,7 @@ impl Default for LocalOptions {
             refit_below: None,
             resolve_poses: true,
             single_precision: false,
+            window: false,
         }
     }
 }

@@ -211,7 +211,24 @@ pub(super) fn merge_by_substitution_in(
     workspace: &mut Workspace,
 ) -> Result<MergeResult> {
     let none = BTreeSet::new();
-    Ok(solve_substituted(maps, shared, options, (&none, None), (polish_step_tol, None), workspace)?.0)
+    Ok(solve_substituted(maps, shared, options, (&none, None), (polish_step_tol, Start::Cold), workspace)?.0)
+}
+
+/// [`merge_by_substitution`] started from `previous`, a merge of earlier versions of (some of)
+/// these maps ([`super::merge_after`]).
+///
+/// # Errors
+/// As [`merge_by_substitution`].
+pub(super) fn merge_by_substitution_after(
+    maps: &[ContributedMap],
+    shared: Option<&SharedFile>,
+    options: &MergeOptions,
+    polish_step_tol: f64,
+    previous: &MergeResult,
+) -> Result<MergeResult> {
+    let none = BTreeSet::new();
+    let start = (polish_step_tol, Start::Merge(previous));
+    Ok(solve_substituted(maps, shared, options, (&none, None), start, &mut Workspace::new())?.0)
 }
 
 /// [`merge_by_substitution`] with the copies in `released` not tied to their global landmark,
@@ -228,7 +245,14 @@ pub(super) fn merge_by_substitution_releasing(
     test: Option<&Marginals>,
     polish_step_tol: f64,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
-    solve_substituted(maps, shared, options, (released, test), (polish_step_tol, None), &mut Workspace::new())
+    solve_substituted(
+        maps,
+        shared,
+        options,
+        (released, test),
+        (polish_step_tol, Start::Cold),
+        &mut Workspace::new(),
+    )
 }
 
 /// [`super::merge_step`] by substitution: one full Gauss-Newton step of the substituted problem
@@ -273,6 +297,18 @@ struct SubstitutedProblem<'a> {
     /// Per factor of `graph`, the robot (index into `plan.robots`) whose map it comes from;
     /// `None` for `shared.g2o`.
     owner: Vec<Option<usize>>,
+}
+
+/// Where the merge by substitution starts.
+#[derive(Clone, Copy)]
+pub(super) enum Start<'a> {
+    /// Where the maps place everything (base frames by alignment).
+    Cold,
+    /// A solution of these maps with fewer copies released, wherever it has the variable.
+    Values(&'a Values),
+    /// A merge of earlier versions of (some of) these maps: its base frames and landmarks, and
+    /// its keyframes if it merged the same robots.
+    Merge(&'a MergeResult),
 }
 
 impl<'a> SubstitutedProblem<'a> {
@@ -355,12 +391,34 @@ impl<'a> SubstitutedProblem<'a> {
         Ok(SubstitutedProblem { plan, graph, values, fixed, owner })
     }
 
-    /// Starts from `start` (a solution of these maps with fewer copies released) wherever it
-    /// has the variable.
-    fn start_from(&mut self, start: &Values) {
-        for (k, v) in start.iter() {
-            if self.values.contains(k) {
-                self.values.insert_boxed(k, v.clone_boxed());
+    /// Starts from `start` wherever it has the variable.
+    fn start_from(&mut self, start: Start<'_>) {
+        match start {
+            Start::Cold => {}
+            Start::Values(values) => {
+                for (k, v) in values.iter() {
+                    if self.values.contains(k) {
+                        self.values.insert_boxed(k, v.clone_boxed());
+                    }
+                }
+            }
+            Start::Merge(previous) => {
+                // Without the solve anchor's base the old map's frame cannot be placed: cold.
+                if self.plan.insert_start(&mut self.values, &previous.map).is_err() {
+                    return;
+                }
+                // Keyframes are in their robot's frame, under labels numbered in name order of
+                // the robots merged (placed or not): the same labels only for the same robots.
+                let mut before: Vec<&String> =
+                    previous.merged.iter().map(|(r, _)| r).chain(&previous.excluded).collect();
+                before.sort();
+                if before.iter().copied().eq(self.plan.robots.iter().map(|m| &m.robot)) {
+                    for (k, v) in previous.report.values().iter() {
+                        if k.chr() == 'x' && self.values.contains(k) {
+                            self.values.insert_boxed(k, v.clone_boxed());
+                        }
+                    }
+                }
             }
         }
     }
@@ -376,14 +434,12 @@ fn solve_substituted(
     shared: Option<&SharedFile>,
     options: &MergeOptions,
     (released, test): (&BTreeSet<(String, u64)>, Option<&Marginals>),
-    (polish_step_tol, start_values): (f64, Option<&Values>),
+    (polish_step_tol, start_values): (f64, Start<'_>),
     workspace: &mut Workspace,
 ) -> Result<(MergeResult, Vec<CopyTest>)> {
     let start = std::time::Instant::now();
     let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
-    if let Some(v) = start_values {
-        problem.start_from(v);
-    }
+    problem.start_from(start_values);
     let SubstitutedProblem { plan, graph, values, fixed, .. } = problem;
     let lm = LmParams { relative_error_tol: options.relative_tol, ..LmParams::tight() }
         .with_linear_solver(LinearSolverKind::SparseCholesky);
@@ -426,7 +482,7 @@ pub(super) fn merge_by_substitution_from(
         shared,
         options,
         (released, test),
-        (polish_step_tol, Some(start)),
+        (polish_step_tol, Start::Values(start)),
         &mut Workspace::new(),
     )
 }
@@ -455,8 +511,8 @@ impl<'a> ScoreSystem<'a> {
         at: &Values,
     ) -> Result<Self> {
         let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
-        problem.start_from(at);
-        let SubstitutedProblem { plan, graph, values, fixed, owner } = problem;
+        problem.start_from(Start::Values(at));
+        let SubstitutedProblem { plan, graph, values, fixed, owner, .. } = problem;
         let mut linear = factorgraph::GaussianFactorGraph::new();
         let mut of_robot: Vec<Vec<usize>> = vec![Vec::new(); plan.robots.len()];
         for (f, who) in graph.factors().iter().zip(&owner) {
