@@ -1,6 +1,6 @@
 //! Asynchronous runs of the whole system over the simulated network.
 
-use cfgslam_cli::team::{AsyncOptions, revealed, run_scenario};
+use cfgslam_cli::team::{AsyncOptions, WorkKind, revealed, run_scenario};
 use comms::sim::Faults;
 use slam2d::distributed::{condense, merge};
 use slam2d::score::raw_difference;
@@ -121,11 +121,14 @@ fn a_city_of_six_robots_runs_to_the_centralized_optimum() {
     }
     assert!(worst < 1e-6, "{worst:e} m from the centralized optimum");
     let quarter = run.steps / 4;
-    let work = |from, to| (0..run.robots.len()).map(|i| run.work_between(i, from, to)).sum::<f64>();
+    let work = |from, to| {
+        let (c, m) = (run.work_of(WorkKind::Condensation, from, to), run.work_of(WorkKind::Merge, from, to));
+        format!("{:.2} s (condensations {c:.2}, merges {m:.2})", c + m)
+    };
     eprintln!(
         "city 6 x 400: run {run_seconds:.2} s, one centralized solve {central_seconds:.2} s ({:.1} x); \
-         {worst:.1e} m from the optimum; robots' work {:.2} s in the first quarter, {:.2} s in the last, \
-         {:.2} s after; {} bytes against {} naive",
+         {worst:.1e} m from the optimum; robots' work {} in the first quarter, {} in the last, \
+         {} after; {} bytes against {} naive",
         run_seconds / central_seconds,
         work(0, quarter),
         work(run.steps - quarter, run.steps),

@@ -86,7 +86,7 @@ fn logmap_pose_errors_compose_with_the_distributed_defaults() {
 
 /// Every supported combination of the asynchronous run's options runs on box and ends where it
 /// should: keyframes, relinearisation with held segments (which need keyframes, and are refused
-/// without them), the merge, feedback rounds, kept information, association rejection and the
+/// without them) and windowed versions (which need held segments), the merge, feedback rounds, kept information, association rejection and the
 /// information's precision. With
 /// feedback every combination ends at the centralized optimum (1e-6 m); without, at the paper's
 /// accuracy (a few centimetres on box); the robots agree, and on clean data nothing is released.
@@ -97,8 +97,10 @@ fn every_combination_of_run_options_runs() {
     let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 9).unwrap();
     let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
     let mut runs = 0;
+    // Held segments with windowed versions (the defaults) or without; without held segments, no
+    // window (refused: it starts after the segments the last version covered).
     for keyframes in [Keyframes::None, Keyframes::Auto] {
-        for thresholds in [false, true] {
+        for (thresholds, window) in [(false, false), (true, false), (true, true)] {
             for sqp in [false, true] {
                 for feedback in [0, 20] {
                     for keep in [false, true] {
@@ -111,6 +113,7 @@ fn every_combination_of_run_options_runs() {
                             o.local.partition.keyframes = keyframes;
                             o.local.relinearise = thresholds.then(Relinearise::default);
                             o.local.held_segments = if thresholds { 2 } else { 0 };
+                            o.local.window = window;
                             if sqp {
                                 o.merge.method = MergeMethod::Sqp;
                             }
@@ -119,8 +122,8 @@ fn every_combination_of_run_options_runs() {
                             o.merge.reject_associations = reject.then(|| association_threshold(1e-6));
                             o.local.single_precision = single;
                             let label = format!(
-                                "keyframes {keyframes}, thresholds {thresholds}, sqp {sqp}, feedback {feedback}, \
-                                 keep information {keep}, reject {reject}, single {single}"
+                                "keyframes {keyframes}, thresholds {thresholds}, window {window}, sqp {sqp}, \
+                                 feedback {feedback}, keep information {keep}, reject {reject}, single {single}"
                             );
                             if thresholds && keyframes == Keyframes::None {
                                 assert!(o.validate().is_err(), "{label}: held segments need keyframes");
@@ -148,5 +151,11 @@ fn every_combination_of_run_options_runs() {
             }
         }
     }
-    assert_eq!(runs, 72);
+    assert_eq!(runs, 96);
+    let mut o = AsyncOptions::default();
+    o.local.held_segments = 0;
+    assert!(o.validate().is_err(), "windowed versions need held segments");
+    o.local.held_segments = 2;
+    o.local.warm_start = false;
+    assert!(o.validate().is_err(), "windowed versions need warm starts");
 }

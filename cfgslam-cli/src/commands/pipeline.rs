@@ -61,6 +61,13 @@ pub struct PipelineArgs {
     /// rounds end at the centralized optimum either way.
     #[arg(long, value_name = "true|false")]
     warm_start: Option<bool>,
+    /// During the mission, each version after the first solves and condenses only the
+    /// measurements new since the last (the poses before them held), and each merge starts from
+    /// the last one (default true; with --paper, false): a version costs what is new, not the
+    /// whole mission. Needs warm starts and held segments; the feedback rounds after the mission
+    /// solve everything and end at the centralized optimum either way.
+    #[arg(long, value_name = "true|false")]
+    window: Option<bool>,
     /// The precision each contributed map's square-root information travels in: single (the
     /// default; with --paper, double) rounds it to 32-bit floats with the right-hand side that
     /// keeps its gradient, so it takes half the bytes and the feedback rounds end at the same
@@ -101,6 +108,14 @@ impl PipelineArgs {
         // Held segments need keyframes: a user who asks for dense maps gets none held.
         if options.local.partition.keyframes == Keyframes::None && self.held_segments.is_none() {
             options.local.held_segments = 0;
+        }
+        // Windowed versions need warm starts and held segments: without them asked for, none.
+        match self.window {
+            Some(w) => options.local.window = w,
+            None if !options.local.warm_start || options.local.held_segments == 0 => {
+                options.local.window = false
+            }
+            None => {}
         }
         if self.whole_maps {
             options.protocol.delta_history = 0;

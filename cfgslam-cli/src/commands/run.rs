@@ -3,7 +3,7 @@
 
 use super::pipeline::PipelineArgs;
 use super::{CliError, to_json, write_file};
-use cfgslam_cli::team::{AsyncOptions, RobotFailure, Sample, run_scenario};
+use cfgslam_cli::team::{AsyncOptions, RobotFailure, Sample, Work, WorkKind, run_scenario};
 use clap::Args;
 use comms::{NodeId, Stats, Version};
 use serde::Serialize;
@@ -78,8 +78,8 @@ struct RobotTimeline<'a> {
     final_landmark_rmse: Option<f64>,
     stats: &'a Stats,
     timeline: &'a [Sample],
-    /// Each condensation and merge: (tick, seconds).
-    work: &'a [(u64, f64)],
+    /// Each condensation and merge.
+    work: &'a [Work],
 }
 
 impl RunArgs {
@@ -194,12 +194,15 @@ pub fn exec(args: RunArgs) -> Result<(), CliError> {
     );
     // How each robot's work grows with the mission: the last quarter against the first.
     let quarter = (run.steps / 4).max(1);
-    let (first, last): (f64, f64) = (0..run.robots.len())
-        .map(|i| (run.work_between(i, 0, quarter), run.work_between(i, run.steps - quarter, run.steps)))
-        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
-    let after: f64 = (0..run.robots.len()).map(|i| run.work_between(i, run.steps, u64::MAX)).sum();
+    let split = |from, to| {
+        let (c, m) = (run.work_of(WorkKind::Condensation, from, to), run.work_of(WorkKind::Merge, from, to));
+        format!("{:.2} s (condensations {c:.2}, merges {m:.2})", c + m)
+    };
     say!(
-        "robots' work: {first:.2} s in the first quarter of the mission, {last:.2} s in the last, {after:.2} s after it (feedback)"
+        "robots' work: {} in the first quarter of the mission, {} in the last, {} after it (feedback)",
+        split(0, quarter),
+        split(run.steps - quarter, run.steps),
+        split(run.steps, u64::MAX)
     );
     if run.retries > 0 {
         say!(

@@ -19,6 +19,7 @@ mod robot;
 mod run;
 mod sample;
 mod slot_map;
+mod work;
 
 pub use options::{AsyncOptions, RobotFailure};
 pub use robot::revealed;
@@ -26,3 +27,4 @@ pub(crate) use robot::{Feed, SlamAgent, reveal_times};
 pub use run::{AsyncRun, run_scenario};
 pub use sample::Sample;
 pub use slot_map::{LinearisedAt, SlotDelta, SlotMap};
+pub use work::{Work, WorkKind};

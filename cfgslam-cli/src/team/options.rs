@@ -51,7 +51,9 @@ impl Default for AsyncOptions {
     /// substitution, and up to 50 feedback rounds after the mission; a segment linearised anew
     /// keeps its information while its shape holds ([`KEEP_INFORMATION`]), so that it travels as
     /// its right-hand side; feedback rounds near the end refit the previous condensation
-    /// ([`REFIT_BELOW`]): the centralized optimum at the end.
+    /// ([`REFIT_BELOW`]): the centralized optimum at the end. During the mission each version
+    /// after the first solves and condenses only what is new ([`LocalOptions::window`]) and each
+    /// merge starts from the last ([`merge_after`](slam2d::distributed::merge_after)).
     /// [`AsyncOptions::paper`] is the paper's method.
     fn default() -> Self {
         let paper = AsyncOptions::paper();
@@ -67,6 +69,7 @@ impl Default for AsyncOptions {
         // linearised at the back-substituted poses, the factors sent after the mission of city
         // 8 x 1000 took 6% more bytes (20.5 against 19.3 MB) for 25% less feedback work.
         local.resolve_poses = true;
+        local.window = true;
         AsyncOptions {
             local,
             merge: MergeOptions {
@@ -129,7 +132,8 @@ impl AsyncOptions {
     /// # Errors
     /// [`Slam2dError::InvalidParameter`] naming the setting: a loss or duplication probability
     /// outside `[0, 1)`, a radio range that is not positive, a period or delay of 0, a delay range
-    /// upside down; the local and merge settings' own ([`LocalOptions::validate`],
+    /// upside down; windowed versions without warm starts or held segments; the local and merge
+    /// settings' own ([`LocalOptions::validate`],
     /// [`MergeOptions::validate`]).
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Slam2dError::InvalidParameter(m));
@@ -152,6 +156,13 @@ impl AsyncOptions {
         }
         if self.feedback_tol.is_nan() || self.feedback_tol < 0.0 {
             return bad(format!("the feedback tolerance must be at least 0, got {}", self.feedback_tol));
+        }
+        if self.local.window && (!self.local.warm_start || self.local.held_segments == 0) {
+            return bad(
+                "windowed versions need warm starts and held segments: the window starts from the last \
+                 version's optimum, after the segments it covered"
+                    .into(),
+            );
         }
         self.local.validate()?;
         self.merge.validate()?;

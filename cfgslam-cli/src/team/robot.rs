@@ -5,10 +5,11 @@
 use super::options::AsyncOptions;
 use super::sample::Sample;
 use super::slot_map::{LinearisedAt, SlotMap};
+use super::work::{Work, WorkKind};
 use comms::{Agent, NodeId, Slots, Version};
 use slam2d::distributed::{
     Condensation, ContributedMap, LocalOptions, MergeOptions, MergeResult, SharedVariable, condense_after,
-    coverage, merge, merge_covariances, merge_step, recondense_releasing,
+    coverage, merge, merge_after, merge_covariances, merge_step, recondense_releasing,
 };
 use slam2d::format::{GlobalMap, RobotFile, RobotMeasurement, RobotStream, Scenario, SharedFile};
 use slam2d::score::aligned_error;
@@ -47,8 +48,8 @@ pub(crate) struct SlamAgent<'a> {
     /// Per other robot in the slots: the round of its map and the measurements it stands on
     /// ([`LinearisedAt::round`]; round 0 for a map not re-condensed).
     rounds: BTreeMap<NodeId, (u32, Vec<(NodeId, Version)>)>,
-    /// Each condensation and merge: (tick, seconds).
-    pub(super) work: Vec<(u64, f64)>,
+    /// Each condensation and merge.
+    pub(super) work: Vec<Work>,
     /// With association rejection, [`SlamAgent::fresh`] when the last merge that tested the
     /// associations ran: a merge step keeps that merge's releases, so new measurements call for
     /// a merge that tests them again.
@@ -258,14 +259,18 @@ impl SlamAgent<'_> {
             maps.iter().all(|m| from.bases.contains_key(&m.robot)).then_some((g, from))
         });
         let tests = step_from.is_none() && options.reject_associations.is_some();
-        let merged = match step_from {
-            Some((g, from)) => merge_step(&maps, shared, &options, &from, &g.released()).map(|mut m| {
+        // During a windowed mission a merge starts from the last one ([`merge_after`]); after
+        // it, merges start afresh, as the offline solve's, for the feedback rounds.
+        let warm = self.options.local.window && !self.mission_over(tick);
+        let merged = match (step_from, &self.global) {
+            (Some((g, from)), _) => merge_step(&maps, shared, &options, &from, &g.released()).map(|mut m| {
                 m.rejected = g.rejected.clone();
                 m
             }),
-            None => merge(&maps, shared, &options),
+            (None, Some(g)) if warm => merge_after(&maps, shared, &options, g),
+            (None, _) => merge(&maps, shared, &options),
         };
-        self.work.push((tick, started.elapsed().as_secs_f64()));
+        self.work.push(Work { tick, seconds: started.elapsed().as_secs_f64(), kind: WorkKind::Merge });
         if merged.is_ok() && tests {
             self.tested_on = Some(self.fresh.clone());
         }
@@ -318,11 +323,18 @@ impl Agent for SlamAgent<'_> {
         }
         let version = self.version_base + t + 1;
         let previous = self.own.as_ref().map(|(_, c)| c);
-        // The last version covers everything, the open segment included, and is solved from the
-        // robot's initial estimate alone, as the offline solve is: a robust objective may have
-        // several minima, and a start from an earlier version's optimum (or the retry from it)
-        // could end in another one, depending on which versions the run's timing made.
-        let local = if last {
+        // The last version covers everything, the open segment included. Windowed, it too solves
+        // only what is new, and the feedback rounds after the mission solve the whole graph.
+        // Otherwise, and under a robust kernel, it is solved from the robot's initial estimate
+        // alone, as the offline solve is: a robust objective may have several minima, and a
+        // start from an earlier version's optimum (or the retry from it) could end in another
+        // one, depending on which versions the run's timing made.
+        let windowed_end = self.options.local.window
+            && self.options.feedback_rounds > 0
+            && self.options.local.factors.kernel().is_none();
+        let local = if last && windowed_end {
+            &LocalOptions { held_segments: 0, ..self.options.local.clone() }
+        } else if last {
             &LocalOptions { held_segments: 0, warm_start: false, retry: false, ..self.options.local.clone() }
         } else {
             &self.options.local
@@ -334,7 +346,11 @@ impl Agent for SlamAgent<'_> {
         }
         let started = std::time::Instant::now();
         let condensed = condense_after(&known, version, local, previous);
-        self.work.push((t, started.elapsed().as_secs_f64()));
+        self.work.push(Work {
+            tick: t,
+            seconds: started.elapsed().as_secs_f64(),
+            kind: WorkKind::Condensation,
+        });
         if let Ok(c) = &condensed {
             self.retries += usize::from(c.retried);
         }
@@ -413,7 +429,11 @@ impl Agent for SlamAgent<'_> {
         let started = std::time::Instant::now();
         let recondensed =
             recondense_releasing(known, previous, global, version, &self.options.local, &released);
-        self.work.push((t, started.elapsed().as_secs_f64()));
+        self.work.push(Work {
+            tick: t,
+            seconds: started.elapsed().as_secs_f64(),
+            kind: WorkKind::Condensation,
+        });
         match recondensed {
             Ok(c) => {
                 self.version = version;

@@ -3,6 +3,7 @@
 use super::options::AsyncOptions;
 use super::robot::SlamAgent;
 use super::sample::Sample;
+use super::work::{Work, WorkKind};
 use comms::NodeId;
 use comms::sim::{RunConfig, RunOutcome, SimNetwork, run};
 use slam2d::distributed::MergeResult;
@@ -22,8 +23,8 @@ pub struct AsyncRun {
     pub timelines: Vec<Vec<Sample>>,
     /// Per robot: its final global map.
     pub finals: Vec<Option<MergeResult>>,
-    /// Per robot: each condensation and merge it did, as (tick, seconds).
-    pub work: Vec<Vec<(u64, f64)>>,
+    /// Per robot: each condensation and merge it did.
+    pub work: Vec<Vec<Work>>,
     /// Largest landmark difference between any surviving robot's final map and the first
     /// survivor's (0 when they agree exactly).
     pub disagreement: f64,
@@ -40,7 +41,17 @@ pub struct AsyncRun {
 impl AsyncRun {
     /// Robot `i`'s seconds of work (condensations and merges) in mission steps `[from, to)`.
     pub fn work_between(&self, i: usize, from: u64, to: u64) -> f64 {
-        self.work[i].iter().filter(|(t, _)| (from..to).contains(t)).map(|(_, s)| s).sum()
+        self.work[i].iter().filter(|w| (from..to).contains(&w.tick)).map(|w| w.seconds).sum()
+    }
+
+    /// All robots' seconds of work of one kind in mission steps `[from, to)`.
+    pub fn work_of(&self, kind: WorkKind, from: u64, to: u64) -> f64 {
+        self.work
+            .iter()
+            .flatten()
+            .filter(|w| w.kind == kind && (from..to).contains(&w.tick))
+            .map(|w| w.seconds)
+            .sum()
     }
 
     /// Bytes sent by all robots.
@@ -123,7 +134,7 @@ pub fn run_scenario(
     }
     let finals: Vec<Option<MergeResult>> = agents.iter().map(|a| a.global.clone()).collect();
     let timelines: Vec<Vec<Sample>> = agents.iter().map(|a| a.timeline.clone()).collect();
-    let work: Vec<Vec<(u64, f64)>> = agents.iter().map(|a| a.work.clone()).collect();
+    let work: Vec<Vec<Work>> = agents.iter().map(|a| a.work.clone()).collect();
     let condense_failures = agents.iter().map(|a| a.condense_failures).sum();
     let retries = agents.iter().map(|a| a.retries).sum();
     drop(agents);
