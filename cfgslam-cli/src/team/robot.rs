@@ -259,9 +259,9 @@ impl SlamAgent<'_> {
             maps.iter().all(|m| from.bases.contains_key(&m.robot)).then_some((g, from))
         });
         let tests = step_from.is_none() && options.reject_associations.is_some();
-        // During a windowed mission a merge starts from the last one ([`merge_after`]); after
-        // it, merges start afresh, as the offline solve's, for the feedback rounds.
-        let warm = self.options.local.window && !self.mission_over(tick);
+        // During the mission a merge starts from the last one ([`merge_after`]); after it,
+        // merges start afresh, as the offline solve's, for the feedback rounds.
+        let warm = !self.mission_over(tick);
         let merged = match (step_from, &self.global) {
             (Some((g, from)), _) => merge_step(&maps, shared, &options, &from, &g.released()).map(|mut m| {
                 m.rejected = g.rejected.clone();
