@@ -41,10 +41,7 @@ pub fn merge_in(
     options: &MergeOptions,
     workspace: &mut Workspace,
 ) -> Result<MergeResult> {
-    options.validate()?;
-    if !options.allow_double_counting {
-        refuse_double_counting(maps)?;
-    }
+    check(maps, options)?;
     let start = Instant::now();
     if let Some(threshold) = options.reject_associations {
         return merge_rejecting(maps, shared, options, threshold, start);
@@ -80,10 +77,7 @@ pub fn merge_after(
         MergeMethod::Substitution { polish_step_tol }
             if options.reject_associations.is_none() && previous.released().is_empty() =>
         {
-            options.validate()?;
-            if !options.allow_double_counting {
-                refuse_double_counting(maps)?;
-            }
+            check(maps, options)?;
             merge_by_substitution_after(maps, shared, options, polish_step_tol, previous)
         }
         _ => merge(maps, shared, options),
@@ -130,10 +124,7 @@ pub fn merge_step_in(
     released: &BTreeSet<(String, u64)>,
     workspace: &mut Workspace,
 ) -> Result<MergeResult> {
-    options.validate()?;
-    if !options.allow_double_counting {
-        refuse_double_counting(maps)?;
-    }
+    check(maps, options)?;
     if let MergeMethod::Substitution { .. } = options.method {
         return step_by_substitution(maps, shared, options, from, released, workspace);
     }
@@ -158,6 +149,15 @@ pub fn merge_covariances(
 ) -> Result<SolutionCovariances> {
     options.validate()?;
     substituted_covariances(maps, shared, options, &merged.released(), merged.report.values())
+}
+
+/// The settings' own checks, and [`refuse_double_counting`] unless it is allowed.
+fn check(maps: &[ContributedMap], options: &MergeOptions) -> Result<()> {
+    options.validate()?;
+    if !options.allow_double_counting {
+        refuse_double_counting(maps)?;
+    }
+    Ok(())
 }
 
 /// Refuses two robots' maps that carry the same measurements (equal apart from the robot's name
