@@ -145,3 +145,29 @@ fn a_merge_after_the_last_one_ends_at_the_same_map() {
     assert!(gap < 1e-5, "{gap:e} m apart");
     assert!(warm.report.iterations() <= cold.report.iterations());
 }
+
+/// A loop closure from a new pose back to one the older factors eliminated ties the new segments
+/// to it: the version condenses the whole graph instead of a window, and covers what the whole
+/// solve covers.
+#[test]
+fn a_loop_closure_into_the_past_condenses_the_whole_graph() {
+    let (mut robot, _, windowed) = city_robot(true);
+    let ids: Vec<u64> = robot.poses.keys().copied().collect();
+    let a = mission(&robot, &windowed);
+    // A windowed version of the mission (not its last), made from the one before.
+    let k = (1..a.len() - 1).rev().find(|&k| a[k].windowed).unwrap();
+    let n = a[k].map.version as usize;
+    let before = &a[k - 1];
+    assert!(condense_after(&robot.first_poses(n), n as u64, &windowed, Some(before)).unwrap().windowed);
+    // The closure states the poses' dead-reckoned offset: its value does not matter here.
+    let (i, j) = (ids[5], ids[n - 1]);
+    let z = robot.poses[&i].inverse().compose(&robot.poses[&j]);
+    let information = nalgebra::Matrix3::identity() * 100.0;
+    robot.measurements.push(slam2d::RobotMeasurement::Between { i, j, z, information });
+    let known = robot.first_poses(n);
+    let next = condense_after(&known, n as u64, &windowed, Some(before)).unwrap();
+    let whole_options = LocalOptions { window: false, ..windowed.clone() };
+    let whole = condense_after(&known, n as u64, &whole_options, Some(before)).unwrap();
+    assert!(!next.windowed);
+    assert_eq!(next.covered, whole.covered);
+}

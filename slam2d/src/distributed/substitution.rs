@@ -512,7 +512,7 @@ impl<'a> ScoreSystem<'a> {
     ) -> Result<Self> {
         let mut problem = SubstitutedProblem::new(maps, shared, options, released)?;
         problem.start_from(Start::Values(at));
-        let SubstitutedProblem { plan, graph, values, fixed, owner, .. } = problem;
+        let SubstitutedProblem { plan, graph, values, fixed, owner } = problem;
         let mut linear = factorgraph::GaussianFactorGraph::new();
         let mut of_robot: Vec<Vec<usize>> = vec![Vec::new(); plan.robots.len()];
         for (f, who) in graph.factors().iter().zip(&owner) {

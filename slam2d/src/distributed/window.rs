@@ -23,8 +23,8 @@ use std::collections::{BTreeMap, BTreeSet};
 /// stay bit for bit (with the point they were linearised at), so the version's cost follows the
 /// window, not the mission. `None` where the window does not apply: `previous` is not a sparse
 /// map that held segments back, covers nothing new, sees a landmark `previous` sent as its
-/// sightings, or the window's fit says it stopped in a wrong basin; the caller then condenses the
-/// whole graph.
+/// sightings, a new measurement reaches back to a pose before `P` (other than `FIX`), or the
+/// window's fit says it stopped in a wrong basin; the caller then condenses the whole graph.
 ///
 /// # Errors
 /// The optimiser's and the elimination's errors.
@@ -50,6 +50,12 @@ pub(super) fn condense_window(
     let (keyframes, last) = closed_keyframes(robot, options, Some(previous))?;
     let Some(last) = last.filter(|l| *l > held_to) else { return Ok(None) };
     let after = |m: &crate::format::RobotMeasurement| m.poses().any(|i| i > held_to);
+    // A new measurement back to a pose the older factors eliminated (a loop closure) would tie
+    // the new segments to it: the whole graph is condensed instead.
+    let reaches_back = |m: &crate::format::RobotMeasurement| m.poses().any(|i| i < held_to && i != robot.fix);
+    if robot.measurements.iter().any(|m| after(m) && reaches_back(m)) {
+        return Ok(None);
+    }
     let seen: BTreeSet<u64> =
         robot.measurements.iter().filter(|m| after(m)).filter_map(|m| m.landmark()).collect();
     let sighted: BTreeSet<u64> = previous.map.sightings.iter().map(Sighting::landmark).collect();
