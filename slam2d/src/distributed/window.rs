@@ -104,19 +104,25 @@ pub(super) fn condense_window(
     let (added, bayes_net, supports) =
         condense_at(&new, &linear, &new_point, &shared, version, true, &BTreeSet::new())?;
     // The map: the previous factors as they were, then the new ones, on the union of the
-    // variables, every estimate the window's.
+    // variables in the order a whole condensation gives them (landmarks by id, then keyframes),
+    // so that each factor's columns stay in the map's order and a later condensation of the
+    // same segment matches it; every estimate the window's.
     let mut map = previous.map.clone();
     map.version = version;
+    map.variables = previous
+        .map
+        .variables
+        .iter()
+        .chain(&added.variables)
+        .copied()
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let index: BTreeMap<SharedVariable, usize> =
+        map.variables.iter().enumerate().map(|(i, v)| (*v, i)).collect();
     for f in &mut map.factors {
         f.point = Some(f.linearised_at(&previous.map));
-    }
-    let mut index: BTreeMap<SharedVariable, usize> =
-        map.variables.iter().enumerate().map(|(i, v)| (*v, i)).collect();
-    for v in &added.variables {
-        index.entry(*v).or_insert_with(|| {
-            map.variables.push(*v);
-            map.variables.len() - 1
-        });
+        f.variables = f.variables.iter().map(|&i| index[&previous.map.variables[i]]).collect();
     }
     let keys: Vec<Key> = map.variables.iter().map(shared_key).collect::<Result<_>>()?;
     map.estimates = shared_estimates(&keys, &map.variables, &optimum)?;
