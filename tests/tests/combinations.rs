@@ -97,7 +97,7 @@ fn every_combination_of_run_options_runs() {
     let scenario = simulate(ScenarioKind::Box, &SimParams::for_kind(ScenarioKind::Box), 9).unwrap();
     let central = solve_centralized(&scenario, &tests::tight_centralized()).unwrap();
     let mut runs = 0;
-    // Held segments with windowed versions or without (the defaults); without held segments, no
+    // Held segments with windowed versions (the defaults) or without; without held segments, no
     // window (refused: it starts after the segments the last version covered).
     for keyframes in [Keyframes::None, Keyframes::Auto] {
         for (thresholds, window) in [(false, false), (true, false), (true, true)] {

@@ -62,10 +62,10 @@ pub struct PipelineArgs {
     #[arg(long, value_name = "true|false")]
     warm_start: Option<bool>,
     /// During the mission, each version after the first solves and condenses only the
-    /// measurements new since the last, the poses before them held (default false): a version
-    /// costs what is new, not the whole mission, but the segments it leaves as they were travel
-    /// again after it (about 20% more bytes). Needs warm starts and held segments; the feedback
-    /// rounds after the mission solve everything and end at the centralized optimum either way.
+    /// measurements new since the last, the poses before them held (default true; with --paper,
+    /// false): a version costs what is new, not the whole mission. Needs warm starts and held
+    /// segments; the feedback rounds after the mission solve everything and end at the
+    /// centralized optimum either way.
     #[arg(long, value_name = "true|false")]
     window: Option<bool>,
     /// The precision each contributed map's square-root information travels in: single (the

@@ -51,11 +51,10 @@ impl Default for AsyncOptions {
     /// substitution, and up to 50 feedback rounds after the mission; a segment linearised anew
     /// keeps its information while its shape holds ([`KEEP_INFORMATION`]), so that it travels as
     /// its right-hand side; feedback rounds near the end refit the previous condensation
-    /// ([`REFIT_BELOW`]): the centralized optimum at the end. During the mission each merge
-    /// starts from the robot's last global map ([`merge_after`](slam2d::distributed::merge_after)).
-    /// Windowed versions ([`LocalOptions::window`]) stay off: they halve a long mission's
-    /// condensation work, but the segments they leave unrelinearised travel again at the end
-    /// (city 8 x 1000: 16.5 MB sent against 13.6 MB, more than half the naive approach's).
+    /// ([`REFIT_BELOW`]): the centralized optimum at the end. During the mission each version
+    /// after the first solves and condenses only what is new ([`LocalOptions::window`]), and each
+    /// merge starts from the robot's last global map
+    /// ([`merge_after`](slam2d::distributed::merge_after)).
     /// [`AsyncOptions::paper`] is the paper's method.
     fn default() -> Self {
         let paper = AsyncOptions::paper();
@@ -71,6 +70,7 @@ impl Default for AsyncOptions {
         // linearised at the back-substituted poses, the factors sent after the mission of city
         // 8 x 1000 took 6% more bytes (20.5 against 19.3 MB) for 25% less feedback work.
         local.resolve_poses = true;
+        local.window = true;
         AsyncOptions {
             local,
             merge: MergeOptions {

@@ -114,9 +114,8 @@ pub struct LocalOptions {
     /// the new part costs, however long the mission. Needs [`LocalOptions::warm_start`] and held
     /// segments before it (a sparse map); a version where the window does not apply condenses the
     /// whole graph. The map during the mission is then an estimate whose old poses do not move;
-    /// feedback rounds after it solve the whole graph and end at the same fixed point. The
-    /// segments it leaves as they were are relinearised then, and travel again (default `false`,
-    /// here, in the asynchronous defaults and in the paper's options).
+    /// feedback rounds after it solve the whole graph and end at the same fixed point (`true` in
+    /// the asynchronous defaults, `false` here and in the paper's options).
     pub window: bool,
 }
 
