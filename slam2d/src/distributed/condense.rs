@@ -83,7 +83,6 @@ pub fn condense_after(
         (_, w) => (cold, w),
     };
     if let Some(p) = previous
-        && options.warm_start
         && let Some(c) = condense_window(&first, version, options, p)?
     {
         return Ok(Condensation { seconds: start.elapsed().as_secs_f64(), ..c });

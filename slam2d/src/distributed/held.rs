@@ -133,14 +133,7 @@ pub(super) fn condense_closed(
         .map(|i| pose_key(0, *i))
         .chain(seen.iter().map(|j| landmark_key(*j)))
         .collect::<Result<_>>()?;
-    let restrict = |values: &Values| {
-        let mut out = Values::new();
-        for (k, v) in values.iter().filter(|(k, _)| keys.contains(k)) {
-            out.insert_boxed(k, v.clone_boxed());
-        }
-        out
-    };
-    let point = restrict(&point);
+    let point = restrict(&point, &keys);
     let covered = closed.measurements.len();
     let mut condensation = Condensation {
         map: ContributedMap {
@@ -196,4 +189,13 @@ pub(super) fn condense_closed(
     condensation.bayes_net = bayes_net;
     condensation.supports = supports;
     Ok(condensation)
+}
+
+/// `values` at `keys` only.
+pub(super) fn restrict(values: &Values, keys: &BTreeSet<Key>) -> Values {
+    let mut out = Values::new();
+    for (k, v) in values.iter().filter(|(k, _)| keys.contains(k)) {
+        out.insert_boxed(k, v.clone_boxed());
+    }
+    out
 }

@@ -4,7 +4,7 @@
 
 use super::condensation::Condensation;
 use super::density::{condense_at, shared_estimates, shared_key};
-use super::held::{closed_keyframes, ends_by};
+use super::held::{closed_keyframes, ends_by, restrict};
 use super::map::{MapFactor, SharedVariable};
 use super::options::LocalOptions;
 use super::sighting::Sighting;
@@ -12,7 +12,7 @@ use super::single_precision::round_information;
 use crate::error::Result;
 use crate::format::RobotFile;
 use crate::graph::{Fit, local_graph, optimize_graph, pose_key};
-use factorgraph::{GaussianFactorGraph, Key, Values};
+use factorgraph::{GaussianFactorGraph, Key};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// The condensation of `robot` (its initial values the warm start from `previous`) that solves
@@ -182,13 +182,4 @@ fn part(robot: &RobotFile, keep: impl Fn(&crate::format::RobotMeasurement) -> bo
     let used: BTreeSet<u64> =
         std::iter::once(robot.fix).chain(measurements.iter().flat_map(|m| m.poses())).collect();
     robot.with_measurements(&used, measurements)
-}
-
-/// `values` at `keys` only.
-fn restrict(values: &Values, keys: &BTreeSet<Key>) -> Values {
-    let mut out = Values::new();
-    for (k, v) in values.iter().filter(|(k, _)| keys.contains(k)) {
-        out.insert_boxed(k, v.clone_boxed());
-    }
-    out
 }
