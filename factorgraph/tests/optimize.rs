@@ -132,6 +132,76 @@ fn lm_solves_rosenbrock_from_the_classic_start() {
     }
 }
 
+/// Residuals that stay large at the minimum: r = (x², x − 1, y − 2), minimum of
+/// `½ (x⁴ + (x − 1)² + (y − 2)²)` at the root of `2x³ + x − 1` (x = 0.5898…), y = 2. There
+/// the error's curvature in x is `4x² + 1 + 2x²`, Gauss-Newton's `4x² + 1` alone: full steps
+/// overshoot by 29% each iteration and converge linearly. The line search ends at the same
+/// minimum in fewer iterations, and the error never rises.
+struct LargeResidual {
+    keys: [Key; 1],
+    noise: NoiseModel,
+}
+
+impl Factor for LargeResidual {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn noise_model(&self) -> &NoiseModel {
+        &self.noise
+    }
+    fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
+        let q: &P2 = v.get(self.keys[0])?;
+        let residual = DVector::from_vec(vec![q.x * q.x, q.x - 1.0, q.y - 2.0]);
+        let jacobians = if jac {
+            vec![DMatrix::from_row_slice(3, 2, &[2.0 * q.x, 0.0, 1.0, 0.0, 0.0, 1.0])]
+        } else {
+            vec![]
+        };
+        Ok(Evaluation { residual, jacobians })
+    }
+}
+
+#[test]
+fn a_line_search_takes_large_residual_steps_to_the_same_minimum_sooner() {
+    let mut g = NonlinearFactorGraph::new();
+    g.add(LargeResidual { keys: [p(0)], noise: NoiseModel::unit(3).unwrap() });
+    let mut at = Values::new();
+    at.insert(p(0), P2::new(0.3, 1.0));
+    assert_jacobians_match(g.factors()[0].as_ref(), &at, 1e-6, 1e-6);
+    let root = {
+        // Newton on 2x³ + x − 1.
+        let mut x: f64 = 0.5;
+        for _ in 0..50 {
+            x -= (2.0 * x.powi(3) + x - 1.0) / (6.0 * x * x + 1.0);
+        }
+        x
+    };
+    let mut start = Values::new();
+    start.insert(p(0), P2::new(2.0, 0.0));
+    for kind in [LinearSolverKind::Elimination, LinearSolverKind::SparseCholesky] {
+        let plain = LmParams::tight().with_linear_solver(kind);
+        let searched = plain.clone().with_line_search(true);
+        let a = LevenbergMarquardt::new(plain).optimize(&g, start.clone()).unwrap();
+        let b = LevenbergMarquardt::new(searched).optimize(&g, start.clone()).unwrap();
+        for report in [&a, &b] {
+            assert!(report.status.converged(), "{:?}", report.status);
+            let q: &P2 = report.values.get(p(0)).unwrap();
+            assert!((q.x - root).abs() < 1e-5 && (q.y - 2.0).abs() < 1e-9, "{q} against x = {root}");
+            let mut last = report.initial_error;
+            for it in &report.iterations {
+                assert!(it.error <= last);
+                last = it.error;
+            }
+        }
+        assert!(
+            b.iterations.len() < a.iterations.len(),
+            "{kind:?}: {} iterations with the search, {} without",
+            b.iterations.len(),
+            a.iterations.len()
+        );
+    }
+}
+
 /// Rosenbrock's valley is slow going: with a stall rule, LM gives up there, after the first two
 /// steps in a row that each lowered the error by less than half while it stayed above the
 /// bound, and its iterates until then are the full solve's.

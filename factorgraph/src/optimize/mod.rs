@@ -12,7 +12,7 @@ mod workspace;
 
 use crate::factor::NonlinearFactorGraph;
 use crate::linear::GaussianFactorGraph;
-use crate::values::Values;
+use crate::values::{Values, VectorValues};
 use crate::{FactorGraphError, Key, Result};
 use std::collections::BTreeSet;
 pub use workspace::Workspace;
@@ -55,6 +55,14 @@ pub struct LmParams {
     pub linear_solver: LinearSolverKind,
     /// Give up on a solve that stalls far from any plausible optimum (default: never).
     pub stall: Option<Stall>,
+    /// Scale each step by a line search along it (default false). The error at the full step
+    /// and its slope at the start fit a parabola; when its minimum lies more than a tenth of
+    /// the step away, the step is taken to that minimum instead (within `[0.1, 2]` times the
+    /// step) if the error is lower there. Gauss-Newton's model leaves out the residuals' own
+    /// curvature; where that is large (maps that disagree, pulled together through rotations),
+    /// full steps overshoot one mode by the same fraction every iteration, and converge only
+    /// linearly. The search costs one error evaluation per step.
+    pub line_search: bool,
 }
 
 /// When a solve has stalled: `steps` accepted steps in a row each lowered the error by less than
@@ -87,6 +95,7 @@ impl Default for LmParams {
             min_model_fidelity: 1e-3,
             linear_solver: LinearSolverKind::Elimination,
             stall: None,
+            line_search: false,
         }
     }
 }
@@ -126,6 +135,12 @@ impl LmParams {
     /// Sets when the solve gives up as stalled ([`Stall`]).
     pub fn with_stall(mut self, stall: Stall) -> Self {
         self.stall = Some(stall);
+        self
+    }
+
+    /// Sets [`LmParams::line_search`].
+    pub fn with_line_search(mut self, on: bool) -> Self {
+        self.line_search = on;
         self
     }
 
@@ -312,6 +327,43 @@ fn convergence(params: &LmParams, old: f64, new: f64, step: f64, slow: &mut usiz
     None
 }
 
+/// [`LmParams::line_search`] for the step `delta` from `values` (error `error`), which predicts
+/// the decrease `predicted` of the linear model at damping `lambda`: `candidate` becomes the
+/// point taken, `delta` and `predicted` that point's step and the model's decrease along it.
+/// Returns the error at `candidate`.
+fn line_search(
+    graph: &NonlinearFactorGraph,
+    values: &Values,
+    error: f64,
+    (delta, predicted, lambda): (&mut VectorValues, &mut f64, f64),
+    candidate: &mut Values,
+) -> Result<f64> {
+    let full = graph.error(candidate).unwrap_or(f64::INFINITY);
+    // With `(AᵀA + λI) δ = g`: the slope of the error along `δ` is `−gᵀδ`, and the model's
+    // decrease is `½ (gᵀδ + λ‖δ‖²)`, so `gᵀδ = 2 predicted − λ‖δ‖²` and `δᵀAᵀAδ = gᵀδ − λ‖δ‖²`.
+    let damping = lambda * delta.norm().powi(2);
+    let slope = 2.0 * *predicted - damping;
+    let curvature = full - error + slope;
+    if !(full.is_finite() && slope > 0.0 && curvature > 0.0) {
+        return Ok(full);
+    }
+    let alpha = (slope / (2.0 * curvature)).clamp(0.1, 2.0);
+    if (alpha - 1.0).abs() <= 0.1 {
+        return Ok(full);
+    }
+    let scaled = delta.scaled(alpha);
+    let mut point = values.clone();
+    point.retract_from(values, &scaled)?;
+    let there = graph.error(&point).unwrap_or(f64::INFINITY);
+    if there < full {
+        *predicted = alpha * slope - 0.5 * alpha * alpha * (slope - damping);
+        *delta = scaled;
+        *candidate = point;
+        return Ok(there);
+    }
+    Ok(full)
+}
+
 /// Levenberg-Marquardt.
 #[derive(Debug, Clone, Default)]
 pub struct LevenbergMarquardt {
@@ -397,21 +449,31 @@ impl LevenbergMarquardt {
                     }
                     Err(e) => return Err(e),
                 };
-                if let Some(delta) = step {
+                if let Some(mut delta) = step {
                     candidate.retract_from(&values, &delta)?;
-                    let predicted = match backend.predicted_decrease(&delta, lambda, model_error_at_zero) {
+                    let mut predicted = match backend.predicted_decrease(&delta, lambda, model_error_at_zero)
+                    {
                         Some(p) => p,
                         None => model_error_at_zero - linear.error(&delta),
                     };
                     // A back end that holds the loaded system solves again without the linear
                     // graph, which can then take the trial point's linearisation.
                     let in_place = backend.holds_system();
-                    let (new_error, trial_linearized) = if linearize_trial && iteration + 1 < p.max_iterations
-                    {
+                    let linearize_here = linearize_trial && iteration + 1 < p.max_iterations;
+                    let searched = if p.line_search {
+                        let step = (&mut delta, &mut predicted, lambda);
+                        Some(line_search(graph, &values, error, step, &mut candidate)?)
+                    } else {
+                        None
+                    };
+                    let (new_error, trial_linearized) = if linearize_here {
                         let into = if in_place { &mut *linear } else { &mut *trial };
                         linearize_with_error(graph, &candidate, fixed, into).unwrap_or((f64::INFINITY, false))
                     } else {
-                        (graph.error(&candidate).unwrap_or(f64::INFINITY), false)
+                        match searched {
+                            Some(e) => (e, false),
+                            None => (graph.error(&candidate).unwrap_or(f64::INFINITY), false),
+                        }
                     };
                     let actual = error - new_error;
                     let accepted = new_error.is_finite()
