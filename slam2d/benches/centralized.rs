@@ -1,13 +1,16 @@
 //! Centralized solves on simulated `city` at two sizes (and LM's two linear back ends on the
 //! larger), and the distributed method's costs:
 //! condensation against trajectory length (fixed landmarks), a new version's condensation
-//! started cold or from the previous version's optimum, and one merge against robots.
+//! started cold or from the previous version's optimum, one merge against robots, and a late
+//! merge of a mission by substitution, cold or started from the merge before.
 //! Run: `cargo bench -p slam2d --bench centralized`.
 #![allow(clippy::expect_used, missing_docs)]
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use factorgraph::LinearSolverKind;
-use slam2d::distributed::{Keyframes, LocalOptions, MergeOptions, condense, condense_after, merge};
+use slam2d::distributed::{
+    Keyframes, LocalOptions, MergeMethod, MergeOptions, condense, condense_after, merge, merge_after,
+};
 use slam2d::{CentralizedOptions, ScenarioKind, SimParams, simulate, solve_centralized};
 use std::time::Duration;
 
@@ -77,6 +80,31 @@ fn bench(c: &mut Criterion) {
             b.iter(|| merge(&maps, None, &options).expect("merge"))
         });
     }
+    g.finish();
+    // Sparse maps of a city 4 x 1000 at step 900, then one robot's next version at step 1000
+    // with the others' unchanged: what a robot merges late in a mission.
+    let mut g = c.benchmark_group("mission_merge_city_4x1000");
+    let scenario = city(4, 1000, 300);
+    let local = LocalOptions {
+        partition: slam2d::distributed::Partition { keyframes: Keyframes::Auto, ..Default::default() },
+        ..LocalOptions::default()
+    };
+    let at = |robot: &slam2d::RobotFile, steps| {
+        condense(&robot.first_poses(steps), 1, &local).expect("condense").map
+    };
+    let before: Vec<_> = scenario.robots.iter().map(|r| at(r, 900)).collect();
+    let mut after = before.clone();
+    after[0] = at(&scenario.robots[0], 1000);
+    let options = MergeOptions {
+        method: MergeMethod::Substitution { polish_step_tol: 0.0 },
+        covariance_limit: 0,
+        ..MergeOptions::default()
+    };
+    let previous = merge(&before, None, &options).expect("merge");
+    g.bench_function("cold", |b| b.iter(|| merge(&after, None, &options).expect("merge")));
+    g.bench_function("after_the_last", |b| {
+        b.iter(|| merge_after(&after, None, &options, &previous).expect("merge"))
+    });
     g.finish();
 }
 

@@ -8,7 +8,7 @@ use super::options::MergeOptions;
 use super::plan::MergePlan;
 use crate::error::Result;
 use crate::format::{GlobalMap, SharedFile};
-use crate::geometry::{Point2, Pose2, frame_transform};
+use crate::geometry::{Point2, Pose2, frame_transform, perp};
 use crate::graph::landmark_key;
 use crate::graph::{SolutionCovariances, solution_covariances};
 use factorgraph::{
@@ -19,9 +19,12 @@ use std::collections::BTreeSet;
 
 /// A factor of a contributed map with its frame constraints substituted:
 /// `‖R (δ) − d‖²` where a landmark column's `δ` is `T ⊕ l − s*` (the global landmark `l` seen
-/// in the robot's frame through its base frame `T`) and a keyframe column's is `x ⊖ x*`, with the
-/// constant Jacobian `R` as [`LinearizedFactor`] has. This is the formulation of GTSAM's
-/// reference solutions: constraints eliminated by substitution, an unconstrained problem.
+/// in the robot's frame through its base frame `T`) and a keyframe column's is `x ⊖ x*`. This is
+/// the formulation of GTSAM's reference solutions: constraints eliminated by substitution, an
+/// unconstrained problem. Its Jacobians are the derivatives of that residual, where
+/// [`LinearizedFactor`] keeps `R` for a keyframe wherever it moves: the same stationary points
+/// (`x ↦ x ⊖ x*` is a local diffeomorphism), but a Gauss-Newton step with `R` alone converges
+/// only linearly, at the rate of the keyframes' turn since `x*`.
 struct SubstitutedMapFactor {
     /// `[T, …]` when the factor has a landmark column, then one key per column block.
     keys: Vec<Key>,
@@ -29,6 +32,13 @@ struct SubstitutedMapFactor {
     r: DMatrix<f64>,
     d: DVector<f64>,
     noise: factorgraph::NoiseModel,
+}
+
+impl SubstitutedMapFactor {
+    fn new(keys: Vec<Key>, blocks: Vec<SubstitutedBlock>, r: DMatrix<f64>, d: DVector<f64>) -> Result<Self> {
+        let noise = factorgraph::NoiseModel::unit(r.nrows().max(1))?;
+        Ok(SubstitutedMapFactor { keys, blocks, r, d, noise })
+    }
 }
 
 enum SubstitutedBlock {
@@ -76,9 +86,9 @@ impl Factor for SubstitutedMapFactor {
         let residual = &mut out.residual;
         if residual.len() != rows {
             *residual = DVector::zeros(rows);
-        } else {
-            residual.fill(0.0);
         }
+        residual.copy_from(&self.d);
+        residual.neg_mut();
         let jacobian_count = if jacobians { self.keys.len() } else { 0 };
         out.jacobians.truncate(jacobian_count);
         let first = usize::from(has_base);
@@ -96,44 +106,80 @@ impl Factor for SubstitutedMapFactor {
                 out.jacobians[0].fill(0.0);
             }
         }
+        // `R`'s columns, each contiguous (column-major).
+        let r = self.r.as_slice();
+        let column = |c: usize| &r[c * rows..(c + 1) * rows];
+        // One rotation for every landmark column: `∂(T ⊕ l)/∂l = R_T` and
+        // `∂(T ⊕ l)/∂T = [R_T, R_T perp(l)]`, so the base frame's Jacobian is the landmarks'
+        // summed, and their third column weighted by `perp(l)`.
+        let rotation = t.map(|t| t.rotation());
         let mut col = 0;
         for (b, (block, key)) in self.blocks.iter().zip(&self.keys[first..]).enumerate() {
             let width = block.dim();
-            let cols = self.r.columns(col, width);
             let mut delta = [0.0; 3];
-            match (block, t) {
-                (SubstitutedBlock::Landmark(e), Some(t)) => {
+            match (block, t, rotation) {
+                (SubstitutedBlock::Landmark(e), Some(t), Some(rot)) => {
                     let l: &Point2 = values.get(*key)?;
-                    let (p, dt, dl) = frame_transform(&t, l);
+                    let p = t.transform_from(l);
                     delta[..2].copy_from_slice(&[p.x - e.x, p.y - e.y]);
                     if jacobians {
+                        let (u, v) = (column(col), column(col + 1));
+                        let q = perp(l);
                         let (base, rest) = out.jacobians.split_at_mut(1);
-                        base[0].gemm(1.0, &cols, &dt, 1.0);
-                        rest[b].gemm(1.0, &cols, &dl, 0.0);
+                        let (jt, jl) = (base[0].as_mut_slice(), rest[b].as_mut_slice());
+                        let (jt01, jt2) = jt.split_at_mut(2 * rows);
+                        let (jt0, jt1) = jt01.split_at_mut(rows);
+                        let (jl0, jl1) = jl.split_at_mut(rows);
+                        let (r00, r10, r01, r11) = (rot[(0, 0)], rot[(1, 0)], rot[(0, 1)], rot[(1, 1)]);
+                        let landmark = jl0.iter_mut().zip(jl1.iter_mut());
+                        let base = jt0.iter_mut().zip(jt1.iter_mut()).zip(jt2.iter_mut());
+                        for (((a, b), (l0, l1)), ((t0, t1), t2)) in u.iter().zip(v).zip(landmark).zip(base) {
+                            let (x, y) = (a * r00 + b * r10, a * r01 + b * r11);
+                            *l0 = x;
+                            *l1 = y;
+                            *t0 += x;
+                            *t1 += y;
+                            *t2 += x * q.x + y * q.y;
+                        }
                     }
                 }
-                (SubstitutedBlock::Released(e), _) => {
+                (SubstitutedBlock::Released(e), _, _) => {
                     let l: &Point2 = values.get(*key)?;
                     delta[..2].copy_from_slice(&[l.x - e.x, l.y - e.y]);
                     if jacobians {
-                        out.jacobians[first + b].copy_from(&cols);
+                        out.jacobians[first + b]
+                            .as_mut_slice()
+                            .copy_from_slice(&r[col * rows..(col + 2) * rows]);
                     }
                 }
-                (SubstitutedBlock::Pose(e), _) => {
+                (SubstitutedBlock::Pose(e), _, _) => {
                     let x: &Pose2 = values.get(*key)?;
-                    delta.copy_from_slice(&factorgraph::Manifold::local(e, x));
+                    let a = e.between(x);
+                    delta.copy_from_slice(&a.coords());
                     if jacobians {
-                        out.jacobians[first + b].copy_from(&cols);
+                        // `e⁻¹ (x ∘ ε)` moves by `R(θ_a) ε_t` and `ε_θ`, `a = e⁻¹ x`.
+                        let rot = a.rotation();
+                        let (u, v) = (column(col), column(col + 1));
+                        let j = out.jacobians[first + b].as_mut_slice();
+                        let (j01, j2) = j.split_at_mut(2 * rows);
+                        let (j0, j1) = j01.split_at_mut(rows);
+                        let (r00, r10, r01, r11) = (rot[(0, 0)], rot[(1, 0)], rot[(0, 1)], rot[(1, 1)]);
+                        for ((a, b), (x, y)) in u.iter().zip(v).zip(j0.iter_mut().zip(j1.iter_mut())) {
+                            *x = a * r00 + b * r10;
+                            *y = a * r01 + b * r11;
+                        }
+                        j2.copy_from_slice(column(col + 2));
                     }
                 }
-                (SubstitutedBlock::Landmark(_), None) => unreachable!("a landmark block implies a base key"),
+                (SubstitutedBlock::Landmark(_), _, _) => unreachable!("a landmark block implies a base key"),
             }
-            for (c, v) in delta[..width].iter().enumerate() {
-                out.residual.axpy(*v, &cols.column(c), 1.0);
+            for (c, dv) in delta[..width].iter().enumerate() {
+                for (ri, ci) in out.residual.iter_mut().zip(column(col + c)) {
+                    *ri += dv * ci;
+                }
             }
             col += width;
         }
-        out.residual -= &self.d;
         Ok(())
     }
 }
@@ -377,13 +423,12 @@ impl<'a> SubstitutedProblem<'a> {
                 if blocks.iter().any(|b| matches!(b, SubstitutedBlock::Landmark(_))) {
                     keys.insert(0, t_key);
                 }
-                graph.add(SubstitutedMapFactor {
+                graph.add(SubstitutedMapFactor::new(
                     keys,
                     blocks,
-                    r: DMatrix::from_row_slice(f.rows(), f.cols(), &f.r),
-                    d: DVector::from_column_slice(&f.d),
-                    noise: factorgraph::NoiseModel::unit(f.rows().max(1))?,
-                });
+                    DMatrix::from_row_slice(f.rows(), f.cols(), &f.r),
+                    DVector::from_column_slice(&f.d),
+                )?);
                 owner.push(Some(r));
             }
         }
@@ -768,13 +813,11 @@ mod tests {
     use super::*;
     use crate::distributed::Sighting;
     use crate::distributed::plan::base_key;
-    use factorgraph::NoiseModel;
     use factorgraph::testing::assert_jacobians_match;
 
     /// The substituted factors' Jacobians against numerical differentiation: base frame and
-    /// landmarks away from the linearisation point (so every chain-rule term is exercised); a
-    /// keyframe at its linearisation point, where the constant Jacobian `R` of a linearised
-    /// factor is the derivative (elsewhere it is the convention of `LinearizedFactor`).
+    /// landmarks and keyframe away from the linearisation point, so every chain-rule term is
+    /// exercised.
     #[test]
     fn substituted_factors_have_the_numerical_jacobians() {
         let (t_key, l1, l2, x) =
@@ -785,17 +828,17 @@ mod tests {
         values.insert(l2, Point2::new(-2.0, 1.5));
         values.insert(x, Pose2::new(0.8, 2.1, -0.3));
         let r = DMatrix::from_fn(7, 7, |i, j| if j >= i { 1.0 + 0.1 * (i + 2 * j) as f64 } else { 0.0 });
-        let f = SubstitutedMapFactor {
-            keys: vec![t_key, l1, l2, x],
-            blocks: vec![
+        let f = SubstitutedMapFactor::new(
+            vec![t_key, l1, l2, x],
+            vec![
                 SubstitutedBlock::Landmark(Point2::new(1.0, 1.0)),
                 SubstitutedBlock::Landmark(Point2::new(-1.0, 0.5)),
-                SubstitutedBlock::Pose(Pose2::new(0.8, 2.1, -0.3)),
+                SubstitutedBlock::Pose(Pose2::new(0.5, 2.4, 0.2)),
             ],
             r,
-            d: DVector::from_fn(7, |i, _| 0.1 * i as f64),
-            noise: NoiseModel::unit(7).unwrap(),
-        };
+            DVector::from_fn(7, |i, _| 0.1 * i as f64),
+        )
+        .unwrap();
         assert_jacobians_match(&f, &values, 1e-6, 1e-6);
 
         // Into storage of another factor's shape, then of its own at another point: the
