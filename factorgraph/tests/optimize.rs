@@ -12,13 +12,20 @@ use nalgebra::{DMatrix, DVector, Vector2};
 
 type P2 = Vector2<f64>;
 
-/// Rosenbrock as least squares: r = (10 (y − x²), 1 − x), minimum 0 at (1, 1).
-struct Rosenbrock {
+/// A residual of one point given by `model` (residual and its Jacobian, row-major), unit noise.
+struct OnePoint {
     keys: [Key; 1],
     noise: NoiseModel,
+    model: fn(&P2) -> (Vec<f64>, Vec<f64>),
 }
 
-impl Factor for Rosenbrock {
+impl OnePoint {
+    fn new(key: Key, rows: usize, model: fn(&P2) -> (Vec<f64>, Vec<f64>)) -> Self {
+        OnePoint { keys: [key], noise: NoiseModel::unit(rows).unwrap(), model }
+    }
+}
+
+impl Factor for OnePoint {
     fn keys(&self) -> &[Key] {
         &self.keys
     }
@@ -26,12 +33,16 @@ impl Factor for Rosenbrock {
         &self.noise
     }
     fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
-        let p: &P2 = v.get(self.keys[0])?;
-        let residual = DVector::from_vec(vec![10.0 * (p.y - p.x * p.x), 1.0 - p.x]);
-        let jacobians =
-            if jac { vec![DMatrix::from_row_slice(2, 2, &[-20.0 * p.x, 10.0, -1.0, 0.0])] } else { vec![] };
-        Ok(Evaluation { residual, jacobians })
+        let (residual, jacobian) = (self.model)(v.get(self.keys[0])?);
+        let rows = residual.len();
+        let jacobians = if jac { vec![DMatrix::from_row_slice(rows, 2, &jacobian)] } else { vec![] };
+        Ok(Evaluation { residual: DVector::from_vec(residual), jacobians })
     }
+}
+
+/// Rosenbrock as least squares: r = (10 (y − x²), 1 − x), minimum 0 at (1, 1).
+fn rosenbrock_factor(key: Key) -> OnePoint {
+    OnePoint::new(key, 2, |p| (vec![10.0 * (p.y - p.x * p.x), 1.0 - p.x], vec![-20.0 * p.x, 10.0, -1.0, 0.0]))
 }
 
 /// Distance between two points: r = ‖q − p‖ − z.
@@ -102,7 +113,7 @@ fn factor_jacobians_match_numerical_differentiation() {
     }
     let mut v = Values::new();
     v.insert(p(0), P2::new(-1.2, 1.0));
-    assert_jacobians_match(&Rosenbrock { keys: [p(0)], noise: NoiseModel::unit(2).unwrap() }, &v, 1e-6, 1e-6);
+    assert_jacobians_match(&rosenbrock_factor(p(0)), &v, 1e-6, 1e-6);
     check_manifold_laws(&[P2::new(1.0, 2.0), P2::new(-3.0, 0.5)], 1e-12);
     check_manifold_laws(&[1.5f64, -2.0], 1e-12);
 }
@@ -110,7 +121,7 @@ fn factor_jacobians_match_numerical_differentiation() {
 /// Rosenbrock's function from the classic start (-1.2, 1), and LM's settings for it.
 fn rosenbrock() -> (NonlinearFactorGraph, Values, LmParams) {
     let mut g = NonlinearFactorGraph::new();
-    g.add(Rosenbrock { keys: [p(0)], noise: NoiseModel::unit(2).unwrap() });
+    g.add(rosenbrock_factor(p(0)));
     let mut v = Values::new();
     v.insert(p(0), P2::new(-1.2, 1.0));
     (g, v, LmParams::tight().with_max_iterations(200))
@@ -137,34 +148,12 @@ fn lm_solves_rosenbrock_from_the_classic_start() {
 /// the error's curvature in x is `4x² + 1 + 2x²`, Gauss-Newton's `4x² + 1` alone: full steps
 /// overshoot by 29% each iteration and converge linearly. The line search ends at the same
 /// minimum in fewer iterations, and the error never rises.
-struct LargeResidual {
-    keys: [Key; 1],
-    noise: NoiseModel,
-}
-
-impl Factor for LargeResidual {
-    fn keys(&self) -> &[Key] {
-        &self.keys
-    }
-    fn noise_model(&self) -> &NoiseModel {
-        &self.noise
-    }
-    fn evaluate(&self, v: &Values, jac: bool) -> factorgraph::Result<Evaluation> {
-        let q: &P2 = v.get(self.keys[0])?;
-        let residual = DVector::from_vec(vec![q.x * q.x, q.x - 1.0, q.y - 2.0]);
-        let jacobians = if jac {
-            vec![DMatrix::from_row_slice(3, 2, &[2.0 * q.x, 0.0, 1.0, 0.0, 0.0, 1.0])]
-        } else {
-            vec![]
-        };
-        Ok(Evaluation { residual, jacobians })
-    }
-}
-
 #[test]
 fn a_line_search_takes_large_residual_steps_to_the_same_minimum_sooner() {
     let mut g = NonlinearFactorGraph::new();
-    g.add(LargeResidual { keys: [p(0)], noise: NoiseModel::unit(3).unwrap() });
+    g.add(OnePoint::new(p(0), 3, |q| {
+        (vec![q.x * q.x, q.x - 1.0, q.y - 2.0], vec![2.0 * q.x, 0.0, 1.0, 0.0, 0.0, 1.0])
+    }));
     let mut at = Values::new();
     at.insert(p(0), P2::new(0.3, 1.0));
     assert_jacobians_match(g.factors()[0].as_ref(), &at, 1e-6, 1e-6);
