@@ -112,13 +112,13 @@ impl Factor for SubstitutedMapFactor {
         // One rotation for every landmark column: `∂(T ⊕ l)/∂l = R_T` and
         // `∂(T ⊕ l)/∂T = [R_T, R_T perp(l)]`, so the base frame's Jacobian is the landmarks'
         // summed, and their third column weighted by `perp(l)`.
-        let rotation = t.map(|t| t.rotation());
+        let base = t.map(|t| (t, t.rotation()));
         let mut col = 0;
         for (b, (block, key)) in self.blocks.iter().zip(&self.keys[first..]).enumerate() {
             let width = block.dim();
             let mut delta = [0.0; 3];
-            match (block, t, rotation) {
-                (SubstitutedBlock::Landmark(e), Some(t), Some(rot)) => {
+            match (block, base) {
+                (SubstitutedBlock::Landmark(e), Some((t, rot))) => {
                     let l: &Point2 = values.get(*key)?;
                     let p = t.transform_from(l);
                     delta[..2].copy_from_slice(&[p.x - e.x, p.y - e.y]);
@@ -130,11 +130,10 @@ impl Factor for SubstitutedMapFactor {
                         let (jt01, jt2) = jt.split_at_mut(2 * rows);
                         let (jt0, jt1) = jt01.split_at_mut(rows);
                         let (jl0, jl1) = jl.split_at_mut(rows);
-                        let (r00, r10, r01, r11) = (rot[(0, 0)], rot[(1, 0)], rot[(0, 1)], rot[(1, 1)]);
                         let landmark = jl0.iter_mut().zip(jl1.iter_mut());
                         let base = jt0.iter_mut().zip(jt1.iter_mut()).zip(jt2.iter_mut());
-                        for (((a, b), (l0, l1)), ((t0, t1), t2)) in u.iter().zip(v).zip(landmark).zip(base) {
-                            let (x, y) = (a * r00 + b * r10, a * r01 + b * r11);
+                        for ((x, y), ((l0, l1), ((t0, t1), t2))) in turned(u, v, &rot).zip(landmark.zip(base))
+                        {
                             *l0 = x;
                             *l1 = y;
                             *t0 += x;
@@ -143,7 +142,7 @@ impl Factor for SubstitutedMapFactor {
                         }
                     }
                 }
-                (SubstitutedBlock::Released(e), _, _) => {
+                (SubstitutedBlock::Released(e), _) => {
                     let l: &Point2 = values.get(*key)?;
                     delta[..2].copy_from_slice(&[l.x - e.x, l.y - e.y]);
                     if jacobians {
@@ -152,7 +151,7 @@ impl Factor for SubstitutedMapFactor {
                             .copy_from_slice(&r[col * rows..(col + 2) * rows]);
                     }
                 }
-                (SubstitutedBlock::Pose(e), _, _) => {
+                (SubstitutedBlock::Pose(e), _) => {
                     let x: &Pose2 = values.get(*key)?;
                     let a = e.between(x);
                     delta.copy_from_slice(&a.coords());
@@ -163,15 +162,14 @@ impl Factor for SubstitutedMapFactor {
                         let j = out.jacobians[first + b].as_mut_slice();
                         let (j01, j2) = j.split_at_mut(2 * rows);
                         let (j0, j1) = j01.split_at_mut(rows);
-                        let (r00, r10, r01, r11) = (rot[(0, 0)], rot[(1, 0)], rot[(0, 1)], rot[(1, 1)]);
-                        for ((a, b), (x, y)) in u.iter().zip(v).zip(j0.iter_mut().zip(j1.iter_mut())) {
-                            *x = a * r00 + b * r10;
-                            *y = a * r01 + b * r11;
+                        for ((x, y), (j0, j1)) in turned(u, v, &rot).zip(j0.iter_mut().zip(j1.iter_mut())) {
+                            *j0 = x;
+                            *j1 = y;
                         }
                         j2.copy_from_slice(column(col + 2));
                     }
                 }
-                (SubstitutedBlock::Landmark(_), _, _) => unreachable!("a landmark block implies a base key"),
+                (SubstitutedBlock::Landmark(_), None) => unreachable!("a landmark block implies a base key"),
             }
             for (c, dv) in delta[..width].iter().enumerate() {
                 for (ri, ci) in out.residual.iter_mut().zip(column(col + c)) {
@@ -182,6 +180,13 @@ impl Factor for SubstitutedMapFactor {
         }
         Ok(())
     }
+}
+
+/// The rows of `[u v] rot`: two columns of a map factor's `R` turned by a 2 x 2 rotation, the
+/// derivative of a landmark's or a keyframe's `δ` (see [`SubstitutedMapFactor`]).
+fn turned<'a>(u: &'a [f64], v: &'a [f64], rot: &Matrix2<f64>) -> impl Iterator<Item = (f64, f64)> + 'a {
+    let (r00, r10, r01, r11) = (rot[(0, 0)], rot[(1, 0)], rot[(0, 1)], rot[(1, 1)]);
+    u.iter().zip(v).map(move |(a, b)| (a * r00 + b * r10, a * r01 + b * r11))
 }
 
 /// A sighting with its frame constraint substituted: the measurement factor from the robot's
