@@ -163,4 +163,9 @@ fn every_combination_of_run_options_runs() {
     o.local.held_segments = 2;
     o.local.warm_start = false;
     assert!(o.validate().is_err(), "windowed versions need warm starts");
+    for tol in [0.0, 1.0, f64::NAN] {
+        let o = AsyncOptions { mission_merge_tol: tol, ..AsyncOptions::default() };
+        let e = o.validate().unwrap_err().to_string();
+        assert!(e.contains("mission's merge tolerance"), "{tol}: {e}");
+    }
 }

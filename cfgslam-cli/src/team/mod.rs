@@ -21,7 +21,7 @@ mod sample;
 mod slot_map;
 mod work;
 
-pub use options::{AsyncOptions, RobotFailure};
+pub use options::{AsyncOptions, MISSION_MERGE, RobotFailure};
 pub use robot::revealed;
 pub(crate) use robot::{Feed, SlamAgent, reveal_times};
 pub use run::{AsyncRun, run_scenario};

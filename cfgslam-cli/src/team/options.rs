@@ -2,6 +2,7 @@
 
 use comms::ProtocolConfig;
 use comms::sim::Faults;
+use factorgraph::LmParams;
 use slam2d::ParseError;
 use slam2d::distributed::{
     DistributedOptions, KEEP_INFORMATION, Keyframes, LocalOptions, MergeMethod, MergeOptions, REFIT_BELOW,
@@ -41,7 +42,19 @@ pub struct AsyncOptions {
     /// change of a landmark or a base frame's origin) since the map its version was linearised at
     /// (default 1e-9).
     pub feedback_tol: f64,
+    /// The merges by substitution during the mission stop once an iteration lowers the error
+    /// by less than this fraction of it (default [`MISSION_MERGE`]; the paper's method merges by
+    /// SQP, which does not use it). The merges after the mission, which the feedback rounds
+    /// start from, stop at [`MergeOptions::relative_tol`], the tighter of the two.
+    pub mission_merge_tol: f64,
 }
+
+/// The relative tolerance of a mission's merges ([`AsyncOptions::mission_merge_tol`]). Each
+/// merge of a mission starts from the last one, so the next merge goes on where this one
+/// stopped, and none of them is a final map. On city 4 x 1600 the landmark RMSE along the
+/// mission is the same to the millimetre as with 1e-10, and so are the final maps and the bytes;
+/// the merges of the mission's last quarter take about 0.6 of the time.
+pub const MISSION_MERGE: f64 = 1e-6;
 
 impl Default for AsyncOptions {
     /// The pipeline of [`DistributedOptions::default`](slam2d::distributed::DistributedOptions)
@@ -78,6 +91,7 @@ impl Default for AsyncOptions {
                 ..paper.merge.clone()
             },
             feedback_rounds: 50,
+            mission_merge_tol: MISSION_MERGE,
             ..paper
         }
     }
@@ -100,6 +114,7 @@ impl AsyncOptions {
             merge: MergeOptions { covariance_limit: 0, ..MergeOptions::default() },
             feedback_rounds: 0,
             feedback_tol: 1e-9,
+            mission_merge_tol: LmParams::tight().relative_error_tol,
         }
     }
 
@@ -133,7 +148,8 @@ impl AsyncOptions {
     /// # Errors
     /// [`Slam2dError::InvalidParameter`] naming the setting: a loss or duplication probability
     /// outside `[0, 1)`, a radio range that is not positive, a period or delay of 0, a delay range
-    /// upside down; windowed versions without warm starts or held segments; the local and merge
+    /// upside down; a mission merge tolerance outside `(0, 1)`; windowed versions without warm
+    /// starts or held segments; the local and merge
     /// settings' own ([`LocalOptions::validate`],
     /// [`MergeOptions::validate`]).
     pub fn validate(&self) -> Result<()> {
@@ -153,6 +169,12 @@ impl AsyncOptions {
             return bad(format!(
                 "delays must satisfy 1 <= min <= max, got {}..={}",
                 self.faults.min_delay, self.faults.max_delay
+            ));
+        }
+        if !(self.mission_merge_tol > 0.0 && self.mission_merge_tol < 1.0) {
+            return bad(format!(
+                "the mission's merge tolerance must be in (0, 1), got {}",
+                self.mission_merge_tol
             ));
         }
         if self.feedback_tol.is_nan() || self.feedback_tol < 0.0 {

@@ -262,6 +262,9 @@ impl SlamAgent<'_> {
         // During the mission a merge starts from the last one ([`merge_after`]); after it,
         // merges start afresh, as the offline solve's, for the feedback rounds.
         let warm = !self.mission_over(tick);
+        if warm {
+            options.relative_tol = options.relative_tol.max(self.options.mission_merge_tol);
+        }
         let merged = match (step_from, &self.global) {
             (Some((g, from)), _) => merge_step(&maps, shared, &options, &from, &g.released()).map(|mut m| {
                 m.rejected = g.rejected.clone();
