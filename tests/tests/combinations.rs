@@ -53,7 +53,8 @@ fn every_combination_of_options_runs_and_agrees() {
     // The SQP merge's step tolerance leaves 1e-9 to 1e-7 m on box; single precision moves it by
     // less. The merge by substitution stops once an iteration lowers the error by 1e-10 of it:
     // on box's error of about 500, a decrease of 5e-8 = ½ δᵀHδ, which leaves steps of a few
-    // micrometres where a landmark's information is of the order of 1e4 m⁻² (1.0e-6 m with keyframes every 10).
+    // micrometres where a landmark's information is of the order of 1e4 m⁻² (1.0e-6 m with
+    // keyframes every 10).
     let (first, reference) = &paper_maps[0];
     for (label, map) in &paper_maps[1..] {
         let d = raw_difference(&map.landmarks, &reference.landmarks).0;

@@ -43,9 +43,10 @@ pub struct AsyncOptions {
     /// (default 1e-9).
     pub feedback_tol: f64,
     /// The merges by substitution during the mission stop once an iteration lowers the error
-    /// by less than this fraction of it (default [`MISSION_MERGE`]; the paper's method merges by
-    /// SQP, which does not use it). The merges after the mission, which the feedback rounds
-    /// start from, stop at [`MergeOptions::relative_tol`], the tighter of the two.
+    /// by less than this fraction of it, or [`MergeOptions::relative_tol`] if that is looser
+    /// (default [`MISSION_MERGE`]; the paper's method merges by SQP, which does not use it). The
+    /// merges after the mission, which the feedback rounds start from, stop at
+    /// [`MergeOptions::relative_tol`].
     pub mission_merge_tol: f64,
 }
 
@@ -53,7 +54,7 @@ pub struct AsyncOptions {
 /// merge of a mission starts from the last one, so the next merge goes on where this one
 /// stopped, and none of them is a final map. On city 4 x 1600 the landmark RMSE along the
 /// mission is the same to the millimetre as with 1e-10, and so are the final maps and the bytes;
-/// the merges of the mission's last quarter take about 0.6 of the time.
+/// the merges of the mission's last quarter take about half the time.
 pub const MISSION_MERGE: f64 = 1e-6;
 
 impl Default for AsyncOptions {
@@ -149,8 +150,7 @@ impl AsyncOptions {
     /// [`Slam2dError::InvalidParameter`] naming the setting: a loss or duplication probability
     /// outside `[0, 1)`, a radio range that is not positive, a period or delay of 0, a delay range
     /// upside down; a mission merge tolerance outside `(0, 1)`; windowed versions without warm
-    /// starts or held segments; the local and merge
-    /// settings' own ([`LocalOptions::validate`],
+    /// starts or held segments; the local and merge settings' own ([`LocalOptions::validate`],
     /// [`MergeOptions::validate`]).
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Slam2dError::InvalidParameter(m));
