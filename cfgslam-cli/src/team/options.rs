@@ -44,9 +44,11 @@ pub struct AsyncOptions {
     pub feedback_tol: f64,
     /// The merges by substitution during the mission stop once an iteration lowers the error
     /// by less than this fraction of it, or [`MergeOptions::relative_tol`] if that is looser
-    /// (default [`MISSION_MERGE`]; the paper's method merges by SQP, which does not use it). The
-    /// merges after the mission, which the feedback rounds start from, stop at
-    /// [`MergeOptions::relative_tol`].
+    /// (default [`MISSION_MERGE`]; the paper's method merges by SQP, which does not use it).
+    /// With association rejection a mission's merges start afresh, and their trial merges stop
+    /// at this tolerance too: 1e-6 of an error of 1e4 is well under a thousandth of the χ² a
+    /// release must explain. The merges after the mission, which the feedback rounds start
+    /// from, stop at [`MergeOptions::relative_tol`].
     pub mission_merge_tol: f64,
 }
 
